@@ -1,0 +1,175 @@
+"""The stage interfaces every plugin implements, and the shared keyframe map.
+
+A plugin is a config dataclass plus the class it builds, tied together by a
+:class:`PluginSpec` that an entry point exposes (see :mod:`smapkit.registry`).
+"""
+from __future__ import annotations
+
+import threading
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from smapkit.types import (DepthPrediction, DepthPrior, Frame, Keyframe, KeyframeWindow, Mesh,
+                           PinholeCamera, SensorRig, TrackingResult)
+
+
+@dataclass(frozen=True)
+class PluginSpec:
+    """What an entry point exposes: ``name`` (the config choice), the ``config`` dataclass,
+    a one-line ``description``, and ``target``, a callable ``target(config) -> instance``
+    given as an object or a ``"module:attr"`` string so heavy imports wait for the call."""
+
+    name: str
+    config: type
+    description: str
+    target: Callable[..., Any] | str
+
+
+class Dataset(ABC):
+    """A time-ordered stream of frames with calibration and any ground truth."""
+
+    name: str = "dataset"
+
+    @property
+    @abstractmethod
+    def rig(self) -> SensorRig:
+        """Calibration of the camera (undistorted) and the IMU."""
+
+    @abstractmethod
+    def __len__(self) -> int:
+        """Number of frames the stream yields."""
+
+    @abstractmethod
+    def __iter__(self) -> Iterator[Frame]:
+        """Frames in time order, each carrying the IMU samples since the previous one."""
+
+    def groundtruth_trajectory(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(timestamps_ns (N,), world_T_cam (N, 4, 4))`` of the camera, or None."""
+        return None
+
+    def groundtruth_points(self) -> np.ndarray | None:
+        """(N, 3) float64 points on the true surface (for mesh evaluation), or None."""
+        return None
+
+    @property
+    def skipped(self) -> dict[str, int]:
+        """Counts of documented skips (bad rows, unreadable images) by reason."""
+        return {}
+
+
+class KeyframeMap:
+    """The one map shared by tracking and mapping, behind one lock.
+
+    The tracker adds keyframes and may refine their poses (bundle adjustment); the
+    selector reads consistent snapshots. Covisibility weights count shared landmarks.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._keyframes: dict[int, Keyframe] = {}
+        self._covisibility: dict[int, dict[int, int]] = {}
+
+    def add(self, keyframe: Keyframe) -> None:
+        """Store ``keyframe`` and count landmarks it shares with every stored keyframe."""
+        with self._lock:
+            new_ids = set(keyframe.observations.landmark_ids.tolist())
+            weights: dict[int, int] = {}
+            for other in self._keyframes.values():
+                shared = len(new_ids.intersection(other.observations.landmark_ids.tolist()))
+                if shared:
+                    weights[other.keyframe_id] = shared
+                    self._covisibility.setdefault(other.keyframe_id, {})[keyframe.keyframe_id] = shared
+            self._covisibility[keyframe.keyframe_id] = weights
+            self._keyframes[keyframe.keyframe_id] = keyframe
+
+    def set_covisibility(self, a: int, b: int, weight: int) -> None:
+        """Override the covisibility weight of keyframes ``a`` and ``b`` (symmetric)."""
+        with self._lock:
+            self._covisibility.setdefault(a, {})[b] = weight
+            self._covisibility.setdefault(b, {})[a] = weight
+
+    def update_pose(self, keyframe_id: int, world_T_cam: np.ndarray) -> None:
+        from dataclasses import replace
+        with self._lock:
+            kf = self._keyframes[keyframe_id]
+            self._keyframes[keyframe_id] = replace(kf, world_T_cam=np.array(world_T_cam, np.float64))
+
+    def get(self, keyframe_id: int) -> Keyframe:
+        with self._lock:
+            return self._keyframes[keyframe_id]
+
+    def ids(self) -> list[int]:
+        """Keyframe ids in insertion order (oldest first)."""
+        with self._lock:
+            return list(self._keyframes)
+
+    def covisibility(self, keyframe_id: int) -> dict[int, int]:
+        """``{other_id: shared landmark count}`` for ``keyframe_id``."""
+        with self._lock:
+            return dict(self._covisibility.get(keyframe_id, {}))
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._keyframes)
+
+
+class Tracker(ABC):
+    """Estimates a metric pose per frame and decides which frames become keyframes."""
+
+    def start(self, rig: SensorRig, keyframe_map: KeyframeMap) -> None:
+        """Called once before the first frame; keyframes go into ``keyframe_map``."""
+        self.rig = rig
+        self.keyframe_map = keyframe_map
+
+    @abstractmethod
+    def track(self, frame: Frame) -> TrackingResult:
+        """Track one frame. A new keyframe is added to the map and returned in the result."""
+
+    def finish(self) -> None:
+        """Called after the last frame (flush a backend, join threads)."""
+
+
+class KeyframeSelector(ABC):
+    """Chooses the reference keyframe and its source keyframes for MVS."""
+
+    @abstractmethod
+    def select(self, keyframe_map: KeyframeMap, reference_id: int) -> KeyframeWindow | None:
+        """Window for the new keyframe ``reference_id``, or None when MVS should wait."""
+
+
+class DepthCompleter(ABC):
+    """Densifies the sparse depth of one image (single view)."""
+
+    @abstractmethod
+    def complete(self, image: np.ndarray, sparse_depth: np.ndarray,
+                 camera: PinholeCamera) -> DepthPrior:
+        """``image`` HxW(x3) uint8, ``sparse_depth`` HxW float32 (0 = none) -> dense prior."""
+
+
+class MVSNet(ABC):
+    """Predicts the dense depth of a reference keyframe from a window of keyframes."""
+
+    @abstractmethod
+    def predict(self, window: KeyframeWindow, prior: DepthPrior | None) -> DepthPrediction:
+        """Depth of ``window.reference`` at its camera's resolution."""
+
+
+class Fuser(ABC):
+    """Fuses posed depth maps into a map and extracts a mesh."""
+
+    @abstractmethod
+    def integrate(self, depth: np.ndarray, image: np.ndarray, camera: PinholeCamera,
+                  world_T_cam: np.ndarray) -> None:
+        """Fuse HxW float32 ``depth`` (0 = skip) with colours from ``image``."""
+
+    @abstractmethod
+    def extract_mesh(self) -> Mesh:
+        """The current surface (marching cubes), vertex-coloured."""
+
+    def render_depth(self, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.ndarray:
+        """HxW float32 depth of the fused surface seen from ``world_T_cam`` (0 = no hit)."""
+        from smapkit.geometry import render_mesh_depth
+        return render_mesh_depth(self.extract_mesh(), camera, world_T_cam)

@@ -1,0 +1,187 @@
+"""Payload types passed between stages.
+
+Conventions (see DESIGN.md): poses are 4x4 float64 ``world_T_cam`` (camera-to-world),
+depth is float32 metres with 0 = invalid, images are HxWx3 uint8 RGB or HxW uint8 gray,
+timestamps are integer nanoseconds.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """Pinhole intrinsics of an image of ``width`` x ``height`` pixels.
+
+    ``distortion`` holds OpenCV radial-tangential coefficients ``(k1, k2, p1, p2[, k3])``
+    of the raw sensor; frames handed to stages are undistorted and carry ``()``.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, ...] = ()
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 float64 intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @classmethod
+    def from_K(cls, K: np.ndarray, width: int, height: int, distortion=()) -> "PinholeCamera":
+        K = np.asarray(K, dtype=np.float64)
+        return cls(int(width), int(height), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]),
+                   float(K[1, 2]), tuple(float(d) for d in distortion))
+
+    def scaled(self, width: int, height: int) -> "PinholeCamera":
+        """Intrinsics of the same camera resized to ``width`` x ``height`` (pixel-centre aligned)."""
+        sx, sy = width / self.width, height / self.height
+        return PinholeCamera(width, height, self.fx * sx, self.fy * sy,
+                             (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, self.distortion)
+
+    def undistorted(self) -> "PinholeCamera":
+        return replace(self, distortion=())
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time IMU noise densities, as in EuRoC's ``imu0/sensor.yaml``."""
+
+    gyro_noise_density: float = 1.6968e-04   # rad / s / sqrt(Hz)
+    gyro_random_walk: float = 1.9393e-05     # rad / s^2 / sqrt(Hz)
+    accel_noise_density: float = 2.0e-03     # m / s^2 / sqrt(Hz)
+    accel_random_walk: float = 3.0e-03       # m / s^3 / sqrt(Hz)
+    rate_hz: float = 200.0
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One IMU reading in the body (IMU) frame: ``gyro`` rad/s (3,), ``accel`` m/s^2 (3,)."""
+
+    timestamp_ns: int
+    gyro: np.ndarray
+    accel: np.ndarray
+
+
+@dataclass(frozen=True)
+class SensorRig:
+    """Calibration of a camera(-IMU) rig. ``imu_T_cam`` is EuRoC's ``T_BS`` of cam0."""
+
+    camera: PinholeCamera
+    imu_T_cam: np.ndarray = field(default_factory=lambda: np.eye(4))
+    imu_noise: ImuNoise | None = None
+    gravity_world: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera frame with the IMU samples since the previous frame.
+
+    Attributes:
+        index: position in the stream, 0-based.
+        image: HxWx3 uint8 RGB or HxW uint8 gray, undistorted to ``camera``.
+        imu: samples with ``prev_frame_ts < t <= timestamp_ns``.
+        gt_world_T_cam: 4x4 ground-truth pose when the dataset has one.
+        gt_depth: HxW float32 metres when the dataset has it.
+    """
+
+    index: int
+    timestamp_ns: int
+    image: np.ndarray
+    camera: PinholeCamera
+    imu: tuple[ImuSample, ...] = ()
+    gt_world_T_cam: np.ndarray | None = None
+    gt_depth: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Observations:
+    """Landmarks seen by one keyframe: ``uv`` (N, 2) pixels, ``depth`` (N,) metres in the
+    keyframe's camera, ``reproj_error`` (N,) pixels, ``landmark_ids`` (N,) int64."""
+
+    uv: np.ndarray
+    depth: np.ndarray
+    reproj_error: np.ndarray
+    landmark_ids: np.ndarray
+
+    @classmethod
+    def empty(cls) -> "Observations":
+        return cls(np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros(0, np.float32),
+                   np.zeros(0, np.int64))
+
+    def __len__(self) -> int:
+        return int(self.depth.shape[0])
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """A tracking keyframe: a snapshot of its image, pose and landmark observations."""
+
+    keyframe_id: int
+    frame_index: int
+    timestamp_ns: int
+    image: np.ndarray
+    camera: PinholeCamera
+    world_T_cam: np.ndarray
+    observations: Observations
+    gt_depth: np.ndarray | None = None
+    gt_world_T_cam: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class TrackingResult:
+    """What a tracker says about one frame. ``keyframe`` is set when it made one."""
+
+    frame_index: int
+    timestamp_ns: int
+    world_T_cam: np.ndarray
+    ok: bool = True
+    keyframe: Keyframe | None = None
+
+
+@dataclass(frozen=True)
+class KeyframeWindow:
+    """Input of the MVS stage: a reference keyframe and its source keyframes."""
+
+    reference: Keyframe
+    sources: tuple[Keyframe, ...]
+
+
+@dataclass(frozen=True)
+class DepthPrior:
+    """Output of a depth completer.
+
+    Attributes:
+        depth: HxW float32 metres at the reference camera's resolution.
+        features: decoder feature maps, each (1, C_i, H_i, W_i) torch tensors, finest first.
+    """
+
+    depth: np.ndarray
+    features: tuple = ()
+
+
+@dataclass(frozen=True)
+class DepthPrediction:
+    """Output of an MVS network: HxW float32 metres (0 = invalid) at the reference camera's
+    resolution, and an optional HxW float32 confidence in [0, 1]."""
+
+    depth: np.ndarray
+    confidence: np.ndarray | None = None
+
+
+@dataclass
+class Mesh:
+    """Triangle mesh: ``vertices`` (N, 3) float, ``triangles`` (M, 3) int, ``vertex_colors``
+    (N, 3) float in [0, 1] or None."""
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    vertex_colors: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.vertices.shape[0])
