@@ -1,0 +1,5 @@
+import sys
+
+from smapkit.cli import main
+
+sys.exit(main())

@@ -1,0 +1,126 @@
+"""The run configuration schema and the override handling shared by the CLI and tests.
+
+Stage groups (``dataset``, ``tracker``, ``keyframes``, ``completer``, ``mvs``, ``fuser``)
+hold the config dataclass of one installed plugin each. The primary config
+(``conf/smapkit.yaml``) picks the embedded defaults.
+
+Hydra refuses ``+group=x`` for a group that the defaults list already names, so smapkit
+treats ``+group=x`` and ``group=x`` alike for its stage groups: :func:`normalise_overrides`
+drops the ``+`` before Hydra parses the command line. ``python -m smapkit +tracker=gtsam_vio``
+and ``python -m smapkit tracker=gtsam_vio`` are the same run.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from omegaconf import MISSING
+
+from smapkit.errors import SmapkitError
+from smapkit.registry import GROUPS, Registry
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+PRIMARY_CONFIG = "smapkit"
+
+
+@dataclass
+class PipelineOptions:
+    """How the stages run."""
+
+    parallel: bool = True          # tracking, MVS and fusion in their own threads
+    queue_size: int = 4            # bound of each inter-stage queue (tracking waits when full)
+    sparse_max_depth: float = 5.0  # landmarks deeper than this (m) are dropped from sparse depth
+    sparse_max_reproj_error: float = 2.0  # landmarks with larger reprojection error (px) dropped
+    mesh_every: int = 5            # extract the mesh every N fusions for observers (0: only at the end)
+    max_frames: Optional[int] = None  # stop after this many frames
+
+
+@dataclass
+class EvaluationOptions:
+    """How ``metrics.json`` is scored against the dataset's ground truth."""
+
+    enabled: bool = True
+    depth_max: Optional[float] = None   # cap GT depth (m); the EuRoC protocol uses 3.0
+    mesh_samples: int = 200_000         # points sampled on the predicted mesh (paper: 800K)
+    mesh_threshold: float = 0.05        # precision / recall distance (m)
+    trajectory_align: str = "se3"       # se3 for metric systems, sim3 for monocular ones
+
+
+@dataclass
+class SmapkitConfig:
+    """The whole run: one plugin config per stage group, plus run options."""
+
+    dataset: Any = MISSING
+    tracker: Any = MISSING
+    keyframes: Any = MISSING
+    completer: Any = MISSING
+    mvs: Any = MISSING
+    fuser: Any = MISSING
+    pipeline: PipelineOptions = field(default_factory=PipelineOptions)
+    evaluation: EvaluationOptions = field(default_factory=EvaluationOptions)
+    seed: int = 0
+
+
+_GROUP_OVERRIDE = re.compile(r"^\+{1,2}(?P<group>%s)=" % "|".join(GROUPS))
+
+
+def normalise_overrides(overrides: list[str]) -> list[str]:
+    """Drop the ``+`` / ``++`` of stage-group choices (``+mvs=spa`` -> ``mvs=spa``)."""
+    return [_GROUP_OVERRIDE.sub(lambda m: m.group("group") + "=", o) for o in overrides]
+
+
+def available_choices(group: str, registry: Registry) -> list[str]:
+    """Plugin names plus the YAML presets in ``conf/<group>/``."""
+    names = set(registry.specs(group))
+    if (CONF_DIR / group).is_dir():
+        names.update(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+    return sorted(names)
+
+
+def validate_overrides(overrides: list[str], registry: Registry) -> None:
+    """Raise SmapkitError (one line) for a malformed override or an unknown stage choice."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.override_parser.types import ChoiceSweep
+    from hydra.errors import HydraException
+
+    parser = OverridesParser.create()
+    for text in overrides:
+        try:
+            override = parser.parse_override(text)
+        except HydraException as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise SmapkitError(f"malformed override '{text}': {first} "
+                               f"(write key=value, e.g. mvs=planesweep or pipeline.parallel=false)") from None
+        group = override.key_or_group
+        if group not in GROUPS or override.is_delete():
+            continue
+        value = override.value()
+        values = value.list if isinstance(value, ChoiceSweep) else [value]
+        choices = available_choices(group, registry)
+        for v in values:
+            if isinstance(v, str) and v not in choices:
+                raise SmapkitError(f"unknown {group} '{v}'; available: {', '.join(choices)}")
+
+
+def register_schema(registry: Registry) -> None:
+    """Put the run schema and every plugin config into Hydra's ConfigStore."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="smapkit_schema", node=SmapkitConfig)
+    registry.register_configs()
+
+
+def compose_config(overrides: list[str] = (), registry: Registry | None = None):
+    """Compose the run config outside the CLI (tests, notebooks), with the CLI's rules."""
+    from hydra import compose, initialize_config_dir
+
+    from smapkit.registry import default_registry
+
+    registry = registry or default_registry()
+    overrides = normalise_overrides(list(overrides))
+    validate_overrides(overrides, registry)
+    register_schema(registry)
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        return compose(config_name=PRIMARY_CONFIG, overrides=overrides)

@@ -1,0 +1,150 @@
+"""Build the stages from a composed config, run the pipeline, write the run outputs.
+
+Outputs (a DESIGN.md contract), all in ``output_dir``: ``mesh.ply``, ``trajectory.txt``
+(TUM), ``keyframes/`` (16-bit mm depth PNGs with poses, written as each keyframe is fused,
+so an interrupted run keeps them) and ``metrics.json`` (written atomically, last).
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from smapkit.errors import SmapkitError
+from smapkit.interfaces import Dataset
+from smapkit.pipeline import MappedKeyframe, Observer, Pipeline, RunResult
+from smapkit.registry import GROUPS, Registry, _resolve, default_registry
+
+log = logging.getLogger(__name__)
+
+
+def build_stage(group: str, node: Any, registry: Registry | None = None) -> Any:
+    """Instantiate the plugin whose config dataclass ``node`` (a composed config node) holds."""
+    registry = registry or default_registry()
+    if node is None:
+        raise SmapkitError(f"no {group} chosen; pick one with {group}=<name> "
+                           f"(available: {', '.join(registry.specs(group))})")
+    config_type = OmegaConf.get_type(node) if isinstance(node, DictConfig) else type(node)
+    if config_type is None or config_type is dict:
+        raise SmapkitError(f"the {group} config is a plain mapping, not a plugin config; "
+                           f"choose a plugin with {group}=<name>")
+    spec = registry.spec_for_config(group, config_type)
+    config = OmegaConf.to_object(node) if isinstance(node, DictConfig) else node
+    return _resolve(spec.target)(config)
+
+
+def plugin_names(cfg: DictConfig, registry: Registry | None = None) -> dict[str, str]:
+    """``{group: plugin name}`` of a composed config."""
+    registry = registry or default_registry()
+    return {g: registry.spec_for_config(g, OmegaConf.get_type(cfg[g])).name for g in GROUPS}
+
+
+def build_dataset(cfg: DictConfig, registry: Registry | None = None) -> Dataset:
+    return build_stage("dataset", cfg.dataset, registry)
+
+
+def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
+        observers: list[Observer] = ()) -> dict:
+    """Run the configured system on its dataset; returns the metrics written to disk."""
+    from smapkit.evaluation import io as run_io
+
+    registry = registry or default_registry()
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    _seed_everything(int(cfg.seed))
+    for group in GROUPS:
+        if OmegaConf.is_missing(cfg, group):
+            raise SmapkitError(f"no {group} chosen; pick one with {group}=<name> "
+                               f"(available: {', '.join(registry.specs(group))})")
+    stages = {g: build_stage(g, cfg[g], registry) for g in GROUPS}
+    names = plugin_names(cfg, registry)
+    log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
+
+    keyframes_dir = output_dir / "keyframes"
+
+    def write_keyframe(mapped: MappedKeyframe) -> None:
+        kf = mapped.keyframe
+        run_io.write_keyframe(keyframes_dir, kf.timestamp_ns, mapped.prediction.depth,
+                              kf.world_T_cam, kf.camera)
+
+    opts = cfg.pipeline
+    pipeline = Pipeline(stages["dataset"], stages["tracker"], stages["keyframes"], stages["completer"],
+                        stages["mvs"], stages["fuser"], parallel=bool(opts.parallel),
+                        queue_size=int(opts.queue_size), sparse_max_depth=float(opts.sparse_max_depth),
+                        sparse_max_reproj_error=float(opts.sparse_max_reproj_error),
+                        mesh_every=int(opts.mesh_every), max_frames=opts.max_frames,
+                        observers=list(observers), on_keyframe=write_keyframe)
+    result = pipeline.run()
+    log.info("tracked %d frames, %d keyframes, %d mapped, %.1f s wall", result.frames,
+             result.keyframes_total, len(result.mapped), result.wall_s)
+
+    run_io.write_tum_trajectory(output_dir / "trajectory.txt", np.asarray(result.timestamps_ns),
+                                np.asarray(result.world_T_cam).reshape(-1, 4, 4))
+    run_io.write_mesh_ply(output_dir / "mesh.ply", result.mesh)
+    fused = _render_fused_depth(result, stages["fuser"], keyframes_dir)
+    metrics = _metrics(cfg, stages["dataset"], result, fused, names)
+    run_io.write_metrics_json(output_dir / "metrics.json", metrics)
+    skipped = stages["dataset"].skipped
+    if skipped:
+        log.warning("dataset skips: %s", ", ".join(f"{k}: {v}" for k, v in skipped.items()))
+    return metrics
+
+
+def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[int, np.ndarray]:
+    """Depth of the final fused map at every mapped keyframe ("fused" rows of the paper)."""
+    from smapkit.evaluation import io as run_io
+
+    fused = {}
+    for mapped in result.mapped:
+        kf = mapped.keyframe
+        fused[kf.timestamp_ns] = fuser.render_depth(kf.camera, kf.world_T_cam)
+        run_io.write_depth_png(keyframes_dir / "fused" / f"{kf.timestamp_ns}.png", fused[kf.timestamp_ns])
+    return fused
+
+
+def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[int, np.ndarray],
+             names: dict[str, str]) -> dict:
+    from smapkit.evaluation import GroundTruth, score_run
+
+    metrics: dict[str, Any] = {"dataset": getattr(dataset, "name", names["dataset"]),
+                               "plugins": names, "frames": result.frames,
+                               "keyframes": result.keyframes_total, "mapped_keyframes": len(result.mapped)}
+    if result.interrupted:
+        metrics["interrupted"] = True
+    ev = cfg.evaluation
+    if ev.enabled:
+        gt_depth = {m.keyframe.timestamp_ns: m.keyframe.gt_depth for m in result.mapped
+                    if m.keyframe.gt_depth is not None}
+        gt_traj = dataset.groundtruth_trajectory()
+        gt = GroundTruth(trajectory=gt_traj, depth_by_ts=gt_depth or None,
+                         points=dataset.groundtruth_points(),
+                         cameras=[m.keyframe.camera for m in result.mapped],
+                         camera_poses=[m.keyframe.gt_world_T_cam if m.keyframe.gt_world_T_cam is not None
+                                       else m.keyframe.world_T_cam for m in result.mapped])
+        keyframes = [(m.keyframe.timestamp_ns, m.prediction.depth, fused.get(m.keyframe.timestamp_ns))
+                     for m in result.mapped]
+        metrics.update(score_run(
+            trajectory=(np.asarray(result.timestamps_ns), np.asarray(result.world_T_cam).reshape(-1, 4, 4)),
+            keyframes=keyframes, mesh=result.mesh, gt=gt, align=str(ev.trajectory_align),
+            depth_max=ev.depth_max, mesh_samples=int(ev.mesh_samples), mesh_threshold=float(ev.mesh_threshold)))
+    timing = {k: round(v, 3) for k, v in result.timings_ms.items()}
+    if result.frames:
+        timing["per_frame"] = round(result.wall_s * 1e3 / result.frames, 3)
+        timing["fps"] = round(result.frames / result.wall_s, 3) if result.wall_s > 0 else 0.0
+        timing["realtime_factor"] = round(result.sensor_duration_s / result.wall_s, 4) if result.wall_s > 0 else 0.0
+    metrics["timing_ms"] = timing
+    metrics["wall_s"] = round(result.wall_s, 3)
+    return metrics
+
+
+def _seed_everything(seed: int) -> None:
+    import random
+
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)

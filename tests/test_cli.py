@@ -1,0 +1,81 @@
+"""The command line, run as a user would, in subprocesses."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=4", "evaluation.mesh_samples=20000"]
+
+
+def smapkit(*args, env=None, cwd=None):
+    return subprocess.run([sys.executable, "-m", "smapkit", *args], capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=600)
+
+
+def _cache_env(tmp_path_factory):
+    env = dict(os.environ)
+    env["SMAPKIT_CACHE"] = str(tmp_path_factory.getbasetemp() / "cache")
+    return env
+
+
+def test_unknown_plugin_is_one_line_with_choices():
+    out = smapkit("+mvs=nope")
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unknown mvs 'nope'" in lines[0] and "planesweep" in lines[0]
+
+
+def test_malformed_override_is_one_line():
+    out = smapkit("mvs=[oops")
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
+    assert "malformed override" in out.stderr
+
+
+def test_missing_dataset_path_is_one_line(tmp_path):
+    out = smapkit("dataset=euroc", f"dataset.path={tmp_path / 'nowhere'}", f"hydra.run.dir={tmp_path / 'run'}")
+    assert out.returncode == 2, out.stderr
+    assert "Traceback" not in out.stderr
+    assert str(tmp_path / "nowhere") in out.stderr.strip().splitlines()[-1]
+
+
+def test_paper_command_runs_and_writes_the_contract_outputs(tmp_path, tmp_path_factory):
+    run_dir = tmp_path / "run"
+    out = smapkit("+tracker=groundtruth", "+mvs=planesweep", *TINY, f"hydra.run.dir={run_dir}",
+                  env=_cache_env(tmp_path_factory))
+    assert out.returncode == 0, out.stderr[-3000:]
+    for name in ["mesh.ply", "trajectory.txt", "metrics.json", ".hydra/config.yaml"]:
+        assert (run_dir / name).is_file(), name
+    assert list((run_dir / "keyframes" / "depth").glob("*.png"))
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["frames"] == len((run_dir / "trajectory.txt").read_text().strip().splitlines())
+    assert {"trajectory", "depth", "depth_fused", "mesh", "timing_ms"} <= set(metrics)
+    assert metrics["trajectory"]["ate_rmse_m"] < 1e-6  # ground-truth tracking
+    assert 0 < metrics["mesh"]["fscore"] <= 1
+    for key in ["tracking", "mvs", "fusion", "per_frame", "fps", "realtime_factor"]:
+        assert metrics["timing_ms"][key] > 0
+
+
+@pytest.fixture(scope="module")
+def toy_site(tmp_path_factory):
+    """The toy plugin package installed (as a user would) into its own folder."""
+    target = tmp_path_factory.mktemp("toy_site")
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), str(ROOT / "tests" / "toy_plugin")], check=True,
+                   capture_output=True, timeout=300)
+    return target
+
+
+def test_third_party_plugin_is_listed_and_usable(toy_site, tmp_path, tmp_path_factory):
+    env = _cache_env(tmp_path_factory)
+    env["PYTHONPATH"] = os.pathsep.join([str(toy_site), env.get("PYTHONPATH", "")])
+    listing = smapkit("--plugins", env=env)
+    assert listing.returncode == 0 and "toy tracker (tests)" in listing.stdout
+    out = smapkit("+tracker=toy", "tracker.every=4", *TINY, f"hydra.run.dir={tmp_path / 'run'}", env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["plugins"]["tracker"] == "toy"
+    assert metrics["keyframes"] == -(-metrics["frames"] // 4)

@@ -1,0 +1,35 @@
+import pytest
+
+from smapkit.config import compose_config, normalise_overrides, validate_overrides
+from smapkit.errors import SmapkitError
+from smapkit.registry import default_registry
+
+
+def test_plus_and_plain_group_choices_are_the_same():
+    assert normalise_overrides(["+tracker=groundtruth", "++mvs=planesweep", "+pipeline.x=1", "fuser=open3d"]) == \
+        ["tracker=groundtruth", "mvs=planesweep", "+pipeline.x=1", "fuser=open3d"]
+
+
+def test_unknown_choice_is_one_line_listing_choices():
+    with pytest.raises(SmapkitError) as err:
+        validate_overrides(["mvs=nope"], default_registry())
+    msg = str(err.value)
+    assert "unknown mvs 'nope'" in msg and "planesweep" in msg and "\n" not in msg
+
+
+def test_unknown_choice_inside_a_sweep_is_caught():
+    with pytest.raises(SmapkitError, match="unknown mvs 'bogus'"):
+        validate_overrides(["mvs=planesweep,bogus"], default_registry())
+
+
+def test_malformed_override_is_one_line():
+    with pytest.raises(SmapkitError, match="malformed override") as err:
+        validate_overrides(["mvs=[unclosed"], default_registry())
+    assert "\n" not in str(err.value)
+
+
+def test_compose_default_and_plus_override():
+    cfg = compose_config([])
+    assert cfg.pipeline.parallel is True
+    cfg2 = compose_config(["+tracker=groundtruth", "+mvs=planesweep", "mvs.num_planes=8"])
+    assert cfg2.mvs.num_planes == 8
