@@ -32,6 +32,11 @@ def build_stage(group: str, node: Any, registry: Registry | None = None) -> Any:
         raise SmapkitError(f"the {group} config is a plain mapping, not a plugin config; "
                            f"choose a plugin with {group}=<name>")
     spec = registry.spec_for_config(group, config_type)
+    if isinstance(node, DictConfig):
+        missing = [k for k in node if OmegaConf.is_missing(node, k)]
+        if missing:
+            raise SmapkitError(f"{group}={spec.name} needs {', '.join(f'{group}.{k}' for k in missing)}; "
+                               f"add {group}.{missing[0]}=... to the command line")
     config = OmegaConf.to_object(node) if isinstance(node, DictConfig) else node
     return _resolve(spec.target)(config)
 
@@ -108,6 +113,7 @@ def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[i
 def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[int, np.ndarray],
              names: dict[str, str]) -> dict:
     from smapkit.evaluation import GroundTruth, score_run
+    from smapkit.evaluation.io import KeyframeRecord
 
     metrics: dict[str, Any] = {"dataset": getattr(dataset, "name", names["dataset"]),
                                "plugins": names, "frames": result.frames,
@@ -116,25 +122,28 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         metrics["interrupted"] = True
     ev = cfg.evaluation
     if ev.enabled:
-        gt_depth = {m.keyframe.timestamp_ns: m.keyframe.gt_depth for m in result.mapped
-                    if m.keyframe.gt_depth is not None}
-        gt_traj = dataset.groundtruth_trajectory()
-        gt = GroundTruth(trajectory=gt_traj, depth_by_ts=gt_depth or None,
-                         points=dataset.groundtruth_points(),
-                         cameras=[m.keyframe.camera for m in result.mapped],
-                         camera_poses=[m.keyframe.gt_world_T_cam if m.keyframe.gt_world_T_cam is not None
-                                       else m.keyframe.world_T_cam for m in result.mapped])
-        keyframes = [(m.keyframe.timestamp_ns, m.prediction.depth, fused.get(m.keyframe.timestamp_ns))
-                     for m in result.mapped]
-        metrics.update(score_run(
-            trajectory=(np.asarray(result.timestamps_ns), np.asarray(result.world_T_cam).reshape(-1, 4, 4)),
-            keyframes=keyframes, mesh=result.mesh, gt=gt, align=str(ev.trajectory_align),
-            depth_max=ev.depth_max, mesh_samples=int(ev.mesh_samples), mesh_threshold=float(ev.mesh_threshold)))
+        kfs = [m.keyframe for m in result.mapped]
+        seen = [k for k in kfs if k.gt_world_T_cam is not None and k.gt_depth is not None]
+        gt = GroundTruth(
+            trajectory=dataset.groundtruth_trajectory(),
+            depth_by_ts={k.timestamp_ns: k.gt_depth for k in kfs if k.gt_depth is not None} or None,
+            points=dataset.groundtruth_points(),
+            cameras=[k.camera for k in seen] or None,
+            camera_poses=np.stack([k.gt_world_T_cam for k in seen]) if seen else None,
+            cull_depth_maps=[k.gt_depth for k in seen] or None,
+            max_depth=ev.depth_max, name=metrics["dataset"])
+        records = [KeyframeRecord(k.timestamp_ns, m.prediction.depth, k.world_T_cam, k.camera,
+                                  fused.get(k.timestamp_ns)) for k, m in zip(kfs, result.mapped)]
+        trajectory = (np.asarray(result.timestamps_ns, np.int64),
+                      np.asarray(result.world_T_cam).reshape(-1, 4, 4)) if result.frames else None
+        metrics.update(score_run(trajectory, records, result.mesh, gt, align=str(ev.trajectory_align),
+                                 mesh_samples=int(ev.mesh_samples), threshold=float(ev.mesh_threshold),
+                                 seed=int(cfg.seed)))
     timing = {k: round(v, 3) for k, v in result.timings_ms.items()}
-    if result.frames:
+    if result.frames and result.wall_s > 0:
         timing["per_frame"] = round(result.wall_s * 1e3 / result.frames, 3)
-        timing["fps"] = round(result.frames / result.wall_s, 3) if result.wall_s > 0 else 0.0
-        timing["realtime_factor"] = round(result.sensor_duration_s / result.wall_s, 4) if result.wall_s > 0 else 0.0
+        timing["fps"] = round(result.frames / result.wall_s, 3)
+        timing["realtime_factor"] = round(result.sensor_duration_s / result.wall_s, 4)
     metrics["timing_ms"] = timing
     metrics["wall_s"] = round(result.wall_s, 3)
     return metrics

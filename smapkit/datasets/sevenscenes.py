@@ -1,0 +1,104 @@
+"""Microsoft 7-Scenes loader.
+
+Layout: ``path`` is one sequence folder, or a scene folder together with ``sequence``::
+
+    <scene>/seq-XX/frame-XXXXXX.color.png   640x480 RGB
+    <scene>/seq-XX/frame-XXXXXX.depth.png   uint16 millimetres, 65535 (and 0) = invalid
+    <scene>/seq-XX/frame-XXXXXX.pose.txt    4x4 camera-to-world
+
+Intrinsics are the commonly used fx = fy = 585, cx = 320, cy = 240 for both images.
+7-Scenes' depth is NOT registered to colour (the Kinect's depth and colour cameras sit a few
+centimetres apart); the loader, like the published evaluations, pairs them pixel by pixel, so
+depth edges may be offset by a few pixels from colour edges. Timestamps: frame N at
+``N / fps`` s (``fps`` 30, the Kinect's rate). A frame without a readable pose is skipped.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter,
+                                   as_config, dataset_root, existing_images, first_depth_check,
+                                   image_size, select_frames)
+from smapkit.datasets.scannet import read_pose_file
+from smapkit.errors import DataError
+from smapkit.interfaces import PluginSpec
+from smapkit.types import PinholeCamera, SensorRig
+
+LAYOUT = ("<scene>/seq-XX/frame-XXXXXX.color.png, .depth.png (mm, 65535 invalid), .pose.txt "
+          "(4x4 camera-to-world); path = the seq-XX folder, or the scene folder with sequence=seq-XX")
+
+#: 7-Scenes depth value meaning "no measurement"
+INVALID_DEPTH = 65535
+
+
+@dataclass
+class SevenScenesConfig(DatasetConfig):
+    """7-Scenes sequence (frame-XXXXXX.color.png / .depth.png / .pose.txt)."""
+
+    sequence: Optional[str] = None        # seq-XX folder under path (when path is the scene folder)
+    fx: float = 585.0
+    fy: float = 585.0
+    cx: float = 320.0
+    cy: float = 240.0
+    fps: float = 30.0                     # frame rate for timestamps (the files have none)
+    depth_max_m: Optional[float] = None   # ground-truth depth beyond this is set to 0
+    check_depth_units: bool = True        # refuse depth maps whose median is implausible in millimetres
+
+
+class SevenScenesDataset(RecordDataset):
+    """One 7-Scenes sequence: colour, depth (mm) and camera-to-world poses."""
+
+    name = "7scenes"
+
+    def __init__(self, config: SevenScenesConfig) -> None:
+        self.config = cfg = as_config(config, SevenScenesConfig)
+        root = dataset_root(cfg, LAYOUT)
+        folder = root / cfg.sequence if cfg.sequence else root
+        if not folder.is_dir():
+            raise DataError(folder, f"sequence folder not found; expected layout: {LAYOUT}")
+        colors = sorted(folder.glob("frame-*.color.png"))
+        if not colors:
+            sequences = sorted(p.name for p in folder.glob("seq-*") if p.is_dir())
+            hint = (f"; this looks like a scene folder: set sequence to one of {', '.join(sequences)}"
+                    if sequences else "")
+            raise DataError(folder, f"no frame-XXXXXX.color.png files{hint}; expected layout: {LAYOUT}")
+        if cfg.fps <= 0:
+            raise DataError(folder, "fps must be positive")
+        skips = SkipCounter(f"7scenes {folder}")
+        records = []
+        for path in colors:
+            stem = path.name[: -len(".color.png")]
+            try:
+                number = int(stem.split("-")[1])
+            except (IndexError, ValueError):
+                raise DataError(path, "expected a name frame-XXXXXX.color.png") from None
+            depth = folder / f"{stem}.depth.png"
+            records.append(FrameRecord(int(round(number * 1e9 / cfg.fps)), path,
+                                       depth if depth.is_file() else None))
+        records = existing_images(select_frames(records, cfg), skips)
+        no_depth = sum(r.depth_path is None for r in records)
+        if no_depth:
+            skips.add("depth map missing (frame kept without depth)", folder, no_depth)
+        kept = []
+        for r in records:
+            pose_path = folder / (r.image_path.name[: -len(".color.png")] + ".pose.txt")
+            pose = read_pose_file(pose_path) if pose_path.is_file() else None
+            if pose is None:
+                skips.add("pose missing or invalid (frame skipped)", pose_path)
+                continue
+            r.gt_world_T_cam = pose
+            kept.append(r)
+        if not kept:
+            raise DataError(folder, "no frames with a pose to read")
+        if cfg.check_depth_units:
+            first_depth_check([r.depth_path for r in kept], 1e-3, "millimetres", INVALID_DEPTH)
+        height, width = image_size([r.image_path for r in kept])
+        camera = PinholeCamera(width, height, cfg.fx, cfg.fy, cfg.cx, cfg.cy)
+        self._init_stream(SensorRig(camera=camera), kept, skips, depth_scale=1e-3,
+                          depth_invalid=INVALID_DEPTH, depth_max_m=cfg.depth_max_m)
+
+
+SPEC = PluginSpec(name="7scenes", config=SevenScenesConfig,
+                  description="Microsoft 7-Scenes sequence (colour, depth in mm, camera-to-world poses)",
+                  target=SevenScenesDataset)
