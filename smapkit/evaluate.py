@@ -1,5 +1,8 @@
 """``python -m smapkit.evaluate``: score outputs against ground truth files.
 
+Run mode: ``python -m smapkit.evaluate RUN_DIR`` scores a smapkit run directory again,
+rebuilding its dataset's ground truth from the run's ``.hydra/overrides.yaml``.
+
 File modes (combine freely; each adds its group to the table and ``--out``):
 
     --trajectory EST --gt-trajectory GT [--align se3|sim3|none] [--rpe-delta 1]
@@ -28,6 +31,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m smapkit.evaluate", description=__doc__.split("\n\n")[0],
                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run_dir", nargs="?", type=Path, help="a smapkit run directory to score again")
     t = p.add_argument_group("trajectory")
     t.add_argument("--trajectory", type=Path, help="estimated trajectory (TUM or EuRoC csv)")
     t.add_argument("--gt-trajectory", type=Path, help="ground-truth trajectory (TUM or EuRoC csv)")
@@ -140,7 +144,12 @@ def format_table(metrics: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        metrics = evaluate_files(args)
+        if args.run_dir is not None:
+            from smapkit.runner import evaluate_run_dir
+
+            metrics = evaluate_run_dir(args.run_dir)
+        else:
+            metrics = evaluate_files(args)
         if not metrics:
             raise SmapkitError("no metric could be computed from the given files")
         print(format_table(metrics))

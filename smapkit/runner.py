@@ -112,7 +112,6 @@ def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[i
 
 def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[int, np.ndarray],
              names: dict[str, str]) -> dict:
-    from smapkit.evaluation import GroundTruth, score_run
     from smapkit.evaluation.io import KeyframeRecord
 
     metrics: dict[str, Any] = {"dataset": getattr(dataset, "name", names["dataset"]),
@@ -120,25 +119,14 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
                                "keyframes": result.keyframes_total, "mapped_keyframes": len(result.mapped)}
     if result.interrupted:
         metrics["interrupted"] = True
-    ev = cfg.evaluation
-    if ev.enabled:
+    if cfg.evaluation.enabled:
         kfs = [m.keyframe for m in result.mapped]
-        seen = [k for k in kfs if k.gt_world_T_cam is not None and k.gt_depth is not None]
-        gt = GroundTruth(
-            trajectory=dataset.groundtruth_trajectory(),
-            depth_by_ts={k.timestamp_ns: k.gt_depth for k in kfs if k.gt_depth is not None} or None,
-            points=dataset.groundtruth_points(),
-            cameras=[k.camera for k in seen] or None,
-            camera_poses=np.stack([k.gt_world_T_cam for k in seen]) if seen else None,
-            cull_depth_maps=[k.gt_depth for k in seen] or None,
-            max_depth=ev.depth_max, name=metrics["dataset"])
+        views = [(k.timestamp_ns, k.camera, k.gt_world_T_cam, k.gt_depth) for k in kfs]
         records = [KeyframeRecord(k.timestamp_ns, m.prediction.depth, k.world_T_cam, k.camera,
                                   fused.get(k.timestamp_ns)) for k, m in zip(kfs, result.mapped)]
         trajectory = (np.asarray(result.timestamps_ns, np.int64),
                       np.asarray(result.world_T_cam).reshape(-1, 4, 4)) if result.frames else None
-        metrics.update(score_run(trajectory, records, result.mesh, gt, align=str(ev.trajectory_align),
-                                 mesh_samples=int(ev.mesh_samples), threshold=float(ev.mesh_threshold),
-                                 seed=int(cfg.seed)))
+        metrics.update(score(cfg, dataset, views, trajectory, records, result.mesh))
     timing = {k: round(v, 3) for k, v in result.timings_ms.items()}
     if result.frames and result.wall_s > 0:
         timing["per_frame"] = round(result.wall_s * 1e3 / result.frames, 3)
@@ -146,6 +134,60 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         timing["realtime_factor"] = round(result.sensor_duration_s / result.wall_s, 4)
     metrics["timing_ms"] = timing
     metrics["wall_s"] = round(result.wall_s, 3)
+    return metrics
+
+
+def score(cfg: DictConfig, dataset: Dataset, views, trajectory, records, mesh) -> dict:
+    """The ``metrics.json`` groups of a run against ``dataset``'s ground truth.
+
+    Args:
+        views: per mapped keyframe ``(timestamp_ns, camera, gt_world_T_cam | None, gt_depth | None)``;
+            the views with ground truth also cull the GT points to what the cameras saw.
+        trajectory: ``(ts_ns (N,), world_T_cam (N, 4, 4))`` or None.
+        records: keyframe depth records (:class:`smapkit.evaluation.io.KeyframeRecord`).
+    """
+    from smapkit.evaluation import GroundTruth, score_run
+
+    ev = cfg.evaluation
+    seen = [v for v in views if v[2] is not None and v[3] is not None]
+    gt = GroundTruth(
+        trajectory=dataset.groundtruth_trajectory(),
+        depth_by_ts={ts: d for ts, _, _, d in views if d is not None} or None,
+        points=dataset.groundtruth_points(),
+        cameras=[v[1] for v in seen] or None,
+        camera_poses=np.stack([v[2] for v in seen]) if seen else None,
+        cull_depth_maps=[v[3] for v in seen] or None,
+        max_depth=ev.depth_max, name=getattr(dataset, "name", ""))
+    return score_run(trajectory, records, mesh, gt, align=str(ev.trajectory_align),
+                     mesh_samples=int(ev.mesh_samples), threshold=float(ev.mesh_threshold),
+                     seed=int(cfg.seed))
+
+
+def evaluate_run_dir(run_dir: Path, registry: Registry | None = None) -> dict:
+    """Score a finished run directory again, rebuilding its dataset from ``.hydra/``."""
+    from smapkit.config import compose_config
+    from smapkit.evaluation import io as run_io
+
+    run_dir = Path(run_dir)
+    overrides_file = run_dir / ".hydra" / "overrides.yaml"
+    if not overrides_file.is_file():
+        raise SmapkitError(f"{run_dir} is not a smapkit run directory: {overrides_file} is missing")
+    cfg = compose_config(list(OmegaConf.load(overrides_file)), registry)
+    dataset = build_dataset(cfg, registry)
+    records = run_io.read_keyframes(run_dir / "keyframes")
+    by_ts = {r.timestamp_ns: r for r in records}
+    views = {}
+    for frame in dataset:
+        if frame.timestamp_ns in by_ts:
+            views[frame.timestamp_ns] = (frame.timestamp_ns, by_ts[frame.timestamp_ns].camera,
+                                         frame.gt_world_T_cam, frame.gt_depth)
+    if len(views) < len(records):
+        log.warning("%d keyframes of the run are not frames of the dataset", len(records) - len(views))
+    trajectory = run_io.read_tum_trajectory(run_dir / "trajectory.txt")
+    mesh = run_io.read_mesh_ply(run_dir / "mesh.ply")
+    metrics = {"dataset": getattr(dataset, "name", ""), "frames": int(len(trajectory[0])),
+               "keyframes": len(records)}
+    metrics.update(score(cfg, dataset, list(views.values()), trajectory, records, mesh))
     return metrics
 
 

@@ -58,6 +58,14 @@ def test_paper_command_runs_and_writes_the_contract_outputs(tmp_path, tmp_path_f
     for key in ["tracking", "mvs", "fusion", "per_frame", "fps", "realtime_factor"]:
         assert metrics["timing_ms"][key] > 0
 
+    # scoring the run directory again rebuilds the same ground truth and agrees
+    again = subprocess.run([sys.executable, "-m", "smapkit.evaluate", str(run_dir), "--out", str(tmp_path / "m.json")],
+                           capture_output=True, text=True, env=_cache_env(tmp_path_factory), timeout=600)
+    assert again.returncode == 0, again.stderr[-3000:]
+    rescored = json.loads((tmp_path / "m.json").read_text())
+    assert rescored["mesh"]["fscore"] == pytest.approx(metrics["mesh"]["fscore"], abs=1e-6)
+    assert rescored["depth"]["abs_rel"] == pytest.approx(metrics["depth"]["abs_rel"], abs=1e-3)  # mm PNGs
+
 
 @pytest.fixture(scope="module")
 def toy_site(tmp_path_factory):
