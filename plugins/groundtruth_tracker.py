@@ -1,0 +1,274 @@
+"""``tracker=groundtruth``: ground-truth poses and the paper's simulated VIO sparse points.
+
+This is SimpleMapping's protocol for training and evaluating the MVS network alone (paper,
+"Training Dataset"): poses are the dataset's ground truth, and each keyframe carries sparse
+points that imitate those of a running VIO.
+
+**Poses.** ``frame.gt_world_T_cam``, unchanged. A frame without it is reported with
+``ok=False`` and the last ground-truth pose (identity before the first), never becomes a
+keyframe, and is counted in ``counts["no_gt_pose"]``. If the first ``max_leading_without_gt``
+frames all lack it, or the stream ends without any, :class:`SmapkitError` is raised: the
+dataset has no ground truth and this tracker cannot work on it.
+
+**Keyframes.** The first frame with a pose, then every frame whose combined pose distance
+(:func:`smapkit.geometry.pose_distance`) to the last keyframe is ``>= keyframe_distance``
+(DeepVideoMVS's buffer rule, 0.1). A keyframe without ``gt_depth`` gets no points
+(``counts["no_gt_depth"]``).
+
+**Sparse points** (the noise model, all draws from one ``seed``-ed generator):
+
+1. FAST corners (OpenCV, ``fast_threshold``, non-maximum suppression) on the gray image;
+   among the corners with valid ground-truth depth the ``num_points`` highest scores are
+   kept: pixels ``uv0`` (N, 2), depths ``d0 = gt_depth[v, u]``.
+2. Per keyframe (shared by its points): intrinsics ``fx, fy += N(0, sigma_f)``,
+   ``cx, cy += N(0, sigma_c)``, and the pose ``world_T_cam' = world_T_cam @ [Exp(r) | dt]``
+   with ``r ~ N(0, sigma_R)`` (degrees, per axis) and ``dt ~ N(0, sigma_t)`` (metres, per
+   axis, in the camera frame).
+3. Per point: ``uv1 = uv0 + N(0, sigma_uv)`` (per axis), ``d1 = d0 + N(0, sigma_d)``.
+4. The "VIO landmark estimate" ``X = world_T_cam' @ (d1 K'^-1 [uv1, 1])``, i.e.
+   back-projected with the noisy intrinsics and pose.
+5. The observation is ``X`` projected into the *true* keyframe camera: ``(uv, depth)``.
+   Points that land behind the camera or outside the image are dropped
+   (``counts["dropped_points"]``).
+
+The paper gives ``sigma_f = 0.1 mm`` without a pixel pitch; smapkit reads it as 0.1 *pixels*
+(the order of ``sigma_c``). For a physical value set ``sigma_f = 0.1 / pitch_mm`` (EuRoC's
+6 um pixels: 16.7 px, which would move the image border by ~10 px).
+
+Effect of the paper's defaults: ``sigma_d = 0.45 m`` dominates (about 22 % of a 2 m depth;
+the paper's Table III keeps it at 0.45 for training and tests 0.6-0.8); ``sigma_uv = 3 px``
+places each depth 3-4 px away from its corner; the pose and intrinsics sigmas move points by
+well under a pixel. With ``sigma_uv = 3`` the reprojection errors below are about 3.8 px on
+average, so the pipeline's 2 px sparse-depth filter keeps only ~20 % of the points; the
+paper's MVS-alone protocol feeds all of them (set the pipeline's reprojection threshold to
+infinity to reproduce it).
+
+**Landmarks.** The noise-free corners ``world_T_cam @ (d0 K^-1 [uv0, 1])`` are matched to a
+table of world-point landmarks: each point takes the id of the nearest unused landmark whose
+projection into the keyframe lies within ``match_radius_px`` and whose depth agrees with
+``d0`` within ``match_depth_tol`` (relative); otherwise it founds a new landmark at its
+noise-free position. Shared ids give :class:`KeyframeMap` its covisibility weights.
+``reproj_error`` is the pixel distance between the noisy observation and the projection of
+the landmark into the true keyframe camera.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from smapkit.errors import SmapkitError
+from smapkit.geometry import invert_pose, make_pose, pose_distance, project, so3_exp, transform_points
+from smapkit.interfaces import KeyframeMap, PluginSpec, Tracker
+from smapkit.types import Frame, Keyframe, Observations, PinholeCamera, SensorRig, TrackingResult
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class GroundTruthTrackerConfig:
+    """Ground-truth poses with SimpleMapping's simulated noisy sparse points."""
+
+    keyframe_distance: float = 0.1
+    """New keyframe when the pose distance to the last one reaches this (DeepVideoMVS: 0.1)."""
+    num_points: int = 250
+    """FAST corners kept per keyframe, strongest first (paper: 250)."""
+    fast_threshold: int = 10
+    """OpenCV FAST intensity threshold."""
+    sigma_f: float = 0.1
+    """Focal-length noise, pixels (the paper's "0.1 mm", read as pixels; see the docstring)."""
+    sigma_c: float = 0.1
+    """Principal-point noise, pixels."""
+    sigma_R: float = 0.01
+    """Orientation noise, degrees per axis."""
+    sigma_t: float = 0.005
+    """Translation noise, metres per axis."""
+    sigma_d: float = 0.45
+    """Depth noise, metres (the paper's default)."""
+    sigma_uv: float = 3.0
+    """Pixel-position noise, pixels per axis."""
+    match_radius_px: float = 3.0
+    """Landmark association: projection within this many pixels of the corner."""
+    match_depth_tol: float = 0.05
+    """Landmark association: relative depth agreement."""
+    max_leading_without_gt: int = 200
+    """Fail when this many first frames all lack a ground-truth pose."""
+    seed: int = 0
+    """Seed of the noise generator."""
+
+
+def detect_corners(image: np.ndarray, depth: np.ndarray, num_points: int,
+                   threshold: int = 10) -> np.ndarray:
+    """The ``num_points`` strongest FAST corners with valid depth: (N, 2) float64 pixels."""
+    import cv2
+
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    detector = cv2.FastFeatureDetector_create(threshold=int(threshold), nonmaxSuppression=True)
+    keypoints = detector.detect(np.ascontiguousarray(gray, np.uint8), None)
+    if not keypoints:
+        return np.zeros((0, 2))
+    uv = np.array([kp.pt for kp in keypoints], np.float64)
+    score = np.array([kp.response for kp in keypoints], np.float64)
+    u, v = np.round(uv).astype(np.int64).T
+    d = depth[v, u]
+    keep = np.isfinite(d) & (d > 0)
+    uv, score = uv[keep], score[keep]
+    order = np.argsort(-score, kind="stable")[:num_points]
+    return uv[order]
+
+
+def simulate_vio_points(uv0: np.ndarray, depth0: np.ndarray, camera: PinholeCamera,
+                        world_T_cam: np.ndarray, cfg: GroundTruthTrackerConfig,
+                        rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Noisy observations of points ``uv0`` (N, 2) at depths ``depth0`` (N,).
+
+    Steps 2-5 of the module docstring. Returns ``uv`` (N, 2) and ``depth`` (N,) in the true
+    camera ``(camera, world_T_cam)``; nothing is dropped here.
+    """
+    n = len(depth0)
+
+    def noise(sigma: float, shape) -> np.ndarray:
+        return rng.normal(0.0, sigma, shape) if sigma > 0 else np.zeros(shape)
+
+    fx, fy = np.array([camera.fx, camera.fy]) + noise(cfg.sigma_f, 2)
+    cx, cy = np.array([camera.cx, camera.cy]) + noise(cfg.sigma_c, 2)
+    rot = noise(np.deg2rad(cfg.sigma_R), 3)
+    dt = noise(cfg.sigma_t, 3)
+    noisy_world_T_cam = world_T_cam @ make_pose(so3_exp(rot), dt)
+    uv1 = uv0 + noise(cfg.sigma_uv, (n, 2))
+    d1 = depth0 + noise(cfg.sigma_d, n)
+    points_cam = np.stack([(uv1[:, 0] - cx) / fx * d1, (uv1[:, 1] - cy) / fy * d1, d1], axis=1)
+    points_world = transform_points(noisy_world_T_cam, points_cam)
+    return project(transform_points(invert_pose(world_T_cam), points_world), camera)
+
+
+class GroundTruthTracker(Tracker):
+    """Ground-truth poses, DeepVideoMVS keyframes, simulated VIO points; see the module."""
+
+    def __init__(self, config: GroundTruthTrackerConfig | None = None) -> None:
+        self.config = config or GroundTruthTrackerConfig()
+        if self.config.num_points < 0 or self.config.keyframe_distance < 0:
+            raise SmapkitError("tracker=groundtruth: num_points and keyframe_distance must be >= 0")
+        self._reset()
+
+    def _reset(self) -> None:
+        self.rng = np.random.default_rng(self.config.seed)
+        self.counts = {"no_gt_pose": 0, "no_gt_depth": 0, "dropped_points": 0}
+        self.landmarks_world = np.zeros((0, 3))
+        self._frames = 0
+        self._last_pose: np.ndarray | None = None
+        self._last_keyframe_pose: np.ndarray | None = None
+        self._next_keyframe_id = 0
+
+    def start(self, rig: SensorRig, keyframe_map: KeyframeMap) -> None:
+        super().start(rig, keyframe_map)
+        self._reset()
+
+    def track(self, frame: Frame) -> TrackingResult:
+        if not hasattr(self, "keyframe_map"):
+            raise SmapkitError("tracker=groundtruth: call start(rig, keyframe_map) before track()")
+        self._frames += 1
+        if frame.gt_world_T_cam is None:
+            self.counts["no_gt_pose"] += 1
+            if self._last_pose is None and self._frames >= self.config.max_leading_without_gt:
+                raise SmapkitError(self._no_gt_message())
+            pose = np.eye(4) if self._last_pose is None else self._last_pose.copy()
+            return TrackingResult(frame.index, frame.timestamp_ns, pose, ok=False)
+        pose = np.array(frame.gt_world_T_cam, np.float64)
+        self._last_pose = pose
+        keyframe = None
+        if (self._last_keyframe_pose is None or pose_distance(
+                invert_pose(self._last_keyframe_pose) @ pose)[0] >= self.config.keyframe_distance):
+            keyframe = self._make_keyframe(frame, pose)
+            self.keyframe_map.add(keyframe)
+            self._last_keyframe_pose = pose
+        return TrackingResult(frame.index, frame.timestamp_ns, pose.copy(), ok=True, keyframe=keyframe)
+
+    def finish(self) -> None:
+        if self._frames and self._last_pose is None:
+            raise SmapkitError(self._no_gt_message())
+        missing = {k: v for k, v in self.counts.items() if v and k != "dropped_points"}
+        if missing:
+            log.warning("tracker=groundtruth: frames without %s",
+                        ", ".join(f"{k[3:]}: {v}" for k, v in missing.items()))
+        log.info("tracker=groundtruth: %d noisy points left the image or the camera and were dropped",
+                 self.counts["dropped_points"])
+
+    def _no_gt_message(self) -> str:
+        return (f"tracker=groundtruth: none of the first {self._frames} frames has a ground-truth "
+                "pose (frame.gt_world_T_cam is None); use a dataset with ground truth or another tracker")
+
+    def _make_keyframe(self, frame: Frame, pose: np.ndarray) -> Keyframe:
+        observations = Observations.empty()
+        if frame.gt_depth is None:
+            self.counts["no_gt_depth"] += 1
+        else:
+            observations = self._observe(frame, pose)
+        keyframe = Keyframe(self._next_keyframe_id, frame.index, frame.timestamp_ns, frame.image,
+                            frame.camera, pose.copy(), observations, frame.gt_depth,
+                            np.array(frame.gt_world_T_cam, np.float64))
+        self._next_keyframe_id += 1
+        return keyframe
+
+    def _observe(self, frame: Frame, pose: np.ndarray) -> Observations:
+        cfg, camera = self.config, frame.camera
+        depth = np.asarray(frame.gt_depth, np.float32)
+        if depth.shape != frame.image.shape[:2]:
+            raise SmapkitError(f"tracker=groundtruth: frame {frame.index} has gt_depth of shape "
+                               f"{depth.shape} but an image of {frame.image.shape[:2]}; the dataset "
+                               "must give depth registered to the image")
+        uv0 = detect_corners(frame.image, depth, cfg.num_points, cfg.fast_threshold)
+        if len(uv0) == 0:
+            return Observations.empty()
+        u0, v0 = np.round(uv0).astype(np.int64).T
+        d0 = depth[v0, u0].astype(np.float64)
+        ids = self._associate(uv0, d0, camera, pose)
+        uv, z = simulate_vio_points(uv0, d0, camera, pose, cfg, self.rng)
+        landmark_uv, _ = project(transform_points(invert_pose(pose), self.landmarks_world[ids]), camera)
+        reproj = np.linalg.norm(uv - landmark_uv, axis=1)
+        keep = ((z > 0) & (uv[:, 0] > -0.5) & (uv[:, 0] < camera.width - 0.5)
+                & (uv[:, 1] > -0.5) & (uv[:, 1] < camera.height - 0.5))
+        self.counts["dropped_points"] += int((~keep).sum())
+        return Observations(uv[keep].astype(np.float32), z[keep].astype(np.float32),
+                            reproj[keep].astype(np.float32), ids[keep].astype(np.int64))
+
+    def _associate(self, uv0: np.ndarray, d0: np.ndarray, camera: PinholeCamera,
+                   pose: np.ndarray) -> np.ndarray:
+        """Landmark id (N,) of each noise-free corner; unmatched corners found new landmarks."""
+        from scipy.spatial import cKDTree
+
+        cfg = self.config
+        n = len(d0)
+        ids = np.full(n, -1, np.int64)
+        if len(self.landmarks_world):
+            luv, lz = project(transform_points(invert_pose(pose), self.landmarks_world), camera)
+            visible = np.flatnonzero((lz > 0) & (luv[:, 0] >= -cfg.match_radius_px)
+                                     & (luv[:, 0] < camera.width + cfg.match_radius_px)
+                                     & (luv[:, 1] >= -cfg.match_radius_px)
+                                     & (luv[:, 1] < camera.height + cfg.match_radius_px))
+            if visible.size:
+                near = cKDTree(luv[visible]).query_ball_point(uv0, cfg.match_radius_px)
+                pairs = []
+                for i, cands in enumerate(near):
+                    for j in visible[np.asarray(cands, np.int64)]:
+                        if abs(lz[j] - d0[i]) <= cfg.match_depth_tol * d0[i]:
+                            pairs.append((float(np.linalg.norm(luv[j] - uv0[i])), i, int(j)))
+                used: set[int] = set()
+                for _, i, j in sorted(pairs):
+                    if ids[i] < 0 and j not in used:
+                        ids[i] = j
+                        used.add(j)
+        new = np.flatnonzero(ids < 0)
+        if new.size:
+            points_cam = np.stack([(uv0[new, 0] - camera.cx) / camera.fx * d0[new],
+                                   (uv0[new, 1] - camera.cy) / camera.fy * d0[new], d0[new]], axis=1)
+            ids[new] = len(self.landmarks_world) + np.arange(new.size)
+            self.landmarks_world = np.concatenate([self.landmarks_world,
+                                                   transform_points(pose, points_cam)])
+        return ids
+
+
+SPEC = PluginSpec(name="groundtruth", config=GroundTruthTrackerConfig,
+                  description="ground-truth poses with the paper's simulated noisy sparse points",
+                  target=GroundTruthTracker)
