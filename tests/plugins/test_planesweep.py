@@ -191,14 +191,15 @@ def test_forward_backward_check(scene, default_prediction):
     assert e["valid"] > 0.4 and e["median_rel"] <= e0["median_rel"] + 1e-3
 
 
-def test_gray_images_and_few_sources(scene):
+def test_gray_images_few_sources_inverse_spacing(scene):
     window, _ = scene
     gray = lambda kf: dataclasses.replace(kf, image=kf.image.mean(axis=2).astype(np.uint8))  # noqa: E731
     small = KeyframeWindow(gray(window.reference), tuple(gray(s) for s in window.sources[:2]))
-    cfg = dataclasses.replace(PlaneSweepConfig(), width=160, height=120, num_planes=48)
+    cfg = dataclasses.replace(PlaneSweepConfig(), width=160, height=120, num_planes=48, spacing="inverse",
+                              min_depth=1.0)
     pred = PlaneSweep(cfg).predict(small, None)
     e = errors(pred, window.reference.gt_depth)
-    print("2 gray sources at 160x120", e)
+    print("2 gray sources at 160x120, inverse-depth planes", e)
     assert pred.depth.shape == (HEIGHT, WIDTH)
     assert e["valid"] > 0.3 and e["median_rel"] < 0.03
 
