@@ -51,7 +51,8 @@ def test_paper_command_runs_and_writes_the_contract_outputs(tmp_path, tmp_path_f
         assert (run_dir / name).is_file(), name
     assert list((run_dir / "keyframes" / "depth").glob("*.png"))
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    assert metrics["frames"] == len((run_dir / "trajectory.txt").read_text().strip().splitlines())
+    rows = [r for r in (run_dir / "trajectory.txt").read_text().splitlines() if r and not r.startswith("#")]
+    assert metrics["frames"] == len(rows) and all(len(r.split()) == 8 for r in rows)
     assert {"trajectory", "depth", "depth_fused", "mesh", "timing_ms"} <= set(metrics)
     assert metrics["trajectory"]["ate_rmse_m"] < 1e-6  # ground-truth tracking
     assert 0 < metrics["mesh"]["fscore"] <= 1
