@@ -4,7 +4,7 @@ Measures every frame at 320 px width in grayscale (see :mod:`smapkit.world.image
 radially averaged power-spectrum slope, mean gradient magnitude, share of flat pixels and
 FAST corners per 10k pixels. Real frames: all of ``../shared/data/euroc_v101_micro`` cam0
 and ``../shared/data/hololens_office`` images. Synthetic frames: ``--scenes`` held-out scenes
-(seeds from ``--seed0``; the world was tuned on seeds 0-5, see ``TUNED_SEEDS``) with
+(seeds from ``--seed0``; the world was tuned on seeds 0-11, see ``TUNED_SEEDS``) with
 ``--views`` random views each (free-space eye looking at a random object), rendered with the
 default photometric model (noise and exposure jitter on).
 
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -31,7 +32,7 @@ from smapkit.world.scene import generate_scene, sample_view
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
-TUNED_SEEDS = tuple(range(6))
+TUNED_SEEDS = tuple(range(12))
 CAMERA = PinholeCamera(512, 384, 400.0, 400.0, 255.5, 191.5)  # HFOV 65 deg, between EuRoC and HoloLens
 
 
@@ -48,7 +49,7 @@ def load_rgb(path: Path) -> np.ndarray:
 
 
 def synthetic_frames(seeds, views: int):
-    """Yields (seed, view, rgb, seconds to render)."""
+    """Yields (seed, view, rgb, seconds to render RGB + depth, seconds to render depth only)."""
     for seed in seeds:
         scene = generate_scene(seed)
         renderer = Renderer(scene)
@@ -57,7 +58,9 @@ def synthetic_frames(seeds, views: int):
             pose = sample_view(scene, rng)
             t0 = time.perf_counter()
             rgb, _ = renderer.render(CAMERA, pose, rng)
-            yield seed, v, rgb, time.perf_counter() - t0
+            t1 = time.perf_counter()
+            renderer.render_depth(CAMERA, pose)
+            yield seed, v, rgb, t1 - t0, time.perf_counter() - t1
 
 
 def summarise(values: np.ndarray) -> dict:
@@ -66,12 +69,14 @@ def summarise(values: np.ndarray) -> dict:
             "mean": float(values.mean())}
 
 
-def _tile(img: np.ndarray, w: int = 256) -> np.ndarray:
+def _tile(img: np.ndarray, w: int = 200) -> np.ndarray:
+    """A w x (3/4 w) thumbnail (cropped or black-padded to 4:3)."""
     rgb = np.repeat(img[..., None], 3, 2) if img.ndim == 2 else img
     h = int(round(rgb.shape[0] * w / rgb.shape[1]))
     t = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
-    out = np.zeros((192, w, 3), np.uint8)
-    out[: min(192, h)] = t[:192]
+    th = w * 3 // 4
+    out = np.zeros((th, w, 3), np.uint8)
+    out[: min(th, h)] = t[:th]
     return out
 
 
@@ -93,14 +98,18 @@ def main(argv=None) -> dict:
         per_frame[name] = [image_stats.frame_stats(load_rgb(p)) for p in paths]
         sheet_real += [_tile(load_rgb(paths[i])) for i in np.linspace(0, len(paths) - 1, 3).astype(int)]
     real_all = [s for k in per_frame for s in per_frame[k]]
+    if not real_all:
+        ap.error(f"no real frames under {SHARED}: the comparison needs ../shared/data")
 
     seeds = list(range(args.seed0, args.seed0 + args.scenes))
-    assert not set(seeds) & set(TUNED_SEEDS), "use held-out seeds"
-    synth, times, sheet_syn = [], [], []
-    for seed, v, rgb, dt in synthetic_frames(seeds, args.views):
+    if set(seeds) & set(TUNED_SEEDS):
+        ap.error(f"--seed0 must give held-out seeds (the world was tuned on {TUNED_SEEDS[0]}-{TUNED_SEEDS[-1]})")
+    synth, times, depth_times, sheet_syn = [], [], [], []
+    for seed, v, rgb, dt, dt_depth in synthetic_frames(seeds, args.views):
         synth.append(image_stats.frame_stats(rgb))
         times.append(dt)
-        if v == 0 and len(sheet_syn) < 12:
+        depth_times.append(dt_depth)
+        if v < 2 and len(sheet_syn) < 12:
             sheet_syn.append(_tile(rgb))
     per_frame["synthetic"] = synth
 
@@ -109,6 +118,7 @@ def main(argv=None) -> dict:
               "synthetic_seeds": seeds, "tuned_seeds": list(TUNED_SEEDS), "views_per_scene": args.views,
               "camera": {"width": CAMERA.width, "height": CAMERA.height, "fx": CAMERA.fx},
               "render_s_mean": float(np.mean(times)), "render_s_median": float(np.median(times)),
+              "render_depth_s_median": float(np.median(depth_times)), "cpu_count": os.cpu_count(),
               "machine": platform.processor() or platform.machine(), "stats": {}}
     md = ["# Synthetic world realism: image statistics vs real frames", "",
           f"Grayscale at {image_stats.ANALYSIS_WIDTH} px width. Spectrum slope: log-log fit of the radially "
@@ -119,7 +129,8 @@ def main(argv=None) -> dict:
           f"Synthetic: {len(synth)} frames, {args.views} random views in each of {len(seeds)} held-out scenes "
           f"(seeds {seeds[0]}-{seeds[-1]}; tuned on seeds {TUNED_SEEDS[0]}-{TUNED_SEEDS[-1]}), "
           f"{CAMERA.width}x{CAMERA.height} RGB, noise and exposure jitter on. "
-          f"Render time per frame (shadows on): median {np.median(times) * 1e3:.0f} ms.", "",
+          f"Render time per frame on {os.cpu_count()} CPU cores (shadows on): median {np.median(times) * 1e3:.0f} ms "
+          f"RGB + depth, {np.median(depth_times) * 1e3:.0f} ms depth only.", "",
           "| statistic | real min | real p10 | real median | real p90 | real max | synth min | synth p10 | "
           "synth median | synth p90 | synth max | synth frames inside real [min, max] | synth median inside real [p10, p90] |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -150,7 +161,8 @@ def main(argv=None) -> dict:
     if rows:
         w = max(r.shape[1] for r in rows)
         rows = [np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0))) for r in rows]
-        cv2.imwrite(str(args.out / "world_realism_sheet.png"), np.concatenate(rows, 0)[..., ::-1])
+        cv2.imwrite(str(args.out / "world_realism_sheet.png"), np.concatenate(rows, 0)[..., ::-1],
+                    [cv2.IMWRITE_PNG_COMPRESSION, 9])
     (args.out / "world_realism.json").write_text(json.dumps(result, indent=1, default=float))
     (args.out / "world_realism.md").write_text("\n".join(md))
     print("\n".join(md))

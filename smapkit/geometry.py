@@ -172,8 +172,12 @@ def raycast_depth(scene, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.n
     from smapkit._o3d import open3d
 
     o3d = open3d()
+    # Open3D casts pixel u through (u + 0.5 - cx) / fx; smapkit's pixel centres sit at u
+    K = camera.K.copy()
+    K[0, 2] += 0.5
+    K[1, 2] += 0.5
     rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-        intrinsic_matrix=o3d.core.Tensor(camera.K), extrinsic_matrix=o3d.core.Tensor(invert_pose(world_T_cam)),
+        intrinsic_matrix=o3d.core.Tensor(K), extrinsic_matrix=o3d.core.Tensor(invert_pose(world_T_cam)),
         width_px=camera.width, height_px=camera.height)
     t_hit = scene.cast_rays(rays)["t_hit"].numpy()
     dirs = rays.numpy()[..., 3:]

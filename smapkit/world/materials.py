@@ -167,7 +167,7 @@ def wood(rng, colour=None, planks: bool = False, size=512) -> Material:
     freq = rng.uniform(25, 60)
     lines = (0.5 + 0.5 * np.sin(2 * np.pi * (y * freq + 1.5 * warp))) ** 5
     fine = fractal_noise(rng, size, 0.8, aniso=(1.0, 20.0))
-    g = 1.0 - 0.4 * lines + 0.12 * streak + 0.07 * fine
+    g = 1.0 - 0.4 * lines + 0.08 * streak + 0.04 * fine
     for _ in range(int(rng.integers(0, 4))):  # knots
         ky, kx = rng.uniform(0, 1, 2)
         r = np.hypot((x - kx) * 3, y - ky) * size
@@ -209,7 +209,7 @@ def tiles(rng, size=512) -> Material:
     y, x = np.mgrid[0:size, 0:size].astype(np.float32) * n / size
     tid = (np.floor(y) * n + np.floor(x)).astype(np.int64)
     shade = 1 + 0.12 * rng.standard_normal(n * n).astype(np.float32)
-    g = shade[tid] * (1 + 0.08 * fractal_noise(rng, size, 2.2) + 0.08 * fractal_noise(rng, size, 0.8))
+    g = shade[tid] * (1 + 0.08 * fractal_noise(rng, size, 2.2) + 0.04 * fractal_noise(rng, size, 0.8))
     if rng.random() < 0.4:  # checkerboard of two colours
         g = g * np.where((np.floor(x) + np.floor(y)) % 2 == 0, 1.0, 0.55)
     gw = 0.006 / tile_m
@@ -234,7 +234,7 @@ def carpet(rng, size=512) -> Material:
     else:
         m = np.zeros_like(x)
     m = cv2.GaussianBlur(m, (0, 0), 1.2)
-    fibre = 1 + 0.3 * fractal_noise(rng, size, 0.6) + 0.15 * fractal_noise(rng, size, 2.0)
+    fibre = 1 + 0.2 * fractal_noise(rng, size, 0.6) + 0.12 * fractal_noise(rng, size, 2.0)
     img = (c1[None, None] * (1 - m[..., None]) + c2[None, None] * m[..., None]) * fibre[..., None]
     if rng.random() < 0.5:  # speckled flecks (office / gym carpet)
         fl = cv2.GaussianBlur((rng.random((size, size)) < 0.03).astype(np.float32), (0, 0), 0.8) * 4
@@ -365,11 +365,13 @@ def photo_names(kind: str | None = None) -> tuple[str, ...]:
     return tuple(n for n, k in _PHOTOS.items() if (kind is None or k == kind) and _load_photo(n) is not None)
 
 
-def photo_surface(rng, colour=None, name: str | None = None, scale_m: float | None = None) -> Material:
-    """A tiled photographic material: a (tinted, contrast-reduced) photo repeated with mirroring.
+def photo_surface(rng, colour=None, name: str | None = None, scale_m: float | None = None,
+                  contrast: float | None = None) -> Material:
+    """A tiled photographic material: a (tinted, contrast-scaled) photo repeated with mirroring.
 
     Surface photos (brick, grass, gravel) or crops of the other photos; ``scale_m`` is the
-    size of one copy of the photo on the surface.
+    size of one copy of the photo on the surface, ``contrast`` scales its deviations from
+    the mean (random in 0.6-1 by default).
     """
     names = photo_names()
     name = name or str(rng.choice(names))
@@ -382,7 +384,7 @@ def photo_surface(rng, colour=None, name: str | None = None, scale_m: float | No
     gray = img.mean(axis=2, keepdims=True)
     sat = rng.uniform(0.0, 0.6)
     img = gray + sat * (img - gray)
-    contrast = rng.uniform(0.6, 1.0)
+    contrast = rng.uniform(0.6, 1.0) if contrast is None else contrast
     img = 0.5 + contrast * (img - img.mean())
     colour = np.asarray(colour if colour is not None else
                         _jitter_colour(rng, PAINT_COLOURS[rng.integers(len(PAINT_COLOURS))]), np.float32)

@@ -2,8 +2,8 @@
 
 One primary ray per pixel (pixel centres at integer coordinates, OpenCV camera: x right,
 y down, z forward), textured Lambertian shading with the scene's point lights and cast
-shadows (one shadow ray per pixel and light), an ambient term for inter-reflection and
-emissive windows / lamp shades. Then a camera model: optics blur, optional motion blur from
+shadows (shadow rays to every light, on a 2-pixel grid plus every pixel near a shadow or
+depth edge), an ambient term for inter-reflection and emissive windows / lamp shades. Then a camera model: optics blur, optional motion blur from
 the camera velocity, auto-exposure with per-frame jitter, white balance, vignetting, gamma,
 clipping, an ISP tone curve and sharpening, signal-dependent sensor noise and 8-bit
 quantisation.
@@ -26,7 +26,9 @@ from smapkit.world.scene import Scene
 @dataclass(frozen=True)
 class PhotometricConfig:
     """Camera model. Noise std in DN (0..255): ``sqrt(read_noise^2 + shot_noise^2 * DN)``;
-    the defaults match EuRoC cam0 measured from its static frames (about 1.3 DN at mid grey)."""
+    the defaults match EuRoC cam0 measured from its static frames (about 1.4 DN at mid grey).
+    The ISP and optics defaults were tuned so that image statistics match real frames
+    (``benchmarks/world_realism.py``)."""
 
     exposure_jitter: float = 0.15      # per-frame log-exposure std (auto-exposure changes)
     white_balance_jitter: float = 0.03  # per-channel log-gain std
@@ -39,7 +41,7 @@ class PhotometricConfig:
     lens_blur_px: float = 0.5          # Gaussian optics PSF sigma at render resolution (px)
     shadows: bool = True               # cast shadow rays (off: faster, flatter images)
     shadow_stride: int = 2             # shadow rays on every n-th pixel, exact ones near edges
-    tone_contrast: float = 0.3         # ISP S-curve strength on display values (0 = plain gamma)
+    tone_contrast: float = 0.4         # ISP S-curve strength on display values (0 = plain gamma)
     sharpen: float = 0.4               # ISP unsharp-mask amount (sigma 1 px)
 
 
@@ -71,7 +73,7 @@ class Renderer:
         o3d = open3d()
         R = np.asarray(world_T_cam[:3, :3], np.float32)
         origin = np.asarray(world_T_cam[:3, 3], np.float32)
-        dirs = self._cam_dirs(camera) @ R.T
+        dirs = cv2.transform(self._cam_dirs(camera).reshape(-1, 1, 3), R).reshape(-1, 3)
         rays = np.empty((dirs.shape[0], 6), np.float32)
         rays[:, :3] = origin
         rays[:, 3:] = dirs
@@ -140,7 +142,7 @@ class Renderer:
             if self.photometric.shadows:
                 cos_l *= self._visibility(o, t.reshape(h, w), camera)
             cos_l /= dist2 + np.float32(0.05)
-            irr += cos_l @ self._light_rgb
+            irr += _mix(cos_l, self._light_rgb)
         rad = albedo * (irr + self._emission[mat][:, None] * self._emission_scale)
         if not all_hit:
             rad[~hit] = 0
@@ -204,8 +206,8 @@ class Renderer:
     # ------------------------------------------------------------------ camera model
 
     def render(self, camera: PinholeCamera, world_T_cam: np.ndarray, rng: np.random.Generator | None = None,
-               *, velocity_world_T_cam: np.ndarray | None = None, exposure: float | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+               *, velocity_world_T_cam: np.ndarray | None = None, exposure: float | None = None,
+               drift: tuple[float, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Render one frame.
 
         Args:
@@ -216,6 +218,8 @@ class Renderer:
                 ``photometric.motion_blur``): either the 4x4 time derivative of
                 ``world_T_cam`` or a (6,) twist ``(v_world m/s, omega_world rad/s)``.
             exposure: fixed linear exposure gain instead of auto-exposure.
+            drift: ``(log_exposure, log_white_balance (3,))`` offsets to use instead of fresh
+                per-frame jitter (sequences pass a smooth :class:`PhotometricDrift`).
 
         Returns:
             rgb (H, W, 3) uint8 and depth (H, W) float32 z-depth in metres (0 = no hit).
@@ -229,10 +233,12 @@ class Renderer:
         if exposure is None:
             exposure = self.auto_exposure(rad)
         wb = np.ones(3, np.float32)
-        if rng is not None:
+        if drift is not None:
+            exposure *= float(np.exp(drift[0]))
+            wb = np.exp(np.asarray(drift[1], np.float32)).astype(np.float32)
+        elif rng is not None:
             exposure *= float(np.exp(rng.normal(0.0, pm.exposure_jitter)))
             wb = np.exp(rng.normal(0.0, pm.white_balance_jitter, 3)).astype(np.float32)
-        h, w = depth.shape
         x = rad * (exposure * wb)
         if pm.vignetting > 0:
             x *= self._vignette(camera)
@@ -241,7 +247,7 @@ class Renderer:
             x = (1 - pm.tone_contrast) * x + pm.tone_contrast * (x * x * (3 - 2 * x))
         if pm.sharpen > 0:
             x = x + pm.sharpen * (x - cv2.GaussianBlur(x, (0, 0), 1.0))
-        img = 255.0 * x
+        img = 255.0 * np.clip(x, 0.0, 1.0)
         if rng is not None:
             std = np.sqrt(pm.read_noise ** 2 + pm.shot_noise ** 2 * img)
             img = img + std * rng.standard_normal(img.shape, dtype=np.float32)
@@ -280,21 +286,23 @@ class Renderer:
         h, w = depth.shape
         from smapkit.geometry import backproject, so3_exp
 
-        pts_cam = backproject(depth, camera)
-        X = pts_cam @ world_T_cam[:3, :3].T + world_T_cam[:3, 3]
-        valid = depth.ravel() > 0
+        xc = backproject(depth, camera).astype(np.float32).reshape(-1, 1, 3)   # camera frame at tau = 0
+        valid = (depth > 0).reshape(h, w)
         T_exp = self.photometric.exposure_time_s
+        R0 = world_T_cam[:3, :3]
         u0, v0 = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
 
         def flow(tau):
-            R = so3_exp(omega * tau) @ world_T_cam[:3, :3]
-            c = world_T_cam[:3, 3] + v * tau
-            xc = (X - c) @ R
-            z = np.where(xc[:, 2] > 1e-3, xc[:, 2], 1e-3)
-            fu = (camera.fx * xc[:, 0] / z + camera.cx).reshape(h, w) - u0
-            fv = (camera.fy * xc[:, 1] / z + camera.cy).reshape(h, w) - v0
-            m = valid.reshape(h, w)
-            return np.where(m, fu, 0).astype(np.float32), np.where(m, fv, 0).astype(np.float32)
+            # x_tau = R_tau^T (X - c_tau) with R_tau = exp(omega tau) R0, c_tau = c0 + v tau
+            Rm = R0.T @ so3_exp(-omega * tau)
+            M = np.concatenate([Rm @ R0, (-Rm @ v * tau)[:, None]], axis=1).astype(np.float32)
+            x = cv2.transform(xc, M).reshape(-1, 3)
+            z = np.maximum(x[:, 2], 1e-3)
+            fu = (camera.fx * x[:, 0] / z + camera.cx).reshape(h, w) - u0
+            fv = (camera.fy * x[:, 1] / z + camera.cy).reshape(h, w) - v0
+            fu[~valid] = 0
+            fv[~valid] = 0
+            return fu, fv
 
         fu_end, fv_end = flow(T_exp / 2)
         extent = float(np.percentile(np.hypot(fu_end, fv_end), 99)) * 2
@@ -306,3 +314,31 @@ class Renderer:
             fu, fv = flow(tau)
             acc += cv2.remap(rad, u0 - fu, v0 - fv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return acc / k
+
+
+def _mix(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(N, K) @ (K, C) for small K, C (cv2.transform; numpy's matmul is slow for these shapes)."""
+    if a.shape[1] <= 4 and m.shape[1] <= 4:
+        return cv2.transform(np.ascontiguousarray(a).reshape(-1, 1, a.shape[1]),
+                             np.ascontiguousarray(m.T)).reshape(-1, m.shape[1])
+    return sum(a[:, k:k + 1] * m[k] for k in range(a.shape[1]))
+
+
+class PhotometricDrift:
+    """Smooth exposure and white-balance changes over a sequence, as a camera's auto-exposure
+    and auto-white-balance make them: sums of a few random sinusoids (periods 2-10 s) with the
+    stationary std of ``photometric.exposure_jitter`` / ``white_balance_jitter``.
+
+    ``drift(t_s) -> (log_exposure, log_white_balance (3,))`` for :meth:`Renderer.render`.
+    """
+
+    def __init__(self, photometric: PhotometricConfig, rng: np.random.Generator, components: int = 4):
+        self.freq = 1.0 / rng.uniform(2.0, 10.0, (4, components))   # rows: exposure, r, g, b
+        self.phase = rng.uniform(0.0, 2 * np.pi, (4, components))
+        std = np.array([photometric.exposure_jitter] + [photometric.white_balance_jitter] * 3)
+        self.amp = (std * np.sqrt(2.0 / components))[:, None]       # var of sum = std^2
+        self.wb0 = rng.normal(0.0, photometric.white_balance_jitter, 3)
+
+    def __call__(self, t_s: float) -> tuple[float, np.ndarray]:
+        v = (self.amp * np.sin(2 * np.pi * self.freq * t_s + self.phase)).sum(axis=1)
+        return float(v[0]), self.wb0 + v[1:]

@@ -30,8 +30,8 @@ class SceneConfig:
     photo_texture_share: float = 0.4  # share of material picks that use a photographic texture
     num_pictures: tuple[int, int] = (2, 5)   # posters / framed photos on the walls (min, max)
     num_windows: tuple[int, int] = (0, 2)
-    clutter: float = 1.0            # scales the number of small objects on tables and shelves
-    free_zone_radius: float = 0.6   # a disc (m) kept free of furniture for the camera to roam
+    clutter: float = 1.0            # scales the number of small objects on tables, shelves, floor
+    free_zone_radius: float = 0.6   # half-size (m) of a square kept free of furniture for the camera
 
 
 @dataclass
@@ -49,6 +49,7 @@ class Scene:
             (irradiance at 1 m).
         ambient_rgb: (3,) ambient irradiance standing in for inter-reflection.
         objects: list of (name, lo (3,), hi (3,)) axis-aligned boxes of furniture and wall items.
+        num_shell_triangles: the first triangles are the room's shell (floor, ceiling, walls).
     """
 
     seed: int
@@ -63,6 +64,7 @@ class Scene:
     ambient_rgb: np.ndarray
     objects: list
     config: SceneConfig = field(default_factory=SceneConfig)
+    num_shell_triangles: int = 0  # the first triangles are floor, ceiling, walls, baseboards
     _rc: object = field(default=None, repr=False, compare=False)
 
     def __getstate__(self):  # the Open3D scene is rebuilt on demand after unpickling
@@ -307,13 +309,20 @@ class _Palette:
                       "rug": M.FABRIC_COLOURS[r.integers(len(M.FABRIC_COLOURS))],
                       "box": (0.62, 0.46, 0.30),
                       "plastic": M.OBJECT_COLOURS[r.integers(len(M.OBJECT_COLOURS))]}[role]
-            scale = {"wall": r.uniform(1.0, 2.5), "accent": r.uniform(0.8, 2.0), "floor": r.uniform(0.8, 2.0),
+            scale = {"wall": r.uniform(1.0, 2.5), "accent": r.uniform(1.2, 2.0), "floor": r.uniform(0.8, 2.0),
                      "rug": r.uniform(0.4, 1.2)}.get(role, r.uniform(0.3, 0.8))
-            # large surfaces use the texture photos (brick, grass, gravel); objects may use
-            # crops of any photo, like printed packaging or patterned upholstery
-            surf = [n for n in M.photo_names("surface")]
-            name = str(r.choice(surf)) if role in ("wall", "accent", "floor", "rug") and surf else None
-            return M.photo_surface(r, colour=colour, name=name, scale_m=scale)
+            # large surfaces use the texture photos (brick, grass, gravel; walls only faintly,
+            # like textured wallpaper); objects may use crops of any photo, like printed
+            # packaging or patterned upholstery
+            surf = M.photo_names("surface")
+            name, contrast = None, None
+            if role == "wall" and surf:
+                name, contrast = str(r.choice(surf)), r.uniform(0.12, 0.3)
+            elif role == "accent" and "brick" in surf:
+                name, contrast = "brick", r.uniform(0.5, 0.9)
+            elif role in ("floor", "rug") and surf:
+                name, contrast = str(r.choice(surf)), r.uniform(0.25, 0.5)
+            return M.photo_surface(r, colour=colour, name=name, scale_m=scale, contrast=contrast)
         if role in ("wall", "ceiling"):
             return M.plaster(r, M.PAINT_COLOURS[0] if role == "ceiling" and r.random() < 0.7 else None)
         if role == "accent":
@@ -849,9 +858,12 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
         T = room.frames[k] @ _pose(0, (s, 0, z))
         geo.extend(g_local, T)
         lo_, hi_ = g_local.bounds(T)
-        objects.append(("wall:" + name, lo_, hi_))
+        if name != "switch":  # too small to be a look-at target
+            objects.append(("wall:" + name, lo_, hi_))
         llo, lhi = g_local.bounds()
         room.blocks.append((k, s + llo[0], s + lhi[0], z + llo[2], z + lhi[2]))
+
+    n_shell = sum(len(t) for t in geo.tri)
 
     # -- door
     k = int(rng.integers(4))
@@ -894,6 +906,15 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
                 gw.box(fm, (0, 0.025, sill + wh / 2), (0.035, 0.05, wh))  # mullion
                 if rng.random() < 0.5:
                     gw.box(fm, (0, 0.025, sill + wh * rng.uniform(0.55, 0.7)), (ww, 0.05, 0.035))
+                if rng.random() < 0.4:  # venetian blinds, partly raised
+                    bm = pal.get("white", 1) if rng.random() < 0.6 else pal.get("metal", 2)
+                    low = sill + wh * rng.uniform(0.0, 0.6)
+                    z_s = sill + wh - 0.03
+                    while z_s > low:
+                        gw.add(_box_tris_tilted((0.0, 0.06, z_s), ww - 0.12, 0.025, 0.002,
+                                                rng.uniform(0.2, 0.9)), None, bm)
+                        z_s -= 0.025
+                    gw.box(bm, (0, 0.08, sill + wh - 0.01), (ww - 0.1, 0.04, 0.03))
                 gw.box(pal.get("white", 1) if rng.random() < 0.5 else pal.get("stone", 1),
                        (0, 0.08, sill - 0.015), (ww + 0.1, 0.16, 0.03))
                 if rng.random() < 0.6 and sill > 0.75:  # radiator with fins
@@ -1104,7 +1125,8 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
     corners, uvs, mats = geo.arrays()
     return Scene(seed=int(seed), room_min=lo, room_max=hi, corners=corners.astype(np.float32),
                  uvs=uvs.astype(np.float32), tri_material=mats.astype(np.int32), materials=pal.materials,
-                 light_pos=light_pos, light_rgb=light_rgb, ambient_rgb=ambient, objects=objects, config=config)
+                 light_pos=light_pos, light_rgb=light_rgb, ambient_rgb=ambient, objects=objects, config=config,
+                 num_shell_triangles=int(n_shell))
 
 
 def _floor_thing(g, pal, rng) -> float:
@@ -1182,10 +1204,26 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 
 def sample_view(scene: Scene, rng: np.random.Generator, margin: float = 0.3,
                 height=(0.8, 1.8), min_distance: float = 1.0, pitch_deg=(-50.0, 20.0),
-                roll_std: float = 0.05) -> np.ndarray:
+                roll_std: float = 0.05, min_object_share: float = 0.25, tries: int = 20) -> np.ndarray:
     """A random ``world_T_cam`` as a person or drone would hold a camera: a free-space eye
     (``height`` range in metres) looking at a random object (sometimes a random room point)
-    at least ``min_distance`` away, pitch limited to ``pitch_deg``, small roll."""
+    at least ``min_distance`` away, pitch limited to ``pitch_deg``, small roll.
+
+    Views where furniture and wall items cover less than ``min_object_share`` of a coarse
+    65-degree view (the rest being bare floor, walls, ceiling) are redrawn up to ``tries``
+    times; the best one is returned."""
+    best, best_share = None, -1.0
+    for _ in range(tries):
+        T = _draw_view(scene, rng, margin, height, min_distance, pitch_deg, roll_std)
+        share = _object_share(scene, T)
+        if share > best_share:
+            best, best_share = T, share
+        if share >= min_object_share:
+            break
+    return best
+
+
+def _draw_view(scene, rng, margin, height, min_distance, pitch_deg, roll_std):
     eye = 0.5 * (scene.room_min + scene.room_max)
     for _ in range(200):
         cand = rng.uniform(scene.room_min, scene.room_max)
@@ -1196,7 +1234,7 @@ def sample_view(scene: Scene, rng: np.random.Generator, margin: float = 0.3,
     bounds = scene.objects_bounds()
     target = eye + np.array([1.0, 0.0, 0.0])
     for _ in range(50):
-        if bounds and rng.random() < 0.85:
+        if bounds and rng.random() < 0.95:
             lo, hi = bounds[int(rng.integers(len(bounds)))]
             cand = rng.uniform(lo, hi)
         else:
@@ -1213,3 +1251,18 @@ def sample_view(scene: Scene, rng: np.random.Generator, margin: float = 0.3,
     c, s = np.cos(roll), np.sin(roll)
     T[:3, :3] = T[:3, :3] @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     return T
+
+
+def _object_share(scene: Scene, world_T_cam: np.ndarray, w: int = 32, h: int = 24) -> float:
+    """Share of a coarse view's rays that hit something other than the room's shell."""
+    from smapkit._o3d import open3d
+
+    o3d = open3d()
+    f = w / (2 * np.tan(np.radians(65) / 2))
+    u, v = np.meshgrid(np.arange(w) - (w - 1) / 2, np.arange(h) - (h - 1) / 2)
+    d = np.stack([u.ravel() / f, v.ravel() / f, np.ones(u.size)], 1) @ world_T_cam[:3, :3].T
+    rays = np.concatenate([np.broadcast_to(world_T_cam[:3, 3], d.shape), d], 1).astype(np.float32)
+    hit = scene.raycasting_scene().cast_rays(o3d.core.Tensor(rays))
+    ids = hit["primitive_ids"].numpy().astype(np.int64)
+    ok = np.isfinite(hit["t_hit"].numpy())
+    return float(np.mean(ok & (ids >= scene.num_shell_triangles)))

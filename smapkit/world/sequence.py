@@ -40,13 +40,13 @@ from scipy.spatial.transform import Rotation
 
 from smapkit.types import ImuNoise, PinholeCamera
 from smapkit.world.imu import simulate_imu
-from smapkit.world.render import PhotometricConfig, Renderer
+from smapkit.world.render import PhotometricConfig, PhotometricDrift, Renderer
 from smapkit.world.scene import SceneConfig, generate_scene
 from smapkit.world.trajectory import TrajectoryConfig, make_trajectory
 
 log = logging.getLogger(__name__)
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 START_NS = 1_400_000_000_000_000_000
 IMU_RATE_HZ = 200.0
 MARKER = "smapkit_world.json"
@@ -214,8 +214,10 @@ def _write(config: SequenceConfig, root: Path, name: str) -> None:
     pc_rng = np.random.default_rng([config.scene_seed, 3])
     _write_pointcloud(mav / "pointcloud0" / "data.ply", mesh, pc_rng)
 
-    renderer = Renderer(scene, PhotometricConfig(motion_blur=config.motion_blur))
+    photometric = PhotometricConfig(motion_blur=config.motion_blur)
+    renderer = Renderer(scene, photometric)
     render_rng = np.random.default_rng([config.scene_seed, config.trajectory_seed, 2])
+    drift = PhotometricDrift(photometric, np.random.default_rng([config.scene_seed, config.trajectory_seed, 4]))
     distort = _Distorter(camera) if config.distortion else None
     (mav / "cam0" / "data").mkdir(parents=True, exist_ok=True)
     (mav / "depth0" / "data").mkdir(parents=True, exist_ok=True)
@@ -223,7 +225,7 @@ def _write(config: SequenceConfig, root: Path, name: str) -> None:
     step = max(1, n_frames // 10)
     for i, (k, ts) in enumerate(zip(frame_idx, frame_ts)):
         t = t_imu[k]
-        image, depth = _render_frame(renderer, traj, camera, t, config, distort, render_rng)
+        image, depth = _render_frame(renderer, traj, camera, t, config, distort, render_rng, drift(t - t_imu[0]))
         if config.gray:
             image = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
         else:
@@ -257,11 +259,12 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
 
 
 def _render_frame(renderer, traj, camera: PinholeCamera, t: float, config: SequenceConfig,
-                  distort, rng) -> tuple[np.ndarray, np.ndarray]:
+                  distort, rng, drift: tuple[float, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """RGB (raw: distorted if asked, blurred if asked) and undistorted depth at time t."""
     render_cam = distort.canvas if distort is not None else camera.undistorted()
     twist = traj.camera_twist_world(t) if config.motion_blur else None
-    rgb, depth = renderer.render(render_cam, traj.camera_pose(t), rng=rng, velocity_world_T_cam=twist)
+    rgb, depth = renderer.render(render_cam, traj.camera_pose(t), rng=rng, velocity_world_T_cam=twist,
+                                 drift=drift)
     if distort is None:
         return rgb, depth
     return distort.image(rgb), distort.crop_depth(depth)
