@@ -109,7 +109,9 @@ class Open3DFuser(Fuser):
         color = _rgb_float(image, w, h)
         depth_t = o3d.t.geometry.Image(o3c.Tensor(depth, device=self._device))
         color_t = o3d.t.geometry.Image(o3c.Tensor(color, device=self._device))
-        K = o3c.Tensor(camera.K, o3c.float64)
+        K = camera.K.copy()
+        K[:2, 2] += 0.5  # Open3D samples pixel u at u + 0.5; smapkit's pixel centres sit at u
+        K = o3c.Tensor(K, o3c.float64)
         cam_T_world = o3c.Tensor(invert_pose(world_T_cam), o3c.float64)
         blocks = self._grid.compute_unique_block_coordinates(
             depth_t, K, cam_T_world, 1.0, cfg.depth_max, self._trunc_voxels)

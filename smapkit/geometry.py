@@ -167,8 +167,9 @@ def render_mesh_depth(mesh: Mesh, camera: PinholeCamera, world_T_cam: np.ndarray
     return raycast_depth(scene, camera, world_T_cam)
 
 
-def raycast_depth(scene, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.ndarray:
-    """HxW float32 z-depth from an Open3D ``RaycastingScene`` (0 where the ray misses)."""
+def pinhole_rays(camera: PinholeCamera, world_T_cam: np.ndarray):
+    """Open3D ray tensor (H, W, 6) of ``camera`` at ``world_T_cam``: origins and directions in
+    the world, each direction scaled so that its camera-frame z is 1 (t_hit is z-depth)."""
     from smapkit._o3d import open3d
 
     o3d = open3d()
@@ -176,14 +177,16 @@ def raycast_depth(scene, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.n
     K = camera.K.copy()
     K[0, 2] += 0.5
     K[1, 2] += 0.5
-    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+    return o3d.t.geometry.RaycastingScene.create_rays_pinhole(
         intrinsic_matrix=o3d.core.Tensor(K), extrinsic_matrix=o3d.core.Tensor(invert_pose(world_T_cam)),
         width_px=camera.width, height_px=camera.height)
+
+
+def raycast_depth(scene, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.ndarray:
+    """HxW float32 z-depth from an Open3D ``RaycastingScene`` (0 where the ray misses)."""
+    rays = pinhole_rays(camera, world_T_cam)
     t_hit = scene.cast_rays(rays)["t_hit"].numpy()
-    dirs = rays.numpy()[..., 3:]
-    # create_rays_pinhole directions have unit z in the camera frame scaled to world: z-depth = t * z_cam
-    R_cw = invert_pose(world_T_cam)[:3, :3]
-    z_cam = dirs @ R_cw[2]
+    z_cam = rays.numpy()[..., 3:] @ invert_pose(world_T_cam)[2, :3]
     depth = (t_hit * z_cam).astype(np.float32)
     depth[~np.isfinite(depth)] = 0.0
     return depth

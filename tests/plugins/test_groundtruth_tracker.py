@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from smapkit.errors import SmapkitError
-from smapkit.geometry import invert_pose, make_pose, so3_exp
+from smapkit.geometry import invert_pose, make_pose, pinhole_rays, so3_exp
 from smapkit.interfaces import KeyframeMap
 from smapkit.types import Frame, PinholeCamera, SensorRig
 from smapkit_plugins.groundtruth_tracker import (SPEC, GroundTruthTracker, GroundTruthTrackerConfig,
@@ -40,10 +40,7 @@ class Room:
         self.table = np.random.default_rng(7).integers(0, 256, 4096).astype(np.uint8)
 
     def render(self, world_T_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        o3d = self.o3d
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            o3d.core.Tensor(CAMERA.K), o3d.core.Tensor(invert_pose(world_T_cam)),
-            CAMERA.width, CAMERA.height)
+        rays = pinhole_rays(CAMERA, world_T_cam)
         t = self.scene.cast_rays(rays)["t_hit"].numpy()
         r = rays.numpy()
         hit = r[..., :3] + t[..., None] * r[..., 3:]

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from smapkit.errors import SmapkitError
-from smapkit.geometry import invert_pose, make_pose, so3_exp
+from smapkit.geometry import invert_pose, make_pose, pinhole_rays, so3_exp
 from smapkit.types import PinholeCamera
 from smapkit_plugins.open3d_fuser import SPEC, Open3DFuser, Open3DFuserConfig
 
@@ -31,10 +31,7 @@ class Scene:
         self.sphere_id = self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(sphere))
 
     def render(self, world_T_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        o3d = self.o3d
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            o3d.core.Tensor(CAMERA.K), o3d.core.Tensor(invert_pose(world_T_cam)),
-            CAMERA.width, CAMERA.height)
+        rays = pinhole_rays(CAMERA, world_T_cam)
         ans = self.scene.cast_rays(rays)
         t = ans["t_hit"].numpy()
         depth = (t * (rays.numpy()[..., 3:] @ invert_pose(world_T_cam)[2, :3])).astype(np.float32)

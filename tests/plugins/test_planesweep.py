@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from smapkit.geometry import invert_pose, make_pose, raycast_depth, so3_exp
+from smapkit.geometry import invert_pose, make_pose, pinhole_rays, raycast_depth, so3_exp
 from smapkit.interfaces import MVSNet
 from smapkit.types import DepthPrior, Keyframe, KeyframeWindow, Observations, PinholeCamera
 from smapkit_plugins.planesweep import SPEC, PlaneSweep, PlaneSweepConfig
@@ -56,12 +56,7 @@ class Room:
         """RGB uint8 image, GT depth (H, W) float32, flat-region mask (H, W) bool."""
         from scipy.ndimage import map_coordinates
 
-        from smapkit._o3d import open3d
-
-        o3d = open3d()
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            intrinsic_matrix=o3d.core.Tensor(CAMERA.K), extrinsic_matrix=o3d.core.Tensor(invert_pose(world_T_cam)),
-            width_px=WIDTH, height_px=HEIGHT)
+        rays = pinhole_rays(CAMERA, world_T_cam)
         hit = self.scene.cast_rays(rays)
         r = rays.numpy().reshape(-1, 6)
         t = hit["t_hit"].numpy().reshape(-1)
