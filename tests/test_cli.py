@@ -88,3 +88,17 @@ def test_third_party_plugin_is_listed_and_usable(toy_site, tmp_path, tmp_path_fa
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["plugins"]["tracker"] == "toy"
     assert metrics["keyframes"] == -(-metrics["frames"] // 4)
+
+
+def test_joblib_multirun_sweeps_in_parallel_sharing_one_cached_world(tmp_path):
+    env = dict(os.environ, SMAPKIT_CACHE=str(tmp_path / "fresh_cache"))  # both jobs need the world
+    out = smapkit("-m", "mvs.num_planes=24,32", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *TINY,
+                  f"hydra.sweep.dir={tmp_path / 'sweep'}", env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    runs = sorted((tmp_path / "sweep").glob("*/metrics.json"))
+    assert len(runs) == 2
+    planes = sorted(json.loads(r.read_text())["plugins"]["mvs"] for r in runs)
+    assert planes == ["planesweep", "planesweep"]
+    configs = sorted((r.parent / ".hydra" / "overrides.yaml").read_text() for r in runs)
+    assert "mvs.num_planes=24" in configs[0] and "mvs.num_planes=32" in configs[1]
+    assert len(list((tmp_path / "fresh_cache" / "world").glob("*/smapkit_world.json"))) == 1

@@ -112,20 +112,23 @@ def default_cache_dir() -> Path:
 
 def ensure_sequence(config: SequenceConfig = SequenceConfig(), cache_dir: Path | None = None) -> Path:
     """Path of the cached sequence ``<cache>/world/<name>``, writing it first if absent."""
+    import fcntl
+
     path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / "world" / sequence_name(config)
     if (path / MARKER).is_file():
         log.info("synthetic sequence cached at %s", path)
         return path
-    remove_stale_temps(path.parent, path.name)
-    if path.exists():                      # not ours in a complete state: rewrite it
-        log.warning("removing incomplete sequence folder %s", path)
-        shutil.rmtree(path)
-    try:
-        return write_sequence(config, path)
-    except FileExistsError:
-        if (path / MARKER).is_file():      # another process finished it first
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # one writer per sequence: parallel runs (e.g. a joblib multirun) wait for the first
+    with open(path.parent / f".{path.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if (path / MARKER).is_file():      # another process finished it while we waited
             return path
-        raise
+        remove_stale_temps(path.parent, path.name)
+        if path.exists():                  # not complete: rewrite it
+            log.warning("removing incomplete sequence folder %s", path)
+            shutil.rmtree(path)
+        return write_sequence(config, path)
 
 
 def write_sequence(config: SequenceConfig, root: Path) -> Path:
@@ -142,9 +145,9 @@ def write_sequence(config: SequenceConfig, root: Path) -> Path:
     tmp = root.parent / f".{root.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         _write(config, tmp, root.name)
-        if root.exists():
-            root.rmdir()
         try:
+            if root.exists():
+                root.rmdir()
             os.rename(tmp, root)
         except OSError as exc:
             raise FileExistsError(f"{root} appeared while writing") from exc
