@@ -11,7 +11,8 @@ import logging
 import sys
 from pathlib import Path
 
-from smapkit.config import CONF_DIR, PRIMARY_CONFIG, normalise_overrides, register_schema, validate_overrides
+from smapkit.config import (CONF_DIR, PRIMARY_CONFIG, check_composes, normalise_overrides, register_schema,
+                            validate_overrides)
 from smapkit.errors import SmapkitError
 from smapkit.registry import default_registry
 
@@ -32,9 +33,11 @@ def main(argv: list[str] | None = None) -> int:
         print(registry.describe())
         return 0
     argv = normalise_overrides(argv)
+    overrides = [a for a in argv if "=" in a and not a.startswith("-")]
     try:
-        validate_overrides([a for a in argv if "=" in a and not a.startswith("-")], registry)
+        validate_overrides(overrides, registry)
         register_schema(registry)
+        check_composes(overrides)
     except SmapkitError as exc:
         return _fail(str(exc))
     if not CONF_DIR.is_dir():

@@ -104,6 +104,28 @@ def validate_overrides(overrides: list[str], registry: Registry) -> None:
                 raise SmapkitError(f"unknown {group} '{v}'; available: {', '.join(choices)}")
 
 
+def check_composes(overrides: list[str]) -> None:
+    """Compose once with the non-sweep, non-Hydra overrides; a bad key or value becomes one
+    SmapkitError line (Hydra would print a multi-line report)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    plain = [o for o in overrides if not o.lstrip("+~").startswith("hydra")
+             and not parser.parse_override(o).is_sweep_override()]
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+            compose(config_name=PRIMARY_CONFIG, overrides=plain)
+    except Exception as exc:  # Hydra and OmegaConf errors: their first lines, in one
+        parts = []
+        while exc is not None:
+            first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
+            if first and first not in parts:
+                parts.append(first.rstrip("."))
+            exc = exc.__cause__
+        raise SmapkitError(": ".join(parts) or "the overrides do not compose") from None
+
+
 def register_schema(registry: Registry) -> None:
     """Put the run schema and every plugin config into Hydra's ConfigStore."""
     from hydra.core.config_store import ConfigStore

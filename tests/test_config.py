@@ -33,3 +33,14 @@ def test_compose_default_and_plus_override():
     assert cfg.pipeline.parallel is True
     cfg2 = compose_config(["+tracker=groundtruth", "+mvs=planesweep", "mvs.num_planes=8"])
     assert cfg2.mvs.num_planes == 8
+
+
+def test_bad_key_or_value_is_one_line_naming_it():
+    from smapkit.config import check_composes, register_schema
+    register_schema(default_registry())
+    with pytest.raises(SmapkitError, match="Key 'nonexistent' not in 'PipelineOptions'") as err:
+        check_composes(["pipeline.nonexistent=1"])
+    assert "\n" not in str(err.value)
+    with pytest.raises(SmapkitError, match="could not be converted to Float"):
+        check_composes(["dataset.duration_s=abc"])
+    check_composes(["mvs.num_planes=8,16", "hydra.run.dir=/tmp/x"])  # sweeps and hydra keys pass
