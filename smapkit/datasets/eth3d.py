@@ -28,10 +28,9 @@ from typing import Optional
 import numpy as np
 
 from smapkit.datasets.base import (DatasetConfig, ImuStream, RecordDataset, SkipCounter, as_config,
-                                   dataset_root, drop_missing_depth, first_depth_check, image_size,
-                                   imu_from_table, log, read_matrix, read_table,
-                                   read_tum_trajectory, require_file)
-from smapkit.datasets.tum import TUM_DEPTH_FACTOR, rgbd_records
+                                   dataset_root, image_size, imu_from_table, log, read_matrix, read_table,
+                                   require_file)
+from smapkit.datasets.tum import TUM_DEPTH_FACTOR, read_rgbd_folder
 from smapkit.errors import DataError
 from smapkit.interfaces import PluginSpec
 from smapkit.types import PinholeCamera, SensorRig
@@ -110,15 +109,7 @@ class Eth3dDataset(RecordDataset):
         root = dataset_root(cfg, LAYOUT)
         skips = SkipCounter(f"eth3d {root}")
         fx, fy, cx, cy = read_calibration(root / "calibration.txt")
-        gt_path = root / "groundtruth.txt"
-        gt = read_tum_trajectory(gt_path, skips) if gt_path.is_file() else None
-        records = rgbd_records(root, skips, cfg, cfg.max_time_diff_s, gt, cfg.groundtruth_max_gap_s)
-        drop_missing_depth(records, skips)
-        if not records:
-            raise DataError(root / "rgb.txt", "no frames to read (all listed images missing, or the "
-                                              "selection start/stride/max_frames is empty)")
-        if cfg.check_depth_units:
-            first_depth_check([r.depth_path for r in records], 1.0 / TUM_DEPTH_FACTOR, "1/5000 m")
+        gt, records = read_rgbd_folder(root, cfg, skips)
 
         imu = None
         imu_T_cam = np.eye(4)

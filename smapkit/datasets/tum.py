@@ -123,6 +123,23 @@ def rgbd_records(root: Path, skips: SkipCounter, config, tolerance_s: float,
     return records
 
 
+def read_rgbd_folder(root: Path, cfg, skips: SkipCounter
+                     ) -> tuple[Optional[tuple[np.ndarray, np.ndarray]], list[FrameRecord]]:
+    """Ground truth (``groundtruth.txt``, when present) and the selected frame records of a
+    TUM-format RGB-D folder, with frames lacking depth dropped and the depth units checked.
+    ``cfg`` needs ``max_time_diff_s``, ``groundtruth_max_gap_s`` and ``check_depth_units``."""
+    gt_path = root / "groundtruth.txt"
+    gt = read_tum_trajectory(gt_path, skips) if gt_path.is_file() else None
+    records = rgbd_records(root, skips, cfg, cfg.max_time_diff_s, gt, cfg.groundtruth_max_gap_s)
+    drop_missing_depth(records, skips)
+    if not records:
+        raise DataError(root / "rgb.txt", "no frames to read (all listed images missing, or the "
+                                          "selection start/stride/max_frames is empty)")
+    if cfg.check_depth_units:
+        first_depth_check([r.depth_path for r in records], 1.0 / TUM_DEPTH_FACTOR, "1/5000 m")
+    return gt, records
+
+
 class TumDataset(RecordDataset):
     """TUM RGB-D sequence: colour frames with registered depth and ground truth."""
 
@@ -132,15 +149,7 @@ class TumDataset(RecordDataset):
         self.config = cfg = as_config(config, TumConfig)
         self.root = root = dataset_root(cfg, LAYOUT)
         skips = SkipCounter(f"tum {root}")
-        gt_path = root / "groundtruth.txt"
-        gt = read_tum_trajectory(gt_path, skips) if gt_path.is_file() else None
-        records = rgbd_records(root, skips, cfg, cfg.max_time_diff_s, gt, cfg.groundtruth_max_gap_s)
-        drop_missing_depth(records, skips)
-        if not records:
-            raise DataError(root / "rgb.txt", "no frames to read (all listed images missing, or the "
-                                              "selection start/stride/max_frames is empty)")
-        if cfg.check_depth_units:
-            first_depth_check([r.depth_path for r in records], 1.0 / TUM_DEPTH_FACTOR, "1/5000 m")
+        gt, records = read_rgbd_folder(root, cfg, skips)
 
         fx, fy, cx, cy, coeffs = tum_intrinsics(cfg, root)
         height, width = image_size([r.image_path for r in records])
