@@ -120,7 +120,9 @@ def ensure_sequence(config: SequenceConfig = SequenceConfig(), cache_dir: Path |
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
     # one writer per sequence: parallel runs (e.g. a joblib multirun) wait for the first
-    with open(path.parent / f".{path.name}.lock", "w") as lock:
+    locks = path.parent.parent / "locks"  # beside world/, so world/ holds only sequences
+    locks.mkdir(exist_ok=True)
+    with open(locks / f"{path.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if (path / MARKER).is_file():      # another process finished it while we waited
             return path
