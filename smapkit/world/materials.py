@@ -152,9 +152,17 @@ OBJECT_COLOURS = [(0.85, 0.15, 0.12), (0.15, 0.35, 0.75), (0.95, 0.80, 0.20), (0
 
 
 def plaster(rng, colour=None, size=256) -> Material:
-    """Painted wall / ceiling: nearly flat with faint blotches and grain (texel 8 mm)."""
+    """Painted wall / ceiling: nearly flat with faint blotches, grain, paint-roller streaks
+    and a few small scuffs and marks (texel 8 mm, 2 m period)."""
     colour = _jitter_colour(rng, colour or PAINT_COLOURS[rng.integers(len(PAINT_COLOURS))], 0.04)
     g = 1 + 0.035 * fractal_noise(rng, size, 2.6) + 0.02 * fractal_noise(rng, size, 0.8)
+    g += 0.012 * fractal_noise(rng, size, 2.0, aniso=(1.0, 0.15))   # roller streaks (vertical)
+    marks = np.zeros((size, size), np.float32)
+    for _ in range(int(rng.integers(6, 16))):
+        y0, x0 = rng.integers(0, size, 2)
+        ln, th = int(rng.integers(1, 6)), int(rng.integers(1, 3))
+        marks[y0:y0 + th, x0:x0 + ln] = rng.uniform(0.3, 1.0)
+    g -= 0.12 * cv2.GaussianBlur(marks, (0, 0), 0.7)
     return make_material("plaster", _tint(g, colour), 0.008)
 
 
@@ -167,7 +175,9 @@ def wood(rng, colour=None, planks: bool = False, size=512) -> Material:
     freq = rng.uniform(25, 60)
     lines = (0.5 + 0.5 * np.sin(2 * np.pi * (y * freq + 1.5 * warp))) ** 5
     fine = fractal_noise(rng, size, 0.8, aniso=(1.0, 20.0))
-    g = 1.0 - 0.4 * lines + 0.08 * streak + 0.04 * fine
+    # floor boards are worn and varnished: fainter grain than furniture seen up close
+    ring = 0.12 if planks else 0.35
+    g = 1.0 - ring * lines + (0.05 if planks else 0.08) * streak + (0.02 if planks else 0.04) * fine
     for _ in range(int(rng.integers(0, 4))):  # knots
         ky, kx = rng.uniform(0, 1, 2)
         r = np.hypot((x - kx) * 3, y - ky) * size
@@ -190,9 +200,9 @@ def fabric(rng, colour=None, size=256) -> Material:
     """Woven fabric: fine weave, slubs and low-frequency mottling (texel 1 mm)."""
     colour = _jitter_colour(rng, colour or FABRIC_COLOURS[rng.integers(len(FABRIC_COLOURS))])
     y, x = np.mgrid[0:size, 0:size].astype(np.float32)
-    period = float(rng.choice([4, 6, 8]))
+    period = float(rng.choice([6, 8]))  # >= 6 texels: the coarser mip levels do not alias into moire
     weave = np.sin(2 * np.pi * x / period) * np.sin(2 * np.pi * y / period)
-    g = 0.8 + 0.15 * weave + 0.12 * fractal_noise(rng, size, 1.0) + 0.1 * fractal_noise(rng, size, 3.0)
+    g = 0.8 + 0.08 * weave + 0.07 * fractal_noise(rng, size, 1.0) + 0.1 * fractal_noise(rng, size, 3.0)
     if rng.random() < 0.3:  # striped or checked upholstery
         stripes = ((x // rng.integers(16, 48)) % 2).astype(np.float32)
         g = g * (0.8 + 0.35 * stripes)
@@ -209,7 +219,7 @@ def tiles(rng, size=512) -> Material:
     y, x = np.mgrid[0:size, 0:size].astype(np.float32) * n / size
     tid = (np.floor(y) * n + np.floor(x)).astype(np.int64)
     shade = 1 + 0.12 * rng.standard_normal(n * n).astype(np.float32)
-    g = shade[tid] * (1 + 0.08 * fractal_noise(rng, size, 2.2) + 0.04 * fractal_noise(rng, size, 0.8))
+    g = shade[tid] * (1 + 0.06 * fractal_noise(rng, size, 2.2) + 0.02 * fractal_noise(rng, size, 0.8))
     if rng.random() < 0.4:  # checkerboard of two colours
         g = g * np.where((np.floor(x) + np.floor(y)) % 2 == 0, 1.0, 0.55)
     gw = 0.006 / tile_m
@@ -222,7 +232,8 @@ def tiles(rng, size=512) -> Material:
 def carpet(rng, size=512) -> Material:
     """Carpet or rug: fibre noise plus a woven pattern (stripes, borders, diamonds)."""
     c1 = _jitter_colour(rng, FABRIC_COLOURS[rng.integers(len(FABRIC_COLOURS))])
-    c2 = _jitter_colour(rng, OBJECT_COLOURS[rng.integers(len(OBJECT_COLOURS))])
+    # the pattern colour is a muted blend toward the ground colour (rugs are rarely garish)
+    c2 = 0.55 * c1 + 0.45 * _jitter_colour(rng, OBJECT_COLOURS[rng.integers(len(OBJECT_COLOURS))])
     y, x = np.mgrid[0:size, 0:size].astype(np.float32) / size
     kind = rng.integers(4)
     if kind == 0:
@@ -234,12 +245,13 @@ def carpet(rng, size=512) -> Material:
     else:
         m = np.zeros_like(x)
     m = cv2.GaussianBlur(m, (0, 0), 1.2)
-    fibre = 1 + 0.2 * fractal_noise(rng, size, 0.6) + 0.12 * fractal_noise(rng, size, 2.0)
+    # fibres are far below a texel at viewing distance: faint grain, mostly soft mottling
+    fibre = 1 + 0.03 * fractal_noise(rng, size, 0.6) + 0.08 * fractal_noise(rng, size, 2.6)
     img = (c1[None, None] * (1 - m[..., None]) + c2[None, None] * m[..., None]) * fibre[..., None]
     if rng.random() < 0.5:  # speckled flecks (office / gym carpet)
         fl = cv2.GaussianBlur((rng.random((size, size)) < 0.03).astype(np.float32), (0, 0), 0.8) * 4
-        img = img * (1 - 0.6 * np.clip(fl, 0, 1))[..., None] if rng.random() < 0.5 else \
-            np.clip(img + 0.5 * np.clip(fl, 0, 1)[..., None], 0, 1)
+        img = img * (1 - 0.3 * np.clip(fl, 0, 1))[..., None] if rng.random() < 0.5 else \
+            np.clip(img + 0.25 * np.clip(fl, 0, 1)[..., None], 0, 1)
     return make_material("carpet", img, 0.003)
 
 
@@ -329,11 +341,13 @@ def lamp_shade(rng, size=64) -> Material:
 # ----------------------------------------------------------------------------- photos
 
 # Photos inside scikit-image's wheel (no download): name -> kind.
-# "surface" photos tile as materials; "picture" photos hang on walls as posters.
+# "surface" photos tile as materials; "picture" photos hang on walls as posters. (The Hubble
+# deep field and the grainy moon are left out: their speckle is far whiter than anything in
+# a room and dominated the spectrum of frames that saw them.)
 _PHOTOS = {"brick": "surface", "grass": "surface", "gravel": "surface",
            "astronaut": "picture", "camera": "picture", "coffee": "picture", "chelsea": "picture",
-           "rocket": "picture", "hubble_deep_field": "picture", "immunohistochemistry": "picture",
-           "coins": "picture", "moon": "picture", "page": "picture", "text": "picture", "clock": "picture",
+           "rocket": "picture", "immunohistochemistry": "picture",
+           "coins": "picture", "page": "picture", "text": "picture", "clock": "picture",
            "retina": "picture", "cell": "picture", "colorwheel": "picture"}
 
 
@@ -373,7 +387,7 @@ def photo_surface(rng, colour=None, name: str | None = None, scale_m: float | No
     size of one copy of the photo on the surface, ``contrast`` scales its deviations from
     the mean (random in 0.6-1 by default).
     """
-    names = photo_names()
+    names = [n for n in photo_names() if n != "colorwheel"]  # its smooth hues tile into a fake plaid
     name = name or str(rng.choice(names))
     img = _load_photo(name)
     h, w = img.shape[:2]

@@ -42,7 +42,7 @@ class PhotometricConfig:
     shadows: bool = True               # cast shadow rays (off: faster, flatter images)
     shadow_stride: int = 2             # shadow rays on every n-th pixel, exact ones near edges
     tone_contrast: float = 0.4         # ISP S-curve strength on display values (0 = plain gamma)
-    sharpen: float = 0.4               # ISP unsharp-mask amount (sigma 1 px)
+    sharpen: float = 0.8               # ISP unsharp-mask amount (sigma 1 px)
 
 
 class Renderer:

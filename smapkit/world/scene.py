@@ -28,7 +28,7 @@ class SceneConfig:
     num_objects: int = 14           # furniture items on the floor (a chair counts as one)
     num_lights: int = 3             # ceiling fixtures, each a point light casting shadows
     photo_texture_share: float = 0.4  # share of material picks that use a photographic texture
-    num_pictures: tuple[int, int] = (2, 5)   # posters / framed photos on the walls (min, max)
+    num_pictures: tuple[int, int] = (3, 6)   # posters / framed photos on the walls (min, max)
     num_windows: tuple[int, int] = (0, 2)
     clutter: float = 1.0            # scales the number of small objects on tables, shelves, floor
     free_zone_radius: float = 0.6   # half-size (m) of a square kept free of furniture for the camera
@@ -101,8 +101,33 @@ class Scene:
                     vertex_colors=col[first])
 
     def objects_bounds(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Axis-aligned (lo, hi) boxes of the furniture and wall items (look-at targets)."""
-        return [(lo.copy(), hi.copy()) for _, lo, hi in self.objects]
+        """Axis-aligned (lo, hi) boxes of the furniture and wall items (look-at targets);
+        doors are left out (a door fills a view with one flat panel)."""
+        return [(lo.copy(), hi.copy()) for name, lo, hi in self.objects if name != "wall:door"]
+
+    def object_share(self, eye: np.ndarray, targets: np.ndarray, fov_deg: float = 65.0,
+                     w: int = 16, h: int = 12, min_depth: float = 0.8) -> np.ndarray:
+        """Share of a coarse ``w`` x ``h`` view from ``eye`` (3,) toward each of ``targets``
+        (N, 3) whose rays hit furniture or wall items (not the bare floor, ceiling, walls) at
+        least ``min_depth`` m away: (N,) in [0, 1]. Look-at choosers use it to avoid views of
+        bare walls and close-ups that fill the frame with one surface."""
+        from smapkit._o3d import open3d
+
+        o3d = open3d()
+        eye = np.asarray(eye, np.float64)
+        targets = np.asarray(targets, np.float64).reshape(-1, 3)
+        f = w / (2 * np.tan(np.radians(fov_deg) / 2))
+        u, v = np.meshgrid(np.arange(w) - (w - 1) / 2, np.arange(h) - (h - 1) / 2)
+        cam = np.stack([u.ravel() / f, v.ravel() / f, np.ones(u.size)], 1)           # (w h, 3)
+        R = np.stack([look_at(eye, t)[:3, :3] if np.linalg.norm(t - eye) > 1e-6 else np.eye(3)
+                      for t in targets])                                             # (N, 3, 3)
+        d = np.einsum("nij,kj->nki", R, cam).reshape(-1, 3)
+        rays = np.concatenate([np.broadcast_to(eye, d.shape), d], 1).astype(np.float32)
+        hit = self.raycasting_scene().cast_rays(o3d.core.Tensor(rays))
+        ids = hit["primitive_ids"].numpy().astype(np.int64)
+        t = hit["t_hit"].numpy()
+        ok = np.isfinite(t) & (ids >= self.num_shell_triangles) & (t >= min_depth)
+        return ok.reshape(len(targets), -1).mean(axis=1)
 
     def free_space(self, points: np.ndarray, margin: float = 0.3) -> np.ndarray:
         """(N, 3) points -> (N,) bool: inside the room and at least ``margin`` m from every
@@ -280,7 +305,8 @@ def _pose(yaw: float, t) -> np.ndarray:
 class _Palette:
     """The scene's materials, created on demand per role and reused (rooms have sets)."""
 
-    PHOTO_ROLES = {"wall", "accent", "floor", "wood", "fabric", "rug", "box", "plastic"}
+    # plain walls stay painted plaster: photo wallpaper reads as fine noise from across a room
+    PHOTO_ROLES = {"accent", "floor", "wood", "fabric", "rug", "box", "plastic"}
 
     def __init__(self, rng: np.random.Generator, photo_share: float):
         self.rng = rng
@@ -312,16 +338,17 @@ class _Palette:
             scale = {"wall": r.uniform(1.0, 2.5), "accent": r.uniform(1.2, 2.0), "floor": r.uniform(0.8, 2.0),
                      "rug": r.uniform(0.4, 1.2)}.get(role, r.uniform(0.3, 0.8))
             # large surfaces use the texture photos (brick, grass, gravel; walls only faintly,
-            # like textured wallpaper); objects may use crops of any photo, like printed
-            # packaging or patterned upholstery
+            # like textured wallpaper); objects use crops of the other photos, like printed
+            # packaging or patterned upholstery (a brick photo on a cushion reads as noise)
             surf = M.photo_names("surface")
-            name, contrast = None, None
+            pics = [n for n in M.photo_names("picture") if n != "colorwheel"]
+            name, contrast = (str(r.choice(pics)) if pics else None), None
             if role == "wall" and surf:
-                name, contrast = str(r.choice(surf)), r.uniform(0.12, 0.3)
+                name, contrast = str(r.choice(surf)), r.uniform(0.06, 0.16)
             elif role == "accent" and "brick" in surf:
                 name, contrast = "brick", r.uniform(0.5, 0.9)
-            elif role in ("floor", "rug") and surf:
-                name, contrast = str(r.choice(surf)), r.uniform(0.25, 0.5)
+            elif role in ("floor", "rug") and surf:  # faint: speckled vinyl, terrazzo, coir mats
+                name, contrast = str(r.choice(surf)), r.uniform(0.1, 0.22)
             return M.photo_surface(r, colour=colour, name=name, scale_m=scale, contrast=contrast)
         if role in ("wall", "ceiling"):
             return M.plaster(r, M.PAINT_COLOURS[0] if role == "ceiling" and r.random() < 0.7 else None)
@@ -734,7 +761,7 @@ def mattress(pal, rng):
     c, s = np.cos(tilt), np.sin(tilt)
     T = np.eye(4)
     T[:3, :3] = [[1, 0, 0], [0, c, -s], [0, s, c]]  # lean back toward -y (the wall)
-    T[:3, 3] = (0, 0.0, 0)
+    T[:3, 3] = (0, 0.0, t / 2 * s)  # lifted so the back bottom edge rests on the floor, not below it
     g.extend(gm, T)
     d = t + h * s
     g2 = _Geo()
@@ -858,7 +885,7 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
         T = room.frames[k] @ _pose(0, (s, 0, z))
         geo.extend(g_local, T)
         lo_, hi_ = g_local.bounds(T)
-        if name != "switch":  # too small to be a look-at target
+        if name not in ("switch", "socket"):  # too small to be a look-at target
             objects.append(("wall:" + name, lo_, hi_))
         llo, lhi = g_local.bounds()
         room.blocks.append((k, s + llo[0], s + lhi[0], z + llo[2], z + lhi[2]))
@@ -879,11 +906,37 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
                 gd.box(fm, (sx * (dw / 2 + 0.035), 0.015, (dh + 0.07) / 2), (0.07, 0.03, dh + 0.07))
             gd.box(fm, (0, 0.015, dh + 0.035), (dw, 0.03, 0.07))
             hx = dw / 2 - 0.08
-            gd.box(pal.get("metal", 2), (hx, 0.055, 1.0), (0.03, 0.03, 0.06))
-            gd.box(pal.get("metal", 2), (hx - 0.05, 0.08, 1.0), (0.12, 0.02, 0.02))
+            mm = pal.get("metal", 2)
+            gd.box(mm, (hx, 0.046, 1.0), (0.04, 0.012, 0.22))                  # lock plate
+            gd.box(pal.get("dark", 1), (hx, 0.0525, 0.92), (0.01, 0.002, 0.02))  # keyhole
+            gd.box(mm, (hx, 0.055, 1.0), (0.03, 0.03, 0.06))
+            gd.box(mm, (hx - 0.05, 0.08, 1.0), (0.12, 0.02, 0.02))
+            for hz in (0.25, dh - 0.3):                                            # hinges
+                gd.box(mm, (-dw / 2 + 0.005, 0.042, hz), (0.02, 0.008, 0.1))
+            style = rng.integers(3)  # flush, two or four raised panels
+            if style:
+                cols = 1 if style == 1 else 2
+                pw_, ph_ = (dw - 0.12 * (cols + 1)) / cols, (dh - 0.45) / 2
+                for c in range(cols):
+                    for zc in (0.15 + ph_ / 2, dh - 0.15 - ph_ / 2):
+                        gd.box(dm, (-dw / 2 + 0.12 + pw_ / 2 + c * (pw_ + 0.12), 0.044, zc), (pw_, 0.008, ph_ - 0.1),
+                               skip=("-y",), rng=rng)
+            if rng.random() < 0.35:  # a sign or poster on the door
+                sw_ = rng.uniform(0.15, 0.45)
+                smat, sh_ = M.picture(rng, sw_)
+                sh_ = min(sh_, 0.6)
+                gd.quad(pal.add(smat), (sw_ / 2, 0.049, 1.45 + sh_), (-sw_, 0, 0), (0, 0, -sh_))
             wall_item("door", k, s, 0, gd)
             T = room.frames[k]
             room.rects.append(_footprint(T @ _pose(0, (s, 0.5, 0)), dw + 0.2, 1.0))  # swing area
+            # light switch beside the handle, coat hooks (sometimes with a jacket) on the other side
+            if room.wall_free(k, s + dw / 2 + 0.1, s + dw / 2 + 0.26, 1.0, 1.15, pad=0.0):
+                wall_item("switch", k, s + dw / 2 + 0.18, 1.0, _wall_fixture(pal, rng, "switch"))
+            if rng.random() < 0.5:
+                hw = rng.uniform(0.4, 0.8)
+                hs = s - dw / 2 - 0.15 - hw / 2
+                if room.wall_free(k, hs - hw / 2, hs + hw / 2, 1.0, 1.8):
+                    wall_item("hooks", k, hs, 1.6, _coat_hooks(pal, rng, hw))
             break
 
     # -- windows (bright panes that saturate), sometimes a radiator below
@@ -911,9 +964,9 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
                     low = sill + wh * rng.uniform(0.0, 0.6)
                     z_s = sill + wh - 0.03
                     while z_s > low:
-                        gw.add(_box_tris_tilted((0.0, 0.06, z_s), ww - 0.12, 0.025, 0.002,
+                        gw.add(_box_tris_tilted((0.0, 0.06, z_s), ww - 0.12, 0.05, 0.002,
                                                 rng.uniform(0.2, 0.9)), None, bm)
-                        z_s -= 0.025
+                        z_s -= 0.05  # 50 mm office slats
                     gw.box(bm, (0, 0.08, sill + wh - 0.01), (ww - 0.1, 0.04, 0.03))
                 gw.box(pal.get("white", 1) if rng.random() < 0.5 else pal.get("stone", 1),
                        (0, 0.08, sill - 0.015), (ww + 0.1, 0.16, 0.03))
@@ -942,6 +995,7 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
     pw = np.array(weights_w) / sum(weights_w)
     pc = np.array(weights_c) / sum(weights_c)
     attempts = 0
+    low_items = []  # (wall, along-wall centre, width, height) of low furniture against a wall
     while placed < config.num_objects and attempts < 4 * config.num_objects:
         attempts += 1
         on_wall = placed < n_wall
@@ -960,6 +1014,8 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
                 if room.floor_free(rect, 0.03):
                     T = Tc
                     room.blocks.append((k, s - w / 2, s + w / 2, 0, h))
+                    if h < 1.25:
+                        low_items.append((k, s, w, h))
                     break
             else:
                 xy = rng.uniform(lo[:2] + 0.4, hi[:2] - 0.4)
@@ -1020,45 +1076,55 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
                 geo.extend(gf, Tf)
                 break
 
+    def wall_spot(width, height, z_range, tries=12):
+        """(wall, along-wall centre, bottom z) for a wall item, or None: half the time above a
+        low piece of furniture against a wall (pictures over sofas, shelves over desks)."""
+        for _try in range(tries):
+            if low_items and rng.random() < 0.5:
+                k, s0, w0, h0 = low_items[int(rng.integers(len(low_items)))]
+                s = s0 + rng.uniform(-0.5, 0.5) * max(w0 - width, 0.0)
+                z = h0 + rng.uniform(0.15, 0.45)
+                if z + height > H - 0.15:
+                    continue
+            else:
+                k = int(rng.integers(4))
+                s = rng.uniform(width / 2 + 0.1, max(width / 2 + 0.11, room.length[k] - width / 2 - 0.1))
+                z = rng.uniform(*z_range)
+            if room.wall_free(k, s - width / 2, s + width / 2, z - 0.05, z + height + 0.05):
+                return k, s, z
+        return None
+
     # -- wall shelves with books and ornaments, cork boards with pinned sheets
-    for _ in range(int(rng.integers(0, 3))):
-        k = int(rng.integers(4))
+    for _ in range(int(rng.integers(1, 4))):
         sw, sd = rng.uniform(0.6, 1.4), rng.uniform(0.18, 0.3)
-        z = rng.uniform(1.2, min(1.9, H - 0.5))
-        for _try in range(10):
-            s = rng.uniform(sw / 2 + 0.1, room.length[k] - sw / 2 - 0.1)
-            if room.wall_free(k, s - sw / 2, s + sw / 2, z - 0.05, z + 0.35):
-                gs = _Geo()
-                m = pal.get("wood", 3) if rng.random() < 0.6 else pal.get("white", 1)
-                gs.box(m, (0, sd / 2, 0.01), (sw, sd, 0.02), rng=rng)
-                for sx in (-1, 1):
-                    gs.box(pal.get("metal", 2), (sx * sw * 0.35, 0.05, -0.05), (0.02, 0.1, 0.1))
-                _fill_shelf(gs, pal, rng, -sw / 2, sw / 2, 0.0, sd, 0.02, 0.33)
-                wall_item("shelf", k, s, z, gs)
-                break
-    if rng.random() < 0.5:
-        k = int(rng.integers(4))
+        spot = wall_spot(sw, 0.3, (1.2, max(1.21, min(1.9, H - 0.5))))
+        if spot is not None:
+            gs = _Geo()
+            m = pal.get("wood", 3) if rng.random() < 0.6 else pal.get("white", 1)
+            gs.box(m, (0, sd / 2, 0.01), (sw, sd, 0.02), rng=rng)
+            for sx in (-1, 1):
+                gs.box(pal.get("metal", 2), (sx * sw * 0.35, 0.05, -0.05), (0.02, 0.1, 0.1))
+            _fill_shelf(gs, pal, rng, -sw / 2, sw / 2, 0.0, sd, 0.02, 0.33)
+            wall_item("shelf", spot[0], spot[1], spot[2], gs)
+    if rng.random() < 0.6:
         bw, bh = rng.uniform(0.6, 1.2), rng.uniform(0.5, 0.9)
-        z = rng.uniform(0.9, 1.3)
-        for _try in range(10):
-            s = rng.uniform(bw / 2 + 0.1, room.length[k] - bw / 2 - 0.1)
-            if room.wall_free(k, s - bw / 2, s + bw / 2, z - 0.05, z + bh + 0.05):
-                gb = _Geo()
-                cork = pal.add(M.cardboard(rng)) if rng.random() < 0.5 else pal.get("white", 1)
-                gb.box(pal.get("wood", 3), (0, 0.01, bh / 2), (bw + 0.04, 0.02, bh + 0.04), skip=("-y",))
-                gb.quad(cork, (bw / 2, 0.0205, bh), (-bw, 0, 0), (0, 0, -bh))
-                for _ in range(int(rng.integers(3, 9))):
-                    pw_ = rng.uniform(0.1, 0.25)
-                    ph_ = pw_ * rng.uniform(0.7, 1.45)
-                    px, pz = rng.uniform(-bw / 2 + pw_ / 2, bw / 2 - pw_ / 2), rng.uniform(ph_, bh)
-                    pm = _paper(pal, rng, pw_) if rng.random() < 0.6 else pal.get("plastic", 5)
-                    gb.quad(pm, (px + pw_ / 2, 0.021 + rng.uniform(0, 0.002), pz), (-pw_, 0, 0), (0, 0, -ph_))
-                wall_item("board", k, s, z, gb)
-                break
+        spot = wall_spot(bw, bh, (0.9, 1.3))
+        if spot is not None:
+            gb = _Geo()
+            cork = pal.add(M.cardboard(rng)) if rng.random() < 0.5 else pal.get("white", 1)
+            gb.box(pal.get("wood", 3), (0, 0.01, bh / 2), (bw + 0.04, 0.02, bh + 0.04), skip=("-y",))
+            gb.quad(cork, (bw / 2, 0.0205, bh), (-bw, 0, 0), (0, 0, -bh))
+            for _ in range(int(rng.integers(3, 9))):
+                pw_ = rng.uniform(0.1, 0.25)
+                ph_ = pw_ * rng.uniform(0.7, 1.45)
+                px, pz = rng.uniform(-bw / 2 + pw_ / 2, bw / 2 - pw_ / 2), rng.uniform(ph_, bh)
+                pm = _paper(pal, rng, pw_) if rng.random() < 0.6 else pal.get("plastic", 5)
+                gb.quad(pm, (px + pw_ / 2, 0.021 + rng.uniform(0, 0.002), pz), (-pw_, 0, 0), (0, 0, -ph_))
+            wall_item("board", spot[0], spot[1], spot[2], gb)
 
     # -- wall decorations: pictures, a checkerboard, switches and sockets
     n_pic = int(rng.integers(config.num_pictures[0], config.num_pictures[1] + 1))
-    for i in range(n_pic + 3):
+    for i in range(n_pic + 6):
         k = int(rng.integers(4))
         kind = "picture" if i < n_pic else ("checker" if i == n_pic and rng.random() < 0.3 else "switch")
         if kind == "picture":
@@ -1073,12 +1139,23 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
             pal.materials[mat_id].texel_m = pw_ / pal.materials[mat_id].levels[0].shape[1]
             z = rng.uniform(0.9, 1.5)
         else:
-            pw_, ph_ = 0.08, 0.08
+            pw_, ph_ = 0.16, 0.08  # room for a double plate
             mat_id = pal.get("white", 1)
             z = rng.choice([0.3, 1.05])
+            kind = "switch" if z > 1 else "socket"
+        z0 = z
         for _try in range(15):
-            s = rng.uniform(pw_ / 2 + 0.1, room.length[k] - pw_ / 2 - 0.1)
+            if kind == "picture":  # over furniture half the time
+                spot = wall_spot(pw_, ph_, (z0, z0), tries=1)
+                if spot is None:
+                    continue
+                k, s, z = spot
+            else:
+                s = rng.uniform(pw_ / 2 + 0.1, room.length[k] - pw_ / 2 - 0.1)
             if room.wall_free(k, s - pw_ / 2, s + pw_ / 2, z - 0.05, z + ph_ + 0.05):
+                if kind in ("switch", "socket"):
+                    wall_item(kind, k, s, z, _wall_fixture(pal, rng, kind))
+                    break
                 gp = _Geo()
                 ft = 0.0 if kind != "picture" or rng.random() < 0.3 else rng.uniform(0.015, 0.05)
                 depth = 0.01 if kind == "switch" else 0.02
@@ -1127,6 +1204,42 @@ def generate_scene(seed: int, config: SceneConfig = SceneConfig()) -> Scene:
                  uvs=uvs.astype(np.float32), tri_material=mats.astype(np.int32), materials=pal.materials,
                  light_pos=light_pos, light_rgb=light_rgb, ambient_rgb=ambient, objects=objects, config=config,
                  num_shell_triangles=int(n_shell))
+
+
+def _wall_fixture(pal, rng, kind: str) -> _Geo:
+    """A light switch or power socket on a wall plate (local: x along the wall, y out, z up,
+    bottom edge at z = 0); single or double."""
+    g = _Geo()
+    n = 2 if rng.random() < 0.35 else 1
+    plate = pal.get("white", 1) if rng.random() < 0.8 else pal.get("metal", 2)
+    w = 0.08 * n - 0.005 * (n - 1)
+    g.box(plate, (0, 0.005, 0.04), (w, 0.01, 0.08), skip=("-y",))
+    hole = pal.get("dark", 1)
+    for j in range(n):
+        x = (j - (n - 1) / 2) * 0.075
+        if kind == "switch":
+            g.box(plate, (x, 0.013, 0.04), (0.03, 0.006, 0.045), skip=("-y",))
+            g.box(hole, (x, 0.0165, 0.052), (0.012, 0.001, 0.003))
+        else:
+            for sx in (-1, 1):
+                g.box(hole, (x + sx * 0.01, 0.0105, 0.04), (0.008, 0.001, 0.008))
+    return g
+
+
+def _coat_hooks(pal, rng, width: float) -> _Geo:
+    """A board with hooks; some carry a jacket or bag (local: bottom of the board at z = 0)."""
+    g = _Geo()
+    g.box(pal.get("wood", 3) if rng.random() < 0.6 else pal.get("white", 1), (0, 0.01, 0.05),
+          (width, 0.02, 0.1), skip=("-y",), rng=rng)
+    n = max(2, int(width / 0.15))
+    mm = pal.get("metal", 2)
+    for j in range(n):
+        x = -width / 2 + (j + 0.5) * width / n
+        g.box(mm, (x, 0.045, 0.04), (0.015, 0.05, 0.015))
+        if rng.random() < 0.45:
+            hh = rng.uniform(0.35, 0.8)
+            g.blob(pal.get("fabric", 4), (x, 0.09, 0.05 - hh / 2), (rng.uniform(0.25, 0.45), 0.12, hh), 0.45, 12, 8)
+    return g
 
 
 def _floor_thing(g, pal, rng) -> float:
@@ -1204,7 +1317,7 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 
 def sample_view(scene: Scene, rng: np.random.Generator, margin: float = 0.3,
                 height=(0.8, 1.8), min_distance: float = 1.0, pitch_deg=(-50.0, 20.0),
-                roll_std: float = 0.05, min_object_share: float = 0.25, tries: int = 20) -> np.ndarray:
+                roll_std: float = 0.05, min_object_share: float = 0.35, tries: int = 20) -> np.ndarray:
     """A random ``world_T_cam`` as a person or drone would hold a camera: a free-space eye
     (``height`` range in metres) looking at a random object (sometimes a random room point)
     at least ``min_distance`` away, pitch limited to ``pitch_deg``, small roll.
@@ -1254,15 +1367,6 @@ def _draw_view(scene, rng, margin, height, min_distance, pitch_deg, roll_std):
 
 
 def _object_share(scene: Scene, world_T_cam: np.ndarray, w: int = 32, h: int = 24) -> float:
-    """Share of a coarse view's rays that hit something other than the room's shell."""
-    from smapkit._o3d import open3d
-
-    o3d = open3d()
-    f = w / (2 * np.tan(np.radians(65) / 2))
-    u, v = np.meshgrid(np.arange(w) - (w - 1) / 2, np.arange(h) - (h - 1) / 2)
-    d = np.stack([u.ravel() / f, v.ravel() / f, np.ones(u.size)], 1) @ world_T_cam[:3, :3].T
-    rays = np.concatenate([np.broadcast_to(world_T_cam[:3, 3], d.shape), d], 1).astype(np.float32)
-    hit = scene.raycasting_scene().cast_rays(o3d.core.Tensor(rays))
-    ids = hit["primitive_ids"].numpy().astype(np.int64)
-    ok = np.isfinite(hit["t_hit"].numpy())
-    return float(np.mean(ok & (ids >= scene.num_shell_triangles)))
+    """Share of a coarse 65-degree view's rays that hit something other than the room's shell."""
+    T = np.asarray(world_T_cam, np.float64)
+    return float(scene.object_share(T[:3, 3], T[:3, 3] + T[:3, 2], w=w, h=h)[0])

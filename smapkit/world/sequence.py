@@ -46,7 +46,7 @@ from smapkit.world.trajectory import TrajectoryConfig, make_trajectory
 
 log = logging.getLogger(__name__)
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 START_NS = 1_400_000_000_000_000_000
 IMU_RATE_HZ = 200.0
 MARKER = "smapkit_world.json"

@@ -317,6 +317,14 @@ def _targets(scene, rng: np.random.Generator) -> np.ndarray:
     return np.vstack([np.asarray(objs).reshape(-1, 3), walls])
 
 
+def _pick_rich(scene, rng: np.random.Generator, eye: np.ndarray, targets: np.ndarray, pool: np.ndarray) -> int:
+    """A random index of ``pool``, favouring targets whose view shows furniture and wall items
+    rather than bare walls (probability ~ (0.05 + object share)^2)."""
+    share = scene.object_share(eye, targets[pool])
+    w = (0.05 + share) ** 2
+    return int(rng.choice(pool, p=w / w.sum()))
+
+
 def _orient(scene, cfg: TrajectoryConfig, level: _Level, rng: np.random.Generator,
             pos: BSpline, t_end: float) -> Trajectory:
     """Add look-at orientation splines, roll and shake to a position spline."""
@@ -335,7 +343,7 @@ def _orient(scene, cfg: TrajectoryConfig, level: _Level, rng: np.random.Generato
         ok = (dist > cfg.min_look_distance_m) & (ang[:, 1] > np.radians(-25)) & (ang[:, 1] < np.radians(50))
         if i == 0:
             prefer = ok & (np.arange(len(d)) < n_obj)
-            pick = rng.choice(np.flatnonzero(prefer if prefer.any() else (ok if ok.any() else dist > 0)))
+            pick = _pick_rich(scene, rng, p, targets, np.flatnonzero(prefer if prefer.any() else (ok if ok.any() else dist > 0)))
             yaw, pitch = ang[pick]
         else:
             dyaw = np.angle(np.exp(1j * (ang[:, 0] - yaws[-1])))
@@ -343,7 +351,7 @@ def _orient(scene, cfg: TrajectoryConfig, level: _Level, rng: np.random.Generato
             prefer = within & (np.arange(len(d)) < n_obj)
             pool = np.flatnonzero(prefer if prefer.any() else within)
             if pool.size:
-                pick = rng.choice(pool)
+                pick = _pick_rich(scene, rng, p, targets, pool)
             else:                        # nothing in budget: turn toward the nearest direction
                 pick = int(np.argmin(np.where(ok, np.abs(dyaw), np.inf))) if ok.any() else int(np.argmin(np.abs(dyaw)))
             yaw = yaws[-1] + float(np.clip(dyaw[pick], -budget, budget))

@@ -28,7 +28,9 @@ def poses(scene):
 def test_depth_matches_analytic_wall_and_floor():
     """An empty room: z-depth of the far wall and of the floor equal their plane distances."""
     cfg = SceneConfig(num_objects=0, num_pictures=(0, 0), num_windows=(0, 0), clutter=0.0)
-    scene = generate_scene(5, cfg)
+    scene = generate_scene(8, cfg)
+    door = [(lo, hi) for name, lo, hi in scene.objects if name == "wall:door"]
+    assert not door or door[0][1][0] < scene.room_max[0] - 0.1, "test needs the +x wall free of the door"
     r = Renderer(scene)
     eye = np.array([0.0, 0.0, 1.2]) + 0.1 * (scene.room_min + scene.room_max)
     eye[2] = 1.2
