@@ -60,14 +60,19 @@ def _atomic_write_bytes(path: str | Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def _seconds_to_ns(text: str, path: Path, line: int) -> int:
+def _timestamp_ns(text: str, path: Path, line: int, ns_per_unit: int = 1_000_000_000) -> int:
+    """Exact integer nanoseconds of a timestamp written in seconds (or ns with ``ns_per_unit=1``)."""
     try:
         value = Decimal(text)
     except InvalidOperation:
         raise DataError(path, f"timestamp {text!r} is not a number", line=line) from None
     if not value.is_finite():
         raise DataError(path, f"timestamp {text!r} is not finite", line=line)
-    return int((value * 1_000_000_000).to_integral_value())
+    return int((value * ns_per_unit).to_integral_value())
+
+
+def _seconds_to_ns(text: str, path: Path, line: int) -> int:
+    return _timestamp_ns(text, path, line)
 
 
 def _ns_to_seconds_text(ts_ns: int) -> str:
@@ -175,13 +180,7 @@ def read_euroc_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _ns_int(text: str, path: Path, line: int) -> int:
-    try:
-        value = Decimal(text)
-    except InvalidOperation:
-        raise DataError(path, f"timestamp {text!r} is not a number of nanoseconds", line=line) from None
-    if not value.is_finite():
-        raise DataError(path, f"timestamp {text!r} is not finite", line=line)
-    return int(value.to_integral_value())
+    return _timestamp_ns(text, path, line, ns_per_unit=1)
 
 
 def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

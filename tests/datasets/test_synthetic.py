@@ -9,10 +9,6 @@ from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset, sequen
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    try:
-        import smapkit.world.sequence  # noqa: F401
-    except ImportError as exc:
-        pytest.skip(f"smapkit.world.sequence is not available yet: {exc}")
     cache = tmp_path_factory.mktemp("cache")
     config = SyntheticConfig(duration_s=1.0, width=128, height=96, imu_noise=False,
                              distortion="-0.2 0.04 0 0", cache_dir=str(cache))
@@ -20,10 +16,8 @@ def tiny(tmp_path_factory):
 
 
 def test_sequence_config_mirrors_the_fields():
-    try:
-        from smapkit.world.sequence import SequenceConfig
-    except ImportError as exc:
-        pytest.skip(f"smapkit.world.sequence is not available yet: {exc}")
+    from smapkit.world.sequence import SequenceConfig
+
     seq = sequence_config(SyntheticConfig(scene_seed=3, difficulty="medium", gray=True, distortion="0.1,0,0,0"))
     assert isinstance(seq, SequenceConfig)
     assert (seq.scene_seed, seq.difficulty, seq.gray, tuple(seq.distortion)) == (3, "medium", True, (0.1, 0, 0, 0))
