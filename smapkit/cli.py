@@ -4,6 +4,7 @@ Extra switches, read before Hydra sees the command line:
   --plugins   list the installed plugins with their descriptions and exit
   --debug     show Python tracebacks for user errors too
 User errors (unknown plugin, malformed override, bad data) print one line and exit 2.
+Ctrl-C stops reading frames, maps what is queued, writes every output and exits 130.
 """
 from __future__ import annotations
 
@@ -63,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
             status["code"] = _fail(str(exc))
             return
         _print_summary(metrics, output_dir)
+        if metrics.get("interrupted"):
+            status["code"] = 130  # outputs are written, but the run did not finish
 
     sys.argv = [sys.argv[0]] + argv
     app()

@@ -184,7 +184,12 @@ class Pipeline:
             yield frame
 
     def run(self) -> RunResult:
-        """Process the whole dataset; Ctrl-C stops early and keeps what was done."""
+        """Process the whole dataset.
+
+        Ctrl-C stops reading frames; the keyframes already queued are still mapped and fused
+        (in parallel mode), and the result is marked ``interrupted``. A second Ctrl-C drops
+        the queued keyframes and stops at once.
+        """
         self.tracker.start(self.dataset.rig, self.keyframe_map)
         t0 = time.perf_counter()
         try:
@@ -248,22 +253,40 @@ class Pipeline:
     def _run_parallel(self) -> None:
         to_depth: queue.Queue = queue.Queue(self.queue_size)
         to_fusion: queue.Queue = queue.Queue(self.queue_size)
-        depth_thread = self._worker("depth", to_depth, self._dense_depth, to_fusion)
-        fusion_thread = self._worker("fusion", to_fusion, self._fuse, None)
+        threads = [self._worker("depth", to_depth, self._dense_depth, to_fusion),
+                   self._worker("fusion", to_fusion, self._fuse, None)]
         try:
-            for frame in self._frames():
-                if self._stop.is_set():
-                    break
-                res = self._track(frame)
-                if res.keyframe is not None:
-                    self._put(to_depth, res.keyframe.keyframe_id)
+            try:
+                for frame in self._frames():
+                    if self._stop.is_set():
+                        break
+                    res = self._track(frame)
+                    if res.keyframe is not None:
+                        self._put(to_depth, res.keyframe.keyframe_id)
+            except KeyboardInterrupt:
+                self.result.interrupted = True
+                log.warning("interrupted: no more frames; mapping the %d queued keyframes "
+                            "(Ctrl-C again to stop now)", to_depth.qsize())
         except BaseException:
             self._stop.set()
             raise
         finally:
-            to_depth.put(_DONE)
-            for thread in (depth_thread, fusion_thread):
-                while thread.is_alive():
-                    thread.join(timeout=0.2)
+            self._close(to_depth, threads)
         if self._errors:
             raise self._errors[0]
+
+    def _close(self, first: queue.Queue, threads: list[threading.Thread]) -> None:
+        """Send the end marker down the queues and wait for the workers; a Ctrl-C while
+        waiting makes them drop what is left."""
+        delivered = False
+        while not delivered or any(t.is_alive() for t in threads):
+            try:
+                if not delivered:
+                    first.put(_DONE)  # the workers drain, so this returns
+                    delivered = True
+                for thread in threads:
+                    thread.join(timeout=0.2)
+            except KeyboardInterrupt:
+                log.warning("interrupted again: dropping the queued keyframes")
+                self._stop.set()
+                self.result.interrupted = True

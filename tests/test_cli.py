@@ -102,3 +102,30 @@ def test_joblib_multirun_sweeps_in_parallel_sharing_one_cached_world(tmp_path):
     configs = sorted((r.parent / ".hydra" / "overrides.yaml").read_text() for r in runs)
     assert "mvs.num_planes=24" in configs[0] and "mvs.num_planes=32" in configs[1]
     assert len(list((tmp_path / "fresh_cache" / "world").glob("*/smapkit_world.json"))) == 1
+
+
+def test_ctrl_c_writes_every_output_and_exits_130(tmp_path, tmp_path_factory):
+    import signal
+    import time
+
+    run_dir = tmp_path / "run"
+    args = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=12", "evaluation.mesh_samples=20000",
+            f"hydra.run.dir={run_dir}"]
+    env = _cache_env(tmp_path_factory)
+    from smapkit.datasets.synthetic import SyntheticConfig, sequence_config
+    from smapkit.world.sequence import ensure_sequence
+    ensure_sequence(sequence_config(SyntheticConfig(width=128, height=96, duration_s=12)),
+                    tmp_path_factory.getbasetemp() / "cache")  # render first, so the signal hits the mapping
+    proc = subprocess.Popen([sys.executable, "-m", "smapkit", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    depth_dir = run_dir / "keyframes" / "depth"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (depth_dir.is_dir() and len(list(depth_dir.glob("*.png"))) >= 2):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-3000:]
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["interrupted"] is True and metrics["frames"] < 240
+    assert len(list(depth_dir.glob("*.png"))) == metrics["mapped_keyframes"]
+    assert (run_dir / "mesh.ply").is_file() and (run_dir / "trajectory.txt").is_file()

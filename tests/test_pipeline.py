@@ -65,3 +65,30 @@ def test_observers_see_frames_depths_and_meshes():
     res = _pipeline(True, observers=[Counter()], mesh_every=1).run()
     assert seen["tracked"] == res.frames
     assert seen["depth"] == len(res.mapped) == seen["mesh"]
+
+
+class _CtrlCAt:
+    """Raises KeyboardInterrupt in the tracking thread after ``n`` frames, like a Ctrl-C."""
+
+    def __init__(self, n):
+        self.n, self.seen = n, 0
+
+    def on_tracked(self, result):
+        self.seen += 1
+        if self.seen == self.n:
+            raise KeyboardInterrupt
+
+    def on_depth(self, kf, pred):
+        pass
+
+    def on_mesh(self, mesh):
+        pass
+
+
+def test_ctrl_c_maps_the_queued_keyframes_and_keeps_everything():
+    res = _pipeline(True, observers=[_CtrlCAt(30)]).run()
+    assert res.interrupted and res.frames == 30
+    # the keyframe of frame 30 was made but not queued; all before it are mapped
+    ref = _pipeline(False, max_frames=29).run()
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in ref.mapped]
+    assert len(res.mapped) >= 2 and len(res.mesh.vertices) > 0
