@@ -311,16 +311,27 @@ def interpolate_poses(query_ns: np.ndarray, times_ns: np.ndarray, poses_n44: np.
     return out
 
 
-def read_tum_trajectory(path: Path, skips: SkipCounter) -> tuple[np.ndarray, np.ndarray]:
-    """TUM-format poses ``t[s] tx ty tz qx qy qz qw`` -> (timestamps_ns (N,), poses (N, 4, 4))."""
-    table = read_table(path, 8, skips)
-    times = table.times_ns(0, "s")
+def read_pose_table(path: Path, skips: SkipCounter, unit: str, quat_columns: list[int],
+                    delimiter: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pose rows ``t x y z`` + four quaternion columns -> (timestamps_ns (N,), poses (N, 4, 4)).
+
+    ``unit`` is the timestamp unit ("s" or "ns"); ``quat_columns`` are the positions of
+    ``qx qy qz qw`` among the seven values after the timestamp. Non-finite rows and rows that
+    do not advance in time are skipped and counted.
+    """
+    table = read_table(path, 8, skips, delimiter=delimiter)
+    times = table.times_ns(0, unit)
     values = table.floats(range(1, 8))
     keep = finite_rows(values, table, skips)
     table, times, values = table.subset(keep), times[keep], values[keep]
     keep = increasing(times, table, skips)
     times, values = times[keep], values[keep]
-    return times, poses_from_tq(values[:, :3], values[:, 3:7])
+    return times, poses_from_tq(values[:, :3], values[:, quat_columns])
+
+
+def read_tum_trajectory(path: Path, skips: SkipCounter) -> tuple[np.ndarray, np.ndarray]:
+    """TUM-format poses ``t[s] tx ty tz qx qy qz qw`` -> (timestamps_ns (N,), poses (N, 4, 4))."""
+    return read_pose_table(path, skips, "s", [3, 4, 5, 6])
 
 
 def read_timestamped_files(path: Path, skips: SkipCounter) -> tuple[np.ndarray, list[str], Table]:

@@ -32,9 +32,9 @@ import numpy as np
 
 from smapkit.datasets.base import (DatasetConfig, FrameRecord, ImuStream, RecordDataset,
                                    SkipCounter, Undistorter, as_config, dataset_root,
-                                   drop_missing_depth, existing_images, finite_rows,
-                                   first_depth_check, imu_from_table, increasing, interpolate_poses,
-                                   log, poses_from_tq, read_points_ply, read_table, require_file,
+                                   drop_missing_depth, existing_images, first_depth_check,
+                                   imu_from_table, increasing, interpolate_poses, log,
+                                   read_points_ply, read_pose_table, read_table, require_file,
                                    select_frames)
 from smapkit.errors import DataError
 from smapkit.interfaces import PluginSpec
@@ -140,15 +140,7 @@ def read_euroc_imu(path: Path, skips: SkipCounter) -> ImuStream:
 
 def read_euroc_poses(path: Path, skips: SkipCounter) -> tuple[np.ndarray, np.ndarray]:
     """EuRoC pose rows ``t [ns], px, py, pz, qw, qx, qy, qz[, ...]`` -> (timestamps_ns, poses)."""
-    table = read_table(path, 8, skips, delimiter=_delimiter(path))
-    times = table.times_ns(0, "ns")
-    values = table.floats(range(1, 8))
-    keep = finite_rows(values, table, skips)
-    table, times, values = table.subset(keep), times[keep], values[keep]
-    keep = increasing(times, table, skips)
-    times, values = times[keep], values[keep]
-    q_xyzw = values[:, [4, 5, 6, 3]]
-    return times, poses_from_tq(values[:, :3], q_xyzw)
+    return read_pose_table(path, skips, "ns", [4, 5, 6, 3], delimiter=_delimiter(path))
 
 
 def mav0_folder(root: Path) -> Path:
