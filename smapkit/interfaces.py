@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import threading
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Iterator
 
 import numpy as np
@@ -92,7 +92,6 @@ class KeyframeMap:
             self._covisibility.setdefault(b, {})[a] = weight
 
     def update_pose(self, keyframe_id: int, world_T_cam: np.ndarray) -> None:
-        from dataclasses import replace
         with self._lock:
             kf = self._keyframes[keyframe_id]
             self._keyframes[keyframe_id] = replace(kf, world_T_cam=np.array(world_T_cam, np.float64))

@@ -12,6 +12,7 @@ import queue
 import threading
 import time
 from collections import defaultdict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -32,18 +33,16 @@ class StageTimer:
         self._lock = threading.Lock()
         self.records: dict[str, list[float]] = defaultdict(list)
 
+    @contextmanager
     def time(self, stage: str):
-        timer = self
-
-        class _Span:
-            def __enter__(self):
-                self.t0 = time.perf_counter()
-
-            def __exit__(self, *exc):
-                ms = (time.perf_counter() - self.t0) * 1e3
-                with timer._lock:
-                    timer.records[stage].append(ms)
-        return _Span()
+        """Record the wall time of the ``with`` body under ``stage``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            ms = (time.perf_counter() - t0) * 1e3
+            with self._lock:
+                self.records[stage].append(ms)
 
     def mean_ms(self) -> dict[str, float]:
         with self._lock:

@@ -21,34 +21,27 @@ from smapkit.registry import GROUPS, Registry, _resolve, default_registry
 log = logging.getLogger(__name__)
 
 
-def build_stage(group: str, node: Any, registry: Registry | None = None) -> Any:
-    """Instantiate the plugin whose config dataclass ``node`` (a composed config node) holds."""
+def build_stage(cfg: DictConfig, group: str, registry: Registry | None = None) -> tuple[str, Any]:
+    """``(plugin name, instance)`` of the plugin whose config dataclass ``cfg[group]`` holds."""
     registry = registry or default_registry()
-    if node is None:
+    if OmegaConf.is_missing(cfg, group) or cfg[group] is None:
         raise SmapkitError(f"no {group} chosen; pick one with {group}=<name> "
                            f"(available: {', '.join(registry.specs(group))})")
-    config_type = OmegaConf.get_type(node) if isinstance(node, DictConfig) else type(node)
+    node = cfg[group]
+    config_type = OmegaConf.get_type(node)
     if config_type is None or config_type is dict:
         raise SmapkitError(f"the {group} config is a plain mapping, not a plugin config; "
                            f"choose a plugin with {group}=<name>")
     spec = registry.spec_for_config(group, config_type)
-    if isinstance(node, DictConfig):
-        missing = [k for k in node if OmegaConf.is_missing(node, k)]
-        if missing:
-            raise SmapkitError(f"{group}={spec.name} needs {', '.join(f'{group}.{k}' for k in missing)}; "
-                               f"add {group}.{missing[0]}=... to the command line")
-    config = OmegaConf.to_object(node) if isinstance(node, DictConfig) else node
-    return _resolve(spec.target)(config)
-
-
-def plugin_names(cfg: DictConfig, registry: Registry | None = None) -> dict[str, str]:
-    """``{group: plugin name}`` of a composed config."""
-    registry = registry or default_registry()
-    return {g: registry.spec_for_config(g, OmegaConf.get_type(cfg[g])).name for g in GROUPS}
+    missing = [k for k in node if OmegaConf.is_missing(node, k)]
+    if missing:
+        raise SmapkitError(f"{group}={spec.name} needs {', '.join(f'{group}.{k}' for k in missing)}; "
+                           f"add {group}.{missing[0]}=... to the command line")
+    return spec.name, _resolve(spec.target)(OmegaConf.to_object(node))
 
 
 def build_dataset(cfg: DictConfig, registry: Registry | None = None) -> Dataset:
-    return build_stage("dataset", cfg.dataset, registry)
+    return build_stage(cfg, "dataset", registry)[1]
 
 
 def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
@@ -60,12 +53,9 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     _seed_everything(int(cfg.seed))
-    for group in GROUPS:
-        if OmegaConf.is_missing(cfg, group):
-            raise SmapkitError(f"no {group} chosen; pick one with {group}=<name> "
-                               f"(available: {', '.join(registry.specs(group))})")
-    stages = {g: build_stage(g, cfg[g], registry) for g in GROUPS}
-    names = plugin_names(cfg, registry)
+    built = {g: build_stage(cfg, g, registry) for g in GROUPS}
+    names = {g: name for g, (name, _) in built.items()}
+    stages = {g: instance for g, (_, instance) in built.items()}
     log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
 
     keyframes_dir = output_dir / "keyframes"

@@ -27,7 +27,8 @@ from smapkit.types import Frame, KeyframeWindow
 
 
 @functools.lru_cache(maxsize=None)
-def small_sequence(width: int = 160, height: int = 120, duration_s: float = 3.0) -> tuple[tuple[Frame, ...], Dataset]:
+def small_sequence(width: int = 160, height: int = 120,
+                   duration_s: float = 3.0) -> tuple[tuple[Frame, ...], Dataset]:
     """Frames of a short synthetic sequence (easy motion), with GT pose and depth."""
     from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
 
