@@ -35,21 +35,28 @@ The paper gives ``sigma_f = 0.1 mm`` without a pixel pitch; smapkit reads it as 
 (the order of ``sigma_c``). For a physical value set ``sigma_f = 0.1 / pitch_mm`` (EuRoC's
 6 um pixels: 16.7 px, which would move the image border by ~10 px).
 
+The implementation (corners, noise) is :mod:`smapkit.simulation`, shared with the training
+app so that networks train on exactly these points.
+
 Effect of the paper's defaults: ``sigma_d = 0.45 m`` dominates (about 22 % of a 2 m depth;
 the paper's Table III keeps it at 0.45 for training and tests 0.6-0.8); ``sigma_uv = 3 px``
 places each depth 3-4 px away from its corner; the pose and intrinsics sigmas move points by
-well under a pixel. With ``sigma_uv = 3`` the reprojection errors below are about 3.8 px on
-average, so the pipeline's 2 px sparse-depth filter keeps only ~20 % of the points; the
-paper's MVS-alone protocol feeds all of them (set the pipeline's reprojection threshold to
-infinity to reproduce it).
+well under a pixel.
+
+**Reprojection error.** A VIO reports the residual of a landmark under its *own* estimate of
+the camera; the simulated tracker's estimate is the noisy camera of step 2, under which the
+noisy landmark ``X`` projects exactly to ``uv1``. ``reproj_error`` is therefore the distance
+between the reported pixel ``uv`` (``X`` in the true camera) and ``uv1``: the effect of the
+pose and intrinsics noise, well under a pixel with the paper's sigmas. The ``sigma_uv`` shift
+models a landmark misplaced in the image, which no residual of the tracker can see. So the
+pipeline's paper filter (<= 2 px) keeps the simulated points, and the network gets the
+paper's 250 points in the MVS-alone protocol (as in its training).
 
 **Landmarks.** The noise-free corners ``world_T_cam @ (d0 K^-1 [uv0, 1])`` are matched to a
 table of world-point landmarks: each point takes the id of the nearest unused landmark whose
 projection into the keyframe lies within ``match_radius_px`` and whose depth agrees with
 ``d0`` within ``match_depth_tol`` (relative); otherwise it founds a new landmark at its
 noise-free position. Shared ids give :class:`KeyframeMap` its covisibility weights.
-``reproj_error`` is the pixel distance between the noisy observation and the projection of
-the landmark into the true keyframe camera.
 """
 from __future__ import annotations
 
@@ -59,8 +66,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from smapkit.errors import SmapkitError
-from smapkit.geometry import invert_pose, make_pose, pose_distance, project, so3_exp, transform_points
+from smapkit.geometry import invert_pose, pose_distance, project, transform_points
 from smapkit.interfaces import KeyframeMap, PluginSpec, Tracker
+from smapkit.simulation import SparseNoise, detect_corners, simulate_vio_points  # noqa: F401 (re-exported)
 from smapkit.types import Frame, Keyframe, Observations, PinholeCamera, SensorRig, TrackingResult
 
 log = logging.getLogger(__name__)
@@ -96,51 +104,6 @@ class GroundTruthTrackerConfig:
     """Fail when this many first frames all lack a ground-truth pose."""
     seed: int = 0
     """Seed of the noise generator."""
-
-
-def detect_corners(image: np.ndarray, depth: np.ndarray, num_points: int,
-                   threshold: int = 10) -> np.ndarray:
-    """The ``num_points`` strongest FAST corners with valid depth: (N, 2) float64 pixels."""
-    import cv2
-
-    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    detector = cv2.FastFeatureDetector_create(threshold=int(threshold), nonmaxSuppression=True)
-    keypoints = detector.detect(np.ascontiguousarray(gray, np.uint8), None)
-    if not keypoints:
-        return np.zeros((0, 2))
-    uv = np.array([kp.pt for kp in keypoints], np.float64)
-    score = np.array([kp.response for kp in keypoints], np.float64)
-    u, v = np.round(uv).astype(np.int64).T
-    d = depth[v, u]
-    keep = np.isfinite(d) & (d > 0)
-    uv, score = uv[keep], score[keep]
-    order = np.argsort(-score, kind="stable")[:num_points]
-    return uv[order]
-
-
-def simulate_vio_points(uv0: np.ndarray, depth0: np.ndarray, camera: PinholeCamera,
-                        world_T_cam: np.ndarray, cfg: GroundTruthTrackerConfig,
-                        rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Noisy observations of points ``uv0`` (N, 2) at depths ``depth0`` (N,).
-
-    Steps 2-5 of the module docstring. Returns ``uv`` (N, 2) and ``depth`` (N,) in the true
-    camera ``(camera, world_T_cam)``; nothing is dropped here.
-    """
-    n = len(depth0)
-
-    def noise(sigma: float, shape) -> np.ndarray:
-        return rng.normal(0.0, sigma, shape) if sigma > 0 else np.zeros(shape)
-
-    fx, fy = np.array([camera.fx, camera.fy]) + noise(cfg.sigma_f, 2)
-    cx, cy = np.array([camera.cx, camera.cy]) + noise(cfg.sigma_c, 2)
-    rot = noise(np.deg2rad(cfg.sigma_R), 3)
-    dt = noise(cfg.sigma_t, 3)
-    noisy_world_T_cam = world_T_cam @ make_pose(so3_exp(rot), dt)
-    uv1 = uv0 + noise(cfg.sigma_uv, (n, 2))
-    d1 = depth0 + noise(cfg.sigma_d, n)
-    points_cam = np.stack([(uv1[:, 0] - cx) / fx * d1, (uv1[:, 1] - cy) / fy * d1, d1], axis=1)
-    points_world = transform_points(noisy_world_T_cam, points_cam)
-    return project(transform_points(invert_pose(world_T_cam), points_world), camera)
 
 
 class GroundTruthTracker(Tracker):
@@ -224,9 +187,8 @@ class GroundTruthTracker(Tracker):
         u0, v0 = np.round(uv0).astype(np.int64).T
         d0 = depth[v0, u0].astype(np.float64)
         ids = self._associate(uv0, d0, camera, pose)
-        uv, z = simulate_vio_points(uv0, d0, camera, pose, cfg, self.rng)
-        landmark_uv, _ = project(transform_points(invert_pose(pose), self.landmarks_world[ids]), camera)
-        reproj = np.linalg.norm(uv - landmark_uv, axis=1)
+        points = simulate_vio_points(uv0, d0, camera, pose, noise_of(cfg), self.rng)
+        uv, z, reproj = points.uv, points.depth, points.residual
         keep = ((z > 0) & (uv[:, 0] > -0.5) & (uv[:, 0] < camera.width - 0.5)
                 & (uv[:, 1] > -0.5) & (uv[:, 1] < camera.height - 0.5))
         self.counts["dropped_points"] += int((~keep).sum())
@@ -267,6 +229,13 @@ class GroundTruthTracker(Tracker):
             self.landmarks_world = np.concatenate([self.landmarks_world,
                                                    transform_points(pose, points_cam)])
         return ids
+
+
+def noise_of(cfg: GroundTruthTrackerConfig) -> SparseNoise:
+    """The :class:`~smapkit.simulation.SparseNoise` of a tracker config."""
+    return SparseNoise(num_points=cfg.num_points, fast_threshold=cfg.fast_threshold, sigma_f=cfg.sigma_f,
+                       sigma_c=cfg.sigma_c, sigma_R=cfg.sigma_R, sigma_t=cfg.sigma_t, sigma_d=cfg.sigma_d,
+                       sigma_uv=cfg.sigma_uv)
 
 
 SPEC = PluginSpec(name="groundtruth", config=GroundTruthTrackerConfig,

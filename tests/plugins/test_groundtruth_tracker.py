@@ -17,7 +17,7 @@ from smapkit.geometry import invert_pose, make_pose, pinhole_rays, so3_exp
 from smapkit.interfaces import KeyframeMap
 from smapkit.types import Frame, PinholeCamera, SensorRig
 from smapkit_plugins.groundtruth_tracker import (SPEC, GroundTruthTracker, GroundTruthTrackerConfig,
-                                                 detect_corners, simulate_vio_points)
+                                                 detect_corners, noise_of, simulate_vio_points)
 
 CAMERA = PinholeCamera(320, 240, 250.0, 250.0, 159.5, 119.5)
 DRAW_CAMERA = PinholeCamera(320, 240, 260.0, 240.0, 161.0, 118.0)  # fx != fy, cx != cy
@@ -128,8 +128,8 @@ def _draws(n_draws: int, **sigmas):
     uv0 = np.stack(np.meshgrid(g, g * 0.75), axis=-1).reshape(-1, 2)
     d0 = np.linspace(2.0, 3.0, len(uv0))
     pose = make_pose(so3_exp([0.1, -0.2, 0.3]), [1.0, 2.0, 3.0])
-    out = [simulate_vio_points(uv0, d0, DRAW_CAMERA, pose, cfg, rng) for _ in range(n_draws)]
-    return uv0, d0, np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
+    out = [simulate_vio_points(uv0, d0, DRAW_CAMERA, pose, noise_of(cfg), rng) for _ in range(n_draws)]
+    return uv0, d0, np.stack([o.uv for o in out]), np.stack([o.depth for o in out])
 
 
 def _cam_points(uv, d):
@@ -176,12 +176,16 @@ def test_noise_intrinsics_match_their_sigmas():
     assert np.abs(np.mean(f_noisy - [DRAW_CAMERA.fx, DRAW_CAMERA.fy], axis=0)).max() < 0.03
 
 
-def test_reprojection_errors_follow_the_pixel_noise(room):
+def test_reprojection_errors_are_residuals_under_the_noisy_camera(room):
+    # the paper's sigmas: pose and intrinsics noise move points well under a pixel, so the
+    # pipeline's 2 px filter keeps the paper's points (the 3 px pixel noise is invisible to it)
     tracker, kmap, _ = run(room, line_poses(5, 0.03))
     err = np.concatenate([kmap.get(k).observations.reproj_error for k in kmap.ids()])
-    # Rayleigh with sigma 3 px: mean 3.76 px, 20 % within the pipeline's 2 px filter
-    assert 3.2 < err.mean() < 4.4
-    assert 0.1 < (err <= 2.0).mean() < 0.3
+    assert len(err) > 400 and (err <= 2.0).mean() > 0.99 and err.mean() < 1.0
+    # a large pose noise shows up in the residuals
+    _, kmap, _ = run(room, line_poses(2, 0.03), sigma_R=1.0, sigma_t=0.05)
+    err = np.concatenate([kmap.get(k).observations.reproj_error for k in kmap.ids()])
+    assert err.mean() > 2.0
 
 
 def test_overlapping_keyframes_share_landmarks(room):
