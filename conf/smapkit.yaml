@@ -10,6 +10,7 @@ defaults:
   - completer: interp
   - mvs: planesweep
   - fuser: open3d
+  - viewer: none      # viewer=rerun: live 3D view / recording.rrd
   - _self_
 
 hydra:

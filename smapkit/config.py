@@ -19,9 +19,24 @@ from typing import Any, Optional
 from omegaconf import MISSING
 
 from smapkit.errors import SmapkitError
+from smapkit.progress import ProgressOptions
 from smapkit.registry import GROUPS, Registry
+from smapkit.viewer import ViewerOptions
 
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+
+def _find_conf_dir() -> Path:
+    """The installed config folder: the package ``smapkit_conf`` (the repository's ``conf/``,
+    shipped in the wheel and mapped there by editable installs); the source tree's ``conf/``
+    when smapkit runs uninstalled."""
+    from importlib.resources import files
+
+    try:
+        return Path(str(files("smapkit_conf")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[1] / "conf"
+
+
+CONF_DIR = _find_conf_dir()
 PRIMARY_CONFIG = "smapkit"
 
 
@@ -60,6 +75,8 @@ class SmapkitConfig:
     fuser: Any = MISSING
     pipeline: PipelineOptions = field(default_factory=PipelineOptions)
     evaluation: EvaluationOptions = field(default_factory=EvaluationOptions)
+    viewer: ViewerOptions = field(default_factory=ViewerOptions)        # viewer=rerun: live view
+    progress: ProgressOptions = field(default_factory=ProgressOptions)  # bar / log lines
     seed: int = 0
 
 
@@ -71,12 +88,35 @@ def normalise_overrides(overrides: list[str]) -> list[str]:
     return [_GROUP_OVERRIDE.sub(lambda m: m.group("group") + "=", o) for o in overrides]
 
 
-def available_choices(group: str, registry: Registry) -> list[str]:
-    """Plugin names plus the YAML presets in ``conf/<group>/``."""
+def available_choices(group: str, registry: Registry, search_dirs: list[Path] = ()) -> list[str]:
+    """Plugin names plus the YAML presets in ``conf/<group>/`` and in the user's
+    ``hydra.searchpath`` folders (``search_dirs``)."""
     names = set(registry.specs(group))
-    if (CONF_DIR / group).is_dir():
-        names.update(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+    for folder in (CONF_DIR, *search_dirs):
+        if (folder / group).is_dir():
+            names.update(p.stem for p in (folder / group).glob("*.yaml"))
     return sorted(names)
+
+
+def search_dirs(overrides: list[str]) -> list[Path]:
+    """The folders of a ``hydra.searchpath=[file://DIR, pkg://package]`` override."""
+    from importlib.resources import files
+
+    dirs = []
+    for text in overrides:
+        key, _, value = text.lstrip("+").partition("=")
+        if key != "hydra.searchpath":
+            continue
+        for item in value.strip("[]").split(","):
+            item = item.strip().strip("'\"")
+            if item.startswith("file://"):
+                dirs.append(Path(item[len("file://"):]).expanduser())
+            elif item.startswith("pkg://"):
+                try:
+                    dirs.append(Path(str(files(item[len("pkg://"):].replace("/", ".")))))
+                except (ModuleNotFoundError, TypeError):
+                    pass  # Hydra reports it
+    return dirs
 
 
 def validate_overrides(overrides: list[str], registry: Registry) -> None:
@@ -86,6 +126,7 @@ def validate_overrides(overrides: list[str], registry: Registry) -> None:
     from hydra.errors import HydraException
 
     parser = OverridesParser.create()
+    user_dirs = search_dirs(overrides)
     for text in overrides:
         try:
             override = parser.parse_override(text)
@@ -98,7 +139,7 @@ def validate_overrides(overrides: list[str], registry: Registry) -> None:
             continue
         value = override.value()
         values = value.list if isinstance(value, ChoiceSweep) else [value]
-        choices = available_choices(group, registry)
+        choices = available_choices(group, registry, user_dirs)
         for v in values:
             if isinstance(v, str) and v not in choices:
                 raise SmapkitError(f"unknown {group} '{v}'; available: {', '.join(choices)}")

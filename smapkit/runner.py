@@ -48,6 +48,8 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
         observers: list[Observer] = ()) -> dict:
     """Run the configured system on its dataset; returns the metrics written to disk."""
     from smapkit.evaluation import io as run_io
+    from smapkit.export import write_run_exports
+    from smapkit.viewer import run_observers
 
     registry = registry or default_registry()
     output_dir = Path(output_dir)
@@ -66,19 +68,22 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
                               kf.world_T_cam, kf.camera)
 
     opts = cfg.pipeline
-    pipeline = Pipeline(stages["dataset"], stages["tracker"], stages["keyframes"], stages["completer"],
+    ui = run_observers(cfg, output_dir, stages["dataset"])  # progress report, viewer=rerun
+    pipeline = Pipeline(ui.dataset, stages["tracker"], stages["keyframes"], ui.completer(stages["completer"]),
                         stages["mvs"], stages["fuser"], parallel=bool(opts.parallel),
                         queue_size=int(opts.queue_size), sparse_max_depth=float(opts.sparse_max_depth),
                         sparse_max_reproj_error=float(opts.sparse_max_reproj_error),
                         mesh_every=int(opts.mesh_every), max_frames=opts.max_frames,
-                        observers=list(observers), on_keyframe=write_keyframe)
+                        observers=list(observers) + ui.observers, on_keyframe=write_keyframe)
     result = pipeline.run()
+    ui.close(result)
     log.info("tracked %d frames, %d keyframes, %d mapped, %.1f s wall", result.frames,
              result.keyframes_total, len(result.mapped), result.wall_s)
 
     run_io.write_tum_trajectory(output_dir / "trajectory.txt", np.asarray(result.timestamps_ns),
                                 np.asarray(result.world_T_cam).reshape(-1, 4, 4))
     run_io.write_mesh_ply(output_dir / "mesh.ply", result.mesh)
+    write_run_exports(output_dir, result, stages["dataset"])  # OBJ/GLB, EuRoC csv, .npy, pictures
     fused = _render_fused_depth(result, stages["fuser"], keyframes_dir)
     metrics = _metrics(cfg, stages["dataset"], result, fused, names)
     run_io.write_metrics_json(output_dir / "metrics.json", metrics)
