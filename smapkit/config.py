@@ -50,6 +50,11 @@ class PipelineOptions:
     sparse_max_reproj_error: float = 2.0  # landmarks with larger reprojection error (px) dropped
     mesh_every: int = 5            # extract the mesh every N fusions for observers (0: only at the end)
     max_frames: Optional[int] = None  # stop after this many frames
+    on_stage_error: str = "skip"   # skip: log and skip a failing keyframe/frame; raise: stop the run
+    max_consecutive_failures: int = 10  # failures in a row of one stage that stop the run (0: never)
+    backlog: str = "wait"          # depth queue full: wait (tracking waits) or drop_oldest (live use)
+    grace_s: float = 20.0          # after SIGINT/SIGTERM/SIGHUP, seconds to map the queued keyframes
+    checkpoint_every: int = 0      # checkpoint map and trajectory every N fused keyframes (0: off)
 
 
 @dataclass
@@ -78,9 +83,10 @@ class SmapkitConfig:
     viewer: ViewerOptions = field(default_factory=ViewerOptions)        # viewer=rerun: live view
     progress: ProgressOptions = field(default_factory=ProgressOptions)  # bar / log lines
     seed: int = 0
+    resume: Optional[str] = None   # +resume=RUN_DIR: continue from RUN_DIR's last checkpoint
 
 
-_GROUP_OVERRIDE = re.compile(r"^\+{1,2}(?P<group>%s)=" % "|".join(GROUPS))
+_GROUP_OVERRIDE = re.compile(r"^\+{1,2}(?P<group>%s)=" % "|".join((*GROUPS, "resume")))
 
 
 def normalise_overrides(overrides: list[str]) -> list[str]:

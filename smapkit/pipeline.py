@@ -3,18 +3,38 @@
 In parallel mode (the paper's layout) three threads run joined by bounded queues:
 tracking -> dense depth (selection, sparse depth, completion, MVS) -> fusion, so fusion
 runs one step behind the network. Sequential mode runs the same steps inline, in order,
-and is deterministic. A full queue makes the producer wait: no keyframe is dropped.
+and is deterministic (bit-identical outputs for the same seed and config). Parallel mode
+maps the same keyframes with the same depth, but a plugin whose result depends on the
+fuser's state at selection time, or a ``drop_oldest`` backlog, can differ between runs.
+
+Reliability rules (``pipeline.*`` options, counted in the result and in ``metrics.json``):
+
+- Fault policy (``on_stage_error``): with ``skip`` (the default) a keyframe whose selection,
+  completion, MVS or fusion raises, returns NaN/inf depth or depth of the wrong shape, or
+  whose pose is not rigid, is logged with its id and skipped; a frame on which the tracker
+  raises or returns a non-rigid pose is marked not ok, left out of the trajectory, and the
+  run goes on. ``max_consecutive_failures`` failures in a row of the same stage stop the run
+  with a :class:`StageError`. With ``raise`` the first failure stops the run. Either way the
+  outputs built so far are kept (``Pipeline.result``) for the caller to write.
+- Backlog (``backlog``): when mapping falls behind tracking and the depth queue is full,
+  ``wait`` makes tracking wait (no keyframe lost; waits counted), ``drop_oldest`` drops the
+  oldest queued keyframe (for live use; drops counted).
+- Stops: a :class:`StopRequest` (the CLI's signal handlers) or a KeyboardInterrupt stops
+  reading frames; the queued keyframes are mapped within ``grace_s`` seconds, then dropped.
+  A second request drops them at once (the keyframe in progress finishes). Every worker
+  thread is joined before :meth:`Pipeline.run` returns or raises.
 """
 from __future__ import annotations
 
 import logging
 import queue
+import resource
 import threading
 import time
 from collections import defaultdict
 from contextlib import contextmanager
-from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -24,6 +44,8 @@ from smapkit.interfaces import (Dataset, DepthCompleter, Fuser, KeyframeMap, Key
 from smapkit.types import DepthPrediction, DepthPrior, Keyframe, Mesh, TrackingResult
 
 log = logging.getLogger(__name__)
+
+STAGE_GROUPS = ("tracker", "keyframes", "completer", "mvs", "fuser")
 
 
 class StageTimer:
@@ -59,13 +81,129 @@ class Observer(Protocol):
 
 @dataclass
 class MappedKeyframe:
-    """A keyframe that went through MVS: its snapshot, sparse depth, prior and prediction."""
+    """A keyframe that went through MVS: its snapshot, sparse depth, prior and prediction.
+
+    ``sparse_depth`` and ``prior`` are dropped (None) once the keyframe is fused, so a long
+    run holds only the prediction of each mapped keyframe. ``restored`` marks a keyframe
+    read back from a checkpoint (``+resume``) rather than mapped in this run.
+    """
 
     keyframe: Keyframe
     source_ids: tuple[int, ...]
-    sparse_depth: np.ndarray
-    prior: DepthPrior
+    sparse_depth: np.ndarray | None
+    prior: DepthPrior | None
     prediction: DepthPrediction
+    restored: bool = False
+
+
+@dataclass
+class Fault:
+    """One stage failure: which stage and plugin, on which keyframe or frame, and what."""
+
+    group: str
+    plugin: str
+    what: str
+    keyframe_id: int | None = None
+    frame_index: int | None = None
+    timestamp_ns: int | None = None
+
+    def where(self) -> str:
+        parts = []
+        if self.keyframe_id is not None:
+            parts.append(f"keyframe {self.keyframe_id}")
+        if self.frame_index is not None:
+            parts.append(f"frame {self.frame_index}")
+        if self.timestamp_ns is not None:
+            parts.append(f"t={self.timestamp_ns} ns")
+        return ", ".join(parts) or "the run"
+
+    def as_dict(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if v is not None}
+
+
+class StageError(RuntimeError):
+    """A stage failed and the fault policy stops the run (``raise``, or too many in a row).
+
+    The message names the plugin and the keyframe (or frame); ``fault`` holds the details
+    and ``__cause__`` the plugin's own exception, when it raised one.
+    """
+
+    def __init__(self, message: str, fault: Fault) -> None:
+        super().__init__(message)
+        self.fault = fault
+
+
+class FaultPolicy:
+    """Counts stage failures and decides whether the run goes on (thread-safe)."""
+
+    KEEP = 20  # faults listed in full in metrics.json; the rest are only counted
+
+    def __init__(self, mode: str = "skip", max_consecutive: int = 10,
+                 names: dict[str, str] | None = None) -> None:
+        if mode not in ("skip", "raise"):
+            raise ValueError(f"on_stage_error must be 'skip' or 'raise', got {mode!r}")
+        self.mode, self.max_consecutive = mode, max(0, int(max_consecutive))
+        self.names = dict(names or {})
+        self._lock = threading.Lock()
+        self.counts: dict[str, int] = defaultdict(int)
+        self._in_a_row: dict[str, int] = defaultdict(int)
+        self.faults: list[Fault] = []
+
+    def succeeded(self, group: str) -> None:
+        self._in_a_row[group] = 0
+
+    def failed(self, group: str, what: str, exc: BaseException | None = None, **where) -> None:
+        """Record a failure; raises :class:`StageError` when the policy stops the run."""
+        fault = Fault(group, self.names.get(group, group), what, **where)
+        with self._lock:
+            self.counts[group] += 1
+            self._in_a_row[group] += 1
+            in_a_row = self._in_a_row[group]
+            if len(self.faults) < self.KEEP:
+                self.faults.append(fault)
+        label = f"{group}={fault.plugin}"
+        if self.mode == "raise":
+            raise StageError(f"{label} failed on {fault.where()}: {what}", fault) from exc
+        if self.max_consecutive and in_a_row >= self.max_consecutive:
+            raise StageError(f"{label} failed {in_a_row} times in a row (pipeline."
+                             f"max_consecutive_failures={self.max_consecutive}); stopping. "
+                             f"Last failure on {fault.where()}: {what}", fault) from exc
+        log.warning("%s failed on %s: %s; skipped (pipeline.on_stage_error=skip)", label,
+                    fault.where(), what)
+
+    def summary(self) -> dict:
+        with self._lock:
+            return {"policy": self.mode, "max_consecutive_failures": self.max_consecutive,
+                    "counts": dict(self.counts), "total": int(sum(self.counts.values())),
+                    "first": [f.as_dict() for f in self.faults]}
+
+
+class StopRequest:
+    """Stop requests from signal handlers or other threads.
+
+    The first :meth:`request` asks for a graceful stop (no more frames, map what is queued),
+    a second one for an immediate stop. Only plain attribute writes happen here (no locks),
+    so a signal handler may call it at any point of the main thread.
+    """
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.reason: str | None = None       # e.g. "SIGTERM"
+        self.first_at: float | None = None   # time.monotonic() of the first request
+        self.phase = "setup"                 # "setup", "running" or "writing" (set by the runner)
+
+    def request(self, reason: str) -> None:
+        if self.count == 0:
+            self.reason, self.first_at = reason, time.monotonic()
+        self.count += 1
+
+    @property
+    def stop_reading(self) -> bool:
+        return self.count >= 1
+
+    @property
+    def stop_now(self) -> bool:
+        return self.count >= 2
 
 
 @dataclass
@@ -77,10 +215,16 @@ class RunResult:
     tracking_ok: list[bool] = field(default_factory=list)
     mapped: list[MappedKeyframe] = field(default_factory=list)
     keyframes_total: int = 0
+    frames_read: int = 0
     mesh: Mesh | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
     interrupted: bool = False
+    stop_reason: str | None = None          # "SIGTERM", "SIGINT", ... when interrupted
+    faults: dict = field(default_factory=dict)
+    backlog: dict = field(default_factory=dict)
+    peak_rss_mb: float = 0.0
+    error: BaseException | None = None      # what ended the run early (also raised by run())
 
     @property
     def frames(self) -> int:
@@ -91,6 +235,30 @@ class RunResult:
         if len(self.timestamps_ns) < 2:
             return 0.0
         return (self.timestamps_ns[-1] - self.timestamps_ns[0]) * 1e-9
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process so far, in MiB (Linux: ``ru_maxrss`` in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def is_rigid(T: np.ndarray, atol: float = 1e-4) -> bool:
+    """Whether ``T`` is a finite 4x4 rigid transform (orthonormal rotation, det +1)."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        return False
+    R = T[:3, :3]
+    return (np.allclose(T[3], [0, 0, 0, 1], atol=atol) and np.allclose(R.T @ R, np.eye(3), atol=atol)
+            and abs(np.linalg.det(R) - 1.0) < atol)
+
+
+def _depth_problem(depth: np.ndarray, shape: tuple[int, int]) -> str | None:
+    depth = np.asarray(depth)
+    if depth.shape != shape:
+        return f"returned depth of shape {depth.shape}, expected {shape}"
+    if not np.isfinite(depth).all():
+        return f"returned NaN/inf depth ({int((~np.isfinite(depth)).sum())} pixels)"
+    return None
 
 
 _DONE = object()
@@ -106,6 +274,16 @@ class Pipeline:
         mesh_every: extract a mesh for observers every N fusions (0 = never during the run).
         max_frames: stop after this many frames.
         on_keyframe: called in the fusion thread with each fused keyframe (e.g. to write it).
+        on_stage_error: ``skip`` or ``raise`` (see the module docstring).
+        max_consecutive_failures: failures in a row of one stage that stop the run (0 = never).
+        backlog: ``wait`` or ``drop_oldest`` when the depth queue is full.
+        grace_s: after a stop request, seconds left to map the queued keyframes.
+        stop: stop requests (signals); the pipeline polls it between frames and keyframes.
+        names: plugin name per stage group, for messages (default: class names).
+        checkpoint_every: call ``on_checkpoint(result)`` every N fused keyframes (0 = never).
+        restored: keyframes mapped by an earlier run (``+resume``); their timestamps are not
+            mapped again. ``fuser_loaded`` says whether the fuser already holds them (its
+            map was loaded); otherwise their depth is fused again.
     """
 
     def __init__(self, dataset: Dataset, tracker: Tracker, selector: KeyframeSelector,
@@ -113,7 +291,14 @@ class Pipeline:
                  queue_size: int = 4, sparse_max_depth: float = 5.0,
                  sparse_max_reproj_error: float = 2.0, mesh_every: int = 5,
                  max_frames: int | None = None, observers: list[Observer] = (),
-                 on_keyframe: Callable[[MappedKeyframe], None] | None = None) -> None:
+                 on_keyframe: Callable[[MappedKeyframe], None] | None = None,
+                 on_stage_error: str = "skip", max_consecutive_failures: int = 10,
+                 backlog: str = "wait", grace_s: float = 60.0, stop: StopRequest | None = None,
+                 names: dict[str, str] | None = None, checkpoint_every: int = 0,
+                 on_checkpoint: Callable[[RunResult], None] | None = None,
+                 restored: dict[int, DepthPrediction] | None = None, fuser_loaded: bool = False) -> None:
+        if backlog not in ("wait", "drop_oldest"):
+            raise ValueError(f"backlog must be 'wait' or 'drop_oldest', got {backlog!r}")
         self.dataset, self.tracker, self.selector = dataset, tracker, selector
         self.completer, self.mvs, self.fuser = completer, mvs, fuser
         self.parallel, self.queue_size = parallel, max(1, queue_size)
@@ -121,17 +306,49 @@ class Pipeline:
         self.mesh_every, self.max_frames = mesh_every, max_frames
         self.observers = list(observers)
         self.on_keyframe = on_keyframe
+        stages = {"tracker": tracker, "keyframes": selector, "completer": completer, "mvs": mvs,
+                  "fuser": fuser}
+        self.names = {g: (names or {}).get(g, type(s).__name__) for g, s in stages.items()}
+        self.faults = FaultPolicy(on_stage_error, max_consecutive_failures, self.names)
+        self.backlog_policy, self.grace_s = backlog, float(grace_s)
+        self.stop = stop if stop is not None else StopRequest()
+        self.checkpoint_every, self.on_checkpoint = max(0, int(checkpoint_every)), on_checkpoint
+        self.restored = dict(restored or {})
+        self.fuser_loaded = fuser_loaded
         self.keyframe_map = KeyframeMap()
         self.timer = StageTimer()
         self.result = RunResult()
-        self._stop = threading.Event()
+        self._stop = threading.Event()       # drop whatever is queued (errors, second request)
         self._errors: list[BaseException] = []
         self._fusions = 0
+        self._backlog = {"waits": 0, "wait_s": 0.0, "dropped_keyframes": 0, "dropped_on_stop": 0,
+                         "max_depth_queue": 0}
+        self._noticed = 0                    # stop requests already logged
 
     # --- the three steps -------------------------------------------------------------
-    def _track(self, frame) -> TrackingResult:
+    def _call(self, group: str, fn: Callable[[], Any], where: dict,
+              check: Callable[[Any], str | None] | None = None) -> tuple[bool, Any]:
+        """Run one stage call under the fault policy: ``(ok, value)``."""
+        try:
+            value = fn()
+        except Exception as exc:
+            self.faults.failed(group, f"raised {type(exc).__name__}: {exc}", exc, **where)
+            return False, None
+        problem = check(value) if check is not None else None
+        if problem:
+            self.faults.failed(group, problem, **where)
+            return False, None
+        self.faults.succeeded(group)
+        return True, value
+
+    def _track(self, frame) -> TrackingResult | None:
+        where = {"frame_index": frame.index, "timestamp_ns": frame.timestamp_ns}
+        self.result.frames_read += 1
         with self.timer.time("tracking"):
-            res = self.tracker.track(frame)
+            ok, res = self._call("tracker", lambda: self.tracker.track(frame), where,
+                                 lambda r: None if is_rigid(r.world_T_cam) else "returned a non-rigid pose")
+        if not ok:
+            return None
         self.result.timestamps_ns.append(res.timestamp_ns)
         self.result.world_T_cam.append(np.asarray(res.world_T_cam, np.float64))
         self.result.tracking_ok.append(bool(res.ok))
@@ -141,21 +358,38 @@ class Pipeline:
             ob.on_tracked(res)
         return res
 
-    def _dense_depth(self, keyframe_id: int) -> MappedKeyframe | None:
+    def _keyframe_item(self, keyframe: Keyframe):
+        """What goes down the queues for a new keyframe: its id, or a restored keyframe."""
+        prediction = self.restored.get(keyframe.timestamp_ns)
+        if prediction is None:
+            return keyframe.keyframe_id
+        return MappedKeyframe(keyframe, (), None, None, prediction, restored=True)
+
+    def _dense_depth(self, item) -> MappedKeyframe | None:
+        if isinstance(item, MappedKeyframe):   # restored from a checkpoint: no MVS
+            return item
+        keyframe_id = item
+        ref = self.keyframe_map.get(keyframe_id)
+        where = {"keyframe_id": keyframe_id, "frame_index": ref.frame_index, "timestamp_ns": ref.timestamp_ns}
+        shape = (ref.camera.height, ref.camera.width)
         with self.timer.time("selection"):
-            window = self.selector.select(self.keyframe_map, keyframe_id)
-        if window is None:
+            ok, window = self._call("keyframes", lambda: self.selector.select(self.keyframe_map, keyframe_id),
+                                    where)
+        if not ok or window is None:
             return None
         ref = window.reference
         sparse = sparse_depth_map(ref.observations, ref.camera, self.sparse_max_depth,
                                   self.sparse_max_reproj_error)
         with self.timer.time("completion"):
-            prior = self.completer.complete(ref.image, sparse, ref.camera)
+            ok, prior = self._call("completer", lambda: self.completer.complete(ref.image, sparse, ref.camera),
+                                   where, lambda p: _depth_problem(p.depth, shape))
+        if not ok:
+            return None
         with self.timer.time("mvs"):
-            prediction = self.mvs.predict(window, prior)
-        if prediction.depth.shape != (ref.camera.height, ref.camera.width):
-            raise ValueError(f"{type(self.mvs).__name__} returned depth of shape "
-                             f"{prediction.depth.shape}, expected {(ref.camera.height, ref.camera.width)}")
+            ok, prediction = self._call("mvs", lambda: self.mvs.predict(window, prior), where,
+                                        lambda p: _depth_problem(p.depth, shape))
+        if not ok:
+            return None
         for ob in self.observers:
             ob.on_depth(ref, prediction)
         return MappedKeyframe(ref, tuple(s.keyframe_id for s in window.sources), sparse, prior, prediction)
@@ -163,58 +397,126 @@ class Pipeline:
     def _fuse(self, mapped: MappedKeyframe) -> None:
         kf = mapped.keyframe
         world_T_cam = self.keyframe_map.get(kf.keyframe_id).world_T_cam  # latest (refined) pose
-        with self.timer.time("fusion"):
-            self.fuser.integrate(mapped.prediction.depth, kf.image, kf.camera, world_T_cam)
+        where = {"keyframe_id": kf.keyframe_id, "frame_index": kf.frame_index, "timestamp_ns": kf.timestamp_ns}
+        if not is_rigid(world_T_cam):
+            self.faults.failed("tracker", "keyframe pose is not rigid", **where)
+            return
+        if not (mapped.restored and self.fuser_loaded):
+            with self.timer.time("fusion"):
+                ok, _ = self._call("fuser", lambda: self.fuser.integrate(mapped.prediction.depth, kf.image,
+                                                                         kf.camera, world_T_cam), where)
+            if not ok:
+                return
+        mapped = replace(mapped, sparse_depth=None, prior=None)  # keep only what scoring needs
         self.result.mapped.append(mapped)
         self._fusions += 1
         if self.on_keyframe is not None:
             self.on_keyframe(mapped)
+        if self.checkpoint_every and self.on_checkpoint is not None and not mapped.restored \
+                and len(self.result.mapped) % self.checkpoint_every == 0:
+            with self.timer.time("checkpoint"):
+                self.on_checkpoint(self.result)
         if self.observers and self.mesh_every > 0 and self._fusions % self.mesh_every == 0:
             with self.timer.time("meshing"):
-                mesh = self.fuser.extract_mesh()
-            for ob in self.observers:
-                ob.on_mesh(mesh)
+                ok, mesh = self._call("fuser", self.fuser.extract_mesh, where)
+            if ok:
+                for ob in self.observers:
+                    ob.on_mesh(mesh)
+
+    # --- stops -----------------------------------------------------------------------
+    def _halted(self) -> bool:
+        """Drop what is queued: an error, a second stop request, or the grace time is over."""
+        if self._stop.is_set():
+            return True
+        if self.stop.stop_now:
+            self._notice()
+            self._stop.set()
+            return True
+        if self.stop.first_at is not None and time.monotonic() - self.stop.first_at > self.grace_s:
+            log.warning("the grace time of %.0f s after %s is over: dropping the queued keyframes",
+                        self.grace_s, self.stop.reason)
+            self._stop.set()
+            return True
+        return False
+
+    def _notice(self) -> None:
+        """Log each stop request once, from a pipeline thread (not the signal handler)."""
+        if self.stop.count > self._noticed:
+            if self._noticed == 0:
+                self.result.interrupted, self.result.stop_reason = True, self.stop.reason
+                log.warning("%s: no more frames; mapping the queued keyframes (at most %.0f s; send "
+                            "it again to stop now)", self.stop.reason, self.grace_s)
+            if self.stop.count >= 2:
+                log.warning("stop requested again: dropping the queued keyframes")
+            self._noticed = self.stop.count
+
+    def _keyboard_interrupt(self) -> None:
+        self.stop.request("SIGINT")
+        self._notice()
 
     # --- drivers ---------------------------------------------------------------------
     def _frames(self):
         for i, frame in enumerate(self.dataset):
+            if self.stop.stop_reading:
+                self._notice()
+                return
             if self._stop.is_set() or (self.max_frames is not None and i >= self.max_frames):
                 return
             yield frame
 
     def run(self) -> RunResult:
-        """Process the whole dataset.
+        """Process the whole dataset; returns :attr:`result`.
 
-        Ctrl-C stops reading frames; the keyframes already queued are still mapped and fused
-        (in parallel mode), and the result is marked ``interrupted``. A second Ctrl-C drops
-        the queued keyframes and stops at once.
+        Raises the error that ended the run early (a :class:`StageError` or any other
+        exception) after every thread has stopped and the mesh of what was fused is built;
+        :attr:`result` then holds what was made so far.
         """
         self.tracker.start(self.dataset.rig, self.keyframe_map)
         t0 = time.perf_counter()
         try:
-            if self.parallel:
-                self._run_parallel()
-            else:
-                self._run_sequential()
-        except KeyboardInterrupt:
-            log.warning("interrupted: stopping and writing what was mapped so far")
-            self._stop.set()
-            self.result.interrupted = True
-        finally:
-            self.tracker.finish()
+            try:
+                if self.parallel:
+                    self._run_parallel()
+                else:
+                    self._run_sequential()
+            except KeyboardInterrupt:
+                self._keyboard_interrupt()
+                log.warning("interrupted: stopping and writing what was mapped so far")
+            finally:
+                self.tracker.finish()
+        except BaseException as exc:
+            self.result.error = exc
+        self._notice()
+        self._finish(t0)
+        if self.result.error is not None:
+            raise self.result.error
+        return self.result
+
+    def _finish(self, t0: float) -> None:
         with self.timer.time("meshing"):
-            self.result.mesh = self.fuser.extract_mesh()
+            try:
+                self.result.mesh = self.fuser.extract_mesh()
+            except Exception as exc:
+                log.error("%s could not extract the final mesh: %s: %s", self.names["fuser"],
+                          type(exc).__name__, exc)
+                if self.result.error is None:
+                    self.result.error = exc
         self.result.wall_s = time.perf_counter() - t0
         self.result.timings_ms = self.timer.mean_ms()
-        return self.result
+        self.result.faults = self.faults.summary()
+        self.result.faults["failed_frames"] = self.faults.counts.get("tracker", 0)
+        self.result.backlog = {"policy": self.backlog_policy,
+                               **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in self._backlog.items()}}
+        self.result.peak_rss_mb = round(peak_rss_mb(), 1)
 
     def _run_sequential(self) -> None:
         for frame in self._frames():
             res = self._track(frame)
-            if res.keyframe is not None:
-                mapped = self._dense_depth(res.keyframe.keyframe_id)
-                if mapped is not None:
-                    self._fuse(mapped)
+            if res is None or res.keyframe is None:
+                continue
+            mapped = self._dense_depth(self._keyframe_item(res.keyframe))
+            if mapped is not None:
+                self._fuse(mapped)
 
     def _worker(self, name: str, inbox: queue.Queue, step, outbox: queue.Queue | None) -> threading.Thread:
         def loop():
@@ -223,7 +525,8 @@ class Pipeline:
                     item = inbox.get()
                     if item is _DONE:
                         break
-                    if self._stop.is_set():
+                    if self._halted():
+                        self._backlog["dropped_on_stop"] += 1
                         continue  # drain so the producer never blocks
                     out = step(item)
                     if outbox is not None and out is not None:
@@ -240,14 +543,39 @@ class Pipeline:
         thread.start()
         return thread
 
-    def _put(self, q: queue.Queue, item) -> None:
+    def _put(self, q: queue.Queue, item, drop_oldest: bool = False) -> None:
+        """Put ``item``; a full queue waits (counted) or, with ``drop_oldest``, loses its head."""
+        waited = None
         while True:
             try:
-                q.put(item, timeout=0.1)
-                return
+                q.put_nowait(item)
+                break
             except queue.Full:
-                if self._stop.is_set():
-                    return
+                pass
+            if drop_oldest:
+                try:
+                    old = q.get_nowait()
+                except queue.Empty:
+                    continue
+                if isinstance(old, MappedKeyframe):  # restored from a checkpoint: never dropped
+                    q.put(old)
+                    drop_oldest = False
+                    continue
+                self._backlog["dropped_keyframes"] += 1
+                log.info("backlog: dropped queued keyframe %s (pipeline.backlog=drop_oldest)", old)
+                continue
+            if waited is None:
+                waited = time.perf_counter()
+                self._backlog["waits"] += 1
+            if self._halted():
+                break
+            try:
+                q.put(item, timeout=0.1)
+                break
+            except queue.Full:
+                continue
+        if waited is not None:
+            self._backlog["wait_s"] += time.perf_counter() - waited
 
     def _run_parallel(self) -> None:
         to_depth: queue.Queue = queue.Queue(self.queue_size)
@@ -260,12 +588,14 @@ class Pipeline:
                     if self._stop.is_set():
                         break
                     res = self._track(frame)
-                    if res.keyframe is not None:
-                        self._put(to_depth, res.keyframe.keyframe_id)
+                    if res is None or res.keyframe is None:
+                        continue
+                    item = self._keyframe_item(res.keyframe)
+                    drop = self.backlog_policy == "drop_oldest" and not isinstance(item, MappedKeyframe)
+                    self._put(to_depth, item, drop_oldest=drop)
+                    self._backlog["max_depth_queue"] = max(self._backlog["max_depth_queue"], to_depth.qsize())
             except KeyboardInterrupt:
-                self.result.interrupted = True
-                log.warning("interrupted: no more frames; mapping the %d queued keyframes "
-                            "(Ctrl-C again to stop now)", to_depth.qsize())
+                self._keyboard_interrupt()
         except BaseException:
             self._stop.set()
             raise
@@ -275,17 +605,17 @@ class Pipeline:
             raise self._errors[0]
 
     def _close(self, first: queue.Queue, threads: list[threading.Thread]) -> None:
-        """Send the end marker down the queues and wait for the workers; a Ctrl-C while
-        waiting makes them drop what is left."""
+        """Send the end marker down the queues and wait for the workers; a second stop request
+        (or Ctrl-C) while waiting, or the end of the grace time, makes them drop what is left."""
         delivered = False
         while not delivered or any(t.is_alive() for t in threads):
             try:
+                self._notice()
+                self._halted()
                 if not delivered:
                     first.put(_DONE)  # the workers drain, so this returns
                     delivered = True
                 for thread in threads:
                     thread.join(timeout=0.2)
             except KeyboardInterrupt:
-                log.warning("interrupted again: dropping the queued keyframes")
-                self._stop.set()
-                self.result.interrupted = True
+                self._keyboard_interrupt()

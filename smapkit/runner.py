@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from smapkit.errors import SmapkitError
 from smapkit.interfaces import Dataset
-from smapkit.pipeline import MappedKeyframe, Observer, Pipeline, RunResult
+from smapkit.pipeline import MappedKeyframe, Observer, Pipeline, RunResult, StopRequest
 from smapkit.registry import GROUPS, Registry, _resolve, default_registry
 
 log = logging.getLogger(__name__)
@@ -45,8 +45,14 @@ def build_dataset(cfg: DictConfig, registry: Registry | None = None) -> Dataset:
 
 
 def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
-        observers: list[Observer] = ()) -> dict:
-    """Run the configured system on its dataset; returns the metrics written to disk."""
+        observers: list[Observer] = (), stop: StopRequest | None = None) -> dict:
+    """Run the configured system on its dataset; returns the metrics written to disk.
+
+    Every output is written on every way out of the pipeline: a finished run, a stop request
+    (``stop``, the CLI's signal handlers) or a crash. A crash re-raises its error (a
+    :class:`smapkit.pipeline.StageError` names the plugin and keyframe) after writing.
+    """
+    from smapkit.checkpoint import Checkpointer, Resume
     from smapkit.evaluation import io as run_io
     from smapkit.export import write_run_exports
     from smapkit.viewer import run_observers
@@ -69,27 +75,71 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
 
     opts = cfg.pipeline
     ui = run_observers(cfg, output_dir, stages["dataset"])  # progress report, viewer=rerun
+    resume = Resume(cfg, cfg.resume) if cfg.get("resume") else None
+    fuser_loaded = resume.load_map(stages["fuser"], names["fuser"]) if resume else False
+    checkpointer = (Checkpointer(cfg, output_dir, stages["fuser"], names["fuser"])
+                    if int(opts.checkpoint_every) > 0 else None)
     pipeline = Pipeline(ui.dataset, stages["tracker"], stages["keyframes"], ui.completer(stages["completer"]),
                         stages["mvs"], stages["fuser"], parallel=bool(opts.parallel),
                         queue_size=int(opts.queue_size), sparse_max_depth=float(opts.sparse_max_depth),
                         sparse_max_reproj_error=float(opts.sparse_max_reproj_error),
                         mesh_every=int(opts.mesh_every), max_frames=opts.max_frames,
-                        observers=list(observers) + ui.observers, on_keyframe=write_keyframe)
-    result = pipeline.run()
+                        observers=list(observers) + ui.observers, on_keyframe=write_keyframe,
+                        on_stage_error=str(opts.on_stage_error),
+                        max_consecutive_failures=int(opts.max_consecutive_failures),
+                        backlog=str(opts.backlog), grace_s=float(opts.grace_s), stop=stop, names=names,
+                        checkpoint_every=int(opts.checkpoint_every), on_checkpoint=checkpointer,
+                        restored=resume.restored if resume else None, fuser_loaded=fuser_loaded)
+    if stop is not None:
+        stop.phase = "running"
+    crash: BaseException | None = None
+    try:
+        result = pipeline.run()
+    except BaseException as exc:  # written below, then raised again
+        crash, result = exc, pipeline.result
+    finally:
+        if stop is not None:
+            stop.phase = "writing"
     ui.close(result)
     log.info("tracked %d frames, %d keyframes, %d mapped, %.1f s wall", result.frames,
              result.keyframes_total, len(result.mapped), result.wall_s)
+    if result.faults.get("total"):
+        log.warning("stage failures: %s", ", ".join(f"{g}: {n}" for g, n in result.faults["counts"].items()))
 
     run_io.write_tum_trajectory(output_dir / "trajectory.txt", np.asarray(result.timestamps_ns),
                                 np.asarray(result.world_T_cam).reshape(-1, 4, 4))
-    run_io.write_mesh_ply(output_dir / "mesh.ply", result.mesh)
-    write_run_exports(output_dir, result, stages["dataset"])  # OBJ/GLB, EuRoC csv, .npy, pictures
-    fused = _render_fused_depth(result, stages["fuser"], keyframes_dir)
-    metrics = _metrics(cfg, stages["dataset"], result, fused, names)
+    if result.mesh is not None:
+        run_io.write_mesh_ply(output_dir / "mesh.ply", result.mesh)
+    extra = {"resumed_from": str(resume.run_dir), "restored_keyframes": len(resume.restored),
+             "resume_map_loaded": fuser_loaded,
+             "resume_max_pose_change_m": resume.check_trajectory(result)} if resume else {}
+    if checkpointer is not None:
+        extra["checkpoints"] = checkpointer.count
+    if crash is not None:
+        extra["error"] = f"{type(crash).__name__}: {crash}"
+    # counts and timing first (cheap), so a second kill during scoring still leaves a metrics.json
+    metrics = _metrics(cfg, stages["dataset"], result, {}, names, score_it=False) | extra
     run_io.write_metrics_json(output_dir / "metrics.json", metrics)
+    try:
+        write_run_exports(output_dir, result, stages["dataset"])  # OBJ/GLB, EuRoC csv, .npy, pictures
+    except Exception:
+        if crash is None:
+            raise
+        log.exception("exports of the crashed run failed")
+    if crash is None or result.mesh is not None:
+        try:
+            fused = _render_fused_depth(result, stages["fuser"], keyframes_dir)
+            metrics = _metrics(cfg, stages["dataset"], result, fused, names) | extra
+            run_io.write_metrics_json(output_dir / "metrics.json", metrics)
+        except Exception:
+            if crash is None:
+                raise
+            log.exception("scoring the crashed run failed; metrics.json holds the counts only")
     skipped = stages["dataset"].skipped
     if skipped:
         log.warning("dataset skips: %s", ", ".join(f"{k}: {v}" for k, v in skipped.items()))
+    if crash is not None:
+        raise crash
     return metrics
 
 
@@ -106,7 +156,7 @@ def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[i
 
 
 def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[int, np.ndarray],
-             names: dict[str, str]) -> dict:
+             names: dict[str, str], score_it: bool = True) -> dict:
     from smapkit.evaluation.io import KeyframeRecord
 
     metrics: dict[str, Any] = {"dataset": getattr(dataset, "name", names["dataset"]),
@@ -114,7 +164,11 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
                                "keyframes": result.keyframes_total, "mapped_keyframes": len(result.mapped)}
     if result.interrupted:
         metrics["interrupted"] = True
-    if cfg.evaluation.enabled:
+        metrics["signal"] = result.stop_reason
+    metrics["faults"] = result.faults
+    metrics["backlog"] = result.backlog
+    metrics["memory"] = {"peak_rss_mb": result.peak_rss_mb}
+    if cfg.evaluation.enabled and score_it:
         kfs = [m.keyframe for m in result.mapped]
         views = [(k.timestamp_ns, k.camera, k.gt_world_T_cam, k.gt_depth) for k in kfs]
         records = [KeyframeRecord(k.timestamp_ns, m.prediction.depth, k.world_T_cam, k.camera,
@@ -145,17 +199,26 @@ def score(cfg: DictConfig, dataset: Dataset, views, trajectory, records, mesh) -
 
     ev = cfg.evaluation
     seen = [v for v in views if v[2] is not None and v[3] is not None]
+    points, reference = dataset.groundtruth_points(), "dataset ground truth"
+    if points is None and seen and ev.get("reference_mesh", True):  # real data: fuse its sensor depth
+        from smapkit.evaluation.reference import sensor_depth_reference
+        found = sensor_depth_reference(dataset)
+        if found is not None:
+            points, reference = found.points, found.description
     gt = GroundTruth(
         trajectory=dataset.groundtruth_trajectory(),
         depth_by_ts={ts: d for ts, _, _, d in views if d is not None} or None,
-        points=dataset.groundtruth_points(),
+        points=points,
         cameras=[v[1] for v in seen] or None,
         camera_poses=np.stack([v[2] for v in seen]) if seen else None,
         cull_depth_maps=[v[3] for v in seen] or None,
         max_depth=ev.depth_max, name=getattr(dataset, "name", ""))
-    return score_run(trajectory, records, mesh, gt, align=str(ev.trajectory_align),
-                     mesh_samples=int(ev.mesh_samples), threshold=float(ev.mesh_threshold),
-                     seed=int(cfg.seed))
+    out = score_run(trajectory, records, mesh, gt, align=str(ev.trajectory_align),
+                    mesh_samples=int(ev.mesh_samples), threshold=float(ev.mesh_threshold),
+                    seed=int(cfg.seed))
+    if "mesh" in out:
+        out["mesh"]["reference"] = reference
+    return out
 
 
 def evaluate_run_dir(run_dir: Path, registry: Registry | None = None) -> dict:

@@ -3,6 +3,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -104,28 +105,91 @@ def test_joblib_multirun_sweeps_in_parallel_sharing_one_cached_world(tmp_path):
     assert len(list((tmp_path / "fresh_cache" / "world").glob("*/smapkit_world.json"))) == 1
 
 
-def test_ctrl_c_writes_every_output_and_exits_130(tmp_path, tmp_path_factory):
+def _toy_env(toy_site, tmp_path_factory):
+    env = _cache_env(tmp_path_factory)
+    env["PYTHONPATH"] = os.pathsep.join([str(toy_site), env.get("PYTHONPATH", "")])
+    return env
+
+
+def _wait_for(condition, proc=None, deadline_s=600):
+    """Poll ``condition`` (generous deadline, no timing assumed); fails early if ``proc`` ended."""
+    end = time.monotonic() + deadline_s
+    while not condition():
+        assert time.monotonic() < end, "condition not reached in time"
+        assert proc is None or proc.poll() is None, f"the run ended first: {proc.communicate()[1][-3000:]}"
+        time.sleep(0.1)
+
+
+SLOW_TOY = ["+mvs=toy_flaky", "mvs.delay_s=0.3", "dataset.width=128", "dataset.height=96",
+            "dataset.duration_s=12", "evaluation.mesh_samples=20000"]
+
+
+@pytest.mark.parametrize("sig,code,twice", [("SIGINT", 130, False), ("SIGTERM", 143, False), ("SIGTERM", 143, True)])
+def test_a_stop_signal_writes_every_output_and_exits_128_plus_its_number(sig, code, twice, toy_site, tmp_path,
+                                                                        tmp_path_factory):
     import signal
-    import time
 
     run_dir = tmp_path / "run"
-    args = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=12", "evaluation.mesh_samples=20000",
-            f"hydra.run.dir={run_dir}"]
-    env = _cache_env(tmp_path_factory)
     from smapkit.datasets.synthetic import SyntheticConfig, sequence_config
     from smapkit.world.sequence import ensure_sequence
     ensure_sequence(sequence_config(SyntheticConfig(width=128, height=96, duration_s=12)),
                     tmp_path_factory.getbasetemp() / "cache")  # render first, so the signal hits the mapping
-    proc = subprocess.Popen([sys.executable, "-m", "smapkit", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
-    depth_dir = run_dir / "keyframes" / "depth"
-    deadline = time.time() + 300
-    while time.time() < deadline and not (depth_dir.is_dir() and len(list(depth_dir.glob("*.png"))) >= 2):
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 130, err[-3000:]
+    proc = subprocess.Popen([sys.executable, "-m", "smapkit", *SLOW_TOY, f"hydra.run.dir={run_dir}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_toy_env(toy_site, tmp_path_factory))
+    depth_dir, log_file = run_dir / "keyframes" / "depth", run_dir / "smapkit.log"
+    _wait_for(lambda: depth_dir.is_dir() and len(list(depth_dir.glob("*.png"))) >= 2, proc)
+    proc.send_signal(getattr(signal, sig))
+    if twice:  # the second signal, once the first was seen: drop the queue, still write
+        _wait_for(lambda: log_file.is_file() and "no more frames" in log_file.read_text(), proc)
+        proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == code, err[-3000:]
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    assert metrics["interrupted"] is True and metrics["frames"] < 240
+    assert metrics["interrupted"] is True and metrics["signal"] == sig and metrics["frames"] < 240
     assert len(list(depth_dir.glob("*.png"))) == metrics["mapped_keyframes"]
     assert (run_dir / "mesh.ply").is_file() and (run_dir / "trajectory.txt").is_file()
+    rows = [r for r in (run_dir / "trajectory.txt").read_text().splitlines() if r and not r.startswith("#")]
+    assert len(rows) == metrics["frames"]
+    assert not list(run_dir.rglob(".*.tmp*")), "a temporary file was left behind"
+    if twice:
+        assert "stop requested again" in log_file.read_text()
+
+
+def test_a_failing_keyframe_is_skipped_or_ends_the_run_with_exit_1(toy_site, tmp_path, tmp_path_factory):
+    env = _toy_env(toy_site, tmp_path_factory)
+    skip = smapkit("+mvs=toy_flaky", "mvs.fail_on=3", *TINY, f"hydra.run.dir={tmp_path / 'skip'}", env=env)
+    assert skip.returncode == 0, skip.stderr[-3000:]
+    faults = json.loads((tmp_path / "skip" / "metrics.json").read_text())["faults"]
+    assert faults["counts"] == {"mvs": 1} and faults["first"][0]["keyframe_id"] == 3
+
+    crash = smapkit("+mvs=toy_flaky", "mvs.fail_on=3", "pipeline.on_stage_error=raise", *TINY,
+                    f"hydra.run.dir={tmp_path / 'raise'}", env=env)
+    assert crash.returncode == 1, crash.stderr[-3000:]
+    last = crash.stderr.strip().splitlines()[-1]
+    assert "mvs=toy_flaky failed on keyframe 3" in last and "toy_flaky cannot see keyframe 3" in last
+    metrics = json.loads((tmp_path / "raise" / "metrics.json").read_text())
+    assert metrics["mapped_keyframes"] >= 1 and "StageError" in metrics["error"]
+    assert (tmp_path / "raise" / "mesh.ply").is_file() and (tmp_path / "raise" / "trajectory.txt").is_file()
+
+
+def test_resume_continues_from_the_last_checkpoint(toy_site, tmp_path, tmp_path_factory):
+    env = _toy_env(toy_site, tmp_path_factory)
+    first, second = tmp_path / "first", tmp_path / "second"
+    out = smapkit("+mvs=toy_flaky", "pipeline.max_frames=40", "pipeline.checkpoint_every=2", *TINY,
+                  f"hydra.run.dir={first}", env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    state = json.loads((first / "checkpoint" / "state.json").read_text())
+    assert state["map"] is True and len(state["fused_keyframes_ns"]) >= 2
+    wrong = smapkit("+mvs=toy_flaky", "seed=5", f"+resume={first}", *TINY, f"hydra.run.dir={tmp_path / 'x'}", env=env)
+    assert wrong.returncode == 2 and "differs at seed" in wrong.stderr
+    out = smapkit("+mvs=toy_flaky", f"+resume={first}", *TINY, f"hydra.run.dir={second}", env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    metrics = json.loads((second / "metrics.json").read_text())
+    assert metrics["restored_keyframes"] == len(state["fused_keyframes_ns"]) and metrics["resume_map_loaded"]
+    assert metrics["resume_max_pose_change_m"] < 1e-6 and metrics["frames"] == 80  # TUM text: 1e-9 m
+    assert metrics["mapped_keyframes"] > metrics["restored_keyframes"]
+    for ts in state["fused_keyframes_ns"]:
+        name = f"keyframes/depth/{ts}.png"
+        assert (second / name).read_bytes() == (first / name).read_bytes()
+    assert len(list((second / "keyframes" / "depth").glob("*.png"))) == metrics["mapped_keyframes"]

@@ -1,9 +1,14 @@
+import dataclasses
+import threading
+import time
+
 import numpy as np
 import pytest
 
 from smapkit.interfaces import MVSNet
-from smapkit.pipeline import Pipeline
+from smapkit.pipeline import Pipeline, StageError, StopRequest
 from smapkit.testing import build, small_sequence
+from smapkit.types import DepthPrediction, DepthPrior
 
 
 class _Replay:
@@ -49,9 +54,9 @@ class _Exploding(MVSNet):
 
 
 @pytest.mark.parametrize("parallel", [False, True])
-def test_a_failing_stage_surfaces_its_error(parallel):
-    with pytest.raises(RuntimeError, match="boom in mvs"):
-        _pipeline(parallel, mvs=_Exploding()).run()
+def test_a_failing_stage_surfaces_its_error_under_the_raise_policy(parallel):
+    with pytest.raises(StageError, match="mvs=_Exploding failed on keyframe .*boom in mvs"):
+        _pipeline(parallel, mvs=_Exploding(), on_stage_error="raise").run()
 
 
 def test_observers_see_frames_depths_and_meshes():
@@ -92,3 +97,214 @@ def test_ctrl_c_maps_the_queued_keyframes_and_keeps_everything():
     ref = _pipeline(False, max_frames=29).run()
     assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in ref.mapped]
     assert len(res.mapped) >= 2 and len(res.mesh.vertices) > 0
+
+
+# ------------------------------------------------------------------ reliability: faults, backlog, stops
+
+class _GroundTruthMVS(MVSNet):
+    """Returns the reference's ground-truth depth: fast, so the tests below exercise the
+    pipeline's plumbing rather than stereo."""
+
+    def predict(self, window, prior):
+        return DepthPrediction(window.reference.gt_depth.astype(np.float32))
+
+
+class _FailOn:
+    """Wraps a stage; on the listed keyframe ids (or frame indices, for a tracker) it raises
+    or returns a bad value instead."""
+
+    def __init__(self, inner, ids, how="raise"):
+        self.inner, self.ids, self.how = inner, set(ids), how
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def predict(self, window, prior):
+        if window.reference.keyframe_id in self.ids or "all" in self.ids:
+            if self.how == "raise":
+                raise RuntimeError(f"boom on keyframe {window.reference.keyframe_id}")
+            return DepthPrediction(np.full_like(window.reference.gt_depth, np.nan))
+        return self.inner.predict(window, prior)
+
+    def complete(self, image, sparse, camera):
+        prior = self.inner.complete(image, sparse, camera)
+        if self.how == "nan" and self._calls() in self.ids:
+            return DepthPrior(np.full_like(prior.depth, np.inf))
+        return prior
+
+    def _calls(self):
+        self.n = getattr(self, "n", -1) + 1
+        return self.n
+
+    def track(self, frame):
+        res = self.inner.track(frame)
+        if frame.index in self.ids:
+            if self.how == "raise":
+                raise RuntimeError(f"lost on frame {frame.index}")
+            return dataclasses.replace(res, world_T_cam=np.full((4, 4), 2.0), keyframe=None)
+        return res
+
+
+class _GatedFuser:
+    """An Open3D fuser whose ``integrate`` waits until ``gate`` opens: mapping falls behind."""
+
+    def __init__(self):
+        self.inner, self.gate = build("fuser", "open3d"), threading.Event()
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def integrate(self, *args, **kwargs):
+        assert self.gate.wait(120), "the gate never opened"
+        return self.inner.integrate(*args, **kwargs)
+
+
+def _fast(parallel=True, n=60, **stages_and_options):
+    stages = {"tracker": build("tracker", "groundtruth"), "keyframes": build("keyframes", "penalty"),
+              "completer": build("completer", "interp"), "mvs": _GroundTruthMVS(),
+              "fuser": build("fuser", "open3d")}
+    stages.update({k: stages_and_options.pop(k) for k in list(stages_and_options) if k in stages})
+    return Pipeline(_Replay(n), stages["tracker"], stages["keyframes"], stages["completer"], stages["mvs"],
+                    stages["fuser"], parallel=parallel, queue_size=2, **stages_and_options)
+
+
+@pytest.fixture(autouse=True)
+def no_thread_outlives_a_test():
+    before = set(threading.enumerate())
+    yield
+    left = [t.name for t in set(threading.enumerate()) - before if t.is_alive()]
+    assert not left, f"threads outlived the run: {left}"
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """The fast pipeline's full run, sequential."""
+    return _fast(False).run()
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_a_failing_keyframe_is_skipped_counted_and_named(parallel, reference):
+    ids = [m.keyframe.keyframe_id for m in reference.mapped]
+    bad = ids[1]
+    res = _fast(parallel, mvs=_FailOn(_GroundTruthMVS(), [bad])).run()
+    assert [m.keyframe.keyframe_id for m in res.mapped] == [i for i in ids if i != bad]
+    assert res.faults["counts"] == {"mvs": 1} and res.faults["policy"] == "skip"
+    fault = res.faults["first"][0]
+    assert fault["keyframe_id"] == bad and fault["plugin"] == "_FailOn" and "boom" in fault["what"]
+    assert len(res.mesh.vertices) > 0
+
+
+def test_nan_depth_and_inf_prior_are_faults(reference):
+    ids = [m.keyframe.keyframe_id for m in reference.mapped]
+    res = _fast(mvs=_FailOn(_GroundTruthMVS(), [ids[0]], how="nan"),
+                completer=_FailOn(build("completer", "interp"), [2], how="nan")).run()
+    assert res.faults["counts"] == {"mvs": 1, "completer": 1}
+    assert "NaN/inf" in " ".join(f["what"] for f in res.faults["first"])
+    assert len(res.mapped) == len(reference.mapped) - 2
+    assert all(np.isfinite(m.prediction.depth).all() for m in res.mapped)
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_raise_policy_stops_naming_plugin_and_keyframe_and_keeps_what_was_made(parallel, reference):
+    ids = [m.keyframe.keyframe_id for m in reference.mapped]
+    pipe = _fast(parallel, mvs=_FailOn(_GroundTruthMVS(), [ids[2]]), on_stage_error="raise",
+                 names={"mvs": "mynet"})
+    with pytest.raises(StageError, match=rf"mvs=mynet failed on keyframe {ids[2]}.*boom") as info:
+        pipe.run()
+    assert isinstance(info.value.__cause__, RuntimeError)
+    assert [m.keyframe.keyframe_id for m in pipe.result.mapped] == ids[:2]
+    assert pipe.result.error is info.value and len(pipe.result.mesh.vertices) > 0
+
+
+def test_consecutive_failures_stop_the_run():
+    pipe = _fast(mvs=_FailOn(_GroundTruthMVS(), ["all"]), max_consecutive_failures=3)
+    with pytest.raises(StageError, match="failed 3 times in a row"):
+        pipe.run()
+    assert pipe.result.faults["counts"] == {"mvs": 3} and pipe.result.mapped == []
+
+
+@pytest.mark.parametrize("how", ["raise", "nonrigid"])
+def test_a_tracker_failure_marks_the_frame_and_goes_on(how):
+    res = _fast(tracker=_FailOn(build("tracker", "groundtruth"), [5, 6], how=how)).run()
+    assert res.frames == 58 and res.frames_read == 60 and res.faults["failed_frames"] == 2
+    frames, _ = small_sequence()
+    assert frames[5].timestamp_ns not in res.timestamps_ns
+    assert all(np.isfinite(T).all() for T in res.world_T_cam)
+
+
+def test_backlog_wait_loses_nothing_and_drop_oldest_counts_drops(reference):
+    fuser = _GatedFuser()
+
+    class OpenAtTheEnd:
+        def on_tracked(self, r):
+            if r.frame_index == 59:
+                fuser.gate.set()
+        on_depth = on_mesh = lambda *a: None
+
+    dropping = _fast(fuser=fuser, backlog="drop_oldest", observers=[OpenAtTheEnd()]).run()
+    assert dropping.backlog["policy"] == "drop_oldest" and dropping.backlog["dropped_keyframes"] > 0
+    assert len(dropping.mapped) < len(reference.mapped)
+    fuser = _GatedFuser()
+    waiting = _fast(fuser=fuser)
+    opener = _open_when(lambda: waiting._backlog["waits"] > 0, fuser.gate)
+    res = waiting.run()
+    opener.join()
+    assert res.backlog["waits"] > 0 and res.backlog["dropped_keyframes"] == 0
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in reference.mapped]
+
+
+def _open_when(condition, gate, deadline_s=120.0):
+    """Open ``gate`` once ``condition()`` holds (polled; generous deadline, no timing assumed)."""
+    def poll():
+        end = time.monotonic() + deadline_s
+        while not condition() and time.monotonic() < end:
+            time.sleep(0.05)
+        gate.set()
+    thread = threading.Thread(target=poll)
+    thread.start()
+    return thread
+
+
+class _RequestStopAt:
+    """Calls ``stop.request`` (what the CLI's signal handler does) at given frames."""
+
+    def __init__(self, stop, frames, then=None):
+        self.stop, self.frames, self.then = stop, list(frames), then
+
+    def on_tracked(self, result):
+        for f in self.frames:
+            if result.frame_index == f:
+                self.stop.request("SIGTERM")
+        if self.then is not None and result.frame_index == self.frames[-1]:
+            self.then()
+
+    def on_depth(self, kf, pred):
+        pass
+
+    def on_mesh(self, mesh):
+        pass
+
+
+def test_a_stop_request_maps_the_queue_and_names_the_signal(reference):
+    stop = StopRequest()
+    res = _fast(stop=stop, observers=[_RequestStopAt(stop, [30])]).run()
+    assert res.interrupted and res.stop_reason == "SIGTERM" and res.frames == 31
+    mapped = [m.keyframe.timestamp_ns for m in res.mapped]
+    assert mapped and mapped == [t for t in [m.keyframe.timestamp_ns for m in reference.mapped]
+                                 if t <= res.timestamps_ns[-1]]
+
+
+def test_a_second_stop_request_drops_the_queue():
+    stop, fuser = StopRequest(), _GatedFuser()
+    res = _fast(stop=stop, fuser=fuser, backlog="drop_oldest",
+                observers=[_RequestStopAt(stop, [40, 40], then=fuser.gate.set)]).run()
+    assert res.interrupted and res.frames == 41
+    assert res.backlog["dropped_on_stop"] > 0
+    assert len(res.mapped) + res.backlog["dropped_on_stop"] <= res.keyframes_total
+
+
+def test_the_grace_time_bounds_the_mapping_after_a_stop():
+    stop, fuser = StopRequest(), _GatedFuser()
+    res = _fast(stop=stop, fuser=fuser, grace_s=0.0, backlog="drop_oldest",
+                observers=[_RequestStopAt(stop, [40], then=fuser.gate.set)]).run()
+    assert res.interrupted and res.backlog["dropped_on_stop"] > 0

@@ -8,7 +8,8 @@ Formats:
                      0 = invalid, clipped at 65.535 m), ``poses.txt`` (TUM, one row appended
                      per written keyframe; the last row of a timestamp wins, so a keyframe
                      re-written after bundle adjustment keeps its newest pose) and
-                     ``camera.txt`` (``width height fx fy cx cy`` of the depth maps).
+                     ``camera.txt`` (``width height fx fy cx cy`` of the depth maps); the
+                     whole ``poses.txt`` is rewritten atomically per keyframe.
     mesh.ply         binary little-endian PLY, float32 ``x y z``, uchar ``red green blue``
                      (when the mesh has colours), faces as ``uchar`` count + ``int`` indices.
                      Meshes and point clouds are read (PLY only) through Open3D; whatever
@@ -32,6 +33,7 @@ import os
 import re
 import sys
 import tempfile
+import threading
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
 from typing import NamedTuple
@@ -52,12 +54,16 @@ DEPTH_PNG_SCALE = 1000.0  # PNG units per metre (millimetres)
 def _atomic_write_bytes(path: str | Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}-{threading.get_ident()}")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():  # the write failed: leave no temporary file behind
+            tmp.unlink()
 
 
 def _timestamp_ns(text: str, path: Path, line: int, ns_per_unit: int = 1_000_000_000) -> int:
@@ -301,8 +307,9 @@ def write_keyframe(folder: str | Path, timestamp_ns: int, depth: np.ndarray, wor
     T = np.asarray(world_T_cam, dtype=np.float64)
     q = rotation_to_quat(T[:3, :3])
     row = f"{_ns_to_seconds_text(ts)} " + " ".join(f"{v:.9f}" for v in (*T[:3, 3], *q)) + "\n"
-    with open(folder / "poses.txt", "a") as f:  # append: one short write per keyframe
-        f.write(row)
+    poses_path = folder / "poses.txt"    # rewritten whole (atomically), never half a row
+    previous = poses_path.read_bytes() if poses_path.is_file() else b""
+    _atomic_write_bytes(poses_path, previous + row.encode())
 
 
 def read_keyframes(folder: str | Path) -> list[KeyframeRecord]:

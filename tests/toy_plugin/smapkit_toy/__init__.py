@@ -1,7 +1,7 @@
 """A minimal third-party tracker: ground-truth poses, a keyframe every ``every`` frames."""
 from dataclasses import dataclass
 
-from smapkit.interfaces import PluginSpec, Tracker
+from smapkit.interfaces import MVSNet, PluginSpec, Tracker
 from smapkit.types import Keyframe, Observations, TrackingResult
 
 
@@ -27,3 +27,35 @@ class ToyTracker(Tracker):
 
 
 SPEC = PluginSpec(name="toy", config=ToyConfig, description="toy tracker (tests)", target=ToyTracker)
+
+
+@dataclass
+class FlakyConfig:
+    fail_on: str = ""  # keyframe ids (comma-separated) on which predict raises; "all" for every one
+    delay_s: float = 0.0  # sleep this long per keyframe (a slow network: mapping falls behind)
+
+
+class FlakyMVS(MVSNet):
+    """A third-party MVS returning the reference's ground-truth depth, that raises on the
+    keyframes named in ``fail_on`` (tests of the fault policy through the command line)."""
+
+    def __init__(self, config: FlakyConfig):
+        self.fail_on = {s.strip() for s in str(config.fail_on).split(",") if s.strip()}
+        self.delay_s = config.delay_s
+
+    def predict(self, window, prior):
+        import numpy as np
+
+        from smapkit.types import DepthPrediction
+
+        import time
+
+        time.sleep(self.delay_s)
+        ref = window.reference
+        if "all" in self.fail_on or str(ref.keyframe_id) in self.fail_on:
+            raise RuntimeError(f"toy_flaky cannot see keyframe {ref.keyframe_id}")
+        return DepthPrediction(ref.gt_depth.astype(np.float32))
+
+
+FLAKY_SPEC = PluginSpec(name="toy_flaky", config=FlakyConfig, description="ground-truth depth MVS that fails on "
+                        "chosen keyframes (tests)", target=FlakyMVS)
