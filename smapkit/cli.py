@@ -22,6 +22,7 @@ from pathlib import Path
 
 from smapkit.config import (CONF_DIR, PRIMARY_CONFIG, check_composes, normalise_overrides, register_schema,
                             validate_overrides)
+from smapkit.check import hint_for
 from smapkit.errors import SmapkitError
 from smapkit.registry import default_registry
 
@@ -50,8 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     except SmapkitError as exc:
         return _fail(str(exc))
     if not CONF_DIR.is_dir():
-        return _fail(f"config folder {CONF_DIR} is missing; install smapkit from its source "
-                     f"tree with `pip install -e .`")
+        return _fail(f"config folder {CONF_DIR} is missing; reinstall smapkit (pip install smapkit, "
+                     f"or pip install -e . in its source tree)")
 
     import hydra
     from hydra.core.hydra_config import HydraConfig
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             if debug:
                 raise
             log.error("%s", exc)
-            status["code"] = _fail(str(exc))
+            status["code"] = _fail(str(exc) + hint_for(exc, overrides))
             return
         except StageError as exc:
             log.error("%s", exc)
