@@ -31,24 +31,13 @@ from smapkit.errors import SmapkitError
 from smapkit.geometry import invert_pose, raycast_depth
 from smapkit.interfaces import Fuser, PluginSpec
 from smapkit.types import Mesh, PinholeCamera
+from smapkit_plugins.fusion_input import FrameChecker, TSDFOptions, camera_for_depth, depth_edges, rgb_float
 
 
 @dataclass
-class Open3DFuserConfig:
+class Open3DFuserConfig(TSDFOptions):
     """Voxel-block-grid TSDF (Open3D)."""
 
-    voxel_size: float = 0.02
-    """Voxel edge in metres (the paper uses 0.01 on GPU)."""
-    block_resolution: int = 8
-    """Voxels per block edge (paper: 8)."""
-    sdf_trunc: float = 0.15
-    """Truncation distance of the signed distance, metres (paper: 0.15)."""
-    depth_min: float = 0.1
-    """Depth below this (metres) is not fused."""
-    depth_max: float = 5.0
-    """Depth above this (metres) is not fused."""
-    max_weight: float = 64.0
-    """Clamp of the per-voxel weight (paper: 64); 0 = no clamp."""
     min_observations: int = 1
     """A voxel needs at least this many fused observations to be meshed."""
     block_count: int = 8192
@@ -87,26 +76,41 @@ class Open3DFuser(Fuser):
         self._mesh: Mesh | None = None
         self._scene = None
         self.integrated = 0
+        self.checker = FrameChecker("fuser=open3d", cfg.depth_min, cfg.depth_max)
+
+    @property
+    def skipped(self) -> dict[str, int]:
+        """Counts of skipped frames and dropped pixels by reason."""
+        return dict(self.checker.skipped)
 
     def integrate(self, depth: np.ndarray, image: np.ndarray, camera: PinholeCamera,
-                  world_T_cam: np.ndarray) -> None:
+                  world_T_cam: np.ndarray, confidence: np.ndarray | None = None) -> None:
         """Fuse HxW float32 ``depth`` (0 = skip) with colours from ``image``.
 
         ``depth`` sets the resolution: ``camera`` is rescaled and ``image`` resized to it
-        when their sizes differ. Gray images are fused as gray RGB.
+        when their sizes differ. Gray images are fused as gray RGB. ``confidence`` (HxW in
+        [0, 1]) only filters pixels (``min_confidence``): Open3D has no per-pixel weights.
+        Frames with a non-rigid pose or no valid depth are skipped and counted.
         """
         o3d, o3c, cfg = self._o3d, self._o3d.core, self.config
-        depth = np.asarray(depth, np.float32)
-        if depth.ndim != 2:
-            raise SmapkitError(f"fuser=open3d: depth must be HxW, got shape {depth.shape}")
+        checked = self.checker.depth_and_valid(depth, world_T_cam)
+        if checked is None:
+            return  # (Open3D also aborts on a depth map that touches no block)
+        depth, valid = checked
         h, w = depth.shape
-        if (camera.width, camera.height) != (w, h):
-            camera = camera.scaled(w, h)
-        valid = np.isfinite(depth) & (depth >= cfg.depth_min) & (depth <= cfg.depth_max)
+        camera = camera_for_depth(camera, (h, w), "fuser=open3d")
+        if confidence is not None and cfg.min_confidence > 0:
+            conf = np.asarray(confidence, np.float32)
+            if conf.shape != (h, w):
+                conf = cv2.resize(conf, (w, h), interpolation=cv2.INTER_LINEAR)
+            valid &= np.nan_to_num(conf) >= cfg.min_confidence
+        if cfg.edge_threshold > 0:
+            valid &= ~depth_edges(depth, valid, cfg.edge_threshold)
         if not valid.any():
-            return  # Open3D aborts on a depth map that touches no block
+            self.checker._skip("frames_no_valid_depth", "no pixel left after the outlier filters")
+            return
         depth = np.where(valid, depth, 0.0).astype(np.float32)
-        color = _rgb_float(image, w, h)
+        color = rgb_float(image, w, h, "fuser=open3d")
         depth_t = o3d.t.geometry.Image(o3c.Tensor(depth, device=self._device))
         color_t = o3d.t.geometry.Image(o3c.Tensor(color, device=self._device))
         K = camera.K.copy()
@@ -148,6 +152,35 @@ class Open3DFuser(Fuser):
                 self._mesh = Mesh(vertices, triangles, colors)
         return self._mesh
 
+    def save(self, target) -> "Path":
+        """Write the voxel-block grid to ``target`` (``.npz``, or a folder receiving ``map.npz``)."""
+        from pathlib import Path
+
+        target = Path(target)
+        path = target if target.suffix == ".npz" else target / "map.npz"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._grid.save(str(path))
+        return path
+
+    def load(self, source) -> None:
+        """Replace the map by the grid saved at ``source`` (``.npz`` or a folder with ``map.npz``)."""
+        from pathlib import Path
+
+        source = Path(source)
+        path = source if source.suffix == ".npz" else source / "map.npz"
+        if not path.is_file():
+            raise SmapkitError(f"{path}: no saved Open3D map there")
+        try:
+            with np.load(path) as data:
+                saved = float(np.asarray(data["voxel_size"]).reshape(-1)[0])
+        except (OSError, KeyError, ValueError) as exc:
+            raise SmapkitError(f"{path}: not an Open3D voxel-block grid ({exc})") from None
+        if abs(saved - self.config.voxel_size) > 1e-6 * self.config.voxel_size:
+            raise SmapkitError(f"{path}: saved with voxel_size={saved}, this fuser has {self.config.voxel_size}")
+        grid = self._o3d.t.geometry.VoxelBlockGrid.load(str(path))
+        self._grid = grid.to(self._device) if grid.hashmap().device != self._device else grid
+        self._mesh, self._scene = None, None
+
     def render_depth(self, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.ndarray:
         """HxW float32 z-depth of the fused surface seen from ``world_T_cam`` (0 = no hit)."""
         mesh = self.extract_mesh()
@@ -160,21 +193,6 @@ class Open3DFuser(Fuser):
                                 o3d.core.Tensor(np.ascontiguousarray(mesh.triangles, np.uint32)))
             self._scene = scene
         return raycast_depth(self._scene, camera, world_T_cam)
-
-
-def _rgb_float(image: np.ndarray, width: int, height: int) -> np.ndarray:
-    """HxW or HxWx3 uint8 -> ``height`` x ``width`` x 3 float32 RGB in [0, 1]."""
-    image = np.asarray(image)
-    if image.ndim == 2:
-        image = np.repeat(image[..., None], 3, axis=2)
-    if image.ndim != 3 or image.shape[2] != 3:
-        raise SmapkitError(f"fuser=open3d: image must be HxW or HxWx3, got shape {image.shape}")
-    if image.shape[:2] != (height, width):
-        shrink = image.shape[1] > width
-        image = cv2.resize(image, (width, height),
-                           interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    scale = 255.0 if image.dtype == np.uint8 else 1.0
-    return np.ascontiguousarray(image.astype(np.float32) / scale)
 
 
 SPEC = PluginSpec(name="open3d", config=Open3DFuserConfig,

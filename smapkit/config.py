@@ -66,6 +66,7 @@ class EvaluationOptions:
     mesh_samples: int = 200_000         # points sampled on the predicted mesh (paper: 800K)
     mesh_threshold: float = 0.05        # precision / recall distance (m)
     trajectory_align: str = "se3"       # se3 for metric systems, sim3 for monocular ones
+    reference_mesh: bool = True         # no GT mesh but sensor depth: score against its 1 cm fusion
 
 
 @dataclass

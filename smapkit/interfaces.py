@@ -161,8 +161,9 @@ class Fuser(ABC):
 
     @abstractmethod
     def integrate(self, depth: np.ndarray, image: np.ndarray, camera: PinholeCamera,
-                  world_T_cam: np.ndarray) -> None:
-        """Fuse HxW float32 ``depth`` (0 = skip) with colours from ``image``."""
+                  world_T_cam: np.ndarray, confidence: np.ndarray | None = None) -> None:
+        """Fuse HxW float32 ``depth`` (0 = skip) with colours from ``image``; ``confidence``
+        (HxW float32 in [0, 1], the MVS confidence, or None) may weight or filter pixels."""
 
     @abstractmethod
     def extract_mesh(self) -> Mesh:

@@ -404,7 +404,8 @@ class Pipeline:
         if not (mapped.restored and self.fuser_loaded):
             with self.timer.time("fusion"):
                 ok, _ = self._call("fuser", lambda: self.fuser.integrate(mapped.prediction.depth, kf.image,
-                                                                         kf.camera, world_T_cam), where)
+                                                                         kf.camera, world_T_cam,
+                                                                         confidence=mapped.prediction.confidence), where)
             if not ok:
                 return
         mapped = replace(mapped, sparse_depth=None, prior=None)  # keep only what scoring needs

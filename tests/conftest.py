@@ -1,6 +1,11 @@
+import os
 from pathlib import Path
 
 import pytest
+
+# Idle OpenMP threads sleep instead of spinning: on a shared, busy machine spinning makes
+# every multi-threaded torch op 10-30x slower. Must be set before torch is imported.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from smapkit.errors import SmapkitError
-from smapkit.geometry import invert_pose, make_pose, pinhole_rays, so3_exp
+from smapkit.geometry import invert_pose, make_pose, so3_exp
 from smapkit.types import PinholeCamera
 from smapkit_plugins.open3d_fuser import SPEC, Open3DFuser, Open3DFuserConfig
 
@@ -15,50 +15,16 @@ RED, GRAY = np.array([220, 30, 30]), np.array([128, 128, 128])
 SPHERE_CENTRE, SPHERE_RADIUS = np.array([0.3, 0.1, 1.2]), 0.4
 
 
-class Scene:
-    """A 4 x 3 x 4 m box room (gray) with a red sphere, ray-cast to RGB and z-depth."""
-
-    def __init__(self) -> None:
-        from smapkit._o3d import open3d
-
-        self.o3d = o3d = open3d()
-        box = o3d.geometry.TriangleMesh.create_box(4.0, 3.0, 4.0)
-        box.translate((-2.0, -1.5, -1.5))
-        sphere = o3d.geometry.TriangleMesh.create_sphere(SPHERE_RADIUS, 60)
-        sphere.translate(SPHERE_CENTRE)
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.box_id = self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(box))
-        self.sphere_id = self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(sphere))
-
-    def render(self, world_T_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rays = pinhole_rays(CAMERA, world_T_cam)
-        ans = self.scene.cast_rays(rays)
-        t = ans["t_hit"].numpy()
-        depth = (t * (rays.numpy()[..., 3:] @ invert_pose(world_T_cam)[2, :3])).astype(np.float32)
-        depth[~np.isfinite(depth)] = 0.0
-        on_sphere = ans["geometry_ids"].numpy() == self.sphere_id
-        image = np.where(on_sphere[..., None], RED, GRAY).astype(np.uint8)
-        return image, depth
-
-    def distance(self, points: np.ndarray) -> np.ndarray:
-        query = self.o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
-        return self.scene.compute_distance(query).numpy()
-
-
-def views() -> list[np.ndarray]:
-    """Cameras near the back of the room looking forward, swinging left and right."""
-    return [make_pose(so3_exp([0.0, yaw, 0.0]), [0.1 * yaw, 0.0, -0.8]) for yaw in np.linspace(-0.5, 0.5, 6)]
-
-
 @pytest.fixture(scope="module")
-def scene() -> Scene:
-    return Scene()
+def scene(box_room):
+    """The shared box room (tests/plugins/conftest.py)."""
+    return box_room
 
 
 @pytest.fixture(scope="module")
 def fused(scene) -> Open3DFuser:
     fuser = Open3DFuser(Open3DFuserConfig(voxel_size=VOXEL, sdf_trunc=3 * VOXEL, block_count=64))
-    for pose in views():
+    for pose in scene.views():
         image, depth = scene.render(pose)
         fuser.integrate(depth, image, CAMERA, pose)
     return fuser
@@ -106,7 +72,7 @@ def test_rendered_depth_matches_ground_truth(fused, scene):
 def test_weights_are_clamped_and_gray_images_fuse(scene):
     fuser = Open3DFuser(Open3DFuserConfig(voxel_size=VOXEL, sdf_trunc=3 * VOXEL, max_weight=2.0,
                                           block_count=64))
-    pose = views()[2]
+    pose = scene.views()[2]
     image, depth = scene.render(pose)
     for _ in range(4):
         fuser.integrate(depth, image[..., 0], CAMERA, pose)
@@ -116,7 +82,7 @@ def test_weights_are_clamped_and_gray_images_fuse(scene):
 
 
 def test_depth_range_and_resolution_handling(scene):
-    pose = views()[2]
+    pose = scene.views()[2]
     image, depth = scene.render(pose)
     near = Open3DFuser(Open3DFuserConfig(voxel_size=VOXEL, depth_max=2.5, block_count=64))
     near.integrate(depth, image, CAMERA, pose)

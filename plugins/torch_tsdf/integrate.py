@@ -1,0 +1,139 @@
+"""Projective TSDF integration of one depth map into a :class:`BlockGrid`.
+
+1. Allocation: every valid pixel is swept along its ray over depth ``d +- truncation``; the
+   blocks the sweep touches are allocated (deduplicated with a dense bitmap over the
+   frame's block bounding box, so no sort).
+2. Update: every voxel of those blocks is projected into the depth map (nearest pixel);
+   with ``sdf = depth - z``, voxels with ``sdf >= -truncation`` take the observation
+   ``min(sdf / truncation, 1)`` into a weighted running average of TSDF and colour; the
+   weight is capped at ``max_weight`` so the map keeps following new observations.
+
+All steps are vectorised torch on the grid's device.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from smapkit_plugins.torch_tsdf.hashing import MAX_BLOCK_COORD, BlockGrid
+
+_MAX_BITMAP_CELLS = 64_000_000
+
+
+def camera_points(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """(H, W) z-depth -> (H, W, 3) points in the camera frame (pixel centres at integers)."""
+    h, w = depth.shape
+    v, u = torch.meshgrid(torch.arange(h, device=depth.device, dtype=depth.dtype),
+                          torch.arange(w, device=depth.device, dtype=depth.dtype), indexing="ij")
+    x = (u - K[0, 2]) / K[0, 0]
+    y = (v - K[1, 2]) / K[1, 1]
+    return torch.stack([x * depth, y * depth, depth], -1)
+
+
+def frustum_blocks(depth: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, world_T_cam: torch.Tensor,
+                   truncation: float, block_size: float, stride: int = 1) -> torch.Tensor:
+    """(M, 3) int64 unique blocks within ``truncation`` (along the rays) of the valid depth.
+
+    Args:
+        depth: (H, W) float32 z-depth in metres; valid: (H, W) bool.
+        K: (3, 3) intrinsics; world_T_cam: (4, 4) pose.
+        stride: use every ``stride``-th pixel in both directions (1 = all).
+    """
+    if stride > 1:
+        depth, valid = depth[::stride, ::stride], valid[::stride, ::stride]
+        K = K.clone()
+        K[:2] /= stride
+    rows, cols = torch.nonzero(valid, as_tuple=True)
+    d = depth[rows, cols]
+    rays = torch.stack([(cols.to(d.dtype) - K[0, 2]) / K[0, 0], (rows.to(d.dtype) - K[1, 2]) / K[1, 1],
+                        torch.ones_like(d)], -1)                                  # (P, 3), z = 1
+    steps = max(2, int(math.ceil(2.0 * truncation / (0.5 * block_size))) + 1)
+    offsets = torch.linspace(-truncation, truncation, steps, device=d.device, dtype=d.dtype)
+    z = (d[:, None] + offsets[None]).clamp_(min=1e-3)                             # (P, S)
+    pts = rays[:, None, :] * z[..., None]                                         # (P, S, 3)
+    world = pts.reshape(-1, 3) @ world_T_cam[:3, :3].T + world_T_cam[:3, 3]
+    blocks = torch.floor(world / block_size).to(torch.int64)
+    inside = (blocks.abs() <= MAX_BLOCK_COORD).all(1)
+    blocks = blocks[inside]
+    if len(blocks) == 0:
+        return blocks.reshape(0, 3)
+    low = blocks.min(0).values
+    extent = blocks.max(0).values - low + 1
+    cells = int(extent[0]) * int(extent[1]) * int(extent[2])
+    if cells > _MAX_BITMAP_CELLS:
+        return torch.unique(blocks, dim=0)
+    rel = blocks - low
+    linear = (rel[:, 0] * extent[1] + rel[:, 1]) * extent[2] + rel[:, 2]
+    hit = torch.zeros(cells, dtype=torch.bool, device=d.device)
+    hit[linear] = True
+    linear = torch.nonzero(hit, as_tuple=True)[0]
+    ez = extent[2]
+    eyz = extent[1] * ez
+    return torch.stack([linear // eyz, (linear % eyz) // ez, linear % ez], 1) + low
+
+
+def integrate_depth(grid: BlockGrid, depth: torch.Tensor, valid: torch.Tensor, color: torch.Tensor | None,
+                    pixel_weight: torch.Tensor | None, K: torch.Tensor, world_T_cam: torch.Tensor,
+                    truncation: float, max_weight: float, alloc_stride: int = 1,
+                    chunk_blocks: int = 4096) -> int:
+    """Fuse one frame into ``grid``; returns the number of blocks updated.
+
+    Args:
+        depth: (H, W) float32 z-depth (metres); valid: (H, W) bool, pixels allowed to fuse.
+        color: (H, W, 3) float32 RGB in [0, 1], or None (colour untouched).
+        pixel_weight: (H, W) float32 observation weight (e.g. MVS confidence), or None (1).
+        K: (3, 3) float32 intrinsics at the depth resolution; world_T_cam: (4, 4) float32.
+        max_weight: cap of the accumulated weight (<= 0: no cap).
+    """
+    blocks = frustum_blocks(depth, valid, K, world_T_cam, truncation, grid.block_size, alloc_stride)
+    if len(blocks) == 0:
+        return 0
+    slots = grid.allocate(blocks)
+    B = grid.block_resolution
+    dev, dt = depth.device, depth.dtype
+    h, w = depth.shape
+    cam_T_world = torch.linalg.inv(world_T_cam)
+    R, t = cam_T_world[:3, :3], cam_T_world[:3, 3]
+    local = torch.stack(torch.meshgrid(*(torch.arange(B, device=dev, dtype=dt),) * 3, indexing="ij"), -1)
+    local_cam = (local.reshape(-1, 3) * grid.voxel_size) @ R.T                     # (B^3, 3)
+    depth_flat = torch.where(valid, depth, torch.zeros_like(depth)).reshape(-1)
+    color_flat = color.reshape(-1, 3) if color is not None else None
+    weight_flat = pixel_weight.reshape(-1) if pixel_weight is not None else None
+    updated = 0
+    for start in range(0, len(slots), chunk_blocks):
+        s = slots[start:start + chunk_blocks]
+        origin = grid.coords[s].to(dt) * grid.block_size                           # (M, 3)
+        p = (origin @ R.T + t)[:, None, :] + local_cam[None]                        # (M, B^3, 3)
+        z = p[..., 2]
+        zs = torch.where(z > 1e-6, z, torch.ones_like(z))
+        u = torch.round(p[..., 0] / zs * K[0, 0] + K[0, 2])
+        v = torch.round(p[..., 1] / zs * K[1, 1] + K[1, 2])
+        seen = (z > 1e-6) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+        pix = torch.where(seen, v * w + u, torch.zeros_like(u)).to(torch.int64)
+        d = depth_flat[pix]
+        sdf = d - z
+        use = seen & (d > 0) & (sdf >= -truncation)
+        if not bool(use.any()):
+            continue
+        obs_w = use.to(dt) if weight_flat is None else torch.where(use, weight_flat[pix], torch.zeros_like(z))
+        tsdf_obs = torch.clamp(sdf / truncation, max=1.0)
+        old_w = grid.weight[s].reshape(len(s), -1)
+        old_t = grid.tsdf[s].reshape(len(s), -1)
+        new_w = old_w + obs_w
+        safe_w = torch.where(new_w > 0, new_w, torch.ones_like(new_w))
+        new_t = torch.where(obs_w > 0, (old_t * old_w + tsdf_obs * obs_w) / safe_w, old_t)
+        if color_flat is not None:
+            old_c = grid.color[s].reshape(len(s), -1, 3)
+            c = color_flat[pix]
+            new_c = torch.where((obs_w > 0)[..., None],
+                                (old_c * old_w[..., None] + c * obs_w[..., None]) / safe_w[..., None], old_c)
+            grid.color[s] = new_c.reshape(len(s), B, B, B, 3)
+        if max_weight > 0:
+            new_w = new_w.clamp_(max=max_weight)
+        grid.tsdf[s] = new_t.reshape(len(s), B, B, B)
+        grid.weight[s] = new_w.reshape(len(s), B, B, B)
+        touched = (obs_w > 0).any(1)
+        grid.changed[s[touched]] = True
+        updated += int(touched.sum())
+    return updated

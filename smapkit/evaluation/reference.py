@@ -1,0 +1,145 @@
+"""Reference surfaces for mesh scores on real recordings, and mesh-to-mesh agreement.
+
+Real RGB-D datasets (7-Scenes, TUM, ETH3D, a folder with ``depth/``) have sensor depth and
+poses but no ground-truth mesh. As the 7-Scenes / ScanNet mesh protocols of TransformerFusion
+and SimpleRecon do, the reference is a TSDF fusion of the sequence's own depth maps at
+their ground-truth poses: 1 cm voxels, 4 cm truncation (TANDEM's CUDA TSDF), depth up to
+5 m (the culling range of the mesh protocol), every frame or evenly spaced frames up to
+``max_frames``. Its mesh vertices are the ground-truth points.
+
+The fusion runs once per sequence and is cached as ``<cache>/reference/<name>-<hash>.npz``
+(``$SMAPKIT_CACHE`` or ``~/.cache/smapkit``, beside the synthetic sequences); the hash covers
+the fused frames' timestamps, poses and depth and the fusion parameters.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from smapkit.interfaces import Dataset
+from smapkit.types import Mesh
+
+log = logging.getLogger(__name__)
+FORMAT = "smapkit-reference-1"
+
+
+@dataclass(frozen=True)
+class ReferenceParams:
+    """How the reference is fused."""
+
+    voxel_size: float = 0.01
+    sdf_trunc: float = 0.04
+    depth_min: float = 0.1
+    depth_max: float = 5.0
+    max_frames: int = 300
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Reference points and the line ``metrics.json`` states about them."""
+
+    points: np.ndarray
+    description: str
+    path: Path | None = None
+
+
+def describe(params: ReferenceParams, frames: int) -> str:
+    return (f"mesh fused from the dataset's sensor depth at its ground-truth poses ({frames} frames, "
+            f"torch_tsdf, {params.voxel_size * 100:g} cm voxels, {params.sdf_trunc * 100:g} cm truncation, "
+            f"depth {params.depth_min:g}-{params.depth_max:g} m)")
+
+
+def _frames_with_depth(dataset: Dataset, stride: int):
+    for frame in dataset:
+        if frame.index % stride == 0 and frame.gt_depth is not None and frame.gt_world_T_cam is not None:
+            yield frame
+
+
+def _fingerprint(dataset: Dataset, params: ReferenceParams, stride: int) -> tuple[str, int]:
+    digest = hashlib.sha1(json.dumps({"format": FORMAT, **asdict(params), "stride": stride}).encode())
+    count = 0
+    for frame in _frames_with_depth(dataset, stride):
+        depth = np.asarray(frame.gt_depth, np.float32)
+        digest.update(np.int64(frame.timestamp_ns).tobytes())
+        digest.update(np.round(np.asarray(frame.gt_world_T_cam, np.float64), 6).tobytes())
+        digest.update(np.array([depth.shape[0], depth.shape[1], float(np.nansum(depth)),
+                                float(np.count_nonzero(depth))], np.float64).tobytes())
+        count += 1
+    return digest.hexdigest()[:16], count
+
+
+def fuse_reference_mesh(dataset: Dataset, params: ReferenceParams = ReferenceParams(), stride: int = 1) -> Mesh:
+    """The TSDF mesh of ``dataset``'s sensor depth at its ground-truth poses."""
+    from smapkit_plugins.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
+
+    fuser = TorchTSDFFuser(TorchTSDFConfig(voxel_size=params.voxel_size, sdf_trunc=params.sdf_trunc,
+                                           depth_min=params.depth_min, depth_max=params.depth_max))
+    for frame in _frames_with_depth(dataset, stride):
+        fuser.integrate(frame.gt_depth, frame.image, frame.camera, frame.gt_world_T_cam)
+    if fuser.skipped:
+        log.info("reference fusion skipped: %s", fuser.skipped)
+    return fuser.extract_mesh()
+
+
+def sensor_depth_reference(dataset: Dataset, cache_dir: str | Path | None = None,
+                           params: ReferenceParams | None = None) -> Reference | None:
+    """Reference points fused from ``dataset``'s sensor depth (cached), or None when the
+    dataset has no frame with both depth and a ground-truth pose."""
+    from smapkit.evaluation.io import _atomic_write_bytes
+    from smapkit.world.sequence import default_cache_dir
+
+    params = params if params is not None else ReferenceParams()
+
+    stride = max(1, math.ceil(len(dataset) / max(1, params.max_frames)))
+    key, frames = _fingerprint(dataset, params, stride)
+    if frames == 0:
+        return None
+    description = describe(params, frames)
+    name = "".join(c if c.isalnum() or c in "-_" else "_" for c in str(getattr(dataset, "name", "dataset")))
+    path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / "reference" / f"{name}-{key}.npz"
+    if path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                if str(data["format"]) == FORMAT:
+                    log.info("reference mesh cached at %s", path)
+                    return Reference(data["points"].astype(np.float64), str(data["description"]), path)
+        except (OSError, KeyError, ValueError) as exc:
+            log.warning("%s: unreadable reference cache (%s); fusing it again", path, exc)
+    log.info("fusing the reference mesh from %d frames of sensor depth (%s)", frames, path)
+    mesh = fuse_reference_mesh(dataset, params, stride)
+    if len(mesh.vertices) == 0:
+        return None
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, format=np.array(FORMAT), description=np.array(description),
+                        points=mesh.vertices.astype(np.float32))
+    _atomic_write_bytes(path, buffer.getvalue())
+    return Reference(mesh.vertices.astype(np.float32).astype(np.float64), description, path)
+
+
+def mesh_agreement(a: Mesh, b: Mesh, threshold: float = 0.01, samples: int = 200_000, seed: int = 0) -> dict:
+    """Precision / recall / F-score of mesh ``a`` against mesh ``b``: points sampled on each
+    are within ``threshold`` of the other's surface (point-to-triangle distance)."""
+    from smapkit._o3d import open3d
+    from smapkit.evaluation.mesh import sample_mesh_points
+
+    o3d = open3d()
+
+    def distance_to(mesh: Mesh, points: np.ndarray) -> np.ndarray:
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, np.float32)),
+                            o3d.core.Tensor(np.ascontiguousarray(mesh.triangles, np.uint32)))
+        return scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(points, np.float32))).numpy()
+
+    d_ab = distance_to(b, sample_mesh_points(a, samples, seed))
+    d_ba = distance_to(a, sample_mesh_points(b, samples, seed + 1))
+    precision, recall = float(np.mean(d_ab < threshold)), float(np.mean(d_ba < threshold))
+    fscore = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+    return {"precision": precision, "recall": recall, "fscore": fscore, "threshold_m": threshold,
+            "median_m": float(np.median(np.concatenate([d_ab, d_ba])))}
