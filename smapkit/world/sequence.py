@@ -19,7 +19,9 @@ Layout of a sequence folder (``write_sequence``)::
 Camera timestamps coincide with every ``imu_rate / fps``-th IMU timestamp. A sequence is
 written into a temporary sibling folder and renamed into place, so an interrupted run
 never leaves a half sequence. ``ensure_sequence`` keys a cache folder by a hash of the
-config and the format version and returns at once when the sequence exists.
+config and the format version and returns at once when the sequence exists and passes
+:func:`verify_sequence` (marker, file sizes of its manifest, frames listed, PNGs not
+truncated); a folder that fails it (left by a killed process or corrupted) is rendered again.
 """
 from __future__ import annotations
 
@@ -115,7 +117,7 @@ def ensure_sequence(config: SequenceConfig = SequenceConfig(), cache_dir: Path |
     import fcntl
 
     path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / "world" / sequence_name(config)
-    if (path / MARKER).is_file():
+    if (path / MARKER).is_file() and verify_sequence(path) is None:
         log.info("synthetic sequence cached at %s", path)
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -124,11 +126,13 @@ def ensure_sequence(config: SequenceConfig = SequenceConfig(), cache_dir: Path |
     locks.mkdir(exist_ok=True)
     with open(locks / f"{path.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        if (path / MARKER).is_file():      # another process finished it while we waited
+        problem = verify_sequence(path) if path.exists() else "absent"
+        if problem is None:                # another process finished it while we waited
             return path
         remove_stale_temps(path.parent, path.name)
-        if path.exists():                  # not complete: rewrite it
-            log.warning("removing incomplete sequence folder %s", path)
+        if path.exists():                  # half-written or corrupt: never read it, rewrite it
+            log.warning("synthetic sequence cache %s is incomplete or corrupt (%s); rendering it again",
+                        path, problem)
             shutil.rmtree(path)
         return write_sequence(config, path)
 
@@ -158,6 +162,54 @@ def write_sequence(config: SequenceConfig, root: Path) -> Path:
             shutil.rmtree(tmp, ignore_errors=True)
     log.info("wrote synthetic sequence %s", root)
     return root
+
+
+PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # the IEND chunk every complete PNG ends with
+
+
+def verify_sequence(root: Path) -> str | None:
+    """Why the cached sequence at ``root`` must not be read (None: complete).
+
+    Checks, without decoding images: the marker is readable JSON of this format; every
+    file in its manifest exists with its recorded size (sequences written before manifests
+    existed: every frame listed in ``data.csv`` exists); every PNG ends with the IEND chunk,
+    so a truncated image is caught.
+    """
+    root = Path(root)
+    try:
+        summary = json.loads((root / MARKER).read_text())
+    except (OSError, ValueError) as exc:
+        return f"{MARKER} unreadable ({type(exc).__name__})"
+    if summary.get("format_version") != FORMAT_VERSION:
+        return f"format {summary.get('format_version')}, expected {FORMAT_VERSION}"
+    manifest = summary.get("files")
+    if manifest is not None:
+        for rel, size in manifest.items():
+            try:
+                actual = (root / rel).stat().st_size
+            except OSError:
+                return f"{rel} is missing"
+            if actual != size:
+                return f"{rel} has {actual} bytes, {size} expected"
+    pngs = []
+    for sensor in ("cam0", "depth0"):
+        try:
+            rows = (root / "mav0" / sensor / "data.csv").read_text().splitlines()[1:]
+        except OSError:
+            return f"mav0/{sensor}/data.csv is missing"
+        names = [r.split(",")[1].strip() for r in rows if "," in r]
+        if len(names) != summary.get("frames"):
+            return f"mav0/{sensor}/data.csv lists {len(names)} frames, {summary.get('frames')} expected"
+        pngs += [root / "mav0" / sensor / "data" / n for n in names]
+    for png in pngs:
+        try:
+            with open(png, "rb") as f:
+                f.seek(-len(PNG_END), os.SEEK_END)
+                if f.read() != PNG_END:
+                    return f"{png.relative_to(root)} is truncated"
+        except OSError:
+            return f"{png.relative_to(root)} is missing or unreadable"
+    return None
 
 
 def remove_stale_temps(parent: Path, name: str) -> int:
@@ -247,7 +299,9 @@ def _write(config: SequenceConfig, root: Path, name: str) -> None:
                "frames": n_frames, "imu_samples": int(len(stamps)),
                "camera": dataclasses.asdict(camera), "trajectory": traj.stats(),
                "frames_under_90pct_valid_depth": low_depth,
-               "seconds": round(time.perf_counter() - t_start, 2)}
+               "seconds": round(time.perf_counter() - t_start, 2),
+               "files": {str(f.relative_to(root)): f.stat().st_size
+                         for f in sorted(root.rglob("*")) if f.is_file()}}
     (root / MARKER).write_text(json.dumps(summary, indent=2, default=str) + "\n")
 
 

@@ -70,7 +70,13 @@ def test_gyro_integrates_to_the_groundtruth_rotation(tiny):
     assert np.degrees(err) < 0.5
 
 
-def test_second_build_reuses_the_cache(tiny):
+def test_second_build_reuses_the_cache(tiny, monkeypatch):
+    from smapkit.world import sequence as seqmod
+
+    def boom(*a, **k):
+        raise AssertionError("rendered the cached sequence again")
+    monkeypatch.setattr(seqmod, "write_sequence", boom)   # a second render is impossible
+    monkeypatch.setattr(seqmod, "Renderer", boom)
     config, ds = tiny
     again = SyntheticDataset(config)
     assert again.sequence_path == ds.sequence_path

@@ -172,3 +172,41 @@ def test_gray_blur_and_bad_input(tmp_path):
     with pytest.raises(ValueError, match="distortion"):
         write_sequence(dataclasses.replace(cfg, distortion=(0.1, 0.0, 0.0, 0.0, 0.01)), tmp_path / "bad")
     assert not (tmp_path / "bad").exists()
+
+
+def _renders(monkeypatch) -> list:
+    """Counts the sequences written from now on."""
+    calls, real = [], seqmod.write_sequence
+
+    def counting(*a, **k):
+        calls.append(a)
+        return real(*a, **k)
+    monkeypatch.setattr(seqmod, "write_sequence", counting)
+    return calls
+
+
+@pytest.mark.parametrize("damage", ["truncated_png", "missing_frame", "no_marker", "bad_marker", "short_csv"])
+def test_a_damaged_cache_is_detected_and_rendered_again(damage, tmp_path, monkeypatch):
+    cfg = dataclasses.replace(CFG, duration_s=0.25, width=64, height=48, distortion=())
+    path = ensure_sequence(cfg, tmp_path)
+    assert seqmod.verify_sequence(path) is None
+    frames = sorted((path / "mav0" / "cam0" / "data").iterdir())
+    victim = frames[2]
+    good = victim.read_bytes()
+    if damage == "truncated_png":        # a kill while copying, a full disk
+        victim.write_bytes(good[: len(good) // 2])
+    elif damage == "missing_frame":
+        (path / "mav0" / "depth0" / "data" / victim.name).unlink()
+    elif damage == "no_marker":          # half-written by an older writer: no marker yet
+        (path / MARKER).unlink()
+    elif damage == "bad_marker":
+        (path / MARKER).write_text('{"format_version": ')
+    else:
+        csv = path / "mav0" / "imu0" / "data.csv"
+        csv.write_text(csv.read_text()[:-40])
+    assert seqmod.verify_sequence(path) is not None
+    renders = _renders(monkeypatch)
+    assert ensure_sequence(cfg, tmp_path) == path
+    assert len(renders) == 1 and seqmod.verify_sequence(path) is None
+    assert victim.read_bytes() == good                            # rendered again, identically
+    assert ensure_sequence(cfg, tmp_path) == path and len(renders) == 1
