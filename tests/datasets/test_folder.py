@@ -1,4 +1,5 @@
-"""Folder loader: the real hololens_office excerpt and a user's own layout mistakes."""
+"""Folder loader: the real hololens_office excerpt and a user's own layout mistakes (on a
+folder rendered here, and on the real excerpt where ``../shared`` exists)."""
 from pathlib import Path
 
 import cv2
@@ -50,8 +51,40 @@ def test_hololens_neighbouring_depths_agree_with_the_poses(office):
     assert np.median(inverted) < 0.5 * np.median(given)       # the check can tell the conventions apart
 
 
+@pytest.fixture(scope="module")
+def rendered_folder(tmp_path_factory) -> Path:
+    """A folder-layout recording generated here: 50 frames of the synthetic world (real
+    rendered images and depth, camera-to-world poses), so the bad-input tests below hold on
+    a fresh clone without ``../shared``."""
+    from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
+
+    ds = SyntheticDataset(SyntheticConfig(width=96, height=72, duration_s=5.0, fps=10.0, difficulty="difficult",
+                                          imu_noise=False,
+                                          cache_dir=str(tmp_path_factory.mktemp("cache"))))
+    root = tmp_path_factory.mktemp("rendered")
+    (root / "images").mkdir()
+    (root / "depth").mkdir()
+    poses = []
+    for frame in ds:
+        name = f"{frame.index:05d}.png"
+        cv2.imwrite(str(root / "images" / name), cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(root / "depth" / name), np.round(frame.gt_depth * 1000).astype(np.uint16))
+        poses.append(frame.gt_world_T_cam.reshape(-1))
+    np.savetxt(root / "poses.txt", np.array(poses))
+    np.savetxt(root / "K.txt", ds.rig.camera.K)
+    return root
+
+
+@pytest.fixture(params=["rendered", "hololens"])
+def source(request) -> Path:
+    """The folder the layout tests borrow frames from: generated, or the real excerpt."""
+    if request.param == "rendered":
+        return request.getfixturevalue("rendered_folder")
+    return request.getfixturevalue("office")
+
+
 def _copy_layout(office: Path, root: Path, frames: int = 12) -> Path:
-    """A user folder: the first frames of the office excerpt, linked."""
+    """A user folder: the first frames of ``office`` (a source folder), linked."""
     (root / "images").mkdir(parents=True)
     (root / "depth").mkdir()
     names = sorted(p.name for p in (office / "images").iterdir())[:frames]
@@ -64,8 +97,8 @@ def _copy_layout(office: Path, root: Path, frames: int = 12) -> Path:
     return root
 
 
-def test_inverted_poses_are_refused_and_can_be_read(office, tmp_path):
-    root = _copy_layout(office, tmp_path / "mine", frames=40)
+def test_inverted_poses_are_refused_and_can_be_read(source, tmp_path):
+    root = _copy_layout(source, tmp_path / "mine", frames=40)
     poses = np.loadtxt(root / "poses.txt").reshape(-1, 4, 4)
     np.savetxt(root / "poses.txt", np.linalg.inv(poses).reshape(-1, 16))   # a COLMAP-style mistake
     with pytest.raises(DataError, match="look world-to-camera"):
@@ -75,14 +108,14 @@ def test_inverted_poses_are_refused_and_can_be_read(office, tmp_path):
     assert len(FolderDataset(FolderConfig(path=str(root), check_poses=False))) == 40
 
 
-def test_user_layout_mistakes(office, tmp_path):
-    root = _copy_layout(office, tmp_path / "mine")
+def test_user_layout_mistakes(source, tmp_path):
+    root = _copy_layout(source, tmp_path / "mine")
     with pytest.raises(DataError, match="expected layout"):
         FolderDataset(FolderConfig(path=str(tmp_path / "missing")))
     np.savetxt(root / "poses.txt", np.loadtxt(root / "poses.txt")[:-1])
     with pytest.raises(DataError, match="11 poses for 12 images"):
         FolderDataset(FolderConfig(path=str(root)))
-    bad = np.loadtxt(office / "poses.txt")[:12]
+    bad = np.loadtxt(source / "poses.txt")[:12]
     bad[3, 0] = 5.0                                            # not a rotation
     np.savetxt(root / "poses.txt", bad)
     with pytest.raises(DataError, match="poses.txt:4: not a rigid"):
@@ -94,8 +127,8 @@ def test_user_layout_mistakes(office, tmp_path):
         FolderDataset(FolderConfig(path=str(root)))
 
 
-def test_missing_and_corrupt_files(office, tmp_path):
-    root = _copy_layout(office, tmp_path / "mine", frames=5)
+def test_missing_and_corrupt_files(source, tmp_path):
+    root = _copy_layout(source, tmp_path / "mine", frames=5)
     names = sorted(p.name for p in (root / "images").iterdir())
     (root / "depth" / names[1]).unlink()
     (root / "images" / names[3]).unlink()

@@ -104,9 +104,48 @@ def test_rpe_hand_case():
 
 # ---------------------------------------------------------------- cross-check with evo
 
-PAIRS = [("freiburg1_xyz-rgbdslam.txt", "freiburg1_xyz-groundtruth.txt"),
-         ("fr2_desk_ORB.txt", "fr2_desk_groundtruth.txt"),
-         ("V102.txt", "V102_groundtruth.csv")]
+PAIRS = [("generated", "est_tum.txt", "gt_tum.txt"),       # made here: hold on every clone
+         ("generated", "est_tum.txt", "gt_euroc.csv"),
+         ("generated", "est_offset.txt", "gt_tum.txt"),
+         ("shared", "freiburg1_xyz-rgbdslam.txt", "freiburg1_xyz-groundtruth.txt"),
+         ("shared", "fr2_desk_ORB.txt", "fr2_desk_groundtruth.txt"),
+         ("shared", "V102.txt", "V102_groundtruth.csv")]
+
+
+@pytest.fixture(scope="module")
+def generated_trajectories(tmp_path_factory):
+    """Trajectory files with known noise, written with numpy and scipy (not smapkit's writer):
+    a 20 s smooth path at 30 Hz as ground truth (TUM and EuRoC csv), and estimates with 2 cm /
+    1 degree noise, 10 % of the rows missing, sub-millisecond time jitter, in another frame
+    (``est_tum``) or also scaled by 1.7 (``est_offset``, for Sim3)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(11)
+    folder = tmp_path_factory.mktemp("trajectories")
+    t_ns = 1_300_000_000_000_000_000 + np.arange(600, dtype=np.int64) * 33_333_333
+    u = np.linspace(0, 2 * np.pi, len(t_ns))
+    xyz = np.stack([2 * np.cos(u), 1.5 * np.sin(2 * u), 0.3 * np.sin(3 * u) + 1.2], 1)
+    rot = Rotation.from_euler("zyx", np.stack([u, 0.3 * np.sin(2 * u), 0.2 * np.cos(u)], 1))
+
+    def tum(path, ts_ns, positions, rotations):
+        q = rotations.as_quat()
+        rows = [f"{t // 10**9}.{t % 10**9:09d} " + " ".join(f"{v:.9f}" for v in (*p, *qq))
+                for t, p, qq in zip(ts_ns, positions, q)]
+        path.write_text("# t x y z qx qy qz qw\n" + "\n".join(rows) + "\n")
+
+    tum(folder / "gt_tum.txt", t_ns, xyz, rot)
+    q = rot.as_quat()
+    rows = [f"{t}," + ",".join(f"{v:.9f}" for v in (*p, qq[3], *qq[:3])) for t, p, qq in zip(t_ns, xyz, q)]
+    (folder / "gt_euroc.csv").write_text("#timestamp,p_x,p_y,p_z,q_w,q_x,q_y,q_z\n" + "\n".join(rows) + "\n")
+    keep = np.sort(rng.choice(len(t_ns), int(0.9 * len(t_ns)), replace=False))
+    jitter = rng.integers(-400_000, 400_000, len(keep))
+    noisy_rot = Rotation.from_rotvec(rng.normal(0, np.radians(1.0), (len(keep), 3))) * rot[keep]
+    noisy_xyz = xyz[keep] + rng.normal(0, 0.02, (len(keep), 3))
+    frame_R = Rotation.from_euler("xyz", [0.4, -1.1, 2.0])
+    for name, scale in (("est_tum.txt", 1.0), ("est_offset.txt", 1.7)):
+        tum(folder / name, t_ns[keep] + jitter, scale * frame_R.apply(noisy_xyz) + [3.0, -1.0, 0.5],
+            frame_R * noisy_rot)
+    return folder
 
 
 def _evo_read(path):
@@ -122,12 +161,13 @@ def _evo_read(path):
     return traj
 
 
-@pytest.mark.parametrize("est_name,gt_name", PAIRS)
-def test_agrees_with_evo(shared_data, est_name, gt_name, caplog):
+@pytest.mark.parametrize("where,est_name,gt_name", PAIRS)
+def test_agrees_with_evo(where, est_name, gt_name, request, caplog):
     pytest.importorskip("evo")
     from evo.core import metrics, sync
 
-    folder = shared_data / "trajectories"
+    folder = (request.getfixturevalue("generated_trajectories") if where == "generated"
+              else request.getfixturevalue("shared_data") / "trajectories")
     with caplog.at_level(logging.ERROR):
         est_ts, est_poses = read_trajectory(folder / est_name)
         gt_ts, gt_poses = read_trajectory(folder / gt_name)
