@@ -191,4 +191,5 @@ class RunProgress:
         pass
 
     def close(self) -> None:
+        self.progress.stats.update(keyframes=self.keyframes, mapped=self.mapped)  # mapping ends after tracking
         self.progress.close()

@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from smapkit.progress import Progress
 from smapkit.types import ImuNoise, PinholeCamera
 from smapkit.world.imu import simulate_imu
 from smapkit.world.render import PhotometricConfig, PhotometricDrift, Renderer
@@ -279,7 +280,7 @@ def _write(config: SequenceConfig, root: Path, name: str) -> None:
     (mav / "cam0" / "data").mkdir(parents=True, exist_ok=True)
     (mav / "depth0" / "data").mkdir(parents=True, exist_ok=True)
     low_depth = 0
-    step = max(1, n_frames // 10)
+    progress = Progress(n_frames, f"rendering {name}", "frame")  # a bar on a terminal, else log lines
     for i, (k, ts) in enumerate(zip(frame_idx, frame_ts)):
         t = t_imu[k]
         image, depth = _render_frame(renderer, traj, camera, t, config, distort, render_rng, drift(t - t_imu[0]))
@@ -290,8 +291,8 @@ def _write(config: SequenceConfig, root: Path, name: str) -> None:
         _imwrite(mav / "cam0" / "data" / f"{ts}.png", image)
         _imwrite(mav / "depth0" / "data" / f"{ts}.png", depth_to_mm(depth))
         low_depth += int((depth > 0).mean() < 0.9)
-        if (i + 1) % step == 0 or i + 1 == n_frames:
-            log.info("sequence %s: frame %d / %d", name, i + 1, n_frames)
+        progress.update()
+    progress.close()
     names = "\n".join(f"{ts},{ts}.png" for ts in frame_ts)
     for sensor in ("cam0", "depth0"):
         (mav / sensor / "data.csv").write_text(f"#timestamp [ns],filename\n{names}\n")
