@@ -33,6 +33,17 @@ def test_a_good_euroc_sequence_passes(sequence, capsys):
     assert "camera-to-world" in text and "(gravity)" in text and "40/40 frames have a ground-truth pose" in text
 
 
+def test_a_checked_euroc_folder_maps(sequence, tmp_path):
+    from smapkit.config import compose_config
+    from smapkit.runner import run
+
+    cfg = compose_config(["dataset=euroc", f"dataset.path={sequence.mav0.parent}", "mvs.width=64", "mvs.height=48",
+                          "mvs.num_planes=16", "mvs.max_sources=3", "evaluation.mesh_samples=5000"])
+    metrics = run(cfg, tmp_path / "run")
+    assert metrics["dataset"] == "euroc" and metrics["frames"] == 40 and metrics["mapped_keyframes"] > 0
+    assert (tmp_path / "run" / "mesh.glb").is_file() and metrics["mesh"]["fscore"] > 0
+
+
 def test_imu_in_g_is_a_failure_with_its_fix(sequence, tmp_path, capsys):
     root = tmp_path / "seq"
     shutil.copytree(sequence.mav0.parent, root)
