@@ -17,23 +17,33 @@ def sequence(tmp_path_factory):
     return list(ds), ds
 
 
-def write_bag(path, frames, rig, *, encoding="rgb8", body_T_cam=None, compressed=False):
-    """A ROS 1 bag: /cam0/image_raw, /imu0 and /gt/pose (PoseStamped of the body, or of the
-    camera when ``body_T_cam`` is None), each stamped with the frame's time in its header."""
+def write_bag(path, frames, rig, *, encoding="rgb8", body_T_cam=None, compressed=False, ros2=False):
+    """A ROS 1 bag (or a ROS 2 bag folder): /cam0/image_raw, /imu0 and /gt/pose (PoseStamped of
+    the body, or of the camera when ``body_T_cam`` is None), stamped with the frame's time in
+    their headers."""
     import cv2
-    from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
-    store = get_typestore(Stores.ROS1_NOETIC)
+    if ros2:
+        from rosbags.rosbag2 import Writer as Writer2
+
+        store = get_typestore(Stores.ROS2_HUMBLE)
+        open_writer, serialize = (lambda: Writer2(path, version=9)), store.serialize_cdr
+    else:
+        from rosbags.rosbag1 import Writer as Writer1
+
+        store = get_typestore(Stores.ROS1_NOETIC)
+        open_writer, serialize = (lambda: Writer1(path)), store.serialize_ros1
     T = store.types
     Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
     Vector3, Quaternion, Point = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"], T["geometry_msgs/msg/Point"]
 
     def header(ns, seq):
-        return Header(seq=seq, stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id="cam0")
+        stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
+        return Header(stamp=stamp, frame_id="cam0") if ros2 else Header(seq=seq, stamp=stamp, frame_id="cam0")
 
     image_type = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
-    with Writer(path) as writer:
+    with open_writer() as writer:
         cam = writer.add_connection("/cam0/image_raw", image_type, typestore=store)
         imu = writer.add_connection("/imu0", "sensor_msgs/msg/Imu", typestore=store)
         gt = writer.add_connection("/gt/pose", "geometry_msgs/msg/PoseStamped", typestore=store)
@@ -46,7 +56,7 @@ def write_bag(path, frames, rig, *, encoding="rgb8", body_T_cam=None, compressed
                     angular_velocity_covariance=np.zeros(9),
                     linear_acceleration=Vector3(x=s.accel[0], y=s.accel[1], z=s.accel[2]),
                     linear_acceleration_covariance=np.zeros(9))
-                writer.write(imu, s.timestamp_ns + 1000, store.serialize_ros1(msg, "sensor_msgs/msg/Imu"))
+                writer.write(imu, s.timestamp_ns + 1000, serialize(msg, "sensor_msgs/msg/Imu"))
             if compressed:
                 ok, buf = cv2.imencode(".png", cv2.cvtColor(f.image, cv2.COLOR_RGB2BGR))
                 msg = T[image_type](header=header(f.timestamp_ns, seq), format="png", data=buf.reshape(-1))
@@ -55,12 +65,12 @@ def write_bag(path, frames, rig, *, encoding="rgb8", body_T_cam=None, compressed
                 h, w = image.shape[:2]
                 msg = T[image_type](header=header(f.timestamp_ns, seq), height=h, width=w, encoding=encoding,
                                     is_bigendian=0, step=w * 3, data=image.reshape(-1))
-            writer.write(cam, f.timestamp_ns + 5_000_000, store.serialize_ros1(msg, image_type))  # received later
+            writer.write(cam, f.timestamp_ns + 5_000_000, serialize(msg, image_type))  # received later
             pose = f.gt_world_T_cam if body_T_cam is None else f.gt_world_T_cam @ np.linalg.inv(body_T_cam)
             qx, qy, qz, qw = rotation_to_quat(pose[:3, :3])
             msg = T["geometry_msgs/msg/PoseStamped"](header=header(f.timestamp_ns, seq), pose=T["geometry_msgs/msg/Pose"](
                 position=Point(x=pose[0, 3], y=pose[1, 3], z=pose[2, 3]), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)))
-            writer.write(gt, f.timestamp_ns + 1000, store.serialize_ros1(msg, "geometry_msgs/msg/PoseStamped"))
+            writer.write(gt, f.timestamp_ns + 1000, serialize(msg, "geometry_msgs/msg/PoseStamped"))
             seq += 1
 
 
@@ -123,3 +133,15 @@ def test_mapping_runs_on_a_bag(sequence, tmp_path):
     metrics = run(cfg, tmp_path / "run")
     assert metrics["frames"] == len(frames) and metrics["mapped_keyframes"] > 0
     assert metrics["trajectory"]["ate_rmse_m"] < 1e-6
+
+
+def test_ros2_bag_folder(sequence, tmp_path):
+    frames, ds = sequence
+    write_bag(tmp_path / "ros2_bag", frames[:8], ds.rig, ros2=True)
+    bag = RosbagDataset(RosbagConfig(path=str(tmp_path / "ros2_bag"), calibration=str(ds.mav0 / "cam0" / "sensor.yaml"),
+                                     groundtruth_topic="/gt/pose", groundtruth_is_camera=True))
+    got = list(bag)
+    assert [g.timestamp_ns for g in got] == [f.timestamp_ns for f in frames[:8]]
+    assert all(np.array_equal(g.image, f.image) for g, f in zip(got, frames))
+    assert np.allclose(got[-1].gt_world_T_cam, frames[7].gt_world_T_cam, atol=1e-9)
+    assert len(got[-1].imu) == len(frames[7].imu) > 0
