@@ -134,9 +134,12 @@ class TorchTSDFFuser(Fuser):
             self._mesh, self._scene = None, None
         self.integrated += 1
 
-    def extract_mesh(self, full: bool = False) -> Mesh:
+    def extract_mesh(self, full: bool = False, weld: bool = False) -> Mesh:
         """Marching-cubes surface, vertex-coloured in [0, 1]; only blocks changed since the
-        last call are re-meshed (``full`` re-meshes everything)."""
+        last call are re-meshed (``full`` re-meshes everything). Vertices on block faces are
+        stored once per block unless ``weld`` merges them (a sort of all vertices)."""
+        if weld:
+            return self.mesher.extract(self.grid, full=full, weld=True)
         if self._mesh is None or full:
             self._mesh = self.mesher.extract(self.grid, full=full)
         return self._mesh

@@ -5,7 +5,8 @@
    frame's block bounding box, so no sort).
 2. Update: every voxel of those blocks is projected into the depth map (nearest pixel);
    with ``sdf = depth - z``, voxels with ``sdf >= -truncation`` take the observation
-   ``min(sdf / truncation, 1)`` into a weighted running average of TSDF and colour; the
+   ``min(sdf / truncation, 1)`` into a weighted running average of the TSDF (and of the colour
+   where ``sdf < truncation``, near the surface); the
    weight is capped at ``max_weight`` so the map keeps following new observations.
 
 All steps are vectorised torch on the grid's device.
@@ -48,21 +49,21 @@ def frustum_blocks(depth: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, wo
     d = depth[rows, cols]
     rays = torch.stack([(cols.to(d.dtype) - K[0, 2]) / K[0, 0], (rows.to(d.dtype) - K[1, 2]) / K[1, 1],
                         torch.ones_like(d)], -1)                                  # (P, 3), z = 1
-    steps = max(2, int(math.ceil(2.0 * truncation / (0.5 * block_size))) + 1)
+    steps = max(2, int(math.ceil(2.0 * truncation / block_size)) + 1)          # spacing <= a block
     offsets = torch.linspace(-truncation, truncation, steps, device=d.device, dtype=d.dtype)
     z = (d[:, None] + offsets[None]).clamp_(min=1e-3)                             # (P, S)
     pts = rays[:, None, :] * z[..., None]                                         # (P, S, 3)
     world = pts.reshape(-1, 3) @ world_T_cam[:3, :3].T + world_T_cam[:3, 3]
-    blocks = torch.floor(world / block_size).to(torch.int64)
+    blocks = torch.floor(world / block_size).to(torch.int32)
     inside = (blocks.abs() <= MAX_BLOCK_COORD).all(1)
     blocks = blocks[inside]
     if len(blocks) == 0:
-        return blocks.reshape(0, 3)
+        return blocks.reshape(0, 3).to(torch.int64)
     low = blocks.min(0).values
     extent = blocks.max(0).values - low + 1
     cells = int(extent[0]) * int(extent[1]) * int(extent[2])
     if cells > _MAX_BITMAP_CELLS:
-        return torch.unique(blocks, dim=0)
+        return torch.unique(blocks, dim=0).to(torch.int64)
     rel = blocks - low
     linear = (rel[:, 0] * extent[1] + rel[:, 1]) * extent[2] + rel[:, 2]
     hit = torch.zeros(cells, dtype=torch.bool, device=d.device)
@@ -70,7 +71,7 @@ def frustum_blocks(depth: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, wo
     linear = torch.nonzero(hit, as_tuple=True)[0]
     ez = extent[2]
     eyz = extent[1] * ez
-    return torch.stack([linear // eyz, (linear % eyz) // ez, linear % ez], 1) + low
+    return (torch.stack([linear // eyz, (linear % eyz) // ez, linear % ez], 1) + low).to(torch.int64)
 
 
 def integrate_depth(grid: BlockGrid, depth: torch.Tensor, valid: torch.Tensor, color: torch.Tensor | None,
@@ -100,40 +101,41 @@ def integrate_depth(grid: BlockGrid, depth: torch.Tensor, valid: torch.Tensor, c
     depth_flat = torch.where(valid, depth, torch.zeros_like(depth)).reshape(-1)
     color_flat = color.reshape(-1, 3) if color is not None else None
     weight_flat = pixel_weight.reshape(-1) if pixel_weight is not None else None
+    tsdf_flat, weight_all = grid.tsdf.view(-1), grid.weight.view(-1)
+    color_all = grid.color.view(-1, 3)
+    per_block = B ** 3
     updated = 0
     for start in range(0, len(slots), chunk_blocks):
         s = slots[start:start + chunk_blocks]
         origin = grid.coords[s].to(dt) * grid.block_size                           # (M, 3)
-        p = (origin @ R.T + t)[:, None, :] + local_cam[None]                        # (M, B^3, 3)
-        z = p[..., 2]
-        zs = torch.where(z > 1e-6, z, torch.ones_like(z))
-        u = torch.round(p[..., 0] / zs * K[0, 0] + K[0, 2])
-        v = torch.round(p[..., 1] / zs * K[1, 1] + K[1, 2])
+        p = ((origin @ R.T + t)[:, None, :] + local_cam[None]).reshape(-1, 3)       # (M * B^3, 3)
+        z = p[:, 2]
+        inv_z = 1.0 / z.clamp(min=1e-6)
+        u = torch.round(p[:, 0] * inv_z * K[0, 0] + K[0, 2])
+        v = torch.round(p[:, 1] * inv_z * K[1, 1] + K[1, 2])
         seen = (z > 1e-6) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
         pix = torch.where(seen, v * w + u, torch.zeros_like(u)).to(torch.int64)
         d = depth_flat[pix]
         sdf = d - z
-        use = seen & (d > 0) & (sdf >= -truncation)
-        if not bool(use.any()):
+        use = torch.nonzero(seen & (d > 0) & (sdf >= -truncation), as_tuple=True)[0]
+        if len(use) == 0:
             continue
-        obs_w = use.to(dt) if weight_flat is None else torch.where(use, weight_flat[pix], torch.zeros_like(z))
+        sdf, pix = sdf[use], pix[use]
+        block_of = use // per_block
+        voxel = s[block_of] * per_block + (use - block_of * per_block)             # flat voxel index
+        obs_w = torch.ones_like(sdf) if weight_flat is None else weight_flat[pix]
         tsdf_obs = torch.clamp(sdf / truncation, max=1.0)
-        old_w = grid.weight[s].reshape(len(s), -1)
-        old_t = grid.tsdf[s].reshape(len(s), -1)
+        old_w = weight_all[voxel]
         new_w = old_w + obs_w
-        safe_w = torch.where(new_w > 0, new_w, torch.ones_like(new_w))
-        new_t = torch.where(obs_w > 0, (old_t * old_w + tsdf_obs * obs_w) / safe_w, old_t)
-        if color_flat is not None:
-            old_c = grid.color[s].reshape(len(s), -1, 3)
-            c = color_flat[pix]
-            new_c = torch.where((obs_w > 0)[..., None],
-                                (old_c * old_w[..., None] + c * obs_w[..., None]) / safe_w[..., None], old_c)
-            grid.color[s] = new_c.reshape(len(s), B, B, B, 3)
-        if max_weight > 0:
-            new_w = new_w.clamp_(max=max_weight)
-        grid.tsdf[s] = new_t.reshape(len(s), B, B, B)
-        grid.weight[s] = new_w.reshape(len(s), B, B, B)
-        touched = (obs_w > 0).any(1)
+        tsdf_flat[voxel] = (tsdf_flat[voxel] * old_w + tsdf_obs * obs_w) / new_w
+        if color_flat is not None:  # colour only matters near the surface
+            near = torch.nonzero(sdf < truncation, as_tuple=True)[0]
+            vn = voxel[near]
+            wn, on = obs_w[near, None], old_w[near, None]
+            color_all[vn] = (color_all[vn] * on + color_flat[pix[near]] * wn) / (on + wn)
+        weight_all[voxel] = new_w.clamp_(max=max_weight) if max_weight > 0 else new_w
+        touched = torch.zeros(len(s), dtype=torch.bool, device=dev)
+        touched[block_of] = True
         grid.changed[s[touched]] = True
         updated += int(touched.sum())
     return updated

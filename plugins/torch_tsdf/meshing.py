@@ -2,8 +2,9 @@
 
 The cubes of a block are those whose first corner is one of its voxels; their far corners
 reach into the +x / +y / +z neighbour blocks. A cube is meshed only when all eight corners
-have weight above ``min_weight``. Vertices are keyed by the grid edge they lie on, so the
-pieces of neighbouring blocks share vertices after assembly.
+have weight above ``min_weight``. Each block owns its vertices (a vertex on a block face is
+stored once per block using it, so a block's piece can be replaced alone); vertices are keyed
+by the grid edge they lie on, and ``weld`` merges the copies into one.
 
 :class:`IncrementalMesher` caches the triangles of every block; an extraction re-meshes
 only the blocks whose voxels (or whose + neighbours' voxels) changed since the last one.
@@ -11,6 +12,7 @@ only the blocks whose voxels (or whose + neighbours' voxels) changed since the l
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -61,13 +63,50 @@ def _padded(grid: BlockGrid, slots: torch.Tensor):
     return tsdf, weight, color
 
 
-def mesh_blocks(grid: BlockGrid, slots: torch.Tensor, min_weight: float = 0.0):
-    """Marching cubes of the cubes of ``slots`` (M,).
+@dataclass
+class MeshPieces:
+    """Marching-cubes output of some blocks; every vertex belongs to one block (vertices on a
+    block face appear once per block that uses them; ``keys`` identify them across blocks).
 
-    Returns:
-        keys (T, 3) int64 edge keys of the triangle corners, positions (T, 3, 3) float32
-        metres, colours (T, 3, 3) float32 and block slot (T,) int64 of each triangle.
+    Attributes:
+        positions (V, 3) float32 metres, colors (V, 3) float32, keys (V,) int64 grid-edge keys,
+        vertex_slot (V,) int64 owning block, triangles (T, 3) int64 into the vertices,
+        triangle_slot (T,) int64 owning block.
     """
+
+    positions: torch.Tensor
+    colors: torch.Tensor
+    keys: torch.Tensor
+    vertex_slot: torch.Tensor
+    triangles: torch.Tensor
+    triangle_slot: torch.Tensor
+
+    @classmethod
+    def empty(cls, device) -> "MeshPieces":
+        z = functools.partial(torch.zeros, device=device)
+        return cls(z((0, 3)), z((0, 3)), z(0, dtype=torch.int64), z(0, dtype=torch.int64),
+                   z((0, 3), dtype=torch.int64), z(0, dtype=torch.int64))
+
+    def keep(self, vertex_mask: torch.Tensor, triangle_mask: torch.Tensor) -> "MeshPieces":
+        """The pieces with only the masked vertices and triangles (which must use only them)."""
+        new_index = torch.cumsum(vertex_mask.to(torch.int64), 0) - 1
+        return MeshPieces(self.positions[vertex_mask], self.colors[vertex_mask], self.keys[vertex_mask],
+                          self.vertex_slot[vertex_mask], new_index[self.triangles[triangle_mask]],
+                          self.triangle_slot[triangle_mask])
+
+    @staticmethod
+    def cat(parts: list["MeshPieces"]) -> "MeshPieces":
+        offset, tris = 0, []
+        for part in parts:
+            tris.append(part.triangles + offset)
+            offset += len(part.positions)
+        return MeshPieces(*(torch.cat([getattr(p, f) for p in parts]) for f in
+                            ("positions", "colors", "keys", "vertex_slot")),
+                          torch.cat(tris), torch.cat([p.triangle_slot for p in parts]))
+
+
+def mesh_blocks(grid: BlockGrid, slots: torch.Tensor, min_weight: float = 0.0) -> MeshPieces:
+    """Marching cubes of the cubes of ``slots`` (M,)."""
     table, counts, corners, edges, edge_axis = _tables(grid.device)
     B = grid.block_resolution
     tsdf, weight, color = _padded(grid, slots)
@@ -81,8 +120,7 @@ def mesh_blocks(grid: BlockGrid, slots: torch.Tensor, min_weight: float = 0.0):
     active = (low_weight > min_weight) & (pattern > 0) & (pattern < 255)
     m, x, y, z = torch.nonzero(active, as_tuple=True)
     if len(m) == 0:
-        return (torch.zeros((0, 3), dtype=torch.int64, device=dev), torch.zeros((0, 3, 3), device=dev),
-                torch.zeros((0, 3, 3), device=dev), torch.zeros(0, dtype=torch.int64, device=dev))
+        return MeshPieces.empty(dev)
     pat = pattern[m, x, y, z].to(torch.int64)
     tri = table[pat]                                                           # (A, 3T) edge ids
     used = torch.arange(tri.shape[1], device=dev)[None] < 3 * counts[pat][:, None]
@@ -102,30 +140,39 @@ def mesh_blocks(grid: BlockGrid, slots: torch.Tensor, min_weight: float = 0.0):
     axis = edge_axis[e]
     pos = voxel.to(torch.float32)
     pos[torch.arange(len(e), device=dev), axis] += t
-    pos = (pos * grid.voxel_size).reshape(-1, 3, 3)
-    col = (c0 + t[:, None] * (c1 - c0)).reshape(-1, 3, 3)
-    keys = edge_keys(voxel, axis).reshape(-1, 3)
-    return keys, pos, col, slots[bx.reshape(-1, 3)[:, 0]]
-
-
-def assemble(keys: torch.Tensor, pos: torch.Tensor, col: torch.Tensor) -> Mesh:
-    """Triangles with per-corner keys -> an indexed :class:`Mesh` with shared vertices."""
-    if len(keys) == 0:
-        return Mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3)))
-    unique, inverse = torch.unique(keys.reshape(-1), return_inverse=True)
-    vertices = torch.zeros((len(unique), 3), dtype=pos.dtype, device=pos.device)
-    colors = torch.zeros((len(unique), 3), dtype=col.dtype, device=col.device)
-    vertices[inverse] = pos.reshape(-1, 3)
-    colors[inverse] = col.reshape(-1, 3)
-    tris = inverse.reshape(-1, 3)
+    pos = pos * grid.voxel_size                                                # (K, 3) per corner
+    col = c0 + t[:, None] * (c1 - c0)
+    # one vertex per (block, grid edge): the edge's first voxel in the padded block, and axis
+    local = ((by + o0[:, 0]) * (B + 1) + (bz + o0[:, 1])) * (B + 1) + (bz2 + o0[:, 2])
+    per_block = 3 * (B + 1) ** 3
+    block_edge = (slots[bx] * per_block + local * 3 + axis)
+    unique, inverse = torch.unique(block_edge, return_inverse=True)
+    first = torch.zeros(len(unique), dtype=torch.int64, device=dev)
+    first[inverse] = torch.arange(len(inverse), device=dev)
+    triangles = inverse.reshape(-1, 3)
     # a cube corner exactly on the surface can collapse a triangle to a line or a point
-    keep = (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])
-    return Mesh(vertices.cpu().numpy().astype(np.float64), tris[keep].cpu().numpy().astype(np.int64),
+    proper = (triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2]) \
+        & (triangles[:, 0] != triangles[:, 2])
+    return MeshPieces(pos[first], col[first], edge_keys(voxel[first], axis[first]), unique // per_block,
+                      triangles[proper], slots[bx.reshape(-1, 3)[:, 0]][proper])
+
+
+def to_mesh(pieces: MeshPieces, weld: bool = False) -> Mesh:
+    """A :class:`Mesh` of ``pieces``; ``weld`` merges the copies of block-face vertices into one
+    (a closed surface is then closed across blocks too; costs a sort of all vertices)."""
+    positions, colors, triangles = pieces.positions, pieces.colors, pieces.triangles
+    if weld and len(positions):
+        unique, inverse = torch.unique(pieces.keys, return_inverse=True)
+        first = torch.zeros(len(unique), dtype=torch.int64, device=positions.device)
+        first[inverse] = torch.arange(len(inverse), device=positions.device)
+        positions, colors, triangles = positions[first], colors[first], inverse[triangles]
+    return Mesh(positions.cpu().numpy().astype(np.float64), triangles.cpu().numpy(),
                 colors.clamp(0.0, 1.0).cpu().numpy().astype(np.float64))
 
 
 class IncrementalMesher:
-    """Per-block triangle cache; :meth:`extract` re-meshes only what changed."""
+    """Per-block mesh cache; :meth:`extract` re-meshes only what changed: no step of an
+    extraction sorts the whole mesh (unless ``weld``)."""
 
     def __init__(self, min_weight: float = 0.0, chunk_blocks: int = 2048) -> None:
         self.min_weight = float(min_weight)
@@ -133,33 +180,30 @@ class IncrementalMesher:
         self.reset()
 
     def reset(self) -> None:
-        self._keys = self._pos = self._col = self._slot = None
+        self._pieces: MeshPieces | None = None
         self.last_remeshed = 0
 
-    def extract(self, grid: BlockGrid, full: bool = False) -> Mesh:
-        """The mesh of the whole grid; ``full`` re-meshes every block (no cache)."""
+    def extract(self, grid: BlockGrid, full: bool = False, weld: bool = False) -> Mesh:
+        """The mesh of the whole grid; ``full`` re-meshes every block (no cache), ``weld``
+        merges the vertices shared by neighbouring blocks (see :func:`to_mesh`)."""
         dev = grid.device
         n = len(grid)
-        if full or self._keys is None:
-            self.reset()
+        if full or self._pieces is None:
             remesh = torch.arange(n, device=dev)
-            keep = None
+            parts = []
         else:
             changed = torch.nonzero(grid.changed[:n], as_tuple=True)[0]
             remesh = self._affected(grid, changed)
-            keep = torch.ones(grid.capacity, dtype=torch.bool, device=dev)
-            keep[remesh] = False
+            stale = torch.zeros(grid.capacity, dtype=torch.bool, device=dev)
+            stale[remesh] = True
+            old = self._pieces
+            parts = [old.keep(~stale[old.vertex_slot], ~stale[old.triangle_slot])] if len(remesh) else [old]
         grid.changed[:] = False
-        parts = [] if keep is None else [tuple(a[keep[self._slot]] for a in
-                                               (self._keys, self._pos, self._col, self._slot))]
         for start in range(0, len(remesh), self.chunk_blocks):
             parts.append(mesh_blocks(grid, remesh[start:start + self.chunk_blocks], self.min_weight))
-        if parts:
-            self._keys, self._pos, self._col, self._slot = (torch.cat([p[i] for p in parts]) for i in range(4))
-        else:
-            self._keys, self._pos, self._col, self._slot = mesh_blocks(grid, remesh, self.min_weight)
+        self._pieces = MeshPieces.cat(parts) if parts else MeshPieces.empty(dev)
         self.last_remeshed = int(len(remesh))
-        return assemble(self._keys, self._pos, self._col)
+        return to_mesh(self._pieces, weld)
 
     @staticmethod
     def _affected(grid: BlockGrid, changed: torch.Tensor) -> torch.Tensor:

@@ -32,7 +32,7 @@ def test_table_has_the_classic_shape():
 
 
 def test_sphere_is_closed_exact_and_faces_outwards():
-    mesh = IncrementalMesher().extract(sphere_grid())
+    mesh = IncrementalMesher().extract(sphere_grid(), weld=True)
     v, tri = mesh.vertices, mesh.triangles
     assert len(tri) > 1000
     assert np.abs(np.linalg.norm(v - CENTRE, axis=1) - RADIUS).max() < 0.02 * VOXEL
@@ -43,6 +43,8 @@ def test_sphere_is_closed_exact_and_faces_outwards():
     normal = np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]])
     assert ((normal * (v[tri].mean(1) - CENTRE)).sum(1) > 0).all()
     assert np.allclose(mesh.vertex_colors, [0.2, 0.4, 0.6], atol=1e-6)
+    unwelded = IncrementalMesher().extract(sphere_grid())        # block-face vertices once per block
+    assert len(unwelded.triangles) == len(tri) and len(v) < len(unwelded.vertices) < 1.5 * len(v)
 
 
 def test_unobserved_voxels_are_not_meshed():
