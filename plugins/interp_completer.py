@@ -127,6 +127,8 @@ class NoCompleterConfig:
 class NoCompleter(DepthCompleter):
     """Returns a zero prior of the sparse map's shape (0 = no prior)."""
 
+    gives_prior = False  # declared to smapkit.testing: zeros by design, not a depth estimate
+
     def __init__(self, config: NoCompleterConfig | None = None) -> None:
         self.config = config or NoCompleterConfig()
 

@@ -11,6 +11,16 @@ package can do the same for its plugin::
 A suite builds the plugin from its default config, so the defaults must work on CPU.
 Scenes come from :func:`small_sequence`, a short rendered synthetic sequence (real images
 and depth from real geometry), cached per test session.
+
+Besides the shapes and types of the interface, the suites check behaviour a stub cannot
+fake: a tracker's poses must lie near the ground truth after alignment (at most
+``TrackerSuite.max_ate_m``; Sim3 alignment when the tracker sets
+``trajectory_align = "sim3"``, as an up-to-scale tracker does), a completer must beat an all-zero prior against the
+ground-truth depth, an MVS network must match it roughly, a fuser must reproduce it.
+A plugin that does not claim this declares it with a class attribute, and the suite then
+checks what it declares instead: ``claims_accuracy = False`` on a tracker (poses are not
+scored), ``gives_prior = False`` on a completer (the prior must then be all zeros, i.e.
+"no prior", as ``completer=none`` returns).
 """
 from __future__ import annotations
 
@@ -21,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from smapkit.errors import SmapkitError
 from smapkit.interfaces import Dataset, DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet, Tracker
 from smapkit.registry import default_registry
 from smapkit.types import Frame, KeyframeWindow
@@ -94,6 +105,35 @@ class TrackerSuite(_Suite):
         kf_ids = [r.keyframe.keyframe_id for r in results if r.keyframe is not None]
         assert len(kf_ids) >= 2 and kmap.ids() == kf_ids
 
+    max_ate_m = 0.05  # on the 3 s, easy-motion small sequence (the tracked part must move > 0.1 m)
+
+    def test_poses_lie_near_the_ground_truth(self, instance: Tracker):
+        from smapkit.evaluation.trajectory import ate
+
+        if not getattr(instance, "claims_accuracy", True):
+            pytest.skip(f"tracker={self.plugin} declares claims_accuracy = False")
+        frames, ds = small_sequence()
+        kmap = KeyframeMap()
+        instance.start(ds.rig, kmap)
+        results = [instance.track(f) for f in frames]
+        instance.finish()
+        ok = [r for r in results if r.ok]
+        assert len(ok) >= 10, f"only {len(ok)} of {len(results)} frames tracked (ok=True)"
+        ts = np.array([r.timestamp_ns for r in ok], np.int64)
+        est = np.stack([r.world_T_cam for r in ok])
+        by_ts = {f.timestamp_ns: f.gt_world_T_cam for f in frames}
+        gt_ts = np.array(sorted(by_ts), np.int64)
+        gt = np.stack([by_ts[t] for t in gt_ts])
+        seen = np.stack([by_ts[t] for t in ts])
+        travel = np.linalg.norm(np.diff(seen[:, :3, 3], axis=0), axis=1).sum()
+        assert travel > 2 * self.max_ate_m  # the check can tell a moving camera from a still one
+        align = getattr(instance, "trajectory_align", "se3")
+        try:
+            err = ate(ts, est, gt_ts, gt, align=align)["ate_rmse_m"]
+        except SmapkitError as exc:  # e.g. every pose the same: nothing to align
+            raise AssertionError(f"ATE cannot be computed after {align} alignment: {exc}") from None
+        assert err < self.max_ate_m, f"ATE {err:.3f} m after {align} alignment (camera moved {travel:.2f} m)"
+
 
 class KeyframeSelectorSuite(_Suite):
     group = "keyframes"
@@ -119,6 +159,24 @@ class DepthCompleterSuite(_Suite):
         prior = instance.complete(ref.image, sparse, ref.camera)
         assert prior.depth.shape == sparse.shape and prior.depth.dtype == np.float32
         assert np.isfinite(prior.depth).all() and (prior.depth >= 0).all()
+
+    def test_prior_beats_zero_depth(self, instance: DepthCompleter):
+        """Mean absolute error against the ground truth below half of a zero prior's (which
+        is the mean true depth); a completer declaring ``gives_prior = False`` must return
+        zeros instead."""
+        from smapkit.geometry import sparse_depth_map
+
+        ref = window_with_sources().reference
+        sparse = sparse_depth_map(ref.observations, ref.camera)
+        assert (sparse > 0).sum() >= 10  # there are points to complete
+        prior = instance.complete(ref.image, sparse, ref.camera)
+        if not getattr(instance, "gives_prior", True):
+            assert not prior.depth.any(), f"completer={self.plugin} declares gives_prior = False"
+            return
+        valid = ref.gt_depth > 0
+        err = np.abs(prior.depth[valid] - ref.gt_depth[valid]).mean()
+        zero_err = ref.gt_depth[valid].mean()
+        assert err < 0.5 * zero_err, f"mean error {err:.3f} m, a zero prior's {zero_err:.3f} m"
 
 
 class MVSNetSuite(_Suite):

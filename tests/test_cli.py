@@ -98,10 +98,19 @@ def test_joblib_multirun_sweeps_in_parallel_sharing_one_cached_world(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     runs = sorted((tmp_path / "sweep").glob("*/metrics.json"))
     assert len(runs) == 2
-    planes = sorted(json.loads(r.read_text())["plugins"]["mvs"] for r in runs)
-    assert planes == ["planesweep", "planesweep"]
-    configs = sorted((r.parent / ".hydra" / "overrides.yaml").read_text() for r in runs)
-    assert "mvs.num_planes=24" in configs[0] and "mvs.num_planes=32" in configs[1]
+    import yaml
+
+    # each job composed its own value (the config Hydra saved for the job, not the command) ...
+    planes = {yaml.safe_load((r.parent / ".hydra" / "config.yaml").read_text())["mvs"]["num_planes"]: r
+              for r in runs}
+    assert sorted(planes) == [24, 32]
+    for n, r in planes.items():
+        assert f"mvs.num_planes={n}" in (r.parent / ".hydra" / "overrides.yaml").read_text()
+    # ... and ran with it: the same frames and keyframes, other depth
+    m24, m32 = (json.loads(planes[n].read_text()) for n in (24, 32))
+    assert m24["plugins"]["mvs"] == m32["plugins"]["mvs"] == "planesweep"
+    assert m24["mapped_keyframes"] == m32["mapped_keyframes"] > 0
+    assert m24["depth"]["abs_rel"] != m32["depth"]["abs_rel"]
     assert len(list((tmp_path / "fresh_cache" / "world").glob("*/smapkit_world.json"))) == 1
 
 
