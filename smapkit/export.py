@@ -65,8 +65,25 @@ def write_mesh(path: str | Path, mesh: Mesh) -> None:
     suffix = path.suffix.lower().lstrip(".")
     if suffix not in ("obj", "glb", "ply"):
         raise ValueError(f"unsupported mesh format {path.suffix!r} (obj, glb or ply)")
+    if suffix == "obj":
+        _atomic_write_bytes(path, obj_bytes(mesh))
+        return
     data = mesh_to_trimesh(mesh).export(file_type=suffix)
     _atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())
+
+
+def obj_bytes(mesh: Mesh) -> bytes:
+    """Wavefront OBJ text: ``v x y z [r g b]`` (colours in [0, 1], the common extension that
+    MeshLab, Blender and trimesh read) and 1-based ``f a b c``; formatted in one pass."""
+    v = np.asarray(mesh.vertices, np.float64).reshape(-1, 3)
+    f = np.asarray(mesh.triangles, np.int64).reshape(-1, 3) + 1
+    if mesh.vertex_colors is not None:
+        rows = np.concatenate([v, np.asarray(mesh.vertex_colors, np.float64).reshape(-1, 3)], axis=1)
+        vertex_text = ("v %.6f %.6f %.6f %.4f %.4f %.4f\n" * len(rows)) % tuple(rows.ravel().tolist())
+    else:
+        vertex_text = ("v %.6f %.6f %.6f\n" * len(v)) % tuple(v.ravel().tolist())
+    face_text = ("f %d %d %d\n" * len(f)) % tuple(f.ravel().tolist())
+    return ("# written by smapkit\n" + vertex_text + face_text).encode()
 
 
 def write_depth_npy(path: str | Path, depth: np.ndarray) -> None:

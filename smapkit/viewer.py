@@ -282,6 +282,12 @@ class RunObservers:
         self.dataset = ObservedDataset(dataset, self.viewer.on_frame) if self.viewer else dataset
         self.observers = [self.progress] + ([self.viewer] if self.viewer else [])
 
+    @property
+    def wants_meshes(self) -> bool:
+        """Whether an observer shows intermediate meshes (the progress report does not, so a
+        run without a viewer skips the extra mesh extractions)."""
+        return self.viewer is not None
+
     def completer(self, completer):
         """``completer``, whose priors the viewer also sees (unchanged without a viewer)."""
         return ObservedCompleter(completer, self.viewer.on_prior) if self.viewer else completer

@@ -35,10 +35,9 @@ def test_mesh_formats_keep_vertices_faces_and_colours(tmp_path, fmt):
     back = trimesh.load(tmp_path / f"m.{fmt}", force="mesh", process=False)
     assert len(back.faces) == 12
     assert np.allclose(np.sort(back.vertices, axis=0), np.sort(mesh.vertices, axis=0), atol=1e-6)
-    if fmt != "obj":  # OBJ has no standard vertex colours
-        got = {tuple(np.round(v, 4)): tuple(c[:3]) for v, c in zip(back.vertices, back.visual.vertex_colors)}
-        for v, c in zip(mesh.vertices, mesh.vertex_colors):
-            assert got[tuple(np.round(v, 4))] == tuple(np.round(c * 255).astype(int))
+    got = {tuple(np.round(v, 4)): tuple(c[:3]) for v, c in zip(back.vertices, back.visual.vertex_colors)}
+    for v, c in zip(mesh.vertices, mesh.vertex_colors):  # OBJ: the "v x y z r g b" extension
+        assert got[tuple(np.round(v, 4))] == tuple(np.round(c * 255).astype(int))
 
 
 def test_unknown_mesh_format_is_refused(tmp_path):

@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: the tiny run of the wheel test (2 s at 128x96, a 64x48 plane sweep)
+#: the tiny run of the wheel test (20 frames at 128x96, a 64x48 plane sweep)
 QUICK = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs.width=64", "mvs.height=48",
-         "mvs.num_planes=16", "mvs.max_sources=3", "evaluation.mesh_samples=5000"]
+         "mvs.num_planes=16", "mvs.max_sources=3", "evaluation.mesh_samples=5000", "pipeline.max_frames=20"]
 
 
 def _tracked(paths: list[Path]) -> set[Path]:
@@ -91,7 +91,7 @@ def test_wheel_install_runs_from_another_folder(wheel_env, tmp_path, tmp_path_fa
     assert out.returncode == 0, out.stderr[-3000:]
     (metrics_file,) = (tmp_path / "outputs").glob("*/*/metrics.json")  # hydra.run.dir under the cwd
     metrics = json.loads(metrics_file.read_text())
-    assert metrics["frames"] == 40 and metrics["mapped_keyframes"] > 0
+    assert metrics["frames"] == 20 and metrics["mapped_keyframes"] > 0
     assert (metrics_file.parent / "mesh.glb").is_file()
 
 

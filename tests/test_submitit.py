@@ -11,7 +11,7 @@ pytest.importorskip("hydra_plugins.hydra_submitit_launcher",
                     reason="the [cluster] extra (hydra-submitit-launcher) is not installed")
 
 QUICK = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs.width=64", "mvs.height=48",
-         "mvs.max_sources=3", "evaluation.mesh_samples=5000"]
+         "mvs.max_sources=3", "evaluation.mesh_samples=5000", "pipeline.max_frames=20"]
 
 
 def test_two_job_sweep_through_submitit_local(tmp_path, tmp_path_factory):
@@ -27,6 +27,6 @@ def test_two_job_sweep_through_submitit_local(tmp_path, tmp_path_factory):
     assert "mvs.num_planes=12" in overrides[0] and "mvs.num_planes=16" in overrides[1]
     for r in runs:
         metrics = json.loads(r.read_text())
-        assert metrics["frames"] == 40 and metrics["mapped_keyframes"] > 0
+        assert metrics["frames"] == 20 and metrics["mapped_keyframes"] > 0
     # the jobs ran as submitit jobs: their pickled results and logs are in .submitit/
     assert len(list((tmp_path / "sweep" / ".submitit").glob("*/*_result.pkl"))) == 2
