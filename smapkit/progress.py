@@ -94,9 +94,10 @@ class Progress:
             self.stats.update(stats)
             now = time.perf_counter()
             if self._bar is not None:
-                self._bar.update(n)
+                if n:
+                    self._bar.update(n)
                 if stats and now - self._last_postfix > 0.2:
-                    self._bar.set_postfix({k: _short(v) for k, v in self.stats.items()}, refresh=False)
+                    self._bar.set_postfix({k: _short(v) for k, v in self.stats.items()}, refresh=not n)
                     self._last_postfix = now
             elif now - self._last_line >= self.interval_s:
                 self._last_line = now
@@ -186,6 +187,7 @@ class RunProgress:
 
     def on_depth(self, keyframe, prediction) -> None:
         self.mapped += 1
+        self.progress.update(0, mapped=self.mapped)  # mapping goes on after the last frame
 
     def on_mesh(self, mesh) -> None:
         pass

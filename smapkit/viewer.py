@@ -243,6 +243,8 @@ class ObservedDataset(Dataset):
         return self._dataset.skipped
 
     def __getattr__(self, name):
+        if name.startswith("__") or name == "_dataset":
+            raise AttributeError(name)
         return getattr(self._dataset, name)
 
 
@@ -259,6 +261,8 @@ class ObservedCompleter:
         return prior
 
     def __getattr__(self, name):
+        if name.startswith("__") or name == "_completer":
+            raise AttributeError(name)
         return getattr(self._completer, name)
 
 
