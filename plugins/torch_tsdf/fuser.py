@@ -44,6 +44,10 @@ class TorchTSDFConfig(TSDFOptions):
     """Voxels need a weight above this to be meshed or hit by rays."""
     confidence_weight: bool = False
     """Weight each pixel by the MVS confidence (when the MVS gives one) instead of 1."""
+    mesh_tolerance: float = 0.0
+    """An incremental extraction re-meshes a block once its TSDF changes since its last meshing
+    add up to this many metres of surface motion (0 = any change; extract_mesh(full=True) is
+    always exact)."""
     alloc_stride: int = 1
     """Use every n-th pixel (both directions) to allocate blocks; 1 = all."""
     render: str = "mesh"
@@ -77,7 +81,7 @@ class TorchTSDFFuser(Fuser):
             raise SmapkitError(f"{self.name}: device {cfg.device!r} is not usable ({str(exc).splitlines()[0]}); "
                                "use e.g. device=cpu") from None
         self.grid = BlockGrid(cfg.voxel_size, cfg.block_resolution, self.device)
-        self.mesher = IncrementalMesher(cfg.min_weight)
+        self.mesher = IncrementalMesher(cfg.min_weight, tolerance=cfg.mesh_tolerance, truncation=cfg.sdf_trunc)
         self.checker = FrameChecker(self.name, cfg.depth_min, cfg.depth_max)
         self._mesh: Mesh | None = None
         self._scene = None
@@ -262,7 +266,7 @@ class TorchTSDFFuser(Fuser):
             new.tsdf[s] = torch.where(ok, tsdf, torch.ones_like(tsdf)).reshape(shape)
             new.weight[s] = torch.where(ok, wsrc, torch.zeros_like(wsrc)).reshape(shape)
             new.color[s] = color.reshape(shape + (3,))
-            new.changed[s] = True
+            new.pending[s] = float("inf")
         return other
 
 

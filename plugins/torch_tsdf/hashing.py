@@ -41,7 +41,9 @@ class BlockGrid:
         tsdf: (capacity, B, B, B) float32 truncated SDF in [-1, 1] (units of the truncation).
         weight: (capacity, B, B, B) float32 accumulated weight (0 = never observed).
         color: (capacity, B, B, B, 3) float32 RGB in [0, 1].
-        changed: (capacity,) bool, blocks written since the last mesh extraction.
+        pending: (capacity,) float32, per block the sum of the largest TSDF change of each
+            update since its last meshing (in truncation units; inf when a voxel was observed
+            for the first time): how stale the block's mesh may be.
     """
 
     def __init__(self, voxel_size: float, block_resolution: int = 8, device: str | torch.device = "cpu",
@@ -58,7 +60,7 @@ class BlockGrid:
         self.tsdf = torch.ones((capacity, B, B, B), dtype=torch.float32, device=self.device)
         self.weight = torch.zeros((capacity, B, B, B), dtype=torch.float32, device=self.device)
         self.color = torch.zeros((capacity, B, B, B, 3), dtype=torch.float32, device=self.device)
-        self.changed = torch.zeros(capacity, dtype=torch.bool, device=self.device)
+        self.pending = torch.zeros(capacity, dtype=torch.float32, device=self.device)
 
     @property
     def block_size(self) -> float:
@@ -111,11 +113,11 @@ class BlockGrid:
                                                           device=self.device)])
         self.color = torch.cat([self.color, torch.zeros((extra, B, B, B, 3), dtype=torch.float32,
                                                         device=self.device)])
-        self.changed = torch.cat([self.changed, torch.zeros(extra, dtype=torch.bool, device=self.device)])
+        self.pending = torch.cat([self.pending, torch.zeros(extra, dtype=torch.float32, device=self.device)])
 
     def memory_bytes(self) -> int:
         """Bytes held by the voxel and hash tensors."""
-        tensors = (self.tsdf, self.weight, self.color, self.changed, self.coords, self._keys, self._key_slots)
+        tensors = (self.tsdf, self.weight, self.color, self.pending, self.coords, self._keys, self._key_slots)
         return int(sum(t.element_size() * t.nelement() for t in tensors))
 
     def state(self) -> dict[str, torch.Tensor]:
@@ -126,7 +128,7 @@ class BlockGrid:
 
     def load_state(self, coords: torch.Tensor, tsdf: torch.Tensor, weight: torch.Tensor,
                    color: torch.Tensor) -> None:
-        """Replace the grid's content by saved blocks (all marked changed)."""
+        """Replace the grid's content by saved blocks (all pending a mesh)."""
         B = self.block_resolution
         n = int(coords.shape[0])
         if tuple(tsdf.shape) != (n, B, B, B) or tuple(weight.shape) != (n, B, B, B) \
@@ -137,4 +139,4 @@ class BlockGrid:
         self.tsdf[slots] = tsdf.to(self.device, torch.float32)
         self.weight[slots] = weight.to(self.device, torch.float32)
         self.color[slots] = color.to(self.device, torch.float32)
-        self.changed[slots] = True
+        self.pending[slots] = float("inf")

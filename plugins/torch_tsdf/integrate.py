@@ -127,15 +127,17 @@ def integrate_depth(grid: BlockGrid, depth: torch.Tensor, valid: torch.Tensor, c
         tsdf_obs = torch.clamp(sdf / truncation, max=1.0)
         old_w = weight_all[voxel]
         new_w = old_w + obs_w
-        tsdf_flat[voxel] = (tsdf_flat[voxel] * old_w + tsdf_obs * obs_w) / new_w
+        old_t = tsdf_flat[voxel]
+        new_t = (old_t * old_w + tsdf_obs * obs_w) / new_w
+        tsdf_flat[voxel] = new_t
+        change = torch.where(old_w > 0, (new_t - old_t).abs(), torch.full_like(new_t, float("inf")))
+        block_change = torch.zeros(len(s), device=dev).scatter_reduce_(0, block_of, change, "amax")
         if color_flat is not None:  # colour only matters near the surface
             near = torch.nonzero(sdf < truncation, as_tuple=True)[0]
             vn = voxel[near]
             wn, on = obs_w[near, None], old_w[near, None]
             color_all[vn] = (color_all[vn] * on + color_flat[pix[near]] * wn) / (on + wn)
         weight_all[voxel] = new_w.clamp_(max=max_weight) if max_weight > 0 else new_w
-        touched = torch.zeros(len(s), dtype=torch.bool, device=dev)
-        touched[block_of] = True
-        grid.changed[s[touched]] = True
-        updated += int(touched.sum())
+        grid.pending[s] += block_change
+        updated += int((block_change > 0).sum())
     return updated

@@ -7,7 +7,8 @@ stored once per block using it, so a block's piece can be replaced alone); verti
 by the grid edge they lie on, and ``weld`` merges the copies into one.
 
 :class:`IncrementalMesher` caches the triangles of every block; an extraction re-meshes
-only the blocks whose voxels (or whose + neighbours' voxels) changed since the last one.
+only the blocks whose voxels (or whose + neighbours' voxels) changed since the last one by
+more than ``tolerance`` (metres of surface motion; 0 = any change).
 """
 from __future__ import annotations
 
@@ -174,8 +175,11 @@ class IncrementalMesher:
     """Per-block mesh cache; :meth:`extract` re-meshes only what changed: no step of an
     extraction sorts the whole mesh (unless ``weld``)."""
 
-    def __init__(self, min_weight: float = 0.0, chunk_blocks: int = 2048) -> None:
+    def __init__(self, min_weight: float = 0.0, chunk_blocks: int = 2048, tolerance: float = 0.0,
+                 truncation: float = 1.0) -> None:
         self.min_weight = float(min_weight)
+        # in TSDF units; below 1e-6 is rounding noise of the running average
+        self.threshold = max(float(tolerance) / float(truncation), 1e-6)
         self.chunk_blocks = int(chunk_blocks)
         self.reset()
 
@@ -192,13 +196,13 @@ class IncrementalMesher:
             remesh = torch.arange(n, device=dev)
             parts = []
         else:
-            changed = torch.nonzero(grid.changed[:n], as_tuple=True)[0]
+            changed = torch.nonzero(grid.pending[:n] > self.threshold, as_tuple=True)[0]
             remesh = self._affected(grid, changed)
             stale = torch.zeros(grid.capacity, dtype=torch.bool, device=dev)
             stale[remesh] = True
             old = self._pieces
             parts = [old.keep(~stale[old.vertex_slot], ~stale[old.triangle_slot])] if len(remesh) else [old]
-        grid.changed[:] = False
+        grid.pending[remesh] = 0.0
         for start in range(0, len(remesh), self.chunk_blocks):
             parts.append(mesh_blocks(grid, remesh[start:start + self.chunk_blocks], self.min_weight))
         self._pieces = MeshPieces.cat(parts) if parts else MeshPieces.empty(dev)

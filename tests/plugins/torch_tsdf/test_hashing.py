@@ -31,7 +31,7 @@ def test_state_round_trip():
     grid.weight[slots] = torch.rand(2, 8, 8, 8)
     other = BlockGrid(0.05)
     other.load_state(**grid.state())
-    assert torch.equal(other.weight[:2], grid.weight[:2]) and bool(other.changed[:2].all())
+    assert torch.equal(other.weight[:2], grid.weight[:2]) and bool(other.pending[:2].isinf().all())
     with pytest.raises(ValueError, match="do not match"):
         other.load_state(grid.coords, grid.tsdf[:1], grid.weight[:2], grid.color[:2])
 

@@ -63,9 +63,37 @@ def test_incremental_extraction_equals_a_full_one():
     mesher.extract(grid)
     slot = grid.find(torch.tensor([[0, 0, 0]]))
     grid.tsdf[slot] = (grid.tsdf[slot] + 0.3).clamp(max=1.0)      # dent one block
-    grid.changed[slot] = True
+    grid.pending[slot] = 0.3
     incremental = mesher.extract(grid)
     assert mesher.last_remeshed <= 8                              # the block and its - neighbours
     full = IncrementalMesher().extract(grid)
     assert _triangle_set(incremental) == _triangle_set(full)
     assert mesher.extract(grid).triangles.shape == full.triangles.shape and mesher.last_remeshed == 0
+
+
+def test_tolerance_defers_small_changes_until_they_add_up():
+    grid = sphere_grid()
+    mesher = IncrementalMesher(tolerance=0.01, truncation=TRUNC)   # 0.01 m = 0.083 TSDF units
+    mesher.extract(grid)
+    slot = grid.find(torch.tensor([[0, 0, 0]]))
+    grid.pending[slot] += 0.05
+    mesher.extract(grid)
+    assert mesher.last_remeshed == 0
+    grid.pending[slot] += 0.05                                      # 0.1 units: 1.2 cm in all
+    mesher.extract(grid)
+    assert mesher.last_remeshed >= 1 and float(grid.pending[slot]) == 0.0
+
+
+def test_fusing_marks_only_blocks_whose_tsdf_moved(box_room):
+    from smapkit_plugins.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
+
+    fuser = TorchTSDFFuser(TorchTSDFConfig(voxel_size=0.04, sdf_trunc=0.12))
+    pose = box_room.views()[2]
+    image, depth = box_room.render(pose)
+    fuser.integrate(depth, image, box_room.camera, pose)
+    fuser.extract_mesh()
+    fuser.integrate(depth, image, box_room.camera, pose)           # the same view again: TSDF unchanged
+    assert float(fuser.grid.pending[: len(fuser.grid)].max()) < 1e-6
+    assert fuser.extract_mesh() is fuser.extract_mesh()             # cached: nothing to re-mesh
+    fuser.mesher.extract(fuser.grid)
+    assert fuser.mesher.last_remeshed == 0
