@@ -12,6 +12,7 @@ Checks, each reported as OK, WARN or FAIL with a fix:
   a neighbour under the given poses and under their inverses (camera-to-world expected)
 - IMU: rate against the calibration, coverage of the frames, gravity magnitude (units) and
   gyroscope units
+- scale: the depth range of an SfM model's sparse points (COLMAP), metres expected
 - ground truth: how many frames have a pose
 
 The exit status is 0 without failures, 1 with one, 2 for a bad command line.
@@ -205,6 +206,20 @@ def check_imu(report: Report, dataset, ts: np.ndarray) -> None:
                    "angular velocities must be in rad/s (divide by 57.3)")
 
 
+def check_scale(report: Report, depth_range: Optional[tuple[float, float]]) -> None:
+    """An SfM model's scale from its sparse points' depth range (COLMAP)."""
+    if depth_range is None:
+        return
+    lo, hi = depth_range
+    if 0.1 <= lo and hi <= 20.0:
+        report.add("OK", "scale", f"sparse points lie {lo:.2f}-{hi:.2f} m in front of the cameras (5-95%)")
+    else:
+        report.add("WARN", "scale", f"sparse points lie {lo:.3g}-{hi:.3g} model units in front of the cameras: "
+                                    f"not an indoor scene in metres", "set dataset.scale=<metres per model unit> "
+                                    "(from a known distance), or mvs.min_depth / mvs.max_depth and the voxel size "
+                                    "to the model's units")
+
+
 def check_dataset(dataset, frames_to_read: int = 40) -> Report:
     """Every check on a built dataset (see the module docs)."""
     report = Report()
@@ -224,6 +239,7 @@ def check_dataset(dataset, frames_to_read: int = 40) -> Report:
         frames.append(frame)
     check_frames(report, dataset, frames)
     check_imu(report, dataset, ts)
+    check_scale(report, getattr(dataset, "depth_range_m", None))
     gt = dataset.groundtruth_trajectory()
     count = 0 if gt is None else len(gt[0])
     report.add("OK", "groundtruth", f"{count}/{n} frames have a ground-truth pose" if count else

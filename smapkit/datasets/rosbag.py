@@ -10,9 +10,10 @@ EuRoC and TUM-VI are distributed as bags too. Options name the topics::
   ``sensor_msgs/CompressedImage`` (JPEG/PNG).
 - ``imu_topic``: ``sensor_msgs/Imu`` (empty: none).
 - Intrinsics from ``camera_info_topic`` (``sensor_msgs/CameraInfo``, plumb_bob or equidistant)
-  or from ``calibration``, a EuRoC/Kalibr-style ``sensor.yaml`` (``intrinsics``,
-  ``distortion_coefficients``, ``resolution``, ``T_BS``); one of them is required (bags of
-  EuRoC carry no camera info).
+  or from ``calibration``: a EuRoC ``sensor.yaml`` (``intrinsics``, ``distortion_coefficients``,
+  ``resolution``, ``T_BS``) or a Kalibr ``camchain.yaml`` (entry ``calibration_camera``, with
+  ``T_cam_imu``; TUM-VI ships these); one of them is required (bags of EuRoC and TUM-VI carry
+  no camera info).
 - ``groundtruth_topic``: ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``,
   ``TransformStamped`` or ``nav_msgs/Odometry``; body poses (turned into camera poses with the
   calibration's ``T_BS``) unless ``groundtruth_is_camera``.
@@ -49,7 +50,8 @@ class RosbagConfig(DatasetConfig):
     image_topic: str = "/cam0/image_raw"
     imu_topic: Optional[str] = "/imu0"            # "" or null: no IMU
     camera_info_topic: Optional[str] = None       # sensor_msgs/CameraInfo (else calibration)
-    calibration: Optional[str] = None             # EuRoC/Kalibr-style camera sensor.yaml (intrinsics, T_BS)
+    calibration: Optional[str] = None             # EuRoC cam0/sensor.yaml or Kalibr camchain.yaml
+    calibration_camera: str = "cam0"              # the camchain entry of the image topic's camera
     imu_calibration: Optional[str] = None         # EuRoC imu0/sensor.yaml (noise densities, T_BS)
     groundtruth_topic: Optional[str] = None       # PoseStamped / TransformStamped / Odometry
     groundtruth_is_camera: bool = False           # ground truth already of the camera (else of the body)
@@ -142,6 +144,36 @@ def _pose_of(msg, msgtype: str, where: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array([p.x, p.y, p.z], np.float64), np.array([q.x, q.y, q.z, q.w], np.float64)
 
 
+def read_camera_calibration(path: Path, camera: str = "cam0") -> tuple[PinholeCamera, np.ndarray, str]:
+    """(raw camera, body_T_cam, distortion model) from a EuRoC ``sensor.yaml`` (``T_BS``) or a
+    Kalibr ``camchain.yaml`` (``camera`` entry; TUM-VI ships these; its IMU is the body,
+    ``body_T_cam = inv(T_cam_imu)``)."""
+    from smapkit.datasets.euroc import read_euroc_camera, read_euroc_yaml
+
+    data = read_euroc_yaml(path)
+    if "T_BS" in data or "intrinsics" in data:
+        return read_euroc_camera(path)
+    if camera not in data or not isinstance(data[camera], dict):
+        raise DataError(path, f"neither a EuRoC sensor.yaml (T_BS, intrinsics) nor a Kalibr camchain with "
+                              f"an entry '{camera}' (set dataset.calibration_camera)")
+    cam = data[camera]
+    try:
+        fx, fy, cx, cy = (float(v) for v in cam["intrinsics"])
+        width, height = (int(v) for v in cam["resolution"])
+        coeffs = tuple(float(v) for v in cam.get("distortion_coeffs", ()))
+        model = str(cam.get("distortion_model", "radtan"))
+        T_cam_imu = np.array(cam.get("T_cam_imu", np.eye(4)), np.float64).reshape(4, 4)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(path, f"Kalibr entry '{camera}' needs intrinsics [fu, fv, pu, pv], resolution [w, h], "
+                              f"distortion_coeffs, distortion_model and T_cam_imu ({type(exc).__name__}: {exc})") from None
+    if str(cam.get("camera_model", "pinhole")) != "pinhole":
+        raise DataError(path, f"camera_model '{cam.get('camera_model')}' is not supported (pinhole)")
+    if model not in ("radtan", "radial-tangential", "equidistant", "none"):
+        raise DataError(path, f"distortion_model '{model}' is not supported (radtan or equidistant)")
+    raw = PinholeCamera(width, height, fx, fy, cx, cy, coeffs if model != "none" else ())
+    return raw, np.linalg.inv(T_cam_imu), "equidistant" if model == "equidistant" else "radial-tangential"
+
+
 class RosbagDataset(Dataset):
     """Frames of one image topic of a ROS bag, with its IMU and ground-truth topics."""
 
@@ -215,9 +247,7 @@ class RosbagDataset(Dataset):
     def _camera(self, reader, topics) -> tuple[PinholeCamera, np.ndarray, str]:
         cfg = self.config
         if cfg.calibration:
-            from smapkit.datasets.euroc import read_euroc_camera
-
-            return read_euroc_camera(Path(cfg.calibration).expanduser())
+            return read_camera_calibration(Path(cfg.calibration).expanduser(), cfg.calibration_camera)
         if cfg.camera_info_topic:
             conns = self._connections(reader, cfg.camera_info_topic, topics, "camera_info_topic")
             for conn, _, raw in reader.messages(connections=conns):

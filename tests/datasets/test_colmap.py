@@ -144,3 +144,17 @@ def test_mapping_runs_on_a_colmap_model(sequence, tmp_path):
     metrics = run(cfg, tmp_path / "run")
     assert metrics["frames"] == len(frames) and metrics["mapped_keyframes"] > 0
     assert (tmp_path / "run" / "mesh.glb").stat().st_size > 1000
+
+
+def test_check_reports_the_model_scale(sequence, tmp_path, capsys):
+    from smapkit.check import main
+
+    frames, camera = sequence
+    write_images(tmp_path, frames)
+    write_text_model(tmp_path, frames, camera)
+    assert main(["dataset=colmap", f"dataset.path={tmp_path}"]) == 0
+    text = capsys.readouterr().out
+    assert "OK    scale" in text and "camera-to-world" not in text  # no depth: no convention check
+    assert main(["dataset=colmap", f"dataset.path={tmp_path}", "dataset.scale=0.01"]) == 0
+    text = capsys.readouterr().out
+    assert "WARN  scale" in text and "dataset.scale=" in text

@@ -145,3 +145,25 @@ def test_ros2_bag_folder(sequence, tmp_path):
     assert all(np.array_equal(g.image, f.image) for g, f in zip(got, frames))
     assert np.allclose(got[-1].gt_world_T_cam, frames[7].gt_world_T_cam, atol=1e-9)
     assert len(got[-1].imu) == len(frames[7].imu) > 0
+
+
+def test_kalibr_camchain_and_check(sequence, tmp_path, capsys):
+    """A TUM-VI-style Kalibr camchain gives the same rig; smapkit.check passes the bag."""
+    from smapkit.check import main
+
+    frames, ds = sequence
+    write_bag(tmp_path / "s.bag", frames[:12], ds.rig)
+    cam = ds.rig.camera
+    T_cam_imu = np.linalg.inv(ds.rig.imu_T_cam)
+    rows = ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in T_cam_imu)
+    (tmp_path / "camchain.yaml").write_text(
+        "cam0:\n  camera_model: pinhole\n  distortion_model: radtan\n  distortion_coeffs: [0.0, 0.0, 0.0, 0.0]\n"
+        f"  intrinsics: [{cam.fx!r}, {cam.fy!r}, {cam.cx!r}, {cam.cy!r}]\n  resolution: [{cam.width}, {cam.height}]\n"
+        f"  T_cam_imu: [{rows}]\n  rostopic: /cam0/image_raw\n")
+    bag = RosbagDataset(RosbagConfig(path=str(tmp_path / "s.bag"), calibration=str(tmp_path / "camchain.yaml")))
+    assert bag.rig.camera == cam and np.allclose(bag.rig.imu_T_cam, ds.rig.imu_T_cam)
+    code = main(["dataset=rosbag", f"dataset.path={tmp_path / 's.bag'}", f"dataset.calibration={tmp_path / 'camchain.yaml'}",
+                 "dataset.groundtruth_topic=/gt/pose", "dataset.groundtruth_is_camera=true"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "12 frames over" in text and "(gravity)" in text and "12/12 frames have a ground-truth pose" in text
