@@ -103,3 +103,14 @@ def test_loader_errors_point_to_the_check(tmp_path):
     assert out.returncode == 2
     last = out.stderr.strip().splitlines()[-1]
     assert f"python -m smapkit.check dataset=euroc dataset.path={tmp_path / 'none'}" in last
+
+
+def test_real_recordings_pass(shared_data, capsys):
+    """The real excerpts in ../shared/data: HoloLens (depth + camera-to-world poses) and EuRoC V1_01."""
+    code, text = run_check(capsys, "dataset=folder", f"dataset.path={shared_data / 'hololens_office'}")
+    assert code == 0, text
+    assert "camera-to-world: neighbouring depth maps agree" in text and "150/150 frames" in text
+    code, text = run_check(capsys, "dataset=euroc", f"dataset.path={shared_data / 'euroc_v101_micro'}",
+                           "dataset.groundtruth_file=V101_cam0_groundtruth.txt")
+    assert code == 0, text
+    assert "752x480 gray uint8" in text and "at 200 Hz" in text and "(gravity)" in text
