@@ -52,6 +52,7 @@ class ViewerOptions:
     connect: Optional[str] = None  # stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy
     image_every: int = 5           # log every N-th frame's image (1: every frame)
     max_landmarks: int = 200_000   # keep at most this many landmark points in the view
+    jpeg_quality: int = 85         # images are stored as JPEG of this quality (0: raw pixels)
 
 
 def _guarded(hook):
@@ -129,6 +130,13 @@ class RerunViewer:
         T = np.asarray(world_T_cam, np.float64)
         return self.rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3])
 
+    def _image(self, image: np.ndarray):
+        """An image archetype, JPEG-compressed unless ``jpeg_quality`` is 0 (a long run's
+        recording stays small)."""
+        archetype = self.rr.Image(image)
+        quality = int(self.options.jpeg_quality)
+        return archetype.compress(jpeg_quality=quality) if quality > 0 else archetype
+
     def _time(self, timestamp_ns: int) -> None:
         self.rec.set_time("sensor_time", **_time_kwargs(timestamp_ns))  # thread-local in rerun
 
@@ -137,7 +145,7 @@ class RerunViewer:
     def on_frame(self, frame) -> None:
         if self._frames % max(1, self.options.image_every) == 0:
             self._time(frame.timestamp_ns)
-            self.rec.log("world/camera/image", self.rr.Image(frame.image))
+            self.rec.log("world/camera/image", self._image(frame.image))
         self._frames += 1
 
     @_guarded
@@ -168,7 +176,7 @@ class RerunViewer:
         kf = keyframe
         self._time(kf.timestamp_ns)
         self.rec.log("world/keyframe", self._transform(kf.world_T_cam))
-        self.rec.log("world/keyframe/image", rr.Image(kf.image))
+        self.rec.log("world/keyframe/image", self._image(kf.image))
         prior, self._prior.value = getattr(self._prior, "value", None), None
         if prior is not None:
             self.rec.log("world/keyframe/prior", rr.DepthImage(np.asarray(prior.depth, np.float32), meter=1.0))

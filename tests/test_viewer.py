@@ -45,9 +45,9 @@ def test_recording_holds_the_documented_entities(rerun_run):
     rrd = out / "recording.rrd"
     assert rrd.is_file() and rrd.stat().st_size > 10_000
     paths = entity_paths(rrd)
-    expected = {"/world/camera": "Pinhole", "/world/camera/image": "Image",
+    expected = {"/world/camera": "Pinhole", "/world/camera/image": "EncodedImage",
                 "/world/trajectory/estimate": "LineStrips3D", "/world/trajectory/groundtruth": "LineStrips3D",
-                "/world/landmarks": "Points3D", "/world/keyframe/image": "Image",
+                "/world/landmarks": "Points3D", "/world/keyframe/image": "EncodedImage",
                 "/world/keyframe/prior": "DepthImage", "/world/keyframe/mvs": "DepthImage",
                 "/world/mesh": "Mesh3D"}
     for path, archetype in expected.items():
