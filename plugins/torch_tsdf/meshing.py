@@ -40,28 +40,28 @@ def _tables(device: torch.device):
             torch.as_tensor(EDGE_AXIS, device=device))
 
 
-def _padded(grid: BlockGrid, slots: torch.Tensor):
-    """TSDF, weight and colour of ``slots`` with one layer of the + neighbours:
-    (M, B+1, B+1, B+1) twice and (M, B+1, B+1, B+1, 3); missing neighbours have weight 0."""
-    B = grid.block_resolution
-    dev = grid.device
-    corners = _tables(dev)[2]
-    neighbours = grid.find((grid.coords[slots][:, None, :] + corners[None]).reshape(-1, 3)).reshape(-1, 8)
-    idx = torch.arange(B + 1, device=dev)
-    which = (idx // B)
-    local = idx % B
-    wx, wy, wz = torch.meshgrid(which, which, which, indexing="ij")
-    lx, ly, lz = torch.meshgrid(local, local, local, indexing="ij")
-    nb = (wx + 2 * wy + 4 * wz).reshape(-1)                                   # (P,) which neighbour
-    nslot = neighbours[:, nb]                                                 # (M, P)
-    present = nslot >= 0
-    nslot = nslot.clamp(min=0)
-    lx, ly, lz = lx.reshape(-1), ly.reshape(-1), lz.reshape(-1)
-    shape = (len(slots), B + 1, B + 1, B + 1)
-    tsdf = grid.tsdf[nslot, lx, ly, lz].reshape(shape)
-    weight = torch.where(present, grid.weight[nslot, lx, ly, lz], torch.zeros((), device=dev)).reshape(shape)
-    color = grid.color[nslot, lx, ly, lz].reshape(shape + (3,))
-    return tsdf, weight, color
+def _neighbours(grid: BlockGrid, slots: torch.Tensor) -> torch.Tensor:
+    """(M, 8) slots of each block's + neighbours by corner offset (column 0: itself), -1 if absent."""
+    corners = _tables(grid.device)[2]
+    return grid.find((grid.coords[slots][:, None, :] + corners[None]).reshape(-1, 3)).reshape(-1, 8)
+
+
+def _padded(src: torch.Tensor, neighbours: torch.Tensor, fill: float) -> torch.Tensor:
+    """(M, B+1, B+1, B+1) values of ``src`` (capacity, B, B, B) for the blocks of
+    ``neighbours[:, 0]`` plus one layer from their + neighbours (``fill`` where absent)."""
+    B = src.shape[1]
+    present = neighbours >= 0
+    nb = neighbours.clamp(min=0)
+    out = torch.full((len(nb), B + 1, B + 1, B + 1), fill, dtype=src.dtype, device=src.device)
+    out[:, :B, :B, :B] = src[nb[:, 0]]
+    faces = {1: (B, slice(B), slice(B)), 2: (slice(B), B, slice(B)), 3: (B, B, slice(B)),
+             4: (slice(B), slice(B), B), 5: (B, slice(B), B), 6: (slice(B), B, B), 7: (B, B, B)}
+    for c, (x, y, z) in faces.items():
+        # the neighbour's first layer: index 0 where this block's index is B
+        part = src[:, 0 if x == B else x, 0 if y == B else y, 0 if z == B else z][nb[:, c]]
+        keep = present[:, c].view(-1, *([1] * (part.dim() - 1)))
+        out[:, x, y, z] = torch.where(keep, part, torch.full_like(part, fill))
+    return out
 
 
 @dataclass
@@ -110,8 +110,10 @@ def mesh_blocks(grid: BlockGrid, slots: torch.Tensor, min_weight: float = 0.0) -
     """Marching cubes of the cubes of ``slots`` (M,)."""
     table, counts, corners, edges, edge_axis = _tables(grid.device)
     B = grid.block_resolution
-    tsdf, weight, color = _padded(grid, slots)
     dev = grid.device
+    neighbours = _neighbours(grid, slots)
+    tsdf = _padded(grid.tsdf, neighbours, 1.0)
+    weight = _padded(grid.weight, neighbours, 0.0)
     inside = tsdf < 0
     pattern = torch.zeros((len(slots), B, B, B), dtype=torch.int16, device=dev)
     low_weight = torch.full((len(slots), B, B, B), float("inf"), device=dev)
@@ -127,35 +129,44 @@ def mesh_blocks(grid: BlockGrid, slots: torch.Tensor, min_weight: float = 0.0) -
     used = torch.arange(tri.shape[1], device=dev)[None] < 3 * counts[pat][:, None]
     cube, col_in_tri = torch.nonzero(used, as_tuple=True)                      # one row per corner
     e = tri[cube, col_in_tri]
-    bx, by, bz = m[cube], x[cube], y[cube]
-    bz2 = z[cube]
-    o0, o1 = corners[edges[e, 0]], corners[edges[e, 1]]                        # (K, 3)
-    v0 = tsdf[bx, by + o0[:, 0], bz + o0[:, 1], bz2 + o0[:, 2]]
-    v1 = tsdf[bx, by + o1[:, 0], bz + o1[:, 1], bz2 + o1[:, 2]]
+    # one vertex per (block, grid edge): the edge's first corner in the padded block, and axis
+    P = B + 1
+    first_corner = torch.stack([x[cube], y[cube], z[cube]], 1) + corners[edges[e, 0]]   # (K, 3)
+    lin = (first_corner[:, 0] * P + first_corner[:, 1]) * P + first_corner[:, 2]
+    per_block = 3 * P ** 3
+    unique, inverse = torch.unique(m[cube] * per_block + lin * 3 + edge_axis[e], return_inverse=True)
+    block, lin, axis = unique // per_block, (unique // 3) % P ** 3, unique % 3
+    step = torch.tensor([P * P, P, 1], device=dev)[axis]
+    flat = tsdf.view(-1)
+    v0, v1 = flat[block * P ** 3 + lin], flat[block * P ** 3 + lin + step]
     denom = v0 - v1
-    t = (v0 / torch.where(denom.abs() > 1e-12, denom, torch.ones_like(denom))).clamp_(0.0, 1.0)
-    t = torch.where(denom.abs() > 1e-12, t, torch.full_like(t, 0.5))
-    c0 = color[bx, by + o0[:, 0], bz + o0[:, 1], bz2 + o0[:, 2]]
-    c1 = color[bx, by + o1[:, 0], bz + o1[:, 1], bz2 + o1[:, 2]]
-    voxel = grid.coords[slots[bx]] * B + torch.stack([by, bz, bz2], 1) + o0   # (K, 3) global index
-    axis = edge_axis[e]
+    ok = denom.abs() > 1e-12
+    t = torch.where(ok, v0 / torch.where(ok, denom, torch.ones_like(denom)), torch.full_like(v0, 0.5)).clamp_(0, 1)
+    p0 = torch.stack([lin // (P * P), (lin // P) % P, lin % P], 1)
+    p1 = p0 + torch.nn.functional.one_hot(axis, 3)
+    c0 = _corner_colors(grid, neighbours, block, p0)
+    c1 = _corner_colors(grid, neighbours, block, p1)
+    voxel = grid.coords[slots[block]] * B + p0                                 # (V, 3) global index
     pos = voxel.to(torch.float32)
-    pos[torch.arange(len(e), device=dev), axis] += t
-    pos = pos * grid.voxel_size                                                # (K, 3) per corner
-    col = c0 + t[:, None] * (c1 - c0)
-    # one vertex per (block, grid edge): the edge's first voxel in the padded block, and axis
-    local = ((by + o0[:, 0]) * (B + 1) + (bz + o0[:, 1])) * (B + 1) + (bz2 + o0[:, 2])
-    per_block = 3 * (B + 1) ** 3
-    block_edge = (slots[bx] * per_block + local * 3 + axis)
-    unique, inverse = torch.unique(block_edge, return_inverse=True)
-    first = torch.zeros(len(unique), dtype=torch.int64, device=dev)
-    first[inverse] = torch.arange(len(inverse), device=dev)
+    pos[torch.arange(len(pos), device=dev), axis] += t
     triangles = inverse.reshape(-1, 3)
     # a cube corner exactly on the surface can collapse a triangle to a line or a point
     proper = (triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2]) \
         & (triangles[:, 0] != triangles[:, 2])
-    return MeshPieces(pos[first], col[first], edge_keys(voxel[first], axis[first]), unique // per_block,
-                      triangles[proper], slots[bx.reshape(-1, 3)[:, 0]][proper])
+    return MeshPieces(pos * grid.voxel_size, c0 + t[:, None] * (c1 - c0), edge_keys(voxel, axis), slots[block],
+                      triangles[proper], slots[m[cube].reshape(-1, 3)[:, 0]][proper])
+
+
+def _corner_colors(grid: BlockGrid, neighbours: torch.Tensor, block: torch.Tensor,
+                   padded_index: torch.Tensor) -> torch.Tensor:
+    """(K, 3) colours at (K, 3) indices in [0, B] of the padded blocks ``block`` (K,)."""
+    B = grid.block_resolution
+    over = padded_index >= B
+    which = over[:, 0].long() + 2 * over[:, 1].long() + 4 * over[:, 2].long()
+    local = padded_index - B * over.long()
+    slot = neighbours[block, which].clamp(min=0)
+    lin = ((slot * B + local[:, 0]) * B + local[:, 1]) * B + local[:, 2]
+    return grid.color.view(-1, 3)[lin]
 
 
 def to_mesh(pieces: MeshPieces, weld: bool = False) -> Mesh:
