@@ -252,6 +252,32 @@ def is_rigid(T: np.ndarray, atol: float = 1e-4) -> bool:
             and abs(np.linalg.det(R) - 1.0) < atol)
 
 
+def canonical_mesh(mesh: Mesh) -> Mesh:
+    """The same surface in a canonical order: vertices sorted by (x, y, z, colour), each
+    triangle rotated to start at its lowest index (orientation kept), triangles sorted.
+
+    Multithreaded fusers (Open3D's marching cubes) emit the same vertices in a run-dependent
+    order; the canonical order makes the mesh, and the scores sampled on it, reproducible.
+    """
+    v = np.asarray(mesh.vertices)
+    if len(v) == 0:
+        return mesh
+    keys = [v[:, 2], v[:, 1], v[:, 0]]
+    if mesh.vertex_colors is not None:
+        c = np.asarray(mesh.vertex_colors)
+        keys = [c[:, 2], c[:, 1], c[:, 0]] + keys
+    order = np.lexsort(keys)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    tri = rank[np.asarray(mesh.triangles, dtype=np.int64).reshape(-1, 3)]
+    if len(tri):
+        first = np.argmin(tri, axis=1)[:, None]
+        tri = np.take_along_axis(tri, (first + np.arange(3)) % 3, axis=1)
+        tri = tri[np.lexsort((tri[:, 2], tri[:, 1], tri[:, 0]))]
+    colors = None if mesh.vertex_colors is None else np.asarray(mesh.vertex_colors)[order]
+    return Mesh(v[order], tri.astype(np.asarray(mesh.triangles).dtype, copy=False), colors)
+
+
 def _depth_problem(depth: np.ndarray, shape: tuple[int, int]) -> str | None:
     depth = np.asarray(depth)
     if depth.shape != shape:
@@ -496,7 +522,7 @@ class Pipeline:
     def _finish(self, t0: float) -> None:
         with self.timer.time("meshing"):
             try:
-                self.result.mesh = self.fuser.extract_mesh()
+                self.result.mesh = canonical_mesh(self.fuser.extract_mesh())
             except Exception as exc:
                 log.error("%s could not extract the final mesh: %s: %s", self.names["fuser"],
                           type(exc).__name__, exc)

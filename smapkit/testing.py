@@ -15,7 +15,7 @@ and depth from real geometry), cached per test session.
 Besides the shapes and types of the interface, the suites check behaviour a stub cannot
 fake: a tracker's poses must lie near the ground truth after alignment (at most
 ``TrackerSuite.max_ate_m``; Sim3 alignment when the tracker sets
-``trajectory_align = "sim3"``, as an up-to-scale tracker does), a completer must beat an all-zero prior against the
+``scale_observable = False`` or ``trajectory_align = "sim3"``, as an up-to-scale tracker does), a completer must beat an all-zero prior against the
 ground-truth depth, an MVS network must match it roughly, a fuser must reproduce it.
 A plugin that does not claim this declares it with a class attribute, and the suite then
 checks what it declares instead: ``claims_accuracy = False`` on a tracker (poses are not
@@ -127,7 +127,9 @@ class TrackerSuite(_Suite):
         seen = np.stack([by_ts[t] for t in ts])
         travel = np.linalg.norm(np.diff(seen[:, :3, 3], axis=0), axis=1).sum()
         assert travel > 2 * self.max_ate_m  # the check can tell a moving camera from a still one
-        align = getattr(instance, "trajectory_align", "se3")
+        up_to_scale = getattr(instance, "trajectory_align", "se3") == "sim3" or \
+            not getattr(instance, "scale_observable", True)
+        align = "sim3" if up_to_scale else "se3"
         try:
             err = ate(ts, est, gt_ts, gt, align=align)["ate_rmse_m"]
         except SmapkitError as exc:  # e.g. every pose the same: nothing to align
