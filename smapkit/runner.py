@@ -119,7 +119,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     if crash is not None:
         extra["error"] = f"{type(crash).__name__}: {crash}"
     # counts and timing first (cheap), so a second kill during scoring still leaves a metrics.json
-    metrics = _metrics(cfg, stages["dataset"], result, {}, names, score_it=False) | extra
+    metrics = _metrics(cfg, stages["dataset"], result, {}, names, score_it=False, tracker=stages["tracker"]) | extra
     run_io.write_metrics_json(output_dir / "metrics.json", metrics)
     try:
         write_run_exports(output_dir, result, stages["dataset"])  # OBJ/GLB, EuRoC csv, .npy, pictures
@@ -130,7 +130,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     if crash is None or result.mesh is not None:
         try:
             fused = _render_fused_depth(result, stages["fuser"], keyframes_dir)
-            metrics = _metrics(cfg, stages["dataset"], result, fused, names) | extra
+            metrics = _metrics(cfg, stages["dataset"], result, fused, names, tracker=stages["tracker"]) | extra
             run_io.write_metrics_json(output_dir / "metrics.json", metrics)
         except Exception:
             if crash is None:
@@ -157,7 +157,12 @@ def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[i
 
 
 def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[int, np.ndarray],
-             names: dict[str, str], score_it: bool = True) -> dict:
+             names: dict[str, str], score_it: bool = True, tracker=None) -> dict:
+    """The metrics of a run. A tracker may add ``stats()`` (its state counts, under
+    ``"tracker"``) and ``stage_timing_ms()`` (e.g. ``backend`` per keyframe, into
+    ``timing_ms``). The trajectory is scored on the frames tracked ``ok``; a tracker that
+    declares ``scale_observable = False`` is scored with Sim3 unless another alignment than
+    the default se3 is configured."""
     from smapkit.evaluation.io import KeyframeRecord
 
     metrics: dict[str, Any] = {"dataset": getattr(dataset, "name", names["dataset"]),
@@ -174,10 +179,21 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         views = [(k.timestamp_ns, k.camera, k.gt_world_T_cam, k.gt_depth) for k in kfs]
         records = [KeyframeRecord(k.timestamp_ns, m.prediction.depth, k.world_T_cam, k.camera,
                                   fused.get(k.timestamp_ns)) for k, m in zip(kfs, result.mapped)]
-        trajectory = (np.asarray(result.timestamps_ns, np.int64),
-                      np.asarray(result.world_T_cam).reshape(-1, 4, 4)) if result.frames else None
+        ok = np.asarray(result.tracking_ok, bool) if len(result.tracking_ok) == result.frames else \
+            np.ones(result.frames, bool)
+        trajectory = (np.asarray(result.timestamps_ns, np.int64)[ok],
+                      np.asarray(result.world_T_cam).reshape(-1, 4, 4)[ok]) if ok.any() else None
+        if tracker is not None and not getattr(tracker, "scale_observable", True) and \
+                str(cfg.evaluation.trajectory_align) == "se3":
+            cfg = OmegaConf.merge(cfg, {"evaluation": {"trajectory_align": "sim3"}})
         metrics.update(score(cfg, dataset, views, trajectory, records, result.mesh))
+        if "trajectory" in metrics and not ok.all():
+            metrics["trajectory"]["frames_not_ok"] = int((~ok).sum())
     timing = {k: round(v, 3) for k, v in result.timings_ms.items()}
+    if tracker is not None and callable(getattr(tracker, "stage_timing_ms", None)):
+        timing.update({k: round(v, 3) for k, v in tracker.stage_timing_ms().items() if k not in timing})
+    if tracker is not None and callable(getattr(tracker, "stats", None)):
+        metrics["tracker"] = tracker.stats()
     if result.frames and result.wall_s > 0:
         timing["per_frame"] = round(result.wall_s * 1e3 / result.frames, 3)
         timing["fps"] = round(result.frames / result.wall_s, 3)

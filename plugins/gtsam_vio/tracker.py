@@ -1,0 +1,897 @@
+"""``tracker=gtsam_vio`` (visual-inertial) and ``tracker=gtsam_vo`` (monocular, up to scale).
+
+One tracker class, two modes; the parts live beside this module: :mod:`.frontend` (KLT
+tracks), :mod:`.imu` (sample buffer, preintegration set-up), :mod:`.init` (static and moving
+initialisation), :mod:`.backend` (GTSAM sliding window).
+
+Per frame:
+
+1. IMU samples are validated into the buffer (NaN, out-of-range and out-of-order samples
+   dropped, gaps detected; all counted).
+2. The frontend tracks features, its KLT search started where the gyro's rotation puts them.
+3. Before initialisation the frame feeds the initialiser and is reported ``ok=False`` with
+   the last pose (identity before any). A static start (IMU quiet, image still) initialises
+   at once; a moving one once a window of keyframes aligns (:mod:`.init`).
+4. Tracking: the pose is the last keyframe's optimised state propagated by the IMU
+   (``gtsam_vio``) or a PnP on the window's landmarks from a constant-velocity guess
+   (``gtsam_vo``). A keyframe is made on rotation-compensated parallax, a drop of the tracked
+   share of the last keyframe's tracks, or time; the tracks seen in two window keyframes with
+   enough ray angle are triangulated (depth, reprojection and angle checks) into landmarks,
+   the window is solved (:mod:`.backend`), observations that stay outliers are removed and
+   their tracks dropped.
+5. Keyframes at ``map_keyframe_distance`` (pose distance) from the last map keyframe go to
+   the :class:`~smapkit.interfaces.KeyframeMap` with the observations of the optimised window
+   (landmark id, pixel, depth, post-optimisation reprojection error); their poses are
+   refined there with ``update_pose`` while they stay in the window.
+
+Failures (too few tracked landmarks for longer than ``max_visual_loss_s``, speed or biases
+beyond their bounds, a GTSAM exception, a timestamp gap, an IMU gap longer than
+``max_imu_gap_s``) reset the backend and re-initialise; the new estimate is anchored at the
+last pose, and the frames until then are ``ok=False``. Nothing raises during tracking except
+a missing IMU (``gtsam_vio`` on a dataset without one: use ``gtsam_vo``).
+
+``counts`` holds the state counts (``initialised_at_frame``, ``reinitialisations``,
+``frames_not_ok``, bad-input events); ``stats()`` returns them with the time offset and the
+backend timing for ``metrics.json``.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import List
+
+import numpy as np
+
+from smapkit.errors import SmapkitError
+from smapkit.interfaces import KeyframeMap, PluginSpec, Tracker
+from smapkit.types import Frame, Keyframe, Observations, SensorRig, TrackingResult
+
+from .backend import BackendConfig
+from .frontend import FrontendConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class GtsamVioConfig:
+    """GTSAM visual-inertial odometry: KLT frontend, IMU preintegration, sliding window."""
+
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    backend: BackendConfig = field(default_factory=BackendConfig)
+    inertial: bool = True
+    """Use the IMU (gtsam_vio); False is the visual-only gtsam_vo."""
+    # keyframes
+    kf_parallax_deg: float = 1.0
+    """New keyframe when the median rotation-compensated parallax to the last one reaches this."""
+    kf_min_tracked_ratio: float = 0.6
+    """... or when fewer than this share of the last keyframe's tracks remain."""
+    kf_max_interval_s: float = 0.5
+    """... or after this long."""
+    kf_min_interval_s: float = 0.09
+    """Never sooner than this after the last keyframe."""
+    map_keyframe_distance: float = 0.1
+    """Keyframes go to the map at this pose distance (t + R, as tracker=groundtruth; 0 = all)."""
+    # landmarks
+    min_ray_angle_deg: float = 1.2
+    """Triangulate a track once two of its window views see it at this angle."""
+    max_triangulation_px: float = 2.0
+    """Reprojection error allowed in every view of a new landmark."""
+    min_depth_m: float = 0.1
+    max_depth_m: float = 40.0
+    # imu
+    imu_noise_scale: float = 1.0
+    """Multiplies the calibration's white-noise densities."""
+    imu_bias_walk_scale: float = 1.0
+    """Multiplies the calibration's bias random walks."""
+    time_offset_s: float = 0.0
+    """Camera-IMU time offset: IMU time = camera timestamp + offset."""
+    # initialisation
+    init_keyframes: int = 10
+    """Keyframes of the moving-start window."""
+    init_min_span_s: float = 1.0
+    """... spanning at least this long."""
+    init_kf_parallax_deg: float = 1.5
+    """Parallax between the initialisation window's keyframes."""
+    init_ref_parallax_deg: float = 3.0
+    """Parallax of the structure-from-motion reference pair."""
+    init_scale_hypotheses: List[float] = field(default_factory=lambda: [0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0])
+    """Multiples of the linear alignment's scale the window is solved from (the best is kept)."""
+    init_absolute_scales: List[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.4, 0.8, 1.6])
+    """Metres of the reference pair's baseline the window is also solved from."""
+    gravity_tolerance: float = 0.15
+    """Relative |g| error allowed in the unconstrained alignment."""
+    static_window_s: float = 0.5
+    """A static start needs this long at rest."""
+    static_gyro_std: float = 0.05
+    static_accel_std: float = 1.0
+    static_flow_px: float = 1.0
+    """Median image motion per frame below which the image counts as still."""
+    # failure bounds
+    min_tracked_landmarks: int = 10
+    """Fewer landmarks tracked in a frame: it is reported ok=False (IMU only)."""
+    max_visual_loss_s: float = 2.0
+    """Re-initialise after this long without enough landmarks."""
+    max_speed_mps: float = 6.0
+    max_gyro_bias: float = 0.3
+    max_accel_bias: float = 1.5
+    max_imu_gap_s: float = 0.25
+    """A longer IMU hole inside a keyframe interval resets the estimate."""
+    max_frame_gap_s: float = 0.6
+    """A longer gap between frames resets the estimate."""
+    vo_scene_depth: float = 2.0
+    """gtsam_vo: the up-to-scale map is scaled so its first median depth is this."""
+
+
+@dataclass
+class GtsamVoConfig(GtsamVioConfig):
+    """Monocular GTSAM visual odometry (up to scale; scored with Sim3)."""
+
+    inertial: bool = False
+
+
+class _Kf:
+    """What the tracker keeps of a backend keyframe."""
+
+    __slots__ = ("kf_id", "t_ns", "frame_index", "ids", "uv", "map_id", "world_T_cam")
+
+    def __init__(self, kf_id, t_ns, frame_index, ids, uv) -> None:
+        self.kf_id, self.t_ns, self.frame_index = kf_id, t_ns, frame_index
+        self.ids, self.uv = ids, uv
+        self.map_id = None
+        self.world_T_cam = None
+
+
+class GtsamVioTracker(Tracker):
+    """See the module docstring."""
+
+    trajectory_align = "se3"
+    scale_observable = True
+
+    def __init__(self, config: GtsamVioConfig | None = None) -> None:
+        self.config = config or GtsamVioConfig()
+        self.inertial = bool(self.config.inertial)
+        self.name = "gtsam_vio" if self.inertial else "gtsam_vo"
+        if not self.inertial:
+            self.trajectory_align = "sim3"
+            self.scale_observable = False
+        self.counts: dict[str, int] = {}
+        self.timing_ms: dict[str, list[float]] = {"backend": [], "frontend": []}
+
+    # ================================================================== set-up
+    def start(self, rig: SensorRig, keyframe_map: KeyframeMap) -> None:
+        super().start(rig, keyframe_map)
+        cfg = self.config
+        self.counts = {"initialised_at_frame": -1, "initialisations": 0, "reinitialisations": 0,
+                       "frames": 0, "frames_not_ok": 0, "keyframes": 0, "map_keyframes": 0,
+                       "visual_loss_frames": 0, "backend_failures": 0, "diverged": 0,
+                       "timestamp_gaps": 0, "timestamp_backwards": 0, "imu_gaps": 0,
+                       "bad_imu_samples": 0, "frames_without_imu": 0, "bad_images": 0,
+                       "bad_calibration": 0, "static_initialisations": 0, "moving_initialisations": 0}
+        self.timing_ms = {"backend": [], "frontend": []}
+        self.disabled = False
+        self.initialised = False
+        self.kf_state = None
+        self.still_since: int | None = None
+        self.last_pose = np.eye(4)
+        self.last_frame_t: int | None = None
+        cam = rig.camera
+        problem = _calibration_problem(rig, self.inertial)
+        if self.inertial and rig.imu_noise is None:
+            raise SmapkitError(f"tracker={self.name} needs an IMU but the dataset has none (no imu_noise "
+                               "in its SensorRig); use tracker=gtsam_vo (monocular, up to scale)")
+        if problem:
+            self.disabled = True
+            self.counts["bad_calibration"] = 1
+            log.error("tracker=%s: %s; every frame is reported ok=False with the identity pose", self.name, problem)
+            return
+        from .backend import Backend
+        from .frontend import Frontend
+        from .imu import ImuBuffer
+
+        self.K = cam.K
+        self.imu_T_cam = np.asarray(rig.imu_T_cam, np.float64) if self.inertial else np.eye(4)
+        self.R_bc = self.imu_T_cam[:3, :3]
+        self.frontend = Frontend(cfg.frontend, cam.K, cam.width, cam.height)
+        rate = rig.imu_noise.rate_hz if rig.imu_noise is not None else 200.0
+        self.imu = ImuBuffer(rate, max_gap_s=max(5.0 / rate, 0.03))
+        self.gravity = np.asarray(rig.gravity_world, np.float64)
+        self.td_ns = int(round(cfg.time_offset_s * 1e9))
+        if self.inertial:
+            from .imu import preintegration_params
+            self.pim_params = preintegration_params(rig.imu_noise, self.gravity, cfg.imu_noise_scale,
+                                                    cfg.imu_bias_walk_scale)
+        self.backend = Backend(cfg.backend, cam, self.imu_T_cam, inertial=self.inertial)
+        self.next_kf = 0
+        self.next_map_id = 0
+        self.last_map_pose: np.ndarray | None = None
+        self.map_kfs: dict[int, int] = {}    # backend kf -> map id, while in the window
+        self._reset_estimate()
+
+    def _reset_estimate(self) -> None:
+        """Back to the uninitialised state (tracks and the pose anchor are kept)."""
+        self.initialised = False
+        self.kfs: dict[int, _Kf] = {}          # backend keyframes in the window
+        self.track_obs: dict[int, dict[int, np.ndarray]] = {}   # track id -> {kf: uv} (not landmarks)
+        self.init_kfs: list = []
+        self.static_since: int | None = None
+        self.pim = None
+        self.last_kf: _Kf | None = None
+        self.kf_state = None
+        self.visual_loss_since: int | None = None
+        self.prev_pose: np.ndarray | None = None      # VO constant velocity
+        self.backend.reset()
+        self.map_kfs = {}
+
+    def stats(self) -> dict:
+        """Counts and settings for ``metrics.json`` (the runner copies this)."""
+        out = dict(self.counts)
+        out["time_offset_s"] = float(self.config.time_offset_s)
+        if self.initialised and self.inertial and self.kf_state is not None:
+            b = self.kf_state.bias
+            out["gyro_bias"] = [round(float(x), 5) for x in np.asarray(b.gyroscope())]
+            out["accel_bias"] = [round(float(x), 4) for x in np.asarray(b.accelerometer())]
+        return out
+
+    def stage_timing_ms(self) -> dict[str, float]:
+        """Mean milliseconds of the tracker's stages (``backend`` per keyframe)."""
+        return {k: float(np.mean(v)) for k, v in self.timing_ms.items() if v}
+
+    # ================================================================== per frame
+    def track(self, frame: Frame) -> TrackingResult:
+        if not hasattr(self, "keyframe_map"):
+            raise SmapkitError(f"tracker={self.name}: call start(rig, keyframe_map) before track()")
+        self.counts["frames"] += 1
+        if self.disabled:
+            return self._not_ok(frame)
+        t_cam = int(frame.timestamp_ns)
+        if self.last_frame_t is not None and t_cam <= self.last_frame_t:
+            self.counts["timestamp_backwards"] += 1
+            log.warning("tracker=%s: frame %d has a timestamp not after the previous one; skipped",
+                        self.name, frame.index)
+            return self._not_ok(frame)
+        t = t_cam + self.td_ns
+        gap_events = self.imu.events.gaps
+        bad_before = self.imu.events.bad_samples
+        if self.inertial:
+            if not frame.imu and self.last_frame_t is not None:
+                self.counts["frames_without_imu"] += 1
+            self.imu.add(frame.imu)
+            self.counts["bad_imu_samples"] += self.imu.events.bad_samples - bad_before
+            if self.imu.events.bad_samples > bad_before:
+                log.warning("tracker=%s: frame %d: %d bad IMU samples (NaN / out of range) dropped",
+                            self.name, frame.index, self.imu.events.bad_samples - bad_before)
+            if self.imu.events.gaps > gap_events:
+                self.counts["imu_gaps"] += self.imu.events.gaps - gap_events
+                log.warning("tracker=%s: frame %d: IMU gap before %.3f s", self.name, frame.index, t * 1e-9)
+            if self.counts["frames"] > 30 and len(self.imu) == 0:
+                raise SmapkitError(f"tracker={self.name}: no IMU samples in the first 30 frames; the dataset "
+                                   "has no IMU stream, use tracker=gtsam_vo")
+        image = frame.image
+        if image is None or getattr(image, "ndim", 0) not in (2, 3) or image.shape[0] != self.rig.camera.height \
+                or image.shape[1] != self.rig.camera.width:
+            self.counts["bad_images"] += 1
+            return self._not_ok(frame)
+        prev_t = self.last_frame_t
+        self.last_frame_t = t_cam
+        if prev_t is not None and (t_cam - prev_t) * 1e-9 > self.config.max_frame_gap_s:
+            self.counts["timestamp_gaps"] += 1
+            log.warning("tracker=%s: %.2f s without frames before frame %d; re-initialising",
+                        self.name, (t_cam - prev_t) * 1e-9, frame.index)
+            self._lose("timestamp gap")
+            self.frontend.reset()
+            prev_t = None
+        try:
+            return self._track(frame, t, None if prev_t is None else prev_t + self.td_ns)
+        except SmapkitError:
+            raise
+        except Exception as exc:  # GTSAM / OpenCV numerical failures: reset, keep the run alive
+            self.counts["backend_failures"] += 1
+            log.warning("tracker=%s: frame %d: %s: %s; re-initialising", self.name, frame.index,
+                        type(exc).__name__, str(exc).splitlines()[0] if str(exc) else "")
+            self._lose("exception")
+            return self._not_ok(frame)
+
+    def finish(self) -> None:
+        c = self.counts
+        if not c:
+            return
+        log.info("tracker=%s: %d frames, initialised at frame %d, %d re-initialisations, %d frames not ok, "
+                 "%d keyframes (%d in the map)", self.name, c.get("frames", 0), c.get("initialised_at_frame", -1),
+                 c.get("reinitialisations", 0), c.get("frames_not_ok", 0), c.get("keyframes", 0),
+                 c.get("map_keyframes", 0))
+        events = {k: v for k, v in c.items() if v and k in ("timestamp_gaps", "timestamp_backwards", "imu_gaps",
+                                                             "bad_imu_samples", "frames_without_imu", "bad_images",
+                                                             "bad_calibration", "backend_failures", "diverged")}
+        if events:
+            log.warning("tracker=%s: events: %s", self.name, ", ".join(f"{k}: {v}" for k, v in events.items()))
+
+    # ------------------------------------------------------------------
+    def _not_ok(self, frame: Frame, pose: np.ndarray | None = None) -> TrackingResult:
+        self.counts["frames_not_ok"] += 1
+        pose = self.last_pose if pose is None else pose
+        pose = _rigid(pose, self.last_pose)
+        self.last_pose = pose
+        return TrackingResult(frame.index, frame.timestamp_ns, pose.copy(), ok=False)
+
+    def _ok(self, frame: Frame, pose: np.ndarray, keyframe=None, ok: bool = True) -> TrackingResult:
+        pose = _rigid(pose, self.last_pose)
+        self.last_pose = pose
+        if not ok:
+            self.counts["frames_not_ok"] += 1
+        return TrackingResult(frame.index, frame.timestamp_ns, pose.copy(), ok=ok, keyframe=keyframe)
+
+    def _lose(self, why: str) -> None:
+        if self.initialised:
+            self.counts["reinitialisations"] += 1
+            log.warning("tracker=%s: tracking lost (%s); re-initialising", self.name, why)
+        self._reset_estimate()
+
+    def _cam_rotation(self, t0: int, t1: int) -> np.ndarray | None:
+        """``c0_R_c1`` of the camera between two IMU times from the gyro (bias removed)."""
+        if not self.inertial or not len(self.imu):
+            return None
+        from .imu import gyro_rotation
+        bg = np.asarray(self.kf_state.bias.gyroscope()) if self.kf_state is not None else self._bg_guess()
+        Rb = gyro_rotation(self.imu, t0, t1, bg)
+        return self.R_bc.T @ Rb @ self.R_bc
+
+    def _bg_guess(self) -> np.ndarray:
+        return getattr(self, "_static_bg", np.zeros(3))
+
+    def _track(self, frame: Frame, t: int, prev_t: int | None) -> TrackingResult:
+        cfg = self.config
+        t0 = time.perf_counter()
+        prev_R_cur = self._cam_rotation(prev_t, t) if prev_t is not None else None
+        tracks = self.frontend.process(frame.image, prev_R_cur)
+        self.timing_ms["frontend"].append((time.perf_counter() - t0) * 1e3)
+        if tracks.flow_px < cfg.static_flow_px and prev_t is not None and tracks.tracked > 20:
+            if self.still_since is None:
+                self.still_since = prev_t
+        else:
+            self.still_since = None
+        if not self.initialised:
+            return self._initialise(frame, t, prev_t, tracks)
+        return self._tracking(frame, t, prev_t, tracks)
+
+    # ================================================================== initialisation
+    def _at_rest(self, t: int) -> bool:
+        cfg = self.config
+        if not self.inertial:
+            return False
+        from .init import detect_static
+        w = int(cfg.static_window_s * 1e9)
+        return (self.still_since is not None and t - self.still_since >= w
+                and detect_static(self.imu, t - w, t, cfg.static_gyro_std, cfg.static_accel_std,
+                                  min_samples=int(0.8 * cfg.static_window_s * self.imu_rate())))
+
+    def imu_rate(self) -> float:
+        return 1.0 / self.imu.dt_nominal
+
+    def _initialise(self, frame: Frame, t: int, prev_t: int | None, tracks) -> TrackingResult:
+        cfg = self.config
+        if self.inertial and self._at_rest(t):
+            return self._static_init(frame, t, tracks)
+        # moving start: collect keyframes by parallax
+        from .init import InitKeyframe, rotation_compensated_parallax
+        if len(tracks) < 30:
+            self.init_kfs = []
+            return self._not_ok(frame)
+        if not self.init_kfs:
+            self.init_kfs.append((InitKeyframe(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
+            self.next_kf += 1
+            return self._not_ok(frame)
+        last, _ = self.init_kfs[-1]
+        ids, ia, ib = np.intersect1d(last.ids, tracks.ids, assume_unique=True, return_indices=True)
+        if len(ids) < 20:         # lost the window's tracks: start over
+            self.init_kfs = []
+            return self._not_ok(frame)
+        R = self._cam_rotation(last.t_ns, t)
+        par = rotation_compensated_parallax(last.uv[ia], tracks.uv[ib], R, self.K)
+        dt = (t - last.t_ns) * 1e-9
+        f = self.K[0, 0]
+        if (par < f * np.radians(cfg.init_kf_parallax_deg) and dt < cfg.kf_max_interval_s) or dt < cfg.kf_min_interval_s:
+            return self._not_ok(frame)
+        self.init_kfs.append((InitKeyframe(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
+        self.next_kf += 1
+        span = (t - self.init_kfs[0][0].t_ns) * 1e-9
+        if len(self.init_kfs) < cfg.init_keyframes or span < cfg.init_min_span_s:
+            return self._not_ok(frame)
+        result = self._moving_init(frame, tracks)
+        if result is None:
+            # slide the window
+            self.init_kfs = self.init_kfs[max(1, len(self.init_kfs) - cfg.init_keyframes + 1):]
+            return self._not_ok(frame)
+        return result
+
+    def _static_init(self, frame: Frame, t: int, tracks) -> TrackingResult:
+        from .backend import State
+        from .imu import bias
+        from .init import static_state
+
+        cfg = self.config
+        w = int(cfg.static_window_s * 1e9)
+        R, bg, g_body = static_state(self.imu, t - w, t, self.gravity)
+        self._static_bg = bg
+        self.gravity_body_at_init = g_body
+        anchor = self.last_pose @ np.linalg.inv(self.imu_T_cam) if self.counts["initialisations"] else None
+        world_T_body = np.eye(4)
+        world_T_body[:3, :3] = R
+        if anchor is not None:             # keep the yaw and position of where we were
+            world_T_body = _yaw_anchor(world_T_body, anchor)
+        state = State(world_T_body, np.zeros(3), bias(bg, np.zeros(3)))
+        kf = _Kf(self.next_kf, t, frame.index, tracks.ids.copy(), tracks.uv.copy())
+        self.next_kf += 1
+        t0 = time.perf_counter()
+        self.backend.add_keyframe(kf.kf_id, state, prior={"pose": np.array([0.02, 0.02, 0.02, 1e-3, 1e-3, 1e-3]),
+                                                          "velocity": 0.01, "bias": (0.2, 0.002)}, at_rest=True)
+        self.backend.update()
+        self.timing_ms["backend"].append((time.perf_counter() - t0) * 1e3)
+        self.counts["static_initialisations"] += 1
+        log.info("tracker=%s: static initialisation at frame %d (gyro bias %s rad/s)", self.name, frame.index,
+                 np.round(bg, 4).tolist())
+        return self._start_tracking(frame, t, kf, tracks)
+
+    def _moving_init(self, frame: Frame, tracks) -> TrackingResult | None:
+        import gtsam
+
+        from .backend import State
+        from .imu import bias
+        from .init import align_visual_inertial, gyro_bias_from_rotations, structure_from_motion, world_from_c0
+
+        cfg = self.config
+        kfs = [k for k, _ in self.init_kfs]
+        f = self.K[0, 0]
+        cam_R = None
+        if self.inertial:
+            cam_R = [self._cam_rotation(kfs[i].t_ns, kfs[i + 1].t_ns) for i in range(len(kfs) - 1)]
+        sfm = structure_from_motion(kfs, self.K, cam_R, min_parallax_px=f * np.radians(cfg.init_ref_parallax_deg),
+                                    max_reproj_px=cfg.max_triangulation_px)
+        if sfm is None:
+            log.debug("init: structure from motion failed over %d keyframes", len(kfs))
+            return None
+        c0_T_c = sfm.c0_T_c
+        times = [k.t_ns for k in kfs]
+        if self.inertial:
+            c0_R_b = np.stack([T[:3, :3] @ self.R_bc.T for T in c0_T_c])
+            bg = gyro_bias_from_rotations(self.imu, times, c0_R_b)
+            if not np.isfinite(bg).all() or np.linalg.norm(bg) > cfg.max_gyro_bias:
+                log.debug("init: implausible gyro bias %s", bg)
+                return None
+            b0 = bias(bg, np.zeros(3))
+            pims = []
+            for i in range(len(kfs) - 1):
+                pim = gtsam.PreintegratedCombinedMeasurements(self.pim_params, b0)
+                self.imu.integrate(pim, times[i], times[i + 1])
+                pims.append(pim)
+            dts = [(times[i + 1] - times[i]) * 1e-9 for i in range(len(kfs) - 1)]
+            g_norm = float(np.linalg.norm(self.gravity))
+            al = align_visual_inertial(pims, dts, c0_R_b, c0_T_c[:, :3, 3], self.imu_T_cam[:3, 3], g_norm)
+            if al is None or abs(al.gravity_norm_free / g_norm - 1) > cfg.gravity_tolerance:
+                log.debug("init: alignment rejected (%s)", None if al is None else
+                          f"scale {al.scale:.3f}, |g| {al.gravity_norm_free:.2f}")
+                return None
+            world_R_c0 = world_from_c0(al.gravity_c0, self.gravity)
+            s = al.scale if al.scale > 0 else 1.0
+            states = []
+            for i, T in enumerate(c0_T_c):
+                R_wb = world_R_c0 @ c0_R_b[i]
+                p_wb = world_R_c0 @ (s * T[:3, 3]) - R_wb @ self.imu_T_cam[:3, 3]
+                states.append(State(_pose(R_wb, p_wb), world_R_c0 @ al.velocities_c0[i], b0))
+            points = {tid: world_R_c0 @ (s * X) for tid, X in sfm.points.items()}
+        else:
+            pims = [None] * (len(kfs) - 1)
+            depths = []
+            T0inv = np.linalg.inv(c0_T_c[0])
+            for X in sfm.points.values():
+                depths.append((T0inv[:3, :3] @ X + T0inv[:3, 3])[2])
+            s = cfg.vo_scene_depth / max(float(np.median(depths)), 1e-9)
+            world_R_c0 = np.eye(3)
+            states = [State(_pose(T[:3, :3], s * T[:3, 3]), np.zeros(3), None) for T in c0_T_c]
+            points = {tid: s * X for tid, X in sfm.points.items()}
+        # anchor a re-initialisation at the last pose (yaw and position; VO: the whole pose)
+        if self.counts["initialisations"]:
+            anchor = self.last_pose @ np.linalg.inv(self.imu_T_cam)
+            A = _yaw_anchor(states[-1].world_T_body, anchor, full=not self.inertial) @ np.linalg.inv(states[-1].world_T_body)
+            states = [State(A @ st.world_T_body, A[:3, :3] @ st.velocity, st.bias) for st in states]
+            points = {tid: A[:3, :3] @ X + A[:3, 3] for tid, X in points.items()}
+        # the window: every keyframe, landmark and factor, solved in batch from several
+        # scales (the linear scale of a short window can sit in the wrong basin), the best kept
+        t0 = time.perf_counter()
+        landmark_views: dict[int, dict[int, np.ndarray]] = {}
+        for k in kfs:
+            for tid, uv in zip(k.ids.tolist(), k.uv):
+                if tid in points:
+                    landmark_views.setdefault(tid, {})[k.kf_id] = uv
+
+        def build(scale: float) -> None:
+            self.backend.reset()
+            origin = states[-1].world_T_body[:3, 3]
+            scaled = [origin + scale * (st.world_T_body[:3, 3] - origin) for st in states]
+            for i, k in enumerate(kfs):
+                st = states[i]
+                T = st.world_T_body.copy()
+                T[:3, 3] = scaled[i]
+                a, b = max(i - 1, 0), min(i + 1, len(kfs) - 1)
+                vel = (scaled[b] - scaled[a]) / max((times[b] - times[a]) * 1e-9, 1e-3)
+                st = State(T, vel, st.bias)
+                new = {tid: (origin + scale * (points[tid] - origin), views) for tid, views in landmark_views.items()
+                       if max(views) == k.kf_id and len(views) >= 2}
+                prior = None
+                if i == 0:   # the gauge (VIO: yaw and position; VO: the whole pose)
+                    rot = 0.05 if self.inertial else 1e-3
+                    prior = {"pose": np.array([rot] * 3 + [1e-3] * 3), "velocity": 2.0, "bias": (0.1, 0.01)}
+                motion = None
+                if not self.inertial and i > 0:
+                    motion = (np.linalg.inv(states[i - 1].world_T_body) @ states[i].world_T_body, 0.2, 1.0)
+                self.backend.add_keyframe(k.kf_id, st, pim=pims[i - 1] if i > 0 else None, prior=prior,
+                                          new_landmarks=new, motion_prior=motion)
+
+        best = (np.inf, 1.0)
+        hypotheses = [1.0]
+        if self.inertial:   # multiples of the linear scale, and absolute ones (unit = the reference baseline)
+            hypotheses = ([h for h in cfg.init_scale_hypotheses] if al.scale > 0 else []) + \
+                [h / s for h in cfg.init_absolute_scales]
+        for scale in hypotheses:
+            build(scale)
+            err = self.backend.solve_queued(30)
+            if err < best[0]:
+                best = (err, scale)
+        build(best[1])
+        self.backend.solve_queued(100)
+        self.backend.update()
+        for _ in range(2):
+            self.backend.smoother.update()
+        self.backend.estimate = self.backend.smoother.calculateEstimate()
+        self.backend.reject_outliers()
+        self.timing_ms["backend"].append((time.perf_counter() - t0) * 1e3)
+        last = kfs[-1]
+        state = self.backend.state(last.kf_id)
+        if not self._healthy(state):
+            self.counts["diverged"] += 1
+            log.debug("init: window optimisation diverged")
+            self.backend.reset()
+            return None
+        for k in kfs[:-1]:
+            self.kfs[k.kf_id] = _Kf(k.kf_id, k.t_ns, -1, k.ids, k.uv)
+        # remember which tracks are candidates (seen in the window but not landmarks)
+        for k in kfs[:-1]:
+            for tid, uv in zip(k.ids.tolist(), k.uv):
+                if not self.backend.has_landmark(tid):
+                    self.track_obs.setdefault(tid, {})[k.kf_id] = uv
+        self.counts["moving_initialisations"] += 1
+        kf = _Kf(last.kf_id, last.t_ns, frame.index, tracks.ids.copy(), tracks.uv.copy())
+        log.info("tracker=%s: moving initialisation at frame %d over %d keyframes (%d landmarks%s)", self.name,
+                 frame.index, len(kfs), len(self.backend.landmarks),
+                 f", linear scale {al.scale:.3f}, kept x{best[1]:.2f}, |g| free {al.gravity_norm_free:.2f}"
+                 if self.inertial else "")
+        self.init_kfs = []
+        return self._start_tracking(frame, last.t_ns, kf, tracks)
+
+    def _start_tracking(self, frame: Frame, t: int, kf: _Kf, tracks) -> TrackingResult:
+        self.initialised = True
+        if self.counts["initialised_at_frame"] < 0:
+            self.counts["initialised_at_frame"] = int(frame.index)
+        self.counts["initialisations"] += 1
+        self.kfs[kf.kf_id] = kf
+        self.last_kf = kf
+        self.kf_state = self.backend.state(kf.kf_id)
+        self._new_pim()
+        self.counts["keyframes"] += 1
+        for tid, uv in zip(tracks.ids.tolist(), tracks.uv):
+            if not self.backend.has_landmark(tid):
+                self.track_obs.setdefault(tid, {})[kf.kf_id] = uv
+        pose = self.kf_state.world_T_body @ self.imu_T_cam
+        self.prev_pose = None
+        keyframe = self._maybe_map_keyframe(frame, kf, pose)
+        return self._ok(frame, pose, keyframe)
+
+    def _new_pim(self) -> None:
+        if self.inertial:
+            import gtsam
+            self.pim = gtsam.PreintegratedCombinedMeasurements(self.pim_params, self.kf_state.bias)
+            self.pim_t = self.last_kf.t_ns
+
+    # ================================================================== tracking
+    def _predict(self, t: int):
+        """World_T_body and velocity at IMU time ``t`` from the last keyframe's state."""
+        import gtsam
+
+        if self.pim_t < t:
+            self.imu.integrate(self.pim, self.pim_t, t)
+            self.pim_t = t
+        nav = gtsam.NavState(gtsam.Rot3(self.kf_state.world_T_body[:3, :3]), self.kf_state.world_T_body[:3, 3],
+                             self.kf_state.velocity)
+        pred = self.pim.predict(nav, self.kf_state.bias)
+        return _pose(pred.attitude().matrix(), np.asarray(pred.position())), np.asarray(pred.velocity())
+
+    def _tracking(self, frame: Frame, t: int, prev_t: int | None, tracks) -> TrackingResult:
+        from .backend import State
+        from .init import rotation_compensated_parallax
+
+        cfg = self.config
+        last = self.last_kf
+        if self.inertial:
+            if self.imu.has_gap(last.t_ns, t) and self._gap_longer(last.t_ns, t, cfg.max_imu_gap_s):
+                log.warning("tracker=%s: IMU gap over %.2f s at frame %d; re-initialising", self.name,
+                            cfg.max_imu_gap_s, frame.index)
+                self._lose("IMU gap")
+                return self._initialise(frame, t, prev_t, tracks)
+            world_T_body, vel = self._predict(t)
+        else:
+            world_T_body, vel = self._vo_predict(tracks), np.zeros(3)
+        # landmarks tracked in this frame
+        is_lm = np.fromiter((self.backend.has_landmark(i) for i in tracks.ids.tolist()), bool, len(tracks))
+        n_lm = int(is_lm.sum())
+        at_rest = self.inertial and self._at_rest(t)
+        visual_ok = n_lm >= cfg.min_tracked_landmarks or at_rest   # at rest the zero-motion factors hold it
+        if not visual_ok:
+            self.counts["visual_loss_frames"] += 1
+            if self.visual_loss_since is None:
+                self.visual_loss_since = t
+            elif (t - self.visual_loss_since) * 1e-9 > cfg.max_visual_loss_s:
+                self._lose("too few landmarks")
+                return self._not_ok(frame, world_T_body @ self.imu_T_cam)
+        else:
+            self.visual_loss_since = None
+        # keyframe decision
+        ids, ia, ib = np.intersect1d(last.ids, tracks.ids, assume_unique=True, return_indices=True)
+        kf_T_cur = np.linalg.inv(self.kf_state.world_T_body @ self.imu_T_cam) @ (world_T_body @ self.imu_T_cam)
+        par = rotation_compensated_parallax(last.uv[ia], tracks.uv[ib], kf_T_cur[:3, :3], self.K) if len(ids) else 0.0
+        ratio = len(ids) / max(1, len(last.ids))
+        dt = (t - last.t_ns) * 1e-9
+        f = self.K[0, 0]
+        make_kf = dt >= cfg.kf_min_interval_s and (
+            par >= f * np.radians(cfg.kf_parallax_deg) or ratio < cfg.kf_min_tracked_ratio
+            or dt >= cfg.kf_max_interval_s)
+        if at_rest:
+            make_kf = dt >= cfg.kf_max_interval_s
+        if not make_kf:
+            pose = world_T_body @ self.imu_T_cam
+            if not self.inertial:
+                self._vo_remember(pose)
+            return self._ok(frame, pose, ok=visual_ok)
+        # ---- keyframe
+        t0 = time.perf_counter()
+        kf = _Kf(self.next_kf, t, frame.index, tracks.ids.copy(), tracks.uv.copy())
+        self.next_kf += 1
+        guess = State(world_T_body, vel, self.kf_state.bias if self.inertial else None)
+        obs = {tid: uv for tid, uv, m in zip(tracks.ids.tolist(), tracks.uv, is_lm) if m}
+        motion = None
+        if not self.inertial:
+            motion = (np.linalg.inv(self.kf_state.world_T_body) @ world_T_body, 0.3, 1.0)
+        self.backend.add_keyframe(kf.kf_id, guess, pim=self.pim if self.inertial else None, observations=obs,
+                                  at_rest=at_rest, motion_prior=motion)
+        self.backend.update()
+        if not at_rest:   # new landmarks from the optimised window poses, then solve again
+            new = self._triangulate(kf, self.backend.state(kf.kf_id).world_T_body, tracks, is_lm)
+            if new:
+                self.backend.add_landmarks(new)
+                self.backend.update()
+        dropped = self.backend.reject_outliers()
+        if dropped:
+            self.frontend.drop(dropped)
+        self.timing_ms["backend"].append((time.perf_counter() - t0) * 1e3)
+        state = self.backend.state(kf.kf_id)
+        if not self._healthy(state):
+            self.counts["diverged"] += 1
+            self._lose("diverged")
+            return self._not_ok(frame, world_T_body @ self.imu_T_cam)
+        # bookkeeping of the window
+        self.kfs[kf.kf_id] = kf
+        live = set(self.backend.window_kfs)
+        for k in [k for k in self.kfs if k not in live]:
+            del self.kfs[k]
+        for tid in list(self.track_obs):
+            views = self.track_obs[tid]
+            for k in [k for k in views if k not in live]:
+                del views[k]
+            if not views or self.backend.has_landmark(tid):
+                del self.track_obs[tid]
+        current = set(tracks.ids.tolist())
+        for tid, uv in zip(tracks.ids.tolist(), tracks.uv):
+            if not self.backend.has_landmark(tid) and tid not in dropped:
+                self.track_obs.setdefault(tid, {})[kf.kf_id] = uv
+        for tid in [tid for tid in self.track_obs if tid not in current]:
+            del self.track_obs[tid]          # lost tracks never become landmarks
+        self.last_kf = kf
+        self.kf_state = state
+        self._new_pim()
+        self.counts["keyframes"] += 1
+        pose = state.world_T_body @ self.imu_T_cam
+        self._refine_map_poses()
+        keyframe = self._maybe_map_keyframe(frame, kf, pose)
+        if not self.inertial:
+            self._vo_remember(pose)
+        return self._ok(frame, pose, keyframe, ok=visual_ok)
+
+    def _gap_longer(self, t0: int, t1: int, limit_s: float) -> bool:
+        spans = [(a, b) for a, b in self.imu.gap_spans if a < t1 and b > t0]
+        longest = max([(b - a) * 1e-9 for a, b in spans], default=0.0)
+        if self.imu.last_ns is None:
+            return True
+        longest = max(longest, (t1 - self.imu.last_ns) * 1e-9)
+        return longest > limit_s
+
+    def _healthy(self, state) -> bool:
+        cfg = self.config
+        T = state.world_T_body
+        if not np.isfinite(T).all():
+            return False
+        if not self.inertial:
+            return True
+        if not np.isfinite(state.velocity).all() or np.linalg.norm(state.velocity) > cfg.max_speed_mps:
+            return False
+        bg = np.asarray(state.bias.gyroscope())
+        ba = np.asarray(state.bias.accelerometer())
+        return bool(np.linalg.norm(bg) <= cfg.max_gyro_bias and np.linalg.norm(ba) <= cfg.max_accel_bias)
+
+    def _triangulate(self, kf: _Kf, world_T_body: np.ndarray, tracks, is_lm) -> dict:
+        """New landmarks among the tracks of keyframe ``kf`` (predicted pose ``world_T_body``)."""
+        from .init import triangulate
+
+        cfg = self.config
+        K_inv = np.linalg.inv(self.K)
+        f = self.K[0, 0]
+        cur_c_T_w = np.linalg.inv(world_T_body @ self.imu_T_cam)
+        c_T_w = {}
+        for k in self.backend.window_kfs:
+            if k != kf.kf_id:
+                c_T_w[k] = np.linalg.inv(self.backend.state(k).world_T_body @ self.imu_T_cam)
+        cos_min = np.cos(np.radians(cfg.min_ray_angle_deg))
+        new = {}
+        thr = cfg.max_triangulation_px / f
+        for tid, uv, m in zip(tracks.ids.tolist(), tracks.uv, is_lm):
+            if m:
+                continue
+            views = self.track_obs.get(tid)
+            if not views:
+                continue
+            ks = [k for k in views if k in c_T_w]
+            if not ks:
+                continue
+            x_cur = K_inv[:2, :2] @ uv + K_inv[:2, 2]
+            ray_cur = cur_c_T_w[:3, :3].T @ np.array([x_cur[0], x_cur[1], 1.0])
+            ray_cur /= np.linalg.norm(ray_cur)
+            best, best_cos = None, 1.0
+            for k in ks:
+                xk = K_inv[:2, :2] @ views[k] + K_inv[:2, 2]
+                ray = c_T_w[k][:3, :3].T @ np.array([xk[0], xk[1], 1.0])
+                c = float(ray @ ray_cur) / np.linalg.norm(ray)
+                if c < best_cos:
+                    best, best_cos = k, c
+            if best is None or best_cos > cos_min:
+                continue
+            Ts = [cur_c_T_w] + [c_T_w[k] for k in ks]
+            xs = [x_cur] + [K_inv[:2, :2] @ views[k] + K_inv[:2, 2] for k in ks]
+            X = triangulate(Ts, xs)
+            if not np.isfinite(X).all():
+                continue
+            ok = True
+            for T, x in zip(Ts, xs):
+                p = T[:3, :3] @ X + T[:3, 3]
+                if not (cfg.min_depth_m <= p[2] <= cfg.max_depth_m) or np.linalg.norm(p[:2] / p[2] - x) > thr:
+                    ok = False
+                    break
+            if ok:
+                vs = {k: views[k] for k in ks}
+                vs[kf.kf_id] = uv
+                new[tid] = (X, vs)
+        return new
+
+    # ------------------------------------------------------------------ visual only
+    def _vo_predict(self, tracks) -> np.ndarray:
+        """Camera (= body) pose by PnP on the tracked landmarks from a constant-velocity guess."""
+        last = self.last_pose @ np.linalg.inv(self.imu_T_cam)
+        guess = last if self.prev_pose is None else last @ (np.linalg.inv(self.prev_pose) @ last)
+        pts, img = [], []
+        for tid, uv in zip(tracks.ids.tolist(), tracks.uv):
+            if self.backend.has_landmark(tid):
+                pts.append(self.backend.landmark(tid))
+                img.append(uv)
+        if len(pts) < 8:
+            return guess
+        from .init import pnp
+        c_T_w = pnp(np.asarray(pts), np.asarray(img), self.K, np.linalg.inv(guess), 3.0)
+        return guess if c_T_w is None else np.linalg.inv(c_T_w)
+
+    def _vo_remember(self, pose: np.ndarray) -> None:
+        self.prev_pose = self.last_pose @ np.linalg.inv(self.imu_T_cam)
+
+    # ------------------------------------------------------------------ map
+    def _maybe_map_keyframe(self, frame: Frame, kf: _Kf, world_T_cam: np.ndarray) -> Keyframe | None:
+        from smapkit.geometry import pose_distance
+
+        d = self.config.map_keyframe_distance
+        if self.last_map_pose is not None and d > 0 and \
+                pose_distance(np.linalg.inv(self.last_map_pose) @ world_T_cam)[0] < d:
+            return None
+        lids, uv, depth, reproj = self.backend.observations_of(kf.kf_id)
+        keep = np.isfinite(reproj) & (depth > 0)
+        obs = Observations(uv[keep].astype(np.float32), depth[keep].astype(np.float32),
+                           reproj[keep].astype(np.float32), lids[keep].astype(np.int64))
+        map_id = self.next_map_id
+        self.next_map_id += 1
+        keyframe = Keyframe(map_id, frame.index, frame.timestamp_ns, frame.image, frame.camera,
+                            np.array(world_T_cam, np.float64), obs, frame.gt_depth,
+                            None if frame.gt_world_T_cam is None else np.array(frame.gt_world_T_cam, np.float64))
+        self.keyframe_map.add(keyframe)
+        self.map_kfs[kf.kf_id] = map_id
+        self.last_map_pose = np.array(world_T_cam, np.float64)
+        self.counts["map_keyframes"] += 1
+        return keyframe
+
+    def _refine_map_poses(self) -> None:
+        live = set(self.backend.window_kfs)
+        for kf_id in list(self.map_kfs):
+            if kf_id not in live:
+                del self.map_kfs[kf_id]
+                continue
+            pose = self.backend.state(kf_id).world_T_body @ self.imu_T_cam
+            if np.isfinite(pose).all():
+                self.keyframe_map.update_pose(self.map_kfs[kf_id], pose)
+
+
+# ---------------------------------------------------------------------- helpers
+
+def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def _rigid(pose: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """``pose`` re-orthonormalised, or ``fallback`` when it is not finite."""
+    pose = np.asarray(pose, np.float64)
+    if pose.shape != (4, 4) or not np.isfinite(pose).all():
+        return np.array(fallback, np.float64)
+    U, _, Vt = np.linalg.svd(pose[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        return np.array(fallback, np.float64)
+    return _pose(R, pose[:3, 3])
+
+
+def _yaw_anchor(world_T_body: np.ndarray, anchor: np.ndarray, full: bool = False) -> np.ndarray:
+    """``world_T_body`` moved to ``anchor``'s position and rotated about the world z axis to
+    its heading (``full``: the whole anchor pose)."""
+    if full:
+        return np.array(anchor, np.float64)
+    def heading(R):
+        x = R[:, 0] if abs(R[2, 0]) < 0.9 else R[:, 1]
+        return np.arctan2(x[1], x[0])
+    dyaw = heading(anchor[:3, :3]) - heading(world_T_body[:3, :3])
+    c, s = np.cos(dyaw), np.sin(dyaw)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return _pose(Rz @ world_T_body[:3, :3], anchor[:3, 3])
+
+
+def _calibration_problem(rig: SensorRig, inertial: bool) -> str | None:
+    """A one-line description of an unusable calibration, or None."""
+    cam = rig.camera
+    vals = np.array([cam.fx, cam.fy, cam.cx, cam.cy], np.float64)
+    if not np.isfinite(vals).all() or cam.fx <= 0 or cam.fy <= 0:
+        return f"camera intrinsics are unusable (fx={cam.fx}, fy={cam.fy}, cx={cam.cx}, cy={cam.cy})"
+    if cam.width <= 0 or cam.height <= 0:
+        return f"camera size {cam.width}x{cam.height} is not positive"
+    T = np.asarray(rig.imu_T_cam, np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all() or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-3):
+        return "imu_T_cam is not a rigid transform"
+    if inertial and rig.imu_noise is not None:
+        n = rig.imu_noise
+        dens = np.array([n.gyro_noise_density, n.gyro_random_walk, n.accel_noise_density, n.accel_random_walk])
+        if not np.isfinite(dens).all() or (dens <= 0).any():
+            return "IMU noise densities must be positive"
+        g = np.asarray(rig.gravity_world, np.float64)
+        if not np.isfinite(g).all() or not 1.0 < np.linalg.norm(g) < 20.0:
+            return "gravity_world is implausible"
+    return None
+
+
+VIO_SPEC = PluginSpec(name="gtsam_vio", config=GtsamVioConfig,
+                      description="GTSAM visual-inertial odometry (KLT, IMU preintegration, sliding window)",
+                      target=GtsamVioTracker)
+VO_SPEC = PluginSpec(name="gtsam_vo", config=GtsamVoConfig,
+                     description="GTSAM monocular visual odometry, up to scale (Sim3 scoring)",
+                     target=GtsamVioTracker)
