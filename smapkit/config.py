@@ -159,7 +159,8 @@ def check_composes(overrides: list[str]) -> None:
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     parser = OverridesParser.create()
-    plain = [o for o in overrides if not o.lstrip("+~").startswith("hydra")
+    plain = [o for o in overrides if (not o.lstrip("+~").startswith("hydra")
+                                      or o.lstrip("+~").startswith("hydra.searchpath="))  # user config folders
              and not parser.parse_override(o).is_sweep_override()]
     try:
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):

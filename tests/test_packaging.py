@@ -102,5 +102,10 @@ def test_user_config_folder_through_hydra_searchpath(tmp_path, tmp_path_factory)
     (user / "coarse.yaml").write_text("defaults:\n  - planesweep\n  - _self_\nnum_planes: 12\n")
     from smapkit.config import compose_config
 
-    cfg = compose_config(["mvs=coarse", f"hydra.searchpath=[file://{tmp_path / 'my_conf'}]"])
+    search = f"hydra.searchpath=[file://{tmp_path / 'my_conf'}]"
+    cfg = compose_config(["mvs=coarse", search])
     assert cfg.mvs.num_planes == 12 and cfg.mvs.width == 256
+    out = subprocess.run([sys.executable, "-m", "smapkit", "mvs=coarse", search, "--cfg", "job"], capture_output=True,
+                         text=True, timeout=300, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "num_planes: 12" in out.stdout
