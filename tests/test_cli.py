@@ -133,7 +133,7 @@ SLOW_TOY = ["+mvs=toy_flaky", "mvs.delay_s=0.3", "dataset.width=128", "dataset.h
             "dataset.duration_s=12", "evaluation.mesh_samples=20000"]
 
 
-@pytest.mark.parametrize("sig,code,twice", [("SIGINT", 130, False), ("SIGTERM", 143, False), ("SIGTERM", 143, True)])
+@pytest.mark.parametrize("sig,code,twice", [("SIGINT", 130, False), ("SIGTERM", 143, False), ("SIGINT", 130, True)])
 def test_a_stop_signal_writes_every_output_and_exits_128_plus_its_number(sig, code, twice, toy_site, tmp_path,
                                                                         tmp_path_factory):
     import signal
@@ -202,3 +202,30 @@ def test_resume_continues_from_the_last_checkpoint(toy_site, tmp_path, tmp_path_
         name = f"keyframes/depth/{ts}.png"
         assert (second / name).read_bytes() == (first / name).read_bytes()
     assert len(list((second / "keyframes" / "depth").glob("*.png"))) == metrics["mapped_keyframes"]
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
+def test_stop_signals_become_stop_requests_and_abort_before_mapping(sig):
+    import signal
+
+    from smapkit.cli import SetupInterrupted, _stop_signals
+    from smapkit.pipeline import StopRequest
+
+    number = getattr(signal, sig)
+    before = signal.getsignal(number)
+    stop = StopRequest()
+    with pytest.raises(SetupInterrupted) as info:  # before the pipeline runs: abort at once
+        with _stop_signals(stop):
+            os.kill(os.getpid(), number)
+            time.sleep(5)  # the handler raises as soon as the signal is delivered
+    assert info.value.signal_number == number and stop.reason == sig
+    stop = StopRequest()
+    with _stop_signals(stop):
+        stop.phase = "running"      # while mapping: requests, no exception
+        os.kill(os.getpid(), number)
+        os.kill(os.getpid(), number)
+        deadline = time.monotonic() + 60
+        while stop.count < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert stop.count == 2 and stop.stop_now and stop.reason == sig
+    assert signal.getsignal(number) == before   # handlers restored
