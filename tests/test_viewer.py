@@ -9,7 +9,6 @@ import pytest
 from smapkit.config import compose_config
 from smapkit.runner import run
 
-pytest.importorskip("rerun", reason="the [viewer] extra (rerun-sdk) is not installed")
 
 #: a short, small run (2 s, 64x48 plane sweep) of the default system
 QUICK = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs.width=64",
@@ -17,8 +16,18 @@ QUICK = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs.
          "pipeline.mesh_every=2"]
 
 
+def test_without_the_viewer_extra_one_clear_error(monkeypatch, tmp_path):
+    import smapkit.viewer as viewer
+    from smapkit.errors import SmapkitError
+
+    monkeypatch.setitem(sys.modules, "rerun", None)  # as if rerun-sdk were not installed
+    with pytest.raises(SmapkitError, match=r"pip install 'smapkit\[viewer\]'"):
+        viewer.RerunViewer(viewer.ViewerOptions(name="rerun"), tmp_path, None)
+
+
 @pytest.fixture(scope="module")
 def rerun_run(tmp_path_factory):
+    pytest.importorskip("rerun", reason="the [viewer] extra (rerun-sdk) is not installed")
     cache = tmp_path_factory.getbasetemp() / "cache"
     cfg = compose_config([*QUICK, f"dataset.cache_dir={cache}", "viewer=rerun", "viewer.image_every=2"])
     out = tmp_path_factory.mktemp("rerun_run")
