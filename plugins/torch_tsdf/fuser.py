@@ -45,9 +45,9 @@ class TorchTSDFConfig(TSDFOptions):
     confidence_weight: bool = False
     """Weight each pixel by the MVS confidence (when the MVS gives one) instead of 1."""
     mesh_tolerance: float = 0.0
-    """An incremental extraction re-meshes a block once its TSDF changes since its last meshing
-    add up to this many metres of surface motion (0 = any change; extract_mesh(full=True) is
-    always exact)."""
+    """An incremental extraction re-meshes a block once its TSDF has moved this many metres
+    (of surface motion) since the block was last meshed, or a voxel in it is observed for the
+    first time (0 = any change; extract_mesh(full=True) is always exact)."""
     alloc_stride: int = 1
     """Use every n-th pixel (both directions) to allocate blocks; 1 = all."""
     render: str = "mesh"

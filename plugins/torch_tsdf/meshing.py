@@ -7,8 +7,10 @@ stored once per block using it, so a block's piece can be replaced alone); verti
 by the grid edge they lie on, and ``weld`` merges the copies into one.
 
 :class:`IncrementalMesher` caches the triangles of every block; an extraction re-meshes
-only the blocks whose voxels (or whose + neighbours' voxels) changed since the last one by
-more than ``tolerance`` (metres of surface motion; 0 = any change).
+only the blocks whose voxels (or whose + neighbours' voxels) changed since the last one: a
+voxel observed for the first time, or with ``tolerance`` > 0, a TSDF that moved more than
+``tolerance`` metres (of surface motion) from the value it had when its block was last
+meshed (a float16 snapshot per voxel); 0 = any change.
 """
 from __future__ import annotations
 
@@ -196,6 +198,7 @@ class IncrementalMesher:
 
     def reset(self) -> None:
         self._pieces: MeshPieces | None = None
+        self._snapshot: torch.Tensor | None = None   # TSDF (float16) of every block when last meshed
         self.last_remeshed = 0
 
     def extract(self, grid: BlockGrid, full: bool = False, weld: bool = False) -> Mesh:
@@ -207,18 +210,35 @@ class IncrementalMesher:
             remesh = torch.arange(n, device=dev)
             parts = []
         else:
-            changed = torch.nonzero(grid.pending[:n] > self.threshold, as_tuple=True)[0]
-            remesh = self._affected(grid, changed)
+            remesh = self._affected(grid, self._changed(grid))
             stale = torch.zeros(grid.capacity, dtype=torch.bool, device=dev)
             stale[remesh] = True
             old = self._pieces
             parts = [old.keep(~stale[old.vertex_slot], ~stale[old.triangle_slot])] if len(remesh) else [old]
-        grid.pending[remesh] = 0.0
         for start in range(0, len(remesh), self.chunk_blocks):
             parts.append(mesh_blocks(grid, remesh[start:start + self.chunk_blocks], self.min_weight))
         self._pieces = MeshPieces.cat(parts) if parts else MeshPieces.empty(dev)
+        grid.pending[remesh] = 0.0
+        if self.threshold > 1e-6:
+            if self._snapshot is None or len(self._snapshot) < grid.capacity:
+                grown = torch.ones_like(grid.tsdf, dtype=torch.float16)
+                if self._snapshot is not None:
+                    grown[: len(self._snapshot)] = self._snapshot
+                self._snapshot = grown
+            self._snapshot[remesh] = grid.tsdf[remesh].to(torch.float16)
         self.last_remeshed = int(len(remesh))
         return to_mesh(self._pieces, weld)
+
+    def _changed(self, grid: BlockGrid) -> torch.Tensor:
+        """Blocks to re-mesh: newly observed voxels, or TSDF moved past the tolerance since
+        the block was last meshed (exact mode: any update)."""
+        updated = torch.nonzero(grid.pending[: len(grid)] > 1e-6, as_tuple=True)[0]
+        if self.threshold <= 1e-6 or self._snapshot is None or len(updated) == 0:
+            return updated
+        fresh = torch.isinf(grid.pending[updated])
+        moved = updated[~fresh]
+        drift = (grid.tsdf[moved] - self._snapshot[moved].float()).abs().amax(dim=(1, 2, 3))
+        return torch.cat([updated[fresh], moved[drift > self.threshold]])
 
     @staticmethod
     def _affected(grid: BlockGrid, changed: torch.Tensor) -> torch.Tensor:

@@ -76,12 +76,16 @@ def test_tolerance_defers_small_changes_until_they_add_up():
     mesher = IncrementalMesher(tolerance=0.01, truncation=TRUNC)   # 0.01 m = 0.083 TSDF units
     mesher.extract(grid)
     slot = grid.find(torch.tensor([[0, 0, 0]]))
-    grid.pending[slot] += 0.05
+    for step in range(2):
+        grid.tsdf[slot] = (grid.tsdf[slot] + 0.05).clamp(max=1.0)  # 0.6 cm of surface motion
+        grid.pending[slot] += 0.05
+        mesher.extract(grid)
+        assert mesher.last_remeshed == (0 if step == 0 else 8)    # then 1.2 cm: the block and its - neighbours
+    assert float(grid.pending[slot]) == 0.0
+    grid.weight[slot, 0, 0, 0] = 0.0                              # a first observation always counts
+    grid.pending[slot] = float("inf")
     mesher.extract(grid)
-    assert mesher.last_remeshed == 0
-    grid.pending[slot] += 0.05                                      # 0.1 units: 1.2 cm in all
-    mesher.extract(grid)
-    assert mesher.last_remeshed >= 1 and float(grid.pending[slot]) == 0.0
+    assert mesher.last_remeshed > 0
 
 
 def test_fusing_marks_only_blocks_whose_tsdf_moved(box_room):
