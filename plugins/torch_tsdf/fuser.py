@@ -44,6 +44,13 @@ class TorchTSDFConfig(TSDFOptions):
     """Voxels need a weight above this to be meshed or hit by rays."""
     confidence_weight: bool = False
     """Weight each pixel by the MVS confidence (when the MVS gives one) instead of 1."""
+    map_consistency: float = 0.0
+    """Drop pixels whose surface point lies where the map already holds free space: TSDF there
+    above this (in truncation units, e.g. 0.9) with every neighbouring voxel's weight at least
+    ``consistency_weight`` (0 = off). Only allocated blocks know free space, so this catches
+    points up to about a truncation plus a block in front of known surfaces, not far ones."""
+    consistency_weight: float = 4.0
+    """Weight a voxel needs before map_consistency trusts it."""
     mesh_tolerance: float = 0.0
     """An incremental extraction re-meshes a block once its TSDF has moved this many metres
     (of surface motion) since the block was last meshed, or a voxel in it is observed for the
@@ -124,10 +131,12 @@ class TorchTSDFFuser(Fuser):
                 weight = conf
         if cfg.edge_threshold > 0:
             valid &= ~depth_edges(depth, valid, cfg.edge_threshold)
+        dev = self.device
+        if cfg.map_consistency > 0 and len(self.grid) and valid.any():
+            valid &= ~self._contradicts_map(depth, valid, camera, world_T_cam)
         if not valid.any():
             self.checker._skip("frames_no_valid_depth", "no pixel left after the outlier filters")
             return
-        dev = self.device
         updated = integrate_depth(
             self.grid, torch.as_tensor(depth, device=dev), torch.as_tensor(valid, device=dev),
             torch.as_tensor(color, device=dev), None if weight is None else torch.as_tensor(weight, device=dev),
@@ -137,6 +146,25 @@ class TorchTSDFFuser(Fuser):
         if updated:
             self._mesh, self._scene = None, None
         self.integrated += 1
+
+    def _contradicts_map(self, depth: np.ndarray, valid: np.ndarray, camera: PinholeCamera,
+                         world_T_cam: np.ndarray) -> np.ndarray:
+        """HxW bool: valid pixels whose 3D point falls in well-observed free space of the map."""
+        from smapkit_plugins.torch_tsdf.integrate import camera_points
+
+        dev, cfg = self.device, self.config
+        pts = camera_points(torch.as_tensor(depth, device=dev),
+                            torch.as_tensor(camera.K, dtype=torch.float32, device=dev))
+        mask = torch.as_tensor(valid, device=dev)
+        pose = torch.as_tensor(world_T_cam, dtype=torch.float32, device=dev)
+        world = pts[mask] @ pose[:3, :3].T + pose[:3, 3]
+        tsdf, trusted, _ = sample_tsdf(self.grid, world, cfg.consistency_weight - 1e-6)
+        bad = torch.zeros_like(mask)
+        bad[mask] = trusted & (tsdf > cfg.map_consistency)
+        n_bad = int(bad.sum())
+        if n_bad:
+            self.checker.skipped["pixels_contradicting_map"] += n_bad
+        return bad.cpu().numpy()
 
     def extract_mesh(self, full: bool = False, weld: bool = False) -> Mesh:
         """Marching-cubes surface, vertex-coloured in [0, 1]; only blocks changed since the

@@ -204,3 +204,18 @@ def test_cuda_matches_cpu(fused, box_room):
     assert len(gpu.grid) == len(fused.grid)
     a, b = fused.extract_mesh(), gpu.extract_mesh()
     assert abs(len(a.triangles) - len(b.triangles)) <= 0.001 * len(a.triangles)
+
+
+def test_map_consistency_drops_points_floating_in_known_free_space(box_room):
+    pose = box_room.views()[2]
+    image, depth = box_room.render(pose)
+    fuser = TorchTSDFFuser(replace(CONFIG, map_consistency=0.9, consistency_weight=2.0))
+    for _ in range(3):
+        fuser.integrate(depth, image, box_room.camera, pose)
+    assert fuser.skipped.get("pixels_contradicting_map", 0) == 0      # consistent views pass
+    floating = depth.copy()
+    floating[40:80, 60:100] -= 0.15                                    # a patch 15 cm in front of the wall
+    fuser.integrate(floating, image, box_room.camera, pose)
+    assert fuser.skipped["pixels_contradicting_map"] >= 0.8 * 40 * 40
+    dist = box_room.distance(fuser.extract_mesh().vertices)
+    assert np.percentile(dist, 99) < 0.5 * VOXEL                       # no surface at the patch
