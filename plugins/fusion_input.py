@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from smapkit.errors import SmapkitError
+from smapkit.pipeline import is_rigid
 from smapkit.types import PinholeCamera
 
 log = logging.getLogger(__name__)
@@ -43,16 +44,6 @@ class TSDFOptions:
     """Pixels with an MVS confidence below this are not fused (when a confidence is given)."""
     edge_threshold: float = 0.0
     """Drop pixels whose 3x3 depth range exceeds this fraction of their depth (0 = off)."""
-
-
-def is_rigid(pose: np.ndarray, tol: float = 1e-3) -> bool:
-    """True when ``pose`` is a finite 4x4 with an orthonormal, right-handed rotation."""
-    pose = np.asarray(pose, dtype=np.float64)
-    if pose.shape != (4, 4) or not np.isfinite(pose).all():
-        return False
-    R = pose[:3, :3]
-    return (np.allclose(pose[3], [0, 0, 0, 1], atol=tol) and np.allclose(R @ R.T, np.eye(3), atol=tol)
-            and np.linalg.det(R) > 0)
 
 
 def camera_for_depth(camera: PinholeCamera, depth_shape: tuple[int, int], who: str) -> PinholeCamera:
