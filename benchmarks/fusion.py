@@ -299,6 +299,75 @@ def bench_fused(label: str, overrides: list[str], reference_points) -> dict:
     return out
 
 
+REPLAY_VARIANTS = {
+    "open3d": ("open3d", {}),
+    "torch_tsdf": ("torch_tsdf", {}),
+    "torch_tsdf +edges 0.05": ("torch_tsdf", {"edge_threshold": 0.05}),
+    "torch_tsdf +2 views": ("torch_tsdf", {"min_weight": 1.5}),
+    "torch_tsdf +map consistency": ("torch_tsdf", {"map_consistency": 0.9, "consistency_weight": 3.0}),
+    "torch_tsdf +edges +2 views": ("torch_tsdf", {"edge_threshold": 0.05, "min_weight": 1.5}),
+    "torch_tsdf +edges +consistency +2 views": ("torch_tsdf", {"edge_threshold": 0.05, "min_weight": 1.5,
+                                                                "map_consistency": 0.9, "consistency_weight": 3.0}),
+}
+
+
+def bench_replay(run_dir: Path) -> dict:
+    """Fuse the MVS depth a finished run wrote (``keyframes/depth``, millimetres) again with
+    every variant; depth scored on all pixels and on the pixels the MVS depth covers."""
+    from omegaconf import OmegaConf
+
+    from smapkit.config import compose_config
+    from smapkit.evaluation import io as run_io
+    from smapkit.evaluation.depth import DepthAccumulator
+    from smapkit.evaluation.mesh import evaluate_mesh
+    from smapkit.evaluation.reference import sensor_depth_reference
+    from smapkit.runner import build_dataset
+    from smapkit_plugins.open3d_fuser import Open3DFuser, Open3DFuserConfig
+    from smapkit_plugins.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
+
+    overrides = list(OmegaConf.load(run_dir / ".hydra" / "overrides.yaml"))
+    dataset = build_dataset(compose_config(overrides))
+    records = {r.timestamp_ns: r for r in run_io.read_keyframes(run_dir / "keyframes")}
+    frames = {f.timestamp_ns: f for f in dataset if f.timestamp_ns in records}
+    kfs = [(records[ts], frames[ts]) for ts in sorted(frames)]
+    points = dataset.groundtruth_points()
+    reference = "dataset ground truth"
+    if points is None:
+        ref = sensor_depth_reference(dataset)
+        points, reference = (ref.points, ref.description) if ref is not None else (None, None)
+    plain = DepthAccumulator()
+    for rec, f in kfs:
+        plain.add(rec.depth, f.gt_depth)
+    out = {"data": f"{overrides} (replay of {run_dir.name})", "keyframes": len(kfs), "reference": reference,
+           "per_keyframe": {k: plain.result()[k] for k in ("abs_diff", "abs_rel", "valid_pred_fraction")},
+           "variants": {}}
+    for name, (kind, options) in REPLAY_VARIANTS.items():
+        fuser = (TorchTSDFFuser(replace(TorchTSDFConfig(), **options)) if kind == "torch_tsdf"
+                 else Open3DFuser(replace(Open3DFuserConfig(), **options)))
+        t0 = time.perf_counter()
+        for rec, f in kfs:
+            fuser.integrate(rec.depth, f.image, rec.camera, rec.world_T_cam)
+        fuse_ms = (time.perf_counter() - t0) * 1e3 / max(1, len(kfs))
+        fused, masked = DepthAccumulator(), DepthAccumulator()
+        for rec, f in kfs:
+            depth = fuser.render_depth(rec.camera, rec.world_T_cam)
+            fused.add(depth, f.gt_depth)
+            masked.add(np.where(rec.depth > 0, depth, 0.0).astype(np.float32), f.gt_depth)
+        res, res_masked = fused.result(), masked.result()
+        row = {"abs_diff": res["abs_diff"], "abs_rel": res["abs_rel"], "valid_pred_fraction": res["valid_pred_fraction"],
+               "abs_diff_on_mvs_pixels": res_masked["abs_diff"], "fusion_ms_per_keyframe": round(fuse_ms, 1),
+               "skipped": getattr(fuser, "skipped", {})}
+        mesh = fuser.extract_mesh()
+        if points is not None and len(mesh.triangles):
+            row["mesh"] = evaluate_mesh(mesh, points, n_samples=200_000, threshold=0.05,
+                                        cameras=[f.camera for _, f in kfs],
+                                        world_T_cams=np.stack([f.gt_world_T_cam for _, f in kfs]),
+                                        depth_maps=[f.gt_depth for _, f in kfs])
+        out["variants"][name] = row
+        log.info("replay %s %s: %s", run_dir.name, name, {k: v for k, v in row.items() if k != "mesh"})
+    return out
+
+
 # --- output ------------------------------------------------------------------------------
 def machine() -> dict:
     model = ""
@@ -357,7 +426,7 @@ def markdown(r: dict) -> str:
                   f"(P {a['torch_vs_open3d_1cm']['precision']:.4f}, R {a['torch_vs_open3d_1cm']['recall']:.4f})",
                   f"- torch_tsdf vs the true surface at 5 cm: F-score {a['torch_tsdf_vs_gt_5cm']['fscore']:.4f}",
                   f"- open3d vs the true surface at 5 cm: F-score {a['open3d_vs_gt_5cm']['fscore']:.4f}", ""]
-    for f in r.get("fused", []):
+    for f in r.get("fused", []) + r.get("replay", []):
         pk = f["per_keyframe"]
         lines += [f"## Fused vs per-keyframe depth: {f['data']} ({f['keyframes']} keyframes, plane-sweep MVS)", "",
                   f"Mesh reference: {f['reference']}", "",
@@ -369,6 +438,9 @@ def markdown(r: dict) -> str:
             lines.append(f"| fused: {name} | {v['abs_diff']:.4f} | {v['abs_rel']:.4f} | {v['valid_pred_fraction']:.3f} | "
                          f"{v['fusion_ms_per_keyframe']} | "
                          + (f"{mesh['accuracy_m']:.3f} | {mesh['fscore']:.3f} |" if mesh else "- | - |"))
+        if any("abs_diff_on_mvs_pixels" in v for v in f["variants"].values()):
+            lines += ["", "AbsDiff on the pixels the MVS depth covers (like for like): " + ", ".join(
+                f"{name} {v['abs_diff_on_mvs_pixels']:.4f}" for name, v in f["variants"].items()), ""]
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -378,6 +450,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     p.add_argument("--quick", action="store_true", help="small sizes (a 1-minute long sequence, fewer frames)")
     p.add_argument("--sections", default="speed,long,agreement,fused")
+    p.add_argument("--replay", nargs="*", type=Path, default=[],
+                   help="finished run folders whose keyframes/depth is fused again by every variant")
     p.add_argument("--name", default=None, help="output file stem (default fusion, or fusion_quick)")
     p.add_argument("--combine", nargs="+", type=Path, default=None,
                    help="merge the sections of earlier result JSONs into one fusion.json / fusion.md")
@@ -429,6 +503,8 @@ def main(argv: list[str] | None = None) -> int:
         if HOLOLENS.is_dir():
             r["fused"].append(bench_fused("HoloLens office (real)",
                                           ["dataset=folder", f"dataset.path={HOLOLENS}"] + extra, hololens_points))
+    if a.replay:
+        r["replay"] = [bench_replay(run_dir) for run_dir in a.replay]
     r["machine"] = machine()
     a.out.mkdir(parents=True, exist_ok=True)
     name = a.name or ("fusion_quick" if a.quick else "fusion")
