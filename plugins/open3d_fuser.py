@@ -8,8 +8,12 @@ Choices (paper values from ANCHORS.md: voxel 0.01 m, truncation 0.15 m, depth 0.
 weight 64, blocks of 8^3):
 
 - ``voxel_size = 0.02`` m, not the paper's 0.01 m: on CPU a 0.01 m grid has 8x the voxels
-  to integrate and mesh, which costs seconds per keyframe on a 2-core machine. Set 0.01 for
-  the paper's preset.
+  to integrate and mesh, which costs seconds per keyframe on a 2-core machine.
+  ``fuser=open3d_paper`` is the paper's preset (0.01 m).
+- Bad input follows :mod:`smapkit_plugins.fusion_input` (shared with ``fuser=torch_tsdf``):
+  bad frames are skipped and counted in :attr:`Open3DFuser.skipped`; ``edge_threshold`` and
+  ``min_confidence`` drop depth-edge and low-confidence pixels (Open3D has no per-pixel
+  weights, so the confidence cannot weight them). ``save``/``load`` keep the grid in ``map.npz``.
 - ``sdf_trunc = 0.15`` m, the paper's truncation in metres (7.5 voxels at 0.02 m). A wide
   band averages the centimetre-level noise of network depth; it fattens thin structures.
 - ``max_weight = 64``: after each integration the weights of the touched blocks are clamped,
