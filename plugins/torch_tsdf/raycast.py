@@ -34,7 +34,12 @@ def sample_tsdf(grid: BlockGrid, points: torch.Tensor, min_weight: float = 0.0,
     vox = base[:, None, :] + offs[None]                                          # (N, 8, 3)
     block = torch.div(vox, B, rounding_mode="floor")
     local = vox - block * B
-    slot = grid.find(block.reshape(-1, 3)).reshape(-1, 8)
+    # most points have all 8 neighbours in their own block: one lookup, 8 only at block faces
+    own_block = block[:, 0]
+    slot = grid.find(own_block)[:, None].repeat(1, 8)
+    face = (local[:, 0] == B - 1).any(1)
+    if bool(face.any()):
+        slot[face] = grid.find(block[face].reshape(-1, 3)).reshape(-1, 8)
     present = slot >= 0
     s = slot.clamp(min=0)
     lx, ly, lz = local[..., 0], local[..., 1], local[..., 2]
@@ -44,7 +49,7 @@ def sample_tsdf(grid: BlockGrid, points: torch.Tensor, min_weight: float = 0.0,
     tri = torch.prod(torch.where(fo[None].bool(), frac[:, None, :], 1 - frac[:, None, :]), dim=2)  # (N, 8)
     tsdf = (val * tri).sum(1)
     observed = (w > min_weight).all(1)
-    own = grid.find(torch.div(base, B, rounding_mode="floor")) >= 0
+    own = slot[:, 0] >= 0
     if with_color:
         return tsdf, observed, own, (grid.color[s, lx, ly, lz] * tri[..., None]).sum(1)
     return tsdf, observed, own
