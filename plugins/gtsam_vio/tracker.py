@@ -49,6 +49,7 @@ from smapkit.types import Frame, Keyframe, Observations, SensorRig, TrackingResu
 
 from .backend import BackendConfig
 from .frontend import FrontendConfig
+from .poses import calibration_problem, make_T, rigid, yaw_anchor
 
 log = logging.getLogger(__name__)
 
@@ -176,7 +177,7 @@ class GtsamVioTracker(Tracker):
         self.last_pose = np.eye(4)
         self.last_frame_t: int | None = None
         cam = rig.camera
-        problem = _calibration_problem(rig, self.inertial)
+        problem = calibration_problem(rig, self.inertial)
         if self.inertial and rig.imu_noise is None:
             raise SmapkitError(f"tracker={self.name} needs an IMU but the dataset has none (no imu_noise "
                                "in its SensorRig); use tracker=gtsam_vo (monocular, up to scale)")
@@ -310,12 +311,12 @@ class GtsamVioTracker(Tracker):
     def _not_ok(self, frame: Frame, pose: np.ndarray | None = None) -> TrackingResult:
         self.counts["frames_not_ok"] += 1
         pose = self.last_pose if pose is None else pose
-        pose = _rigid(pose, self.last_pose)
+        pose = rigid(pose, self.last_pose)
         self.last_pose = pose
         return TrackingResult(frame.index, frame.timestamp_ns, pose.copy(), ok=False)
 
     def _ok(self, frame: Frame, pose: np.ndarray, keyframe=None, ok: bool = True) -> TrackingResult:
-        pose = _rigid(pose, self.last_pose)
+        pose = rigid(pose, self.last_pose)
         self.last_pose = pose
         if not ok:
             self.counts["frames_not_ok"] += 1
@@ -418,7 +419,7 @@ class GtsamVioTracker(Tracker):
         world_T_body = np.eye(4)
         world_T_body[:3, :3] = R
         if anchor is not None:             # keep the yaw and position of where we were
-            world_T_body = _yaw_anchor(world_T_body, anchor)
+            world_T_body = yaw_anchor(world_T_body, anchor)
         state = State(world_T_body, np.zeros(3), bias(bg, np.zeros(3)))
         kf = _Kf(self.next_kf, t, frame.index, tracks.ids.copy(), tracks.uv.copy())
         self.next_kf += 1
@@ -477,7 +478,7 @@ class GtsamVioTracker(Tracker):
             for i, T in enumerate(c0_T_c):
                 R_wb = world_R_c0 @ c0_R_b[i]
                 p_wb = world_R_c0 @ (s * T[:3, 3]) - R_wb @ self.imu_T_cam[:3, 3]
-                states.append(State(_pose(R_wb, p_wb), world_R_c0 @ al.velocities_c0[i], b0))
+                states.append(State(make_T(R_wb, p_wb), world_R_c0 @ al.velocities_c0[i], b0))
             points = {tid: world_R_c0 @ (s * X) for tid, X in sfm.points.items()}
         else:
             pims = [None] * (len(kfs) - 1)
@@ -487,12 +488,12 @@ class GtsamVioTracker(Tracker):
                 depths.append((T0inv[:3, :3] @ X + T0inv[:3, 3])[2])
             s = cfg.vo_scene_depth / max(float(np.median(depths)), 1e-9)
             world_R_c0 = np.eye(3)
-            states = [State(_pose(T[:3, :3], s * T[:3, 3]), np.zeros(3), None) for T in c0_T_c]
+            states = [State(make_T(T[:3, :3], s * T[:3, 3]), np.zeros(3), None) for T in c0_T_c]
             points = {tid: s * X for tid, X in sfm.points.items()}
         # anchor a re-initialisation at the last pose (yaw and position; VO: the whole pose)
         if self.counts["initialisations"]:
             anchor = self.last_pose @ np.linalg.inv(self.imu_T_cam)
-            A = _yaw_anchor(states[-1].world_T_body, anchor, full=not self.inertial) @ np.linalg.inv(states[-1].world_T_body)
+            A = yaw_anchor(states[-1].world_T_body, anchor, full=not self.inertial) @ np.linalg.inv(states[-1].world_T_body)
             states = [State(A @ st.world_T_body, A[:3, :3] @ st.velocity, st.bias) for st in states]
             points = {tid: A[:3, :3] @ X + A[:3, 3] for tid, X in points.items()}
         # the window: every keyframe, landmark and factor, solved in batch from several
@@ -603,7 +604,7 @@ class GtsamVioTracker(Tracker):
         nav = gtsam.NavState(gtsam.Rot3(self.kf_state.world_T_body[:3, :3]), self.kf_state.world_T_body[:3, 3],
                              self.kf_state.velocity)
         pred = self.pim.predict(nav, self.kf_state.bias)
-        return _pose(pred.attitude().matrix(), np.asarray(pred.position())), np.asarray(pred.velocity())
+        return make_T(pred.attitude().matrix(), np.asarray(pred.position())), np.asarray(pred.velocity())
 
     def _tracking(self, frame: Frame, t: int, prev_t: int | None, tracks) -> TrackingResult:
         from .backend import State
@@ -830,63 +831,6 @@ class GtsamVioTracker(Tracker):
             pose = self.backend.state(kf_id).world_T_body @ self.imu_T_cam
             if np.isfinite(pose).all():
                 self.keyframe_map.update_pose(self.map_kfs[kf_id], pose)
-
-
-# ---------------------------------------------------------------------- helpers
-
-def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = t
-    return T
-
-
-def _rigid(pose: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """``pose`` re-orthonormalised, or ``fallback`` when it is not finite."""
-    pose = np.asarray(pose, np.float64)
-    if pose.shape != (4, 4) or not np.isfinite(pose).all():
-        return np.array(fallback, np.float64)
-    U, _, Vt = np.linalg.svd(pose[:3, :3])
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        return np.array(fallback, np.float64)
-    return _pose(R, pose[:3, 3])
-
-
-def _yaw_anchor(world_T_body: np.ndarray, anchor: np.ndarray, full: bool = False) -> np.ndarray:
-    """``world_T_body`` moved to ``anchor``'s position and rotated about the world z axis to
-    its heading (``full``: the whole anchor pose)."""
-    if full:
-        return np.array(anchor, np.float64)
-    def heading(R):
-        x = R[:, 0] if abs(R[2, 0]) < 0.9 else R[:, 1]
-        return np.arctan2(x[1], x[0])
-    dyaw = heading(anchor[:3, :3]) - heading(world_T_body[:3, :3])
-    c, s = np.cos(dyaw), np.sin(dyaw)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return _pose(Rz @ world_T_body[:3, :3], anchor[:3, 3])
-
-
-def _calibration_problem(rig: SensorRig, inertial: bool) -> str | None:
-    """A one-line description of an unusable calibration, or None."""
-    cam = rig.camera
-    vals = np.array([cam.fx, cam.fy, cam.cx, cam.cy], np.float64)
-    if not np.isfinite(vals).all() or cam.fx <= 0 or cam.fy <= 0:
-        return f"camera intrinsics are unusable (fx={cam.fx}, fy={cam.fy}, cx={cam.cx}, cy={cam.cy})"
-    if cam.width <= 0 or cam.height <= 0:
-        return f"camera size {cam.width}x{cam.height} is not positive"
-    T = np.asarray(rig.imu_T_cam, np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all() or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-3):
-        return "imu_T_cam is not a rigid transform"
-    if inertial and rig.imu_noise is not None:
-        n = rig.imu_noise
-        dens = np.array([n.gyro_noise_density, n.gyro_random_walk, n.accel_noise_density, n.accel_random_walk])
-        if not np.isfinite(dens).all() or (dens <= 0).any():
-            return "IMU noise densities must be positive"
-        g = np.asarray(rig.gravity_world, np.float64)
-        if not np.isfinite(g).all() or not 1.0 < np.linalg.norm(g) < 20.0:
-            return "gravity_world is implausible"
-    return None
 
 
 VIO_SPEC = PluginSpec(name="gtsam_vio", config=GtsamVioConfig,

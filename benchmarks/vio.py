@@ -1,0 +1,169 @@
+"""Accuracy and speed of ``tracker=gtsam_vio`` and ``tracker=gtsam_vo`` on held-out synthetic sequences.
+
+    python benchmarks/vio.py            # the issue's table: 3 scenes x 3 difficulties x {plain, blur+distortion}, 60 s
+    python benchmarks/vio.py --quick    # 1 scene per difficulty, plain, 20 s
+
+Sequences: smapkit's world at 752x480 gray (EuRoC's camera), IMU noise on, scene and trajectory
+seeds ``HELD_OUT`` (never used for tuning: the trackers were tuned on scene 0, trajectory 0, the
+default sequence). Per run: ATE RMSE after SE3 alignment over the frames reported ``ok``
+(``gtsam_vo``: Sim3), the scale error (Sim3 scale - 1), the frame of initialisation, the longest
+stretch not ok after it, frontend ms per frame, backend ms per keyframe, and for the map
+keyframes the sparse points that pass the paper's filter (depth <= 5 m, reprojection <= 2 px)
+with their depth error against the rendered depth, beside ``tracker=groundtruth``'s simulated
+points. Writes ``benchmarks/results/vio[_quick].json`` and ``.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+HELD_OUT = [(101, 101), (102, 102), (103, 103)]          # (scene_seed, trajectory_seed)
+DISTORTION = "-0.2834 0.0740 0.0002 0.00002"            # EuRoC cam0's radial-tangential
+
+
+def run_tracker(name: str, frames, rig, gt) -> dict:
+    from smapkit.evaluation.trajectory import align_trajectories, ate_from_alignment
+    from smapkit.interfaces import KeyframeMap
+    from smapkit.registry import default_registry
+
+    reg = default_registry()
+    spec = reg.get("tracker", name)
+    tracker = reg.build("tracker", name, spec.config())
+    kmap = KeyframeMap()
+    tracker.start(rig, kmap)
+    ts, poses, ok, wall = [], [], [], []
+    for f in frames:
+        t0 = time.perf_counter()
+        r = tracker.track(f)
+        wall.append(time.perf_counter() - t0)
+        ts.append(r.timestamp_ns)
+        poses.append(r.world_T_cam)
+        ok.append(r.ok)
+    tracker.finish()
+    ts, poses, ok = np.asarray(ts, np.int64), np.stack(poses), np.asarray(ok)
+    out = {"tracker": name, "frames": len(ts), "frames_ok": int(ok.sum()),
+           "track_ms_mean": round(1e3 * float(np.mean(wall)), 2)}
+    stats = tracker.stats() if hasattr(tracker, "stats") else {}
+    timing = tracker.stage_timing_ms() if hasattr(tracker, "stage_timing_ms") else {}
+    out.update({"frontend_ms": round(timing.get("frontend", np.nan), 2),
+                "backend_ms_per_kf": round(timing.get("backend", np.nan), 2),
+                "initialised_at_frame": stats.get("initialised_at_frame"),
+                "reinitialisations": stats.get("reinitialisations")})
+    init = int(np.argmax(ok)) if ok.any() else len(ok)
+    longest, run = 0, 0
+    for flag in ok[init:]:
+        run = 0 if flag else run + 1
+        longest = max(longest, run)
+    dt = float(np.median(np.diff(ts))) * 1e-9 if len(ts) > 1 else 0.05
+    out["longest_not_ok_s"] = round(longest * dt, 2)
+    if ok.sum() >= 10:
+        align = getattr(tracker, "trajectory_align", "se3")
+        al = align_trajectories(ts[ok], poses[ok], gt[0], gt[1], align, 0.01)
+        out["ate_rmse_m"] = round(ate_from_alignment(al, poses[ok], gt[1])["ate_rmse_m"], 4)
+        out["align"] = align
+        sim = align_trajectories(ts[ok], poses[ok], gt[0], gt[1], "sim3", 0.01)
+        out["scale_error"] = round(abs(1.0 / sim.scale - 1.0) if align == "se3" else float("nan"), 4)
+    out.update(sparse_point_stats(kmap))
+    return out
+
+
+def sparse_point_stats(kmap) -> dict:
+    """Per map keyframe: points passing the paper's filter and their depth error vs GT."""
+    counts, errs = [], []
+    for kid in kmap.ids():
+        kf = kmap.get(kid)
+        o = kf.observations
+        keep = (o.depth > 0) & (o.depth <= 5.0) & (o.reproj_error <= 2.0)
+        counts.append(int(keep.sum()))
+        if kf.gt_depth is not None and keep.any():
+            u = np.clip(np.round(o.uv[keep, 0]).astype(int), 0, kf.gt_depth.shape[1] - 1)
+            v = np.clip(np.round(o.uv[keep, 1]).astype(int), 0, kf.gt_depth.shape[0] - 1)
+            g = kf.gt_depth[v, u]
+            valid = g > 0
+            errs.extend(np.abs(o.depth[keep][valid] - g[valid]).tolist())
+    if not counts:
+        return {}
+    errs = np.asarray(errs)
+    return {"points_per_kf": round(float(np.mean(counts)), 1),
+            "depth_err_median_m": round(float(np.median(errs)), 4) if errs.size else None,
+            "depth_err_p90_m": round(float(np.percentile(errs, 90)), 4) if errs.size else None}
+
+
+def sequences(quick: bool):
+    seeds = HELD_OUT[:1] if quick else HELD_OUT
+    variants = [("plain", False, "")] if quick else [("plain", False, ""), ("blur+distortion", True, DISTORTION)]
+    for difficulty in ("easy", "medium", "difficult"):
+        for scene, traj in seeds:
+            for label, blur, dist in variants:
+                yield difficulty, scene, traj, label, blur, dist
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--duration", type=float, default=None, help="seconds per sequence (default 60, quick 20)")
+    ap.add_argument("--trackers", default="gtsam_vio,gtsam_vo,groundtruth")
+    args = ap.parse_args()
+    duration = args.duration or (20.0 if args.quick else 60.0)
+    from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
+
+    rows = []
+    for difficulty, scene, traj, label, blur, dist in sequences(args.quick):
+        t0 = time.perf_counter()
+        ds = SyntheticDataset(SyntheticConfig(scene_seed=scene, trajectory_seed=traj, difficulty=difficulty,
+                                              duration_s=duration, width=752, height=480, gray=True,
+                                              imu_noise=True, motion_blur=blur, distortion=dist))
+        frames = list(ds)
+        gt = ds.groundtruth_trajectory()
+        print(f"{difficulty} s{scene} {label}: {len(frames)} frames ready in {time.perf_counter() - t0:.0f} s",
+              flush=True)
+        for name in args.trackers.split(","):
+            r = run_tracker(name, frames, ds.rig, gt)
+            r.update({"difficulty": difficulty, "scene_seed": scene, "trajectory_seed": traj, "variant": label})
+            rows.append(r)
+            print(json.dumps(r), flush=True)
+        del frames
+    write(rows, args, duration)
+
+
+def write(rows, args, duration) -> None:
+    out_dir = ROOT / "benchmarks" / "results"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = "vio_quick" if args.quick else "vio"
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=ROOT).stdout.strip()
+    meta = {"command": "python benchmarks/vio.py" + (" --quick" if args.quick else ""),
+            "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "commit": commit,
+            "machine": f"{os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}",
+            "load_average_end": os.getloadavg()[0], "duration_s": duration,
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+    (out_dir / f"{stem}.json").write_text(json.dumps({"meta": meta, "runs": rows}, indent=1) + "\n")
+    cols = ["difficulty", "scene_seed", "variant", "tracker", "ate_rmse_m", "align", "scale_error",
+            "initialised_at_frame", "longest_not_ok_s", "frontend_ms", "backend_ms_per_kf", "points_per_kf",
+            "depth_err_median_m", "depth_err_p90_m"]
+    lines = [f"# VIO benchmark{' (quick)' if args.quick else ''}", "",
+             f"Command: `{meta['command']}`; {meta['date']}, commit {commit}; {meta['machine']}; "
+             f"1-minute load average at the end {meta['load_average_end']:.1f} (the machine is shared: timings "
+             f"are upper bounds). {duration:g} s sequences, 752x480 gray, IMU noise on, held-out seeds.", "",
+             "Targets (issue 6): ATE <= 3 cm easy/medium, <= 6 cm difficult, scale error < 1 %, no loss > 1 s, "
+             "frontend <= 16 ms/frame, backend <= 78 ms/keyframe.", "",
+             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append("| " + " | ".join("" if r.get(c) is None else str(r.get(c)) for c in cols) + " |")
+    (out_dir / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out_dir / stem}.json/.md")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
