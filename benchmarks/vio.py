@@ -133,6 +133,7 @@ def main() -> None:
             r.update({"difficulty": difficulty, "scene_seed": scene, "trajectory_seed": traj, "variant": label})
             rows.append(r)
             print(json.dumps(r), flush=True)
+            write(rows, args, duration)          # partial tables survive an interrupted benchmark
         del frames
     write(rows, args, duration)
 
