@@ -460,9 +460,11 @@ def main(argv: list[str] | None = None) -> int:
         merged: dict = {}
         for path in a.combine:
             part = json.loads(path.read_text())
-            commands = merged.get("command", "")
+            earlier = {k: merged.get(k, "") for k in ("command", "commit", "date")}
             merged.update(part)
-            merged["command"] = (commands + "; " if commands else "") + part["command"]
+            for k, v in earlier.items():
+                if v and v != part[k]:
+                    merged[k] = f"{v}; {part[k]}"
         name = a.name or "fusion"
         (a.out / f"{name}.json").write_text(json.dumps(merged, indent=2, default=float) + "\n")
         (a.out / f"{name}.md").write_text(markdown(merged))
