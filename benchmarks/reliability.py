@@ -53,7 +53,9 @@ def run_smapkit(args: list[str], run_dir: Path, *, sigterm_after: int | None = N
     """Run the CLI, sampling its RSS each second; optionally SIGTERM it after N keyframes."""
     cmd = [sys.executable, "-m", "smapkit", *args, f"hydra.run.dir={run_dir}"]
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    console = open(run_dir.parent / f"{run_dir.name}.console.txt", "w+")  # a pipe would fill and block the run
+    proc = subprocess.Popen(cmd, stdout=console, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     samples: list[tuple[float, float]] = []
     sent_at = None
     depth_dir = run_dir / "keyframes" / "depth"
@@ -69,8 +71,11 @@ def run_smapkit(args: list[str], run_dir: Path, *, sigterm_after: int | None = N
             proc.kill()
             break
         time.sleep(1.0 if sent_at is None else 0.05)
-    _, err = proc.communicate()
+    proc.wait()
     end = time.monotonic()
+    console.seek(0)
+    err = console.read()
+    console.close()
     out = {"command": " ".join(["python -m smapkit", *args]), "exit_status": proc.returncode,
            "wall_s": round(end - t0, 1), "rss_samples": len(samples)}
     if samples:

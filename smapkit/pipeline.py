@@ -14,8 +14,10 @@ Reliability rules (``pipeline.*`` options, counted in the result and in ``metric
   whose pose is not rigid, is logged with its id and skipped; a frame on which the tracker
   raises or returns a non-rigid pose is marked not ok, left out of the trajectory, and the
   run goes on. ``max_consecutive_failures`` failures in a row of the same stage stop the run
-  with a :class:`StageError`. With ``raise`` the first failure stops the run. Either way the
-  outputs built so far are kept (``Pipeline.result``) for the caller to write.
+  with a :class:`StageError`; with ``raise`` the first failure does. A
+  :class:`~smapkit.errors.SmapkitError` from a stage (a user error: bad configuration or
+  data) is never skipped: it ends the run. Either way the outputs built so far are kept
+  (``Pipeline.result``) for the caller to write.
 - Backlog (``backlog``): when mapping falls behind tracking and the depth queue is full,
   ``wait`` makes tracking wait (no keyframe lost; waits counted), ``drop_oldest`` drops the
   oldest queued keyframe (for live use; drops counted).
@@ -38,6 +40,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from smapkit.errors import SmapkitError
 from smapkit.geometry import sparse_depth_map
 from smapkit.interfaces import (Dataset, DepthCompleter, Fuser, KeyframeMap, KeyframeSelector,
                                 MVSNet, Tracker)
@@ -357,6 +360,8 @@ class Pipeline:
         """Run one stage call under the fault policy: ``(ok, value)``."""
         try:
             value = fn()
+        except SmapkitError:
+            raise  # a user error (bad config or data), not a keyframe's fault: one line, exit 2
         except Exception as exc:
             self.faults.failed(group, f"raised {type(exc).__name__}: {exc}", exc, **where)
             return False, None
@@ -589,7 +594,9 @@ class Pipeline:
                     drop_oldest = False
                     continue
                 self._backlog["dropped_keyframes"] += 1
-                log.info("backlog: dropped queued keyframe %s (pipeline.backlog=drop_oldest)", old)
+                (log.warning if self._backlog["dropped_keyframes"] == 1 else log.debug)(
+                    "backlog: mapping falls behind; dropped queued keyframe %s (pipeline.backlog="
+                    "drop_oldest; metrics.json counts the drops)", old)
                 continue
             if waited is None:
                 waited = time.perf_counter()

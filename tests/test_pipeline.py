@@ -308,3 +308,18 @@ def test_the_grace_time_bounds_the_mapping_after_a_stop():
     res = _fast(stop=stop, fuser=fuser, grace_s=0.0, backlog="drop_oldest",
                 observers=[_RequestStopAt(stop, [40], then=fuser.gate.set)]).run()
     assert res.interrupted and res.backlog["dropped_on_stop"] > 0
+
+
+class _UserError:
+    def complete(self, image, sparse, camera):
+        from smapkit.errors import SmapkitError
+        raise SmapkitError("completer=x: weights file missing")
+
+
+def test_a_user_error_in_a_stage_is_not_skipped():
+    from smapkit.errors import SmapkitError
+
+    pipe = _fast(completer=_UserError())
+    with pytest.raises(SmapkitError, match="weights file missing"):
+        pipe.run()
+    assert pipe.result.faults["total"] == 0
