@@ -71,19 +71,33 @@ class KeyframeMap:
         self._lock = threading.RLock()
         self._keyframes: dict[int, Keyframe] = {}
         self._covisibility: dict[int, dict[int, int]] = {}
+        self._seen_by: dict[int, set[int]] = {}   # landmark id -> ids of the keyframes seeing it
+        self._position: dict[int, int] = {}       # keyframe id -> insertion position
 
     def add(self, keyframe: Keyframe) -> None:
-        """Store ``keyframe`` and count landmarks it shares with every stored keyframe."""
+        """Store ``keyframe`` and count landmarks it shares with every stored keyframe.
+
+        Costs O(its landmarks x keyframes per landmark) through a landmark index, not
+        O(stored keyframes), so a long run does not slow down as keyframes accumulate.
+        """
         with self._lock:
+            kid = keyframe.keyframe_id
             new_ids = set(keyframe.observations.landmark_ids.tolist())
-            weights: dict[int, int] = {}
-            for other in self._keyframes.values():
-                shared = len(new_ids.intersection(other.observations.landmark_ids.tolist()))
-                if shared:
-                    weights[other.keyframe_id] = shared
-                    self._covisibility.setdefault(other.keyframe_id, {})[keyframe.keyframe_id] = shared
-            self._covisibility[keyframe.keyframe_id] = weights
-            self._keyframes[keyframe.keyframe_id] = keyframe
+            counts: dict[int, int] = {}
+            for lid in new_ids:
+                for other in self._seen_by.get(lid, ()):
+                    counts[other] = counts.get(other, 0) + 1
+            weights = {other: counts[other] for other in sorted(counts, key=self._position.__getitem__)}
+            for other, shared in weights.items():
+                self._covisibility.setdefault(other, {})[kid] = shared
+            if kid in self._keyframes:  # replaced: index its new landmarks instead
+                for lid in self._keyframes[kid].observations.landmark_ids.tolist():
+                    self._seen_by.get(lid, set()).discard(kid)
+            for lid in new_ids:
+                self._seen_by.setdefault(lid, set()).add(kid)
+            self._position.setdefault(kid, len(self._position))
+            self._covisibility[kid] = weights
+            self._keyframes[kid] = keyframe
 
     def set_covisibility(self, a: int, b: int, weight: int) -> None:
         """Override the covisibility weight of keyframes ``a`` and ``b`` (symmetric)."""

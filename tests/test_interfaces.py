@@ -6,3 +6,29 @@ for _group, _suite in SUITES.items():
     for _name in sorted(default_registry().specs(_group)):
         _cls = type(f"Test{_suite.__name__}_{_name}", (_suite,), {"plugin": _name})
         globals()[_cls.__name__] = _cls
+
+
+def test_keyframe_map_covisibility_counts_shared_landmarks():
+    """The indexed covisibility equals counting shared landmarks pair by pair, in order."""
+    import numpy as np
+
+    from smapkit.interfaces import KeyframeMap
+    from smapkit.types import Keyframe, Observations
+
+    rng = np.random.default_rng(0)
+    kmap, stored = KeyframeMap(), []
+    for i in range(120):
+        ids = np.unique(rng.integers(max(0, 20 * i - 300), 20 * i + 200, 150)).astype(np.int64)
+        n = len(ids)
+        kf = Keyframe(i, i, i, None, None, np.eye(4), Observations(np.zeros((n, 2), np.float32),
+                      np.ones(n, np.float32), np.zeros(n, np.float32), ids))
+        expected = {}
+        for other in stored:
+            shared = len(set(ids.tolist()) & set(other.observations.landmark_ids.tolist()))
+            if shared:
+                expected[other.keyframe_id] = shared
+        kmap.add(kf)
+        stored.append(kf)
+        assert list(kmap.covisibility(i).items()) == list(expected.items())
+        for other, shared in expected.items():
+            assert kmap.covisibility(other)[i] == shared
