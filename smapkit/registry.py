@@ -28,6 +28,9 @@ GROUPS: dict[str, str] = {
     "fuser": "smapkit.fusers",
 }
 
+#: groups that are not run stages: trainable models of ``python -m smapkit.train``
+EXTRA_GROUPS: dict[str, str] = {"model": "smapkit.models"}
+
 
 def _resolve(target: Callable[..., Any] | str) -> Callable[..., Any]:
     if callable(target):
@@ -54,12 +57,13 @@ class Registry:
 
     def specs(self, group: str) -> dict[str, PluginSpec]:
         """``{name: spec}`` of the loadable plugins of ``group`` (sorted by name)."""
-        if group not in GROUPS:
-            raise PluginError(f"unknown plugin group '{group}'; groups: {', '.join(GROUPS)}")
+        entry_group = GROUPS.get(group) or EXTRA_GROUPS.get(group)
+        if entry_group is None:
+            raise PluginError(f"unknown plugin group '{group}'; groups: {', '.join({**GROUPS, **EXTRA_GROUPS})}")
         if group not in self._specs:
             found: dict[str, PluginSpec] = {}
             self.broken[group] = {}
-            for ep in sorted(self._discover(GROUPS[group]), key=lambda e: e.name):
+            for ep in sorted(self._discover(entry_group), key=lambda e: e.name):
                 try:
                     spec = ep.load()
                     if not isinstance(spec, PluginSpec):

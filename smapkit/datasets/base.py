@@ -634,6 +634,14 @@ class RecordDataset(Dataset):
                 depth = self.undistorter.depth(depth)
         return image, depth
 
+    def load_record(self, record: FrameRecord) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
+        """(image, depth) of one of :attr:`records`, as iteration yields them (random access,
+        used by the training app); image None when unreadable."""
+        image, depth = self._load(record)
+        if image is not None and depth is not None and self.depth_max_m is not None:
+            depth = np.where(depth <= self.depth_max_m, depth, np.float32(0)).astype(np.float32)
+        return image, depth
+
     def __iter__(self) -> Iterator[Frame]:
         camera = self._rig.camera
         index = 0

@@ -1,0 +1,181 @@
+"""Speed and size of the network plugins: inference per keyframe and training steps per second.
+
+For the working resolution (default 256x192, 7 sources) it times, side by side in one run:
+``completer=spa`` alone, ``mvs=simplerecon``, ``mvs=spa`` (with the completion prior and
+features), completion + ``spa`` together (the paper's 138 ms on an RTX 3070 at 512x384;
+the CPU target here is 150 ms), plane sweep as the classical peer, and one training step of
+each stage (batch 4, 3 training sources, as the CPU runs train). Parameter counts too.
+Networks are built with freshly initialised weights (speed does not depend on them).
+
+    python benchmarks/networks.py [--out DIR] [--height 192] [--width 256] [--repeats 5] [--quick]
+
+Writes ``networks.json`` and ``networks.md`` (``networks_quick.*`` with ``--quick``).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def _time(fn, repeats: int) -> dict:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"median_ms": round(statistics.median(times), 1), "min_ms": round(min(times), 1), "runs": repeats}
+
+
+def _params(module: torch.nn.Module) -> int:
+    return int(sum(p.numel() for p in module.parameters()))
+
+
+def run(height: int, width: int, sources: int, repeats: int, device: str) -> dict:
+    from smapkit_plugins.networks.completion import CompletionNet
+    from smapkit_plugins.networks.losses import completion_loss, mvs_loss
+    from smapkit_plugins.networks.mvs import MVSNet, MVSNetConfig
+    from smapkit_plugins.planesweep import PlaneSweep, PlaneSweepConfig
+    from smapkit.types import Keyframe, KeyframeWindow, Observations, PinholeCamera
+
+    dev = torch.device(device)
+    torch.manual_seed(0)
+    completion = CompletionNet().eval().to(dev)
+    chans = completion.feature_channels
+    nets = {"simplerecon": MVSNet(MVSNetConfig()).eval().to(dev),
+            "spa": MVSNet(MVSNetConfig(volume="prior", fuse="decoder", prior_residual=True,
+                                       prior_feature_channels=chans)).eval().to(dev)}
+    v = 1 + sources
+    images = torch.rand(1, v, 3, height, width, device=dev)
+    K = torch.eye(4, device=dev)[None]
+    K[0, 0, 0] = K[0, 1, 1] = 0.61 * width
+    K[0, 0, 2], K[0, 1, 2] = (width - 1) / 2, (height - 1) / 2
+    poses = torch.eye(4, device=dev).repeat(1, v, 1, 1)
+    poses[0, :, 0, 3] = torch.linspace(0, 0.4, v, device=dev)
+    sparse = torch.zeros(1, 1, height, width, device=dev)
+    idx = torch.randperm(height * width)[:250]
+    sparse.view(-1)[idx] = 1.0 + 3.0 * torch.rand(250, device=dev)
+    rows = {}
+    with torch.no_grad():
+        prior = completion(images[:, 0], sparse)
+        rows["completer=spa"] = _time(lambda: completion(images[:, 0], sparse), repeats)
+        rows["mvs=simplerecon"] = _time(lambda: nets["simplerecon"](images, K, poses), repeats)
+        rows["mvs=spa"] = _time(lambda: nets["spa"](images, K, poses, prior.depth_b1hw, prior.features), repeats)
+
+        def both():
+            p = completion(images[:, 0], sparse)
+            nets["spa"](images, K, poses, p.depth_b1hw, p.features)
+        rows["completer=spa + mvs=spa"] = _time(both, repeats)
+    # plane sweep through its plugin, on keyframes of the same size (CPU reference peer)
+    cam = PinholeCamera(width, height, 0.61 * width, 0.61 * width, (width - 1) / 2, (height - 1) / 2)
+    rng = np.random.default_rng(0)
+    kfs = []
+    for i in range(v):
+        pose = np.eye(4)
+        pose[0, 3] = 0.4 * i / max(1, v - 1)
+        kfs.append(Keyframe(i, i, i, rng.integers(0, 255, (height, width, 3), dtype=np.uint8), cam, pose,
+                            Observations.empty()))
+    window = KeyframeWindow(kfs[0], tuple(kfs[1:]))
+    ps = PlaneSweep(PlaneSweepConfig(width=width, height=height))
+    rows["mvs=planesweep"] = _time(lambda: ps.predict(window), max(2, repeats // 2))
+
+    # training steps (batch 4, 3 sources), as the CPU runs train
+    b, s_train = 4, 3
+    tb = {"images": torch.rand(b, 1 + s_train, 3, height, width, device=dev),
+          "depth": 1.0 + 3.0 * torch.rand(b, 1 + s_train, 1, height, width, device=dev),
+          "K": K.repeat(b, 1, 1), "world_T_cam": poses[:, :1 + s_train].repeat(b, 1, 1, 1),
+          "sparse": sparse.repeat(b, 1, 1, 1)}
+    train_rows = {}
+    comp_t = CompletionNet().to(dev).train()
+    train_rows["completion (stage 1)"] = _time(lambda: completion_loss(
+        comp_t(tb["images"][:, 0], tb["sparse"]).depth_b1hw, tb["depth"][:, 0], tb["images"][:, 0])["loss"].backward(),
+        max(2, repeats // 2))
+    for name, net in nets.items():
+        net.train()
+
+        def step(net=net, name=name):
+            if name == "spa":
+                with torch.no_grad():
+                    p = completion(tb["images"][:, 0], tb["sparse"])
+                out = net(tb["images"], tb["K"], tb["world_T_cam"], p.depth_b1hw, p.features)
+            else:
+                out = net(tb["images"], tb["K"], tb["world_T_cam"])
+            mvs_loss(out.depths, tb["depth"][:, 0], tb["K"], tb["depth"][:, 1:], tb["world_T_cam"])["loss"].backward()
+        train_rows[f"{name} (stage 2)" if name == "spa" else name] = _time(step, max(2, repeats // 2))
+    for r in train_rows.values():
+        r["steps_per_s"] = round(1e3 / r["median_ms"], 3)
+    return {"inference": rows, "training_batch4": train_rows,
+            "parameters": {"completion": _params(completion), "simplerecon": _params(nets["simplerecon"]),
+                           "spa": _params(nets["spa"])}}
+
+
+def machine() -> dict:
+    return {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.processor(),
+            "torch": torch.__version__, "threads": torch.get_num_threads(),
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+            "load_average_1min": round(os.getloadavg()[0], 2)}
+
+
+def markdown(res: dict) -> str:
+    m = res["machine"]
+    lines = ["# Network speed", "", f"Command: `{res['command']}`  ", f"Date: {res['date']}, commit {res['commit']}  ",
+             f"Machine: {m['cpus']} CPUs ({m['processor'] or m['platform']}), torch {m['torch']} with "
+             f"{m['threads']} threads, device {res['device']}{' (' + m['cuda'] + ')' if m['cuda'] else ''}; "
+             f"1-minute load average {m['load_average_1min']} (other jobs slow every number).", "",
+             f"Working resolution {res['width']}x{res['height']}, {res['sources']} sources, 64 hypotheses.", "",
+             "| inference per keyframe | median ms | min ms |", "|---|---|---|"]
+    for k, r in res["inference"].items():
+        lines.append(f"| {k} | {r['median_ms']} | {r['min_ms']} |")
+    both = res["inference"]["completer=spa + mvs=spa"]["median_ms"]
+    lines += ["", f"Target: completion + SPA at most 150 ms per keyframe on this CPU: "
+              f"{'met' if both <= 150 else 'NOT met'} ({both} ms).", "",
+              "| training step (batch 4, 3 sources) | median ms | steps/s |", "|---|---|---|"]
+    for k, r in res["training_batch4"].items():
+        lines.append(f"| {k} | {r['median_ms']} | {r['steps_per_s']} |")
+    lines += ["", "| network | parameters |", "|---|---|"]
+    lines += [f"| {k} | {v:,} |" for k, v in res["parameters"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    p.add_argument("--height", type=int, default=192)
+    p.add_argument("--width", type=int, default=256)
+    p.add_argument("--sources", type=int, default=7)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--quick", action="store_true", help="tiny size, 1 repeat (keeps the code from rotting)")
+    a = p.parse_args()
+    if a.quick:
+        a.height, a.width, a.sources, a.repeats = 64, 96, 2, 1
+    res = run(a.height, a.width, a.sources, a.repeats, a.device)
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).parent).stdout.strip()
+    except OSError:
+        commit = "unknown"
+    res.update({"command": "python benchmarks/networks.py" + (" --quick" if a.quick else ""),
+                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "commit": commit, "machine": machine(), "height": a.height, "width": a.width,
+                "sources": a.sources, "device": a.device})
+    a.out.mkdir(parents=True, exist_ok=True)
+    name = "networks_quick" if a.quick else "networks"
+    (a.out / f"{name}.json").write_text(json.dumps(res, indent=2) + "\n")
+    (a.out / f"{name}.md").write_text(markdown(res))
+    print(markdown(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

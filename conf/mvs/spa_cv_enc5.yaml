@@ -1,0 +1,5 @@
+# Ablation (paper Table 6): plain CV, 5 completion maps in the MVS encoder, with the weights trained by +model=spa_cv_enc5.
+defaults:
+  - spa
+  - _self_
+weights: ablations/spa_cv_enc5.pt

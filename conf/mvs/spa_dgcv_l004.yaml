@@ -1,0 +1,5 @@
+# Ablation (paper Table 6): baseline w/ DGCV, lambda = 0.04 m, no completion features, with the weights trained by +model=spa_dgcv_l004.
+defaults:
+  - spa
+  - _self_
+weights: ablations/spa_dgcv_l004.pt

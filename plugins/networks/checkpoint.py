@@ -1,0 +1,89 @@
+"""Weights files: one ``torch.save`` dict holding named modules with their configs.
+
+Format (``FORMAT``)::
+
+    {"format": "smapkit-weights-1",
+     "modules": {"completion": {"class": "CompletionNet", "config": {...}, "state_dict": {...}},
+                 "mvs": {"class": "MVSNet", "config": {...}, "state_dict": {...}}},
+     "meta": {...}}            # training stage, steps, data, validation metrics
+
+A plugin rebuilds the network from the stored config, so a file always loads into the
+architecture it was trained with. ``"shipped"`` names the default file under ``weights/``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from smapkit.errors import SmapkitError
+
+FORMAT = "smapkit-weights-1"
+WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
+
+
+def resolve_weights(weights: str, shipped_name: str, who: str) -> Path:
+    """Path of ``weights``: ``"shipped"`` is ``weights/<shipped_name>``; another path is taken as
+    given, or, when relative and absent there, under ``weights/`` (the ablation presets name
+    ``ablations/<name>.pt``). A missing file is one SmapkitError line that says how to get it."""
+    if weights == "shipped":
+        path = WEIGHTS_DIR / shipped_name
+    else:
+        path = Path(weights).expanduser()
+        if not path.is_file() and not path.is_absolute() and (WEIGHTS_DIR / path).is_file():
+            path = WEIGHTS_DIR / path
+    if not path.is_file():
+        group = who.split("=")[0]
+        raise SmapkitError(f"{who}: weights file {path} not found (train it with `python -m smapkit.train`, "
+                           f"then pass {group}.weights=PATH)")
+    return path
+
+
+def save_weights(path: Path, modules: dict[str, torch.nn.Module], meta: dict | None = None) -> None:
+    """Write ``modules`` (each with a dataclass ``cfg`` attribute) to ``path`` atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {"format": FORMAT, "meta": meta or {},
+            "modules": {name: {"class": type(m).__name__, "config": dataclasses.asdict(m.cfg),
+                               "state_dict": {k: v.detach().cpu() for k, v in m.state_dict().items()}}
+                        for name, m in modules.items()}}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)
+
+
+def read_weights(path: Path) -> dict[str, Any]:
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # truncated or not a torch file
+        raise SmapkitError(f"{path}: not a readable weights file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise SmapkitError(f"{path}: not a smapkit weights file (expected format {FORMAT})")
+    return blob
+
+
+def build_module(path: Path, name: str, module_cls: type, config_cls: type, who: str) -> torch.nn.Module:
+    """The module ``name`` of weights file ``path`` as a ``module_cls`` in eval mode."""
+    blob = read_weights(path)
+    modules = blob["modules"]
+    if name not in modules:
+        raise SmapkitError(f"{who}: {path} holds {', '.join(modules) or 'no modules'}, not the "
+                           f"'{name}' network ({module_cls.__name__}) this plugin needs")
+    entry = modules[name]
+    if entry.get("class") != module_cls.__name__:
+        raise SmapkitError(f"{who}: {path} module '{name}' is a {entry.get('class')}, expected {module_cls.__name__}")
+    fields = {f.name for f in dataclasses.fields(config_cls)}
+    cfg = config_cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in entry["config"].items() if k in fields})
+    model = module_cls(cfg)
+    try:
+        model.load_state_dict(entry["state_dict"])
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise SmapkitError(f"{who}: {path} does not fit {module_cls.__name__}({cfg}): {first}") from None
+    return model.eval()
+
+
+def weights_meta(path: Path) -> dict:
+    return dict(read_weights(path).get("meta", {}))

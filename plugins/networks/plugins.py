@@ -1,0 +1,176 @@
+"""The network plugins: ``completer=spa``, ``mvs=simplerecon`` and ``mvs=spa``.
+
+Each loads its network from a weights file (:mod:`.checkpoint`; ``weights=shipped`` is the
+file under ``weights/``), runs it at a working resolution (``height`` rows, width from the
+camera's aspect ratio unless given, multiples of 32) and returns depth at the camera's size.
+``mvs=spa`` needs the prior of ``completer=spa``: its depth centres the cost volume and its
+decoder features (``DepthPrior.features``) enter the MVS decoder.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from smapkit.devices import resolve_device
+from smapkit.errors import SmapkitError
+from smapkit.interfaces import DepthCompleter, MVSNet, PluginSpec
+from smapkit.types import DepthPrediction, DepthPrior, KeyframeWindow, PinholeCamera
+from smapkit_plugins.networks.checkpoint import build_module, resolve_weights
+from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConfig
+from smapkit_plugins.networks.inputs import K_tensor, image_tensor, resize_sparse_depth, upsample_depth, working_size
+from smapkit_plugins.networks.mvs import MVSNet as MVSNetwork
+from smapkit_plugins.networks.mvs import MVSNetConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SpaCompleterConfig:
+    """SPA-MVSNet's single-view depth-completion network."""
+
+    weights: str = "shipped"
+    """Weights file, or "shipped" (weights/spa.pt, the jointly fine-tuned completion module)."""
+    height: int = 192
+    """Working rows (multiple of 32)."""
+    width: int = 0
+    """Working columns; 0 keeps the camera's aspect ratio."""
+    device: str = "auto"
+    """auto (CUDA when available), cpu or cuda."""
+
+
+class SpaCompleter(DepthCompleter):
+    """Dense depth prior + decoder features from an image and its sparse depth."""
+
+    def __init__(self, config: SpaCompleterConfig | None = None) -> None:
+        self.config = c = config or SpaCompleterConfig()
+        self.device = resolve_device(c.device)
+        path = resolve_weights(c.weights, "spa.pt", "completer=spa")
+        self.net = build_module(path, "completion", CompletionNet, CompletionNetConfig, "completer=spa").to(self.device)
+
+    def complete(self, image: np.ndarray, sparse_depth: np.ndarray, camera: PinholeCamera) -> DepthPrior:
+        h, w = working_size(camera, self.config.height, self.config.width)
+        img = image_tensor(image, h, w)[None].to(self.device)
+        sparse = torch.from_numpy(resize_sparse_depth(sparse_depth, h, w))[None, None].to(self.device)
+        with torch.no_grad():
+            out = self.net(img, sparse)
+        depth = upsample_depth(out.depth_b1hw, camera.height, camera.width)
+        if not (sparse > 0).any():
+            log.warning("completer=spa: no sparse points; the prior is the network's single-view guess")
+        return DepthPrior(depth=depth, features=tuple(out.features))
+
+
+@dataclass
+class SimpleReconConfig:
+    """SimpleRecon-style MVS network (fronto-parallel cost volume with metadata)."""
+
+    weights: str = "shipped"
+    """Weights file, or "shipped" (weights/simplerecon.pt)."""
+    height: int = 192
+    width: int = 0
+    max_sources: int = 7
+    """Use at most this many source keyframes of the window."""
+    device: str = "auto"
+
+
+@dataclass
+class SpaMVSConfig(SimpleReconConfig):
+    """SPA-MVSNet: the cost volume centred on the completion prior, completion features fused."""
+
+    weights: str = "shipped"
+    """Weights file, or "shipped" (weights/spa.pt)."""
+    interval: float = 0.0
+    """Override the prior-guided surface spacing (m); 0 keeps the trained value (0.04)."""
+
+
+class _NetworkMVS(MVSNet):
+    shipped = ""
+    name = ""
+
+    def __init__(self, config) -> None:
+        self.config = c = config
+        if c.max_sources < 1:
+            raise SmapkitError(f"mvs={self.name}: max_sources must be >= 1")
+        self.device = resolve_device(c.device)
+        path = resolve_weights(c.weights, self.shipped, f"mvs={self.name}")
+        self.net = build_module(path, "mvs", MVSNetwork, MVSNetConfig, f"mvs={self.name}").to(self.device)
+        if getattr(c, "interval", 0.0) > 0:
+            self.net.cfg.interval = float(c.interval)
+
+    def predict(self, window: KeyframeWindow, prior: DepthPrior | None = None) -> DepthPrediction:
+        ref = window.reference
+        sources = tuple(window.sources)[: self.config.max_sources]
+        if not sources:
+            raise SmapkitError(f"mvs={self.name}: the window of keyframe {ref.keyframe_id} has no sources")
+        h, w = working_size(ref.camera, self.config.height, self.config.width)
+        views = (ref,) + sources
+        for kf in views:
+            if kf.image.shape[:2] != (kf.camera.height, kf.camera.width):
+                raise SmapkitError(f"mvs={self.name}: keyframe {kf.keyframe_id} image is "
+                                   f"{kf.image.shape[1]}x{kf.image.shape[0]} but its camera says "
+                                   f"{kf.camera.width}x{kf.camera.height}")
+        images = torch.stack([image_tensor(kf.image, h, w) for kf in views])[None].to(self.device)
+        K = K_tensor(ref.camera, h, w)[None].to(self.device)
+        poses = torch.from_numpy(np.stack([np.asarray(kf.world_T_cam, np.float64) for kf in views]))
+        # poses relative to the reference in float64 first, so large world coordinates keep precision
+        rel = torch.linalg.inv(poses[:1]) @ poses
+        prior_t, feats = self._prior(prior, ref, h, w)
+        with torch.no_grad():
+            out = self.net(images, K, rel.float()[None].to(self.device), prior_t, feats)
+        return DepthPrediction(depth=upsample_depth(out.depth_b1hw, ref.camera.height, ref.camera.width))
+
+    def _prior(self, prior, ref, h, w):
+        return None, None
+
+
+class SimpleReconMVS(_NetworkMVS):
+    """The paper's baseline MVS network (no prior)."""
+
+    shipped = "simplerecon.pt"
+    name = "simplerecon"
+
+    def __init__(self, config: SimpleReconConfig | None = None) -> None:
+        super().__init__(config or SimpleReconConfig())
+
+
+class SpaMVS(_NetworkMVS):
+    """SPA-MVSNet; see the module docstring."""
+
+    shipped = "spa.pt"
+    name = "spa"
+
+    def __init__(self, config: SpaMVSConfig | None = None) -> None:
+        super().__init__(config or SpaMVSConfig())
+
+    def _prior(self, prior, ref, h, w):
+        cfg = self.net.cfg
+        if prior is None or not np.any(prior.depth > 0):
+            if cfg.fuse != "none":
+                raise SmapkitError(f"mvs=spa: keyframe {ref.keyframe_id} came without a depth prior; "
+                                   "mvs=spa needs completer=spa")
+            log.warning("mvs=spa: keyframe %d has no prior depth; using the plain volume", ref.keyframe_id)
+            return None, None
+        depth = torch.from_numpy(np.ascontiguousarray(prior.depth, np.float32))[None, None]
+        depth = F.interpolate(depth, size=(h, w), mode="nearest").to(self.device)
+        feats = None
+        if cfg.fuse != "none":
+            if len(prior.features) != 5:
+                raise SmapkitError(f"mvs=spa: the prior of keyframe {ref.keyframe_id} has "
+                                   f"{len(prior.features)} feature maps; mvs=spa fuses the 5 decoder maps "
+                                   "of completer=spa (choose completer=spa)")
+            feats = [f.to(self.device) if f.shape[-2:] == (h // 2 ** i, w // 2 ** i)
+                     else F.interpolate(f.to(self.device), size=(h // 2 ** i, w // 2 ** i), mode="bilinear",
+                                        align_corners=False)
+                     for i, f in enumerate(prior.features)]
+        return depth, feats
+
+
+SPEC_COMPLETER = PluginSpec(name="spa", config=SpaCompleterConfig, target=SpaCompleter,
+                            description="SPA-MVSNet's depth-completion network (sparse points + image -> dense prior)")
+SPEC_SIMPLERECON = PluginSpec(name="simplerecon", config=SimpleReconConfig, target=SimpleReconMVS,
+                              description="SimpleRecon-style MVS network with a fronto-parallel metadata cost volume")
+SPEC_SPA = PluginSpec(name="spa", config=SpaMVSConfig, target=SpaMVS,
+                      description="SPA-MVSNet: cost volume around the completion prior, its features fused")

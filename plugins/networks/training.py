@@ -1,0 +1,194 @@
+"""What the generic training app (:mod:`smapkit.train`) needs from these networks: one
+:class:`~smapkit.train.TrainingTask` per model, behind the ``smapkit.models`` entry points.
+
+The paper's three stages:
+  1. ``model=completion``: the completion network alone (L1 + edge-aware smoothness);
+  2. ``model=spa model.completion_weights=<stage 1 file>``: SPA-MVSNet with the completion
+     network frozen (its prior centres the volume, its features enter the decoder);
+  3. ``model=spa_joint train.init=<stage 2 file>``: both fine-tuned together (completion loss
+     added to the MVS loss).
+``model=simplerecon`` trains the baseline MVS network (no prior) with the same budget.
+The ablation presets in ``conf/model/`` change the architecture knobs of ``model=spa``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from smapkit.errors import SmapkitError
+from smapkit.interfaces import PluginSpec
+from smapkit.train import TrainingTask
+from smapkit_plugins.networks.checkpoint import build_module, read_weights, save_weights
+from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConfig
+from smapkit_plugins.networks.losses import completion_loss, mvs_loss
+from smapkit_plugins.networks.mvs import MVSNet, MVSNetConfig
+
+
+@dataclass
+class CompletionTaskConfig:
+    """Stage 1: the depth-completion network alone."""
+
+    w_rec: float = 1.0
+    w_smooth: float = 1.0
+    """The paper's equal weights of the L1 and smoothness terms."""
+
+
+@dataclass
+class SimpleReconTaskConfig:
+    """The baseline MVS network: fronto-parallel planes, no prior."""
+
+    num_hypotheses: int = 64
+    min_depth: float = 0.25
+    max_depth: float = 5.0
+    metadata: str = "full"
+    """"full" (metadata MLP) or "dot" (dot product only)."""
+    w_grad: float = 1.0
+    w_normals: float = 1.0
+    w_multiview: float = 0.2
+
+
+@dataclass
+class SpaTaskConfig(SimpleReconTaskConfig):
+    """SPA-MVSNet (stage 2; stage 3 with ``finetune_completion``)."""
+
+    volume: str = "prior"
+    """"prior" (depth-prior-guided volume, DGCV) or "planes" (plain volume, CV)."""
+    interval: float = 0.04
+    """Spacing of the prior-guided surfaces, metres (ablation: 0.02, 0.04, 0.075)."""
+    fuse: str = "decoder"
+    """Completion features into the MVS "decoder", "encoder", "both" or "none"."""
+    num_prior_features: int = 5
+    """4 or 5 completion feature maps (ablation)."""
+    prior_residual: bool = True
+    """Predict log-depth relative to the prior."""
+    completion_weights: str = ""
+    """Weights file of the trained completion network (stage 1); required."""
+    finetune_completion: bool = False
+    """Stage 3: train the completion network too (its loss is added)."""
+    w_completion: float = 1.0
+
+
+class _NetworkTask(TrainingTask):
+    """Export and initialisation through smapkit weights files."""
+
+    def export(self, path: Path, meta: dict) -> None:
+        save_weights(path, self.modules(), meta)
+
+    def initialise(self, path: Path) -> list[str]:
+        blob = read_weights(path)
+        loaded = []
+        for name, module in self.modules().items():
+            if name in blob["modules"]:
+                try:
+                    module.load_state_dict(blob["modules"][name]["state_dict"])
+                except RuntimeError as exc:
+                    raise SmapkitError(f"{path}: module '{name}' does not fit this model: "
+                                       f"{str(exc).strip().splitlines()[0]}") from None
+                loaded.append(name)
+        if not loaded:
+            raise SmapkitError(f"{path} holds {', '.join(blob['modules'])}, none of this model's "
+                               f"modules ({', '.join(self.modules())})")
+        return loaded
+
+
+class CompletionTask(_NetworkTask):
+    single_view = True
+
+    def __init__(self, cfg: CompletionTaskConfig | None = None) -> None:
+        self.cfg = cfg or CompletionTaskConfig()
+        self.net = CompletionNet(CompletionNetConfig())
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"completion": self.net}
+
+    def loss(self, batch) -> dict:
+        out = self.net(batch["images"][:, 0], batch["sparse"])
+        return completion_loss(out.depth_b1hw, batch["depth"][:, 0], batch["images"][:, 0],
+                               self.cfg.w_rec, self.cfg.w_smooth)
+
+    def predict(self, batch) -> torch.Tensor:
+        return self.net(batch["images"][:, 0], batch["sparse"]).depth_b1hw
+
+
+class SimpleReconTask(_NetworkTask):
+    def __init__(self, cfg: SimpleReconTaskConfig | None = None) -> None:
+        self.cfg = c = cfg or SimpleReconTaskConfig()
+        self.net = MVSNet(self._net_config())
+
+    def _net_config(self) -> MVSNetConfig:
+        c = self.cfg
+        return MVSNetConfig(num_hypotheses=c.num_hypotheses, min_depth=c.min_depth, max_depth=c.max_depth,
+                            metadata=c.metadata)
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"mvs": self.net}
+
+    def _mvs_loss(self, depths, batch) -> dict:
+        c = self.cfg
+        return mvs_loss(depths, batch["depth"][:, 0], batch["K"], batch["depth"][:, 1:], batch["world_T_cam"],
+                        c.w_grad, c.w_normals, c.w_multiview)
+
+    def loss(self, batch) -> dict:
+        out = self.net(batch["images"], batch["K"], batch["world_T_cam"])
+        return self._mvs_loss(out.depths, batch)
+
+    def predict(self, batch) -> torch.Tensor:
+        return self.net(batch["images"], batch["K"], batch["world_T_cam"]).depth_b1hw
+
+
+class SpaTask(SimpleReconTask):
+    def __init__(self, cfg: SpaTaskConfig | None = None) -> None:
+        cfg = cfg or SpaTaskConfig()
+        if not cfg.completion_weights:
+            raise SmapkitError("model=spa needs model.completion_weights=<weights file of stage 1 "
+                               "(model=completion)>")
+        path = Path(cfg.completion_weights).expanduser()
+        if not path.is_file():
+            raise SmapkitError(f"model=spa: completion weights {path} not found")
+        self.completion = build_module(path, "completion", CompletionNet, CompletionNetConfig, "model=spa")
+        super().__init__(cfg)
+
+    def _net_config(self) -> MVSNetConfig:
+        c = self.cfg
+        return MVSNetConfig(num_hypotheses=c.num_hypotheses, min_depth=c.min_depth, max_depth=c.max_depth,
+                            metadata=c.metadata, volume=c.volume, interval=c.interval, fuse=c.fuse,
+                            num_prior_features=c.num_prior_features, prior_residual=c.prior_residual,
+                            prior_feature_channels=tuple(self.completion.feature_channels))
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"completion": self.completion, "mvs": self.net}
+
+    def trainable(self) -> list[torch.nn.Module]:
+        return [self.completion, self.net] if self.cfg.finetune_completion else [self.net]
+
+    def _forward(self, batch):
+        ref = batch["images"][:, 0]
+        if self.cfg.finetune_completion and self.completion.training:
+            prior = self.completion(ref, batch["sparse"])
+        else:
+            with torch.no_grad():
+                prior = self.completion(ref, batch["sparse"])
+        out = self.net(batch["images"], batch["K"], batch["world_T_cam"], prior.depth_b1hw, prior.features)
+        return prior, out
+
+    def loss(self, batch) -> dict:
+        prior, out = self._forward(batch)
+        losses = self._mvs_loss(out.depths, batch)
+        if self.cfg.finetune_completion:
+            comp = completion_loss(prior.depth_b1hw, batch["depth"][:, 0], batch["images"][:, 0])
+            losses["completion"] = comp["loss"].detach()
+            losses["loss"] = losses["loss"] + self.cfg.w_completion * comp["loss"]
+        return losses
+
+    def predict(self, batch) -> torch.Tensor:
+        return self._forward(batch)[1].depth_b1hw
+
+
+SPEC_COMPLETION = PluginSpec(name="completion", config=CompletionTaskConfig, target=CompletionTask,
+                             description="stage 1: the depth-completion network alone")
+SPEC_SIMPLERECON = PluginSpec(name="simplerecon", config=SimpleReconTaskConfig, target=SimpleReconTask,
+                              description="the SimpleRecon-style baseline MVS network")
+SPEC_SPA = PluginSpec(name="spa", config=SpaTaskConfig, target=SpaTask,
+                      description="SPA-MVSNet (stage 2, completion frozen; stage 3 with finetune_completion)")

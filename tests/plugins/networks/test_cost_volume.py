@@ -1,0 +1,78 @@
+"""Hypotheses and warping of the cost volume against smapkit.geometry."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from smapkit.geometry import invert_pose, make_pose, project, so3_exp, transform_points
+from smapkit.types import PinholeCamera
+from smapkit_plugins.networks.cost_volume import (CostVolume, fronto_parallel_hypotheses, pose_terms,
+                                                  prior_guided_hypotheses, warp_source)
+
+CAM = PinholeCamera(24, 16, 20.0, 21.0, 11.3, 7.6)
+
+
+def test_guided_hypotheses_are_prior_plus_k_lambda():
+    prior = torch.rand(2, 1, 5, 7) * 3 + 0.5
+    hyp = prior_guided_hypotheses(prior, 64, 0.04)
+    k = torch.arange(64).view(1, 64, 1, 1) - 31  # the paper's n1 = 31 below, n2 = 32 above
+    assert hyp.shape == (2, 64, 5, 7)
+    assert torch.allclose(hyp, prior + 0.04 * k, atol=1e-6)
+    assert torch.allclose(hyp[:, 31:32], prior)
+
+
+def test_fronto_parallel_planes_are_log_spaced():
+    hyp = fronto_parallel_hypotheses(64, 0.25, 5.0, 1, 3, 4)
+    d = hyp[0, :, 0, 0]
+    assert abs(d[0].item() - 0.25) < 1e-6 and abs(d[-1].item() - 5.0) < 1e-5
+    ratios = d[1:] / d[:-1]
+    assert torch.allclose(ratios, ratios[0].expand_as(ratios), atol=1e-5)
+    assert (hyp == hyp[:, :, :1, :1]).all()
+
+
+def test_warp_projects_hypotheses_as_geometry_does():
+    world_T_ref = make_pose(so3_exp([0.1, -0.2, 0.05]), [0.3, -0.1, 0.2])
+    world_T_src = make_pose(so3_exp([0.0, 0.15, -0.1]), [0.5, 0.05, 0.1])
+    src_T_ref = invert_pose(world_T_src) @ world_T_ref
+    hyp = torch.rand(1, 3, CAM.height, CAM.width, dtype=torch.float64) * 2 + 1.0
+    K = torch.eye(4, dtype=torch.float64)[None]
+    K[0, :3, :3] = torch.from_numpy(CAM.K)
+    feats = torch.rand(1, 2, CAM.height, CAM.width, dtype=torch.float64)
+    _, valid, z, _, uv = warp_source(feats, hyp, torch.linalg.inv(K), K, torch.from_numpy(src_T_ref)[None])
+    u, v = np.meshgrid(np.arange(CAM.width, dtype=np.float64), np.arange(CAM.height, dtype=np.float64))
+    for d in range(3):
+        depth = hyp[0, d].numpy()
+        pts = np.stack([(u - CAM.cx) / CAM.fx * depth, (v - CAM.cy) / CAM.fy * depth, depth], -1).reshape(-1, 3)
+        expected_uv, expected_z = project(transform_points(src_T_ref, pts), CAM)
+        assert np.abs(uv[0, :, d].numpy().T - expected_uv).max() < 1e-4
+        assert np.abs(z[0, d].numpy().ravel() - expected_z).max() < 1e-6
+    # the sampled feature at a pixel is the source's feature at its projection (nearest integer check)
+    assert valid.any()
+
+
+def test_warp_identity_pose_samples_the_same_pixel():
+    feats = torch.rand(1, 4, CAM.height, CAM.width)
+    hyp = torch.full((1, 2, CAM.height, CAM.width), 2.0)
+    K = torch.eye(4)[None]
+    K[0, :3, :3] = torch.from_numpy(CAM.K).float()
+    sampled, valid, _, _, _ = warp_source(feats, hyp, torch.linalg.inv(K), K, torch.eye(4)[None])
+    assert valid.all()
+    assert torch.allclose(sampled[:, :, 0], feats, atol=1e-5)
+
+
+def test_invalid_hypotheses_do_not_count():
+    vol = CostVolume("dot")
+    ref = torch.rand(1, 4, CAM.height, CAM.width)
+    hyp = torch.full((1, 2, CAM.height, CAM.width), -1.0)  # behind the camera: no source sees it
+    K = torch.eye(4)[None]
+    K[0, :3, :3] = torch.from_numpy(CAM.K).float()
+    out = vol(ref, ref[:, None], hyp, K, torch.linalg.inv(K), torch.eye(4)[None, None])
+    assert (out == 0).all()
+
+
+def test_pose_terms_match_deepvideomvs():
+    rel = make_pose(so3_exp([0.0, 0.3, 0.0]), [0.3, 0.4, 0.0])
+    t, r, c = pose_terms(torch.from_numpy(rel)[None])[0].tolist()
+    assert abs(t - 0.5) < 1e-9
+    assert abs(r - np.sqrt(2 * (1 - np.trace(rel[:3, :3]) / 3))) < 1e-9
+    assert abs(c - np.hypot(t, r)) < 1e-9

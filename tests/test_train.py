@@ -1,0 +1,93 @@
+"""The training app: tuples from a rendered ScanNet-layout set, resume, validation, exports."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from smapkit.errors import SmapkitError
+from smapkit.train import BatchKeys, compose_train_config, train
+
+
+@pytest.fixture(scope="module")
+def tiny_set(tmp_path_factory):
+    """Two rendered synthetic scenes (ScanNet export layout), 96x64."""
+    from smapkit.world.training import TrainingConfig, write_training_set
+
+    root = tmp_path_factory.mktemp("train_set")
+    write_training_set(root / "train", TrainingConfig(scenes=2, frames_per_scene=24, width=96, height=64, seed=3))
+    write_training_set(root / "val", TrainingConfig(scenes=1, frames_per_scene=24, width=96, height=64, seed=4))
+    return root
+
+
+def _cfg(tiny_set, out, *extra):
+    return compose_train_config([
+        "+model=completion", f"data.train={tiny_set / 'train'}", f"data.val={tiny_set / 'val'}",
+        "data.height=64", "data.width=96", "data.num_sources=2", "data.workers=0", "data.val_tuples=2",
+        "train.batch_size=2", "train.threads=1", "train.log_every=1", "train.val_every=2",
+        "train.checkpoint_every=1", f"train.out_dir={out}", *extra])
+
+
+def test_batches_are_the_same_after_a_resume():
+    full = list(BatchKeys(10, 3, seed=1, start_step=0, steps=6))
+    resumed = list(BatchKeys(10, 3, seed=1, start_step=4, steps=6))
+    assert resumed == full[4:]
+    assert all(len(b) == 3 for b in full) and len({k for b in full for k, _ in b}) > 3
+
+
+def test_resumed_training_gives_the_uninterrupted_weights(tiny_set, tmp_path):
+    straight = tmp_path / "straight"
+    train(_cfg(tiny_set, straight, "train.steps=4"), straight)
+    sliced = tmp_path / "sliced"
+    train(_cfg(tiny_set, sliced, "train.steps=4", "train.stop_at_step=2"), sliced)
+    assert torch.load(sliced / "checkpoint.pt", weights_only=False)["step"] == 2
+    train(_cfg(tiny_set, sliced, "train.steps=4"), sliced)
+    a = torch.load(straight / "checkpoint.pt", weights_only=False)["modules"]["completion"]
+    b = torch.load(sliced / "checkpoint.pt", weights_only=False)["modules"]["completion"]
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    history = json.loads((straight / "history.json").read_text())
+    assert [r["step"] for r in history["val"]] == [2, 4]
+    assert {"abs_diff", "abs_rel", "delta_1.25"} <= set(history["val"][-1])
+    assert (straight / "weights.pt").is_file() and (straight / "best.pt").is_file()
+
+
+def test_exported_weights_load_into_the_completer(tiny_set, tmp_path):
+    import numpy as np
+
+    from smapkit_plugins.networks.plugins import SpaCompleter, SpaCompleterConfig
+    from smapkit.types import PinholeCamera
+
+    out = tmp_path / "run"
+    train(_cfg(tiny_set, out, "train.steps=1"), out)
+    completer = SpaCompleter(SpaCompleterConfig(weights=str(out / "weights.pt"), height=64))
+    cam = PinholeCamera(120, 80, 70.0, 70.0, 59.5, 39.5)
+    sparse = np.zeros((80, 120), np.float32)
+    sparse[::9, ::11] = 2.0
+    prior = completer.complete(np.full((80, 120, 3), 120, np.uint8), sparse, cam)
+    assert prior.depth.shape == (80, 120) and prior.depth.dtype == np.float32 and (prior.depth > 0).all()
+    assert len(prior.features) == 5 and prior.features[0].shape[-2:] == (64, 96)
+    assert [f.shape[-1] for f in prior.features] == [96, 48, 24, 12, 6]
+
+
+def test_spa_stage_two_needs_the_stage_one_weights(tiny_set, tmp_path):
+    cfg = compose_train_config(["+model=spa", f"data.train={tiny_set / 'train'}"])
+    with pytest.raises(SmapkitError, match="completion_weights"):
+        train(cfg, tmp_path)
+
+
+def test_presets_resolve_to_their_base_model():
+    cfg = compose_train_config(["+model=spa_dgcv_l002"])
+    assert cfg.model_name == "spa" and cfg.model.interval == 0.02 and cfg.model.fuse == "none"
+    cfg = compose_train_config(["+model=spa_joint"])
+    assert cfg.model_name == "spa" and cfg.model.finetune_completion
+
+
+def test_cli_names_an_unknown_model(capsys):
+    from smapkit.train import main
+
+    assert main(["+model=nope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown model 'nope'" in err[0] and "spa" in err[0]
