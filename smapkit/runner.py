@@ -65,6 +65,10 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     names = {g: name for g, (name, _) in built.items()}
     stages = {g: instance for g, (_, instance) in built.items()}
     log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
+    needed = getattr(stages["mvs"], "requires_completer", None)
+    if needed and names["completer"] != needed:
+        raise SmapkitError(f"mvs={names['mvs']} needs the prior of completer={needed} (depth and decoder "
+                           f"features), not completer={names['completer']}; add completer={needed}")
 
     keyframes_dir = output_dir / "keyframes"
 

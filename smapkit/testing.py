@@ -190,8 +190,9 @@ class MVSNetSuite(_Suite):
 
         window = window_with_sources()
         ref = window.reference
-        prior = build("completer", "interp").complete(ref.image, sparse_depth_map(ref.observations, ref.camera),
-                                                      ref.camera)
+        completer = getattr(instance, "requires_completer", None) or "interp"  # e.g. mvs=spa: completer=spa
+        prior = build("completer", completer).complete(ref.image, sparse_depth_map(ref.observations, ref.camera),
+                                                       ref.camera)
         pred = instance.predict(window, prior)
         assert pred.depth.shape == (ref.camera.height, ref.camera.width) and pred.depth.dtype == np.float32
         assert np.isfinite(pred.depth).all() and (pred.depth >= 0).all()

@@ -21,7 +21,19 @@ import torch
 from smapkit.errors import SmapkitError
 
 FORMAT = "smapkit-weights-1"
-WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
+
+
+def _weights_dir() -> Path:
+    """The folder of the ``smapkit_weights`` package (the repository's ``weights/``)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("smapkit_weights")
+    if spec is not None and spec.submodule_search_locations:
+        return Path(list(spec.submodule_search_locations)[0])
+    return Path(__file__).resolve().parents[2] / "weights"
+
+
+WEIGHTS_DIR = _weights_dir()
 
 
 def resolve_weights(weights: str, shipped_name: str, who: str) -> Path:

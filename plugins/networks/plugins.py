@@ -141,6 +141,8 @@ class SpaMVS(_NetworkMVS):
 
     shipped = "spa.pt"
     name = "spa"
+    #: the completer whose prior (depth and decoder features) this network needs
+    requires_completer = "spa"
 
     def __init__(self, config: SpaMVSConfig | None = None) -> None:
         super().__init__(config or SpaMVSConfig())

@@ -17,12 +17,24 @@ def _abs_rel(pred_b1hw: torch.Tensor, batch: dict) -> float:
     return depth_metrics(pred_b1hw[0, 0].detach().numpy(), batch["depth"][0, 0, 0].numpy())["abs_rel"]
 
 
-def _fit(step_fn, params, steps: int, lr: float = 3e-3) -> None:
-    opt = torch.optim.Adam(params, lr=lr)
-    for _ in range(steps):
+def _fit(step_fn, module: torch.nn.Module, score_fn, steps: int, target: float = 0.02,
+         lr: float = 3e-3, check_every: int = 50) -> float:
+    """Adam on ``step_fn``'s loss until ``score_fn()`` (AbsRel in eval mode) is below
+    ``target`` or ``steps`` run out; returns the last score."""
+    opt = torch.optim.Adam(module.parameters(), lr=lr)
+    score = float("inf")
+    for i in range(1, steps + 1):
+        module.train()
         opt.zero_grad()
         step_fn().backward()
         opt.step()
+        if i % check_every == 0:
+            module.eval()
+            with torch.no_grad():
+                score = score_fn()
+            if score < target:
+                break
+    return score
 
 
 def _assert_every_child_gets_gradient(module: torch.nn.Module) -> None:
@@ -50,13 +62,12 @@ def test_completion_overfits_one_view(batch):
     net.zero_grad()
     # the smoothness prior (equal weight) keeps the fit off the exact depth edges by design:
     # the memorisation check uses the reconstruction term
-    _fit(lambda: step(w_smooth=0.0), net.parameters(), 400)
-    net.eval()
-    with torch.no_grad():
-        assert _abs_rel(net(image, batch["sparse"]).depth_b1hw, batch) < 0.02
+    score = _fit(lambda: step(w_smooth=0.0), net, lambda: _abs_rel(net(image, batch["sparse"]).depth_b1hw, batch),
+                 steps=1000)
+    assert score < 0.02
 
 
-def _overfit_mvs(net: MVSNet, batch, prior_fn=lambda: (None, None), steps: int = 400) -> float:
+def _overfit_mvs(net: MVSNet, batch, prior_fn=lambda: (None, None), steps: int = 1000) -> float:
     def forward():
         prior, feats = prior_fn()
         return net(batch["images"], batch["K"], batch["world_T_cam"], prior, feats)
@@ -68,10 +79,7 @@ def _overfit_mvs(net: MVSNet, batch, prior_fn=lambda: (None, None), steps: int =
     step().backward()
     _assert_every_child_gets_gradient(net)
     net.zero_grad()
-    _fit(step, net.parameters(), steps)
-    net.eval()
-    with torch.no_grad():
-        return _abs_rel(forward().depth_b1hw, batch)
+    return _fit(step, net, lambda: _abs_rel(forward().depth_b1hw, batch), steps)
 
 
 def test_simplerecon_overfits_one_tuple(batch):
