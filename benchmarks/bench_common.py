@@ -1,0 +1,89 @@
+"""What every benchmark report starts with, written once: the command, date, commit and
+machine header, and the JSON + Markdown writing into ``benchmarks/results/``.
+
+Benchmarks run as scripts (``python benchmarks/<name>.py``), so Python puts this folder on
+the path and they import this module as ``bench_common``.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def git_commit(root: Path = ROOT) -> str:
+    """Short hash of HEAD, ``+dirty`` when tracked files differ from it; "unknown" outside git."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
+                                text=True, timeout=30).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (commit + ("+dirty" if dirty else "")) if commit else "unknown"
+
+
+def machine() -> dict:
+    """CPU count, platform, Python, torch (threads, CUDA device) and the 1-minute load average."""
+    info = {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.processor(),
+            "python": platform.python_version(), "load_average_1min": round(os.getloadavg()[0], 2)}
+    try:
+        import torch
+        info.update({"torch": torch.__version__, "threads": torch.get_num_threads(),
+                     "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None})
+    except ImportError:
+        pass
+    return info
+
+
+def header(command: str | None = None) -> dict:
+    """``{"command", "date", "commit", "machine"}`` of this benchmark run (command: the script's argv)."""
+    if command is None:
+        script = Path(sys.argv[0])
+        try:
+            script = script.resolve().relative_to(ROOT)
+        except ValueError:
+            pass
+        command = " ".join(["python", str(script), *sys.argv[1:]])
+    return {"command": command,
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "commit": git_commit(), "machine": machine()}
+
+
+def header_markdown(meta: dict) -> list[str]:
+    """The header lines of a Markdown report from :func:`header`'s dict."""
+    m = meta["machine"]
+    torch_text = f", torch {m['torch']} with {m['threads']} threads" if "torch" in m else ""
+    gpu = f", GPU {m['cuda']}" if m.get("cuda") else ", no GPU"
+    return [f"Command: `{meta['command']}`  ", f"Date: {meta['date']}, commit {meta['commit']}  ",
+            f"Machine: {m['cpus']} CPUs ({m['processor'] or m['platform']}), Python {m['python']}{torch_text}{gpu}; "
+            f"1-minute load average {m['load_average_1min']} at the start (other jobs slow every timing)."]
+
+
+def write_results(out_dir: Path, name: str, result: dict, markdown: str) -> tuple[Path, Path]:
+    """Write ``<name>.json`` and ``<name>.md`` into ``out_dir``; returns both paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = out_dir / f"{name}.json", out_dir / f"{name}.md"
+    json_path.write_text(json.dumps(result, indent=2, default=str) + "\n")
+    md_path.write_text(markdown if markdown.endswith("\n") else markdown + "\n")
+    return json_path, md_path
+
+
+def markdown_table(columns: list[str], rows: list[list]) -> list[str]:
+    """A Markdown table: header, rule, one line per row (None shows as "-")."""
+    def cell(v):
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v).replace("|", "\\|")
+    return (["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+            + ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows])
