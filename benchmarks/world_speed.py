@@ -12,11 +12,11 @@ import argparse
 import json
 import logging
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
 
+from bench_common import header, header_markdown, write_results
 from smapkit.world.sequence import SequenceConfig, write_sequence
 from smapkit.world.training import TrainingConfig, write_training_set
 
@@ -47,10 +47,7 @@ def bench_training(scenes: int, frames: int, workers: int, width: int, height: i
 
 
 def markdown(result: dict) -> str:
-    lines = ["# Synthetic world generation speed", "",
-             f"Machine: {result['machine']['cpus']} CPUs, {result['machine']['platform']}, "
-             f"Python {result['machine']['python']}; 1-minute load average at the end: "
-             f"{result['machine']['load_average_1min_at_end']} (other jobs slow the numbers).", "",
+    lines = ["# Synthetic world generation speed", "", *header_markdown(result), "",
              "| mode | size | frames | workers | options | wall (s) | frames/s | notes |",
              "|---|---|---|---|---|---|---|---|"]
     for r in result["runs"]:
@@ -73,19 +70,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    meta = header()
     runs = [bench_sequence(512, 384, a.seq_seconds),
             bench_sequence(512, 384, a.seq_seconds, gray=True,
                            distortion=(-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05)),
             bench_sequence(512, 384, min(a.seq_seconds, 2.0), motion_blur=True),
             bench_training(a.train_scenes, a.train_frames, a.workers, 256, 192)]
-    result = {"benchmark": "world_speed",
-              "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                          "python": platform.python_version(),
-                          "load_average_1min_at_end": round(os.getloadavg()[0], 2)},
-              "runs": runs}
-    a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "world_speed.json").write_text(json.dumps(result, indent=2) + "\n")
-    (a.out / "world_speed.md").write_text(markdown(result))
+    result = {"benchmark": "world_speed", **meta, "runs": runs}
+    write_results(a.out, "world_speed", result, markdown(result))
     print(markdown(result))
     return 0
 
