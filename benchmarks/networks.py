@@ -14,17 +14,13 @@ Writes ``networks.json`` and ``networks.md`` (``networks_quick.*`` with ``--quic
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
-import os
-import platform
 import statistics
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from bench_common import header, write_results
 
 
 def _time(fn, repeats: int) -> dict:
@@ -119,13 +115,6 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
                            "spa": _params(nets["spa"])}}
 
 
-def machine() -> dict:
-    return {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.processor(),
-            "torch": torch.__version__, "threads": torch.get_num_threads(),
-            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-            "load_average_1min": round(os.getloadavg()[0], 2)}
-
-
 def markdown(res: dict) -> str:
     m = res["machine"]
     lines = ["# Network speed", "", f"Command: `{res['command']}`  ", f"Date: {res['date']}, commit {res['commit']}  ",
@@ -159,20 +148,10 @@ def main() -> int:
     a = p.parse_args()
     if a.quick:
         a.height, a.width, a.sources, a.repeats = 64, 96, 2, 1
+    meta = header()
     res = run(a.height, a.width, a.sources, a.repeats, a.device)
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent).stdout.strip()
-    except OSError:
-        commit = "unknown"
-    res.update({"command": "python benchmarks/networks.py" + (" --quick" if a.quick else ""),
-                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                "commit": commit, "machine": machine(), "height": a.height, "width": a.width,
-                "sources": a.sources, "device": a.device})
-    a.out.mkdir(parents=True, exist_ok=True)
-    name = "networks_quick" if a.quick else "networks"
-    (a.out / f"{name}.json").write_text(json.dumps(res, indent=2) + "\n")
-    (a.out / f"{name}.md").write_text(markdown(res))
+    res.update(meta | {"height": a.height, "width": a.width, "sources": a.sources, "device": a.device})
+    write_results(a.out, "networks_quick" if a.quick else "networks", res, markdown(res))
     print(markdown(res))
     return 0
 
