@@ -207,37 +207,56 @@ def _shortfalls(rows: list[dict]) -> list[str]:
     return (["## Against the paper's pattern", "", *notes, ""] if notes else [])
 
 
+def runtime_rows(quick: bool) -> list[tuple[str, list[str]]]:
+    """``(row, overrides)`` of the runtime table: the default system, a sweep over the plane
+    sweep's resolution and number of sources (the default is 256x192, 7 sources), and the
+    paper's full system (full mode only; a row saying so until its weights exist)."""
+    if quick:
+        tiny = ["mvs.width=128", "mvs.height=96", "mvs.num_planes=16"]
+        return [("default system", tiny), ("default, 2 sources", [*tiny, "mvs.max_sources=2"])]
+    return [("default system", []),
+            ("default, MVS 128x96", ["mvs.width=128", "mvs.height=96"]),
+            ("default, MVS 512x384", ["mvs.width=512", "mvs.height=384"]),
+            ("default, 3 sources", ["mvs.max_sources=3"]),
+            ("default, 5 sources", ["mvs.max_sources=5"]),
+            ("paper system (gtsam_vio + completer=spa + mvs=spa)", ["tracker=gtsam_vio", "completer=spa", "mvs=spa"])]
+
+
 def bench_runtime(quick: bool, work: Path) -> tuple[dict, str]:
     """The default system (``python -m smapkit`` as shipped, parallel threads) on a held-out
     sequence: per-stage milliseconds, per-frame time, FPS, real-time factor, peak memory."""
-    size = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs.width=128", "mvs.height=96",
-            "mvs.num_planes=16", "evaluation.mesh_samples=20000"] if quick else []
+    size = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "evaluation.mesh_samples=20000"] \
+        if quick else []
     seed = SYNTHETIC_SEEDS[0]
-    overrides = [f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}", "progress.enabled=false", *size]
-    row = run_row("default system", f"synthetic seed {seed}", overrides, work / "runtime" / "default")
-    timing = row.get("metrics", {}).get("timing_ms", {})
-    stages = [s for s in RUNTIME_STAGES if s in timing]
-    values = {k: timing.get(k) for k in (*stages, *RUNTIME_TOTALS)}
-    peak = row.get("metrics", {}).get("memory", {}).get("peak_rss_mb")
-    result = {"tables": {"runtime": {"title": "Runtime", "columns": [*stages, *RUNTIME_TOTALS, "peak_rss_mb"],
-                                     "rows": [{"row": row["row"], "dataset": row["dataset"], "status": row["status"],
-                                               "reason": row.get("reason"), "overrides": overrides,
-                                               "values": values | {"peak_rss_mb": peak} if row["status"] == "ok" else None}]}},
-              "runs": [row]}
+    base = [f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}", "progress.enabled=false", *size]
+    rows = [run_row(label, f"synthetic seed {seed}", [*base, *extra], work / "runtime" / _slug(label))
+            for label, extra in runtime_rows(quick)]
+    timings = [r.get("metrics", {}).get("timing_ms", {}) for r in rows]
+    stages = [s for s in RUNTIME_STAGES if any(s in t for t in timings)]
+    columns = [*stages, *RUNTIME_TOTALS, "peak_rss_mb"]
+    values = [({k: t.get(k) for k in (*stages, *RUNTIME_TOTALS)}
+               | {"peak_rss_mb": r["metrics"].get("memory", {}).get("peak_rss_mb")}) if r["status"] == "ok" else None
+              for r, t in zip(rows, timings)]
+    result = {"tables": {"runtime": {"title": "Runtime", "columns": columns,
+                                     "rows": [{"row": r["row"], "dataset": r["dataset"], "status": r["status"],
+                                               "reason": r.get("reason"), "overrides": r["overrides"], "values": v}
+                                              for r, v in zip(rows, values)]}},
+              "runs": rows}
     md = ["## Runtime (Table 7 protocol)", "",
           "The default system (ground-truth tracking, penalty selection, interpolation prior, plane sweep, "
-          "Open3D TSDF; parallel threads) on a held-out synthetic sequence. Stage columns are milliseconds per "
-          "call as `metrics.json` reports them (tracking per frame; selection, completion, MVS, fusion per "
-          "keyframe; meshing per extraction).", ""]
-    if row["status"] == "ok":
-        md += markdown_table(["row", *(f"{s} (ms)" for s in stages), "per frame (ms)", "FPS", "real-time factor",
-                              "peak RSS (MB)"], [[row["row"], *values.values(), peak]])
-        rtf = values.get("realtime_factor")
+          "Open3D TSDF; parallel threads) on a held-out synthetic sequence, and variants of it. Stage columns are "
+          "milliseconds per call as `metrics.json` reports them (tracking per frame; selection, completion, MVS, "
+          "fusion per keyframe; meshing per extraction).", ""]
+    md += markdown_table(["row", *(f"{s} (ms)" for s in stages), "per frame (ms)", "FPS", "real-time factor",
+                          "peak RSS (MB)"],
+                         [[r["row"], *v.values()] if v else [r["row"], f"{r['status']}: {r['reason']}",
+                                                             *[None] * (len(columns) - 1)]
+                          for r, v in zip(rows, values)])
+    for r, v in zip(rows, values):
+        rtf = v.get("realtime_factor") if v else None
         if rtf is not None:
-            md += ["", f"Real-time factor {rtf}: " + ("faster than real time." if rtf >= 1 else
-                                                        "slower than real time (target: at least 1 on this CPU).")]
-    else:
-        md.append(f"{row['status']}: {row['reason']}")
+            md.append(f"\n- {r['row']}: real-time factor {rtf}, " + (
+                "faster than real time." if rtf >= 1 else "slower than real time (target: at least 1 on this CPU)."))
     return result, "\n".join(md) + "\n"
 
 

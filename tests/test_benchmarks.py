@@ -64,7 +64,8 @@ def test_mvs_tables_have_every_row_on_every_dataset(quick):
 
 def test_runtime_table_has_the_stage_timings(quick):
     result, md = _report(quick / "results", "runtime")
-    (row,) = result["tables"]["runtime"]["rows"]
+    row, two_sources = result["tables"]["runtime"]["rows"]
+    assert two_sources["row"] == "default, 2 sources" and "mvs.max_sources=2" in two_sources["overrides"]
     assert row["status"] == "ok"
     for key in ("tracking", "mvs", "fusion", "per_frame", "fps", "realtime_factor", "peak_rss_mb"):
         assert row["values"][key] > 0, key
