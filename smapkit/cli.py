@@ -14,6 +14,7 @@ written and one line names the plugin and the keyframe.
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import sys
 import threading
@@ -99,6 +100,13 @@ def main(argv: list[str] | None = None) -> int:
 
     sys.argv = [sys.argv[0]] + argv
     app()
+    if any(t.name.startswith("smapkit-") and t.is_alive() for t in threading.enumerate()):
+        # a keyframe abandoned in MVS after a stop: its thread may sit in native code (torch),
+        # which aborts the interpreter's shutdown; the outputs are written, so leave now
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status["code"])
     return status["code"]
 
 

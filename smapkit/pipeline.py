@@ -23,8 +23,11 @@ Reliability rules (``pipeline.*`` options, counted in the result and in ``metric
   oldest queued keyframe (for live use; drops counted).
 - Stops: a :class:`StopRequest` (the CLI's signal handlers) or a KeyboardInterrupt stops
   reading frames; the queued keyframes are mapped within ``grace_s`` seconds, then dropped.
-  A second request drops them at once (the keyframe in progress finishes). Every worker
-  thread is joined before :meth:`Pipeline.run` returns or raises.
+  A second request drops them at once. Every worker thread is joined before
+  :meth:`Pipeline.run` returns or raises, with one exception that keeps the time from a
+  stop to the outputs bounded: once the grace time is over (or after a second request), a
+  keyframe still in completion or MVS is not waited for; its thread ends when that call
+  returns (at once, with the process, from the CLI). Fusion is always waited for.
 """
 from __future__ import annotations
 
@@ -306,7 +309,8 @@ class Pipeline:
         on_stage_error: ``skip`` or ``raise`` (see the module docstring).
         max_consecutive_failures: failures in a row of one stage that stop the run (0 = never).
         backlog: ``wait`` or ``drop_oldest`` when the depth queue is full.
-        grace_s: after a stop request, seconds left to map the queued keyframes.
+        grace_s: after a stop request, seconds left to map the queued keyframes (default: no
+            limit; the CLI uses ``pipeline.grace_s``).
         stop: stop requests (signals); the pipeline polls it between frames and keyframes.
         names: plugin name per stage group, for messages (default: class names).
         checkpoint_every: call ``on_checkpoint(result)`` every N fused keyframes (0 = never).
@@ -322,7 +326,7 @@ class Pipeline:
                  max_frames: int | None = None, observers: list[Observer] = (),
                  on_keyframe: Callable[[MappedKeyframe], None] | None = None,
                  on_stage_error: str = "skip", max_consecutive_failures: int = 10,
-                 backlog: str = "wait", grace_s: float = 60.0, stop: StopRequest | None = None,
+                 backlog: str = "wait", grace_s: float = float("inf"), stop: StopRequest | None = None,
                  names: dict[str, str] | None = None, checkpoint_every: int = 0,
                  on_checkpoint: Callable[[RunResult], None] | None = None,
                  restored: dict[int, DepthPrediction] | None = None, fuser_loaded: bool = False) -> None:
@@ -351,8 +355,9 @@ class Pipeline:
         self._errors: list[BaseException] = []
         self._fusions = 0
         self._backlog = {"waits": 0, "wait_s": 0.0, "dropped_keyframes": 0, "dropped_on_stop": 0,
-                         "max_depth_queue": 0}
+                         "max_depth_queue": 0, "abandoned_in_progress": 0}
         self._noticed = 0                    # stop requests already logged
+        self._busy: dict[str, bool] = {}     # worker name -> inside a step
 
     # --- the three steps -------------------------------------------------------------
     def _call(self, group: str, fn: Callable[[], Any], where: dict,
@@ -557,10 +562,14 @@ class Pipeline:
                     item = inbox.get()
                     if item is _DONE:
                         break
-                    if self._halted():
-                        self._backlog["dropped_on_stop"] += 1
-                        continue  # drain so the producer never blocks
-                    out = step(item)
+                    self._busy[name] = True  # set before the halt check (see _close)
+                    try:
+                        if self._halted():
+                            self._backlog["dropped_on_stop"] += 1
+                            continue  # drain so the producer never blocks
+                        out = step(item)
+                    finally:
+                        self._busy[name] = False
                     if outbox is not None and out is not None:
                         self._put(outbox, out)
             except BaseException as exc:  # surfaced in the main thread
@@ -647,9 +656,34 @@ class Pipeline:
                 self._notice()
                 self._halted()
                 if not delivered:
-                    first.put(_DONE)  # the workers drain, so this returns
-                    delivered = True
+                    try:
+                        first.put(_DONE, timeout=0.2)  # the workers drain, so this goes in
+                        delivered = True
+                    except queue.Full:
+                        pass
+                if self._abandon(first):
+                    return
                 for thread in threads:
                     thread.join(timeout=0.2)
             except KeyboardInterrupt:
                 self._keyboard_interrupt()
+
+    def _abandon(self, first: queue.Queue) -> bool:
+        """After a stop request whose grace time is over (or a second one), do not wait for a
+        keyframe still in selection, completion or MVS: once fusion is idle the outputs can
+        be written. The depth thread ends by itself when its call returns (with the process,
+        from the CLI); the keyframe is counted as ``abandoned_in_progress``."""
+        if not (self.stop.count and self._stop.is_set() and self._busy.get("depth")
+                and not self._busy.get("fusion")):
+            return False
+        while True:  # make room for the end marker, so both threads can end later
+            try:
+                first.get_nowait()
+                self._backlog["dropped_on_stop"] += 1
+            except queue.Empty:
+                break
+        first.put(_DONE)
+        self._backlog["abandoned_in_progress"] = 1
+        log.warning("stopping without waiting for the keyframe in %s / %s (it ends with the process)",
+                    self.names["completer"], self.names["mvs"])
+        return True

@@ -323,3 +323,34 @@ def test_a_user_error_in_a_stage_is_not_skipped():
     with pytest.raises(SmapkitError, match="weights file missing"):
         pipe.run()
     assert pipe.result.faults["total"] == 0
+
+
+class _StuckMVS(MVSNet):
+    """Ground-truth depth, but its third call asks to stop (as a SIGTERM would) and hangs
+    until ``gate`` opens."""
+
+    def __init__(self, stop):
+        self.stop, self.gate, self.calls = stop, threading.Event(), 0
+
+    def predict(self, window, prior):
+        self.calls += 1
+        if self.calls >= 3:
+            self.stop.request("SIGTERM")
+            assert self.gate.wait(300)
+        return DepthPrediction(window.reference.gt_depth.astype(np.float32))
+
+
+def test_after_the_grace_time_a_keyframe_stuck_in_mvs_is_not_waited_for():
+    stop = StopRequest()
+    mvs = _StuckMVS(stop)
+    try:
+        res = _fast(stop=stop, mvs=mvs, grace_s=0.0, backlog="drop_oldest").run()
+        assert res.interrupted and res.backlog["abandoned_in_progress"] == 1
+        assert len(res.mapped) == 2 and len(res.mesh.vertices) > 0   # what was fused is kept
+        assert any(t.name == "smapkit-depth" for t in threading.enumerate())  # still in predict
+    finally:
+        mvs.gate.set()
+        for t in threading.enumerate():
+            if t.name.startswith("smapkit-"):
+                t.join(60)
+    assert not [t for t in threading.enumerate() if t.name.startswith("smapkit-")]  # they end by themselves
