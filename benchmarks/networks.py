@@ -86,7 +86,7 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     rows["mvs=planesweep"] = _time(lambda: ps.predict(window), max(2, repeats // 2))
 
     # training steps (batch 4, 3 sources), as the CPU runs train
-    b, s_train = 4, 3
+    b, s_train = 4, min(3, sources)
     tb = {"images": torch.rand(b, 1 + s_train, 3, height, width, device=dev),
           "depth": 1.0 + 3.0 * torch.rand(b, 1 + s_train, 1, height, width, device=dev),
           "K": K.repeat(b, 1, 1), "world_T_cam": poses[:, :1 + s_train].repeat(b, 1, 1, 1),

@@ -1,5 +1,6 @@
 # The primary config: the embedded default run (a synthetic room, ground-truth tracking,
-# the paper's keyframe selection, interpolated sparse depth, plane-sweep stereo, Open3D TSDF).
+# the paper's keyframe selection, SPA-MVSNet's completion network (weights/spa.pt), plane-sweep
+# stereo, Open3D TSDF). `mvs=spa` / `mvs=simplerecon` swap in the networks.
 # Every stage group can be swapped: `python -m smapkit mvs=planesweep tracker=groundtruth`
 # (a leading `+` is accepted too). `python -m smapkit --plugins` lists what is installed.
 defaults:
@@ -7,7 +8,7 @@ defaults:
   - dataset: synthetic
   - tracker: groundtruth
   - keyframes: penalty
-  - completer: interp
+  - completer: spa
   - mvs: planesweep
   - fuser: open3d
   - viewer: none      # viewer=rerun: live 3D view / recording.rrd

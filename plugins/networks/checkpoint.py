@@ -99,3 +99,34 @@ def build_module(path: Path, name: str, module_cls: type, config_cls: type, who:
 
 def weights_meta(path: Path) -> dict:
     return dict(read_weights(path).get("meta", {}))
+
+
+def describe(path: Path) -> str:
+    """A Markdown summary of a weights file: modules, parameter counts, training meta."""
+    blob = read_weights(Path(path))
+    meta = blob.get("meta", {})
+    lines = [f"### `{Path(path).name}`", ""]
+    for name, entry in blob["modules"].items():
+        n = sum(int(v.numel()) for v in entry["state_dict"].values() if v.dtype.is_floating_point)
+        lines.append(f"- module `{name}`: {entry['class']}, {n:,} parameters and buffers")
+    if meta:
+        cfg = meta.get("config", {})
+        data, train = cfg.get("data", {}), cfg.get("train", {})
+        lines.append(f"- trained: model={meta.get('model')}, {meta.get('step')} steps of batch "
+                     f"{train.get('batch_size')} on {meta.get('device')} ({meta.get('wall_s')} s of logged steps), "
+                     f"{meta.get('train_tuples')} tuples from {meta.get('train_scenes')} scenes of {data.get('train')}, "
+                     f"{data.get('width')}x{data.get('height')}, {data.get('train_sources') or data.get('num_sources')} "
+                     f"training sources, seed {train.get('seed')}, torch {meta.get('torch')}")
+        val = meta.get("validation")
+        if val:
+            lines.append(f"- validation ({data.get('val')}, {val.get('frames')} tuples, step {val.get('step')}): "
+                         f"AbsDiff {val['abs_diff']:.4f} m, AbsRel {val['abs_rel']:.4f}, "
+                         f"delta<1.25 {val['delta_1.25']:.3f}")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    import sys
+
+    for arg in sys.argv[1:]:
+        print(describe(Path(arg)))
