@@ -153,6 +153,22 @@ def sparse_depth_map(observations: Observations, camera: PinholeCamera, max_dept
     return depth
 
 
+def resize_sparse_depth(sparse: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Move every valid sparse pixel to its pixel at the new size (the nearest point wins);
+    nothing is interpolated. (H, W) -> (height, width) float32."""
+    h, w = sparse.shape
+    out = np.zeros((height, width), np.float32)
+    v, u = np.nonzero(np.isfinite(sparse) & (sparse > 0))
+    if u.size == 0:
+        return out
+    d = sparse[v, u].astype(np.float32)
+    uu = np.clip(np.round((u + 0.5) * width / w - 0.5).astype(np.int64), 0, width - 1)
+    vv = np.clip(np.round((v + 0.5) * height / h - 0.5).astype(np.int64), 0, height - 1)
+    order = np.argsort(-d)
+    out[vv[order], uu[order]] = d[order]
+    return out
+
+
 def render_mesh_depth(mesh: Mesh, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.ndarray:
     """HxW float32 z-depth of ``mesh`` seen from ``world_T_cam`` (0 where no surface)."""
     from smapkit._o3d import open3d

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from smapkit.errors import SmapkitError
+from smapkit.geometry import resize_sparse_depth
 from smapkit.simulation import SparseNoise, simulate_sparse_depth
 from smapkit.types import PinholeCamera
 
@@ -86,12 +87,12 @@ def index_scene(dataset: str, path: Path, spec: TupleSpec) -> SceneTuples:
         return SceneTuples(str(path), tuple(tuple(t) for t in data["tuples"]))
     from smapkit.interfaces import KeyframeMap
     from smapkit.registry import default_registry
-    from smapkit_plugins.groundtruth_tracker import GroundTruthTracker, GroundTruthTrackerConfig
 
     loader = build_loader(dataset, path)
     reg = default_registry()
     selector = reg.build("keyframes", "penalty", reg.get("keyframes", "penalty").config(num_sources=spec.num_sources))
-    tracker = GroundTruthTracker(GroundTruthTrackerConfig(keyframe_distance=spec.keyframe_distance))
+    tracker = reg.build("tracker", "groundtruth",
+                        reg.get("tracker", "groundtruth").config(keyframe_distance=spec.keyframe_distance))
     kmap = KeyframeMap()
     tracker.start(loader.rig, kmap)
     by_ts = {int(r.timestamp_ns): i for i, r in enumerate(loader.records)}
@@ -176,8 +177,6 @@ class TupleDataset(torch.utils.data.Dataset):
             depths.append(cv2.resize(depth, (o.width, o.height), interpolation=cv2.INTER_NEAREST)
                           if depth.shape != (o.height, o.width) else depth)
             poses.append(np.asarray(record.gt_world_T_cam, np.float64))
-        from smapkit_plugins.networks.inputs import resize_sparse_depth
-
         sparse = resize_sparse_depth(sparse, o.height, o.width)
         images = np.stack(images)
         if o.augment:

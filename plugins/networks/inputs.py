@@ -5,6 +5,7 @@ import cv2
 import numpy as np
 import torch
 
+from smapkit.geometry import resize_sparse_depth  # noqa: F401 (the networks' input step)
 from smapkit.types import PinholeCamera
 
 
@@ -22,22 +23,6 @@ def image_tensor(image: np.ndarray, height: int, width: int) -> torch.Tensor:
     if rgb.shape[:2] != (height, width):
         rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
     return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255.0
-
-
-def resize_sparse_depth(sparse: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Move every valid sparse pixel to its pixel at the new size (the nearest point wins);
-    nothing is interpolated. (H, W) -> (height, width) float32."""
-    h, w = sparse.shape
-    out = np.zeros((height, width), np.float32)
-    v, u = np.nonzero(np.isfinite(sparse) & (sparse > 0))
-    if u.size == 0:
-        return out
-    d = sparse[v, u].astype(np.float32)
-    uu = np.clip(np.round((u + 0.5) * width / w - 0.5).astype(np.int64), 0, width - 1)
-    vv = np.clip(np.round((v + 0.5) * height / h - 0.5).astype(np.int64), 0, height - 1)
-    order = np.argsort(-d)
-    out[vv[order], uu[order]] = d[order]
-    return out
 
 
 def K_tensor(camera: PinholeCamera, height: int, width: int) -> torch.Tensor:
