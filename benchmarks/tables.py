@@ -3,6 +3,7 @@ through ``smapkit.runner.run`` with a config composed by ``smapkit.config.compos
 (the CLI's path), and each run's ``metrics.json`` is collected into the table.
 
     python benchmarks/tables.py mvs [--quick]        # "MVS depth" (Table 1) and "MVS mesh" (Table 2)
+    python benchmarks/tables.py mapping [--quick]    # "Mapping system" (Tables 3-5): VIO/VO + MVS + fusion, 3 runs each
     python benchmarks/tables.py runtime [--quick]    # "Runtime" (Table 7): per-stage ms of the default system
     python benchmarks/tables.py ablation --sweep multirun/DATE/TIME   # "Ablation" (Table 6) from a Hydra sweep
     python benchmarks/tables.py all --quick          # every table on tiny inputs (CI)
@@ -17,35 +18,44 @@ a row saying so (its SmapkitError), never dropped.
 Data: held-out synthetic scenes (``SYNTHETIC_SEEDS``, fixed here, never used for training or
 tuning: the training sets use seeds 0 and 500 of ``smapkit.world.training``) and the shared
 real HoloLens frames (``../shared/data/hololens_office``; skipped with a printed reason when
-absent). Writes ``tables_<table>[_quick].{json,md}`` into ``--out`` (``benchmarks/results``);
-run folders go to ``--work`` (a temporary folder unless given).
+absent). Writes ``tables_<table>[_quick].{json,md}`` into ``--out`` (``benchmarks/results``)
+and the pictures into ``<out>/<table>[_quick]/``; run folders go to ``--work`` (a temporary
+folder unless given).
+
+``--rows KEYS`` runs only some rows (comma-separated keys, ``networks``: the rows that need
+trained weights, ``classical``: the others) and merges them into the committed report of the
+same table, keeping its other rows; e.g. after new weights land:
+``python benchmarks/tables.py mvs --rows networks`` (see the README for each table's command).
+The mapping table lives in ``table_mapping.py``, the row harness in ``table_runs.py``, the
+pictures in ``table_pictures.py``.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
-import traceback
+import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: spinning idle threads slow a busy CPU
 
 import yaml
 from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table, write_results
+import table_runs
+from table_mapping import FULL, QUICK, mapping_report, mapping_rows, run_mapping
+from table_pictures import add_pictures, pictures_markdown
+from table_runs import (DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, kept, merge_runs, order_like, run_row, select_rows,
+                        slug, table, table_markdown)
 
 SYNTHETIC_SEEDS = (1001, 1002, 1003)   # held out: scene and trajectory seed of each sequence
 QUICK_SEEDS = (1001,)
 HOLOLENS = ROOT.parent / "shared" / "data" / "hololens_office"
 
-DEPTH_COLUMNS = [("AbsDiff", "abs_diff"), ("AbsRel", "abs_rel"), ("SqRel", "sq_rel"), ("RMSE", "rmse"),
-                 ("δ<1.05", "delta_1.05"), ("δ<1.10", "delta_1.10"), ("δ<1.25", "delta_1.25"),
-                 ("predicted", "valid_pred_fraction")]
-MESH_COLUMNS = [("Acc (m)", "accuracy_m"), ("Comp (m)", "completeness_m"), ("Chamfer (m)", "chamfer_m"),
-                ("Prec", "precision"), ("Recall", "recall"), ("F-score", "fscore")]
 RUNTIME_STAGES = ("tracking", "backend", "selection", "completion", "mvs", "fusion", "meshing")
 RUNTIME_TOTALS = ("per_frame", "fps", "realtime_factor")
 
@@ -55,21 +65,25 @@ log = logging.getLogger("benchmarks.tables")
 # ---------------------------------------------------------------- configurations
 
 
-def mvs_rows(quick: bool) -> list[tuple[str, list[str]]]:
-    """``(row label, overrides)`` of the MVS tables; quick: small working sizes, few planes."""
+# ---------------------------------------------------------------- MVS tables (1-2)
+
+
+def mvs_rows(quick: bool) -> list[RowSpec]:
+    """The MVS tables' rows; quick: small working sizes, few planes."""
     planes = ["mvs.width=128", "mvs.height=96", "mvs.num_planes=16"] if quick else []
     net = ["mvs.height=96"] if quick else []
     comp = ["completer.height=96"] if quick else []
-    return [("planesweep", ["completer=interp", "mvs=planesweep", *planes]),
-            ("prior alone (completer=interp)", ["completer=interp", "mvs=prior"]),
-            ("prior alone (completer=spa)", ["completer=spa", "mvs=prior", *comp]),
-            ("simplerecon", ["completer=none", "mvs=simplerecon", *net]),
-            ("spa (completer=spa mvs=spa)", ["completer=spa", "mvs=spa", *comp, *net])]
+    return [RowSpec("planesweep", "planesweep", ["completer=interp", "mvs=planesweep", *planes]),
+            RowSpec("prior_interp", "prior alone (completer=interp)", ["completer=interp", "mvs=prior"]),
+            RowSpec("prior_spa", "prior alone (completer=spa)", ["completer=spa", "mvs=prior", *comp], network=True),
+            RowSpec("simplerecon", "simplerecon", ["completer=none", "mvs=simplerecon", *net], network=True),
+            RowSpec("spa", "spa (completer=spa mvs=spa)", ["completer=spa", "mvs=spa", *comp, *net], network=True)]
 
 
-def datasets(quick: bool) -> list[tuple[str, list[str]]]:
+def datasets(quick: bool, duration_s: float | None = None) -> list[tuple[str, list[str]]]:
     """``(dataset label, overrides)``: held-out synthetic sequences, then the HoloLens frames."""
-    size = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2"] if quick else []
+    size = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2"] if quick else \
+        ([f"dataset.duration_s={duration_s:g}"] if duration_s else [])
     out = [(f"synthetic seed {s}", ["dataset=synthetic", f"dataset.scene_seed={s}",
                                     f"dataset.trajectory_seed={s}", *size])
            for s in (QUICK_SEEDS if quick else SYNTHETIC_SEEDS)]
@@ -86,92 +100,16 @@ def common_overrides(quick: bool) -> list[str]:
     return ["tracker=groundtruth", "pipeline.parallel=false", "progress.enabled=false", *quick_eval]
 
 
-# ---------------------------------------------------------------- running one row
-
-
-def run_row(label: str, dataset: str, overrides: list[str], run_dir: Path) -> dict:
-    """Run one configuration into ``run_dir``; a row with ``status`` ok, unavailable (the
-    plugin, its weights or the data are missing: the SmapkitError's message) or failed."""
-    from smapkit.config import compose_config
-    from smapkit.errors import SmapkitError
-    from smapkit.runner import run
-
-    row = {"row": label, "dataset": dataset, "overrides": overrides, "run_dir": str(run_dir)}
-    print(f"[tables] {dataset} / {label}: python -m smapkit {' '.join(overrides)}", flush=True)
-    try:
-        cfg = compose_config(overrides)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        _write_hydra_files(run_dir, cfg, overrides)
-        metrics = run(cfg, run_dir)
-    except SmapkitError as exc:
-        print(f"[tables]   unavailable: {exc}", flush=True)
-        return row | {"status": "unavailable", "reason": str(exc)}
-    except Exception as exc:  # reported as a row, with the traceback in the run folder
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "error.txt").write_text(traceback.format_exc())
-        print(f"[tables]   failed: {type(exc).__name__}: {exc}", flush=True)
-        return row | {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
-    return row | {"status": "ok", "metrics": _kept(metrics)}
-
-
-def _write_hydra_files(run_dir: Path, cfg, overrides: list[str]) -> None:
-    """``.hydra/overrides.yaml`` and ``config.yaml`` as the CLI writes them, so
-    ``python -m smapkit.evaluate RUN_DIR`` and the ablation collector read these runs too."""
-    from omegaconf import OmegaConf
-
-    hydra_dir = run_dir / ".hydra"
-    hydra_dir.mkdir(parents=True, exist_ok=True)
-    (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(list(overrides)))
-    OmegaConf.save(cfg, hydra_dir / "config.yaml")
-
-
-def _kept(metrics: dict) -> dict:
-    keep = ("dataset", "plugins", "frames", "keyframes", "mapped_keyframes", "depth", "depth_fused", "mesh",
-            "trajectory", "timing_ms", "memory", "wall_s", "faults")
-    out = {k: metrics[k] for k in keep if k in metrics}
-    if isinstance(out.get("faults"), dict):
-        out["faults"] = {"total": out["faults"].get("total", 0), "counts": out["faults"].get("counts", {})}
-    return out
-
-
-# ---------------------------------------------------------------- tables
-
-
-def _cells(row: dict, group: str, columns) -> list:
-    if row["status"] != "ok":
-        return [f"{row['status']}: {row['reason']}"] + [None] * (len(columns) - 1)
-    values = row["metrics"].get(group)
-    if not values:
-        return [f"no {group} scores (no ground truth or no mapped keyframe)"] + [None] * (len(columns) - 1)
-    return [values.get(key) for _, key in columns]
-
-
-def table(title: str, rows: list[dict], group: str, columns) -> dict:
-    """A table as JSON: column names, and per row its label, dataset, status and values."""
-    return {"title": title, "columns": [c for c, _ in columns], "metrics_group": group,
-            "rows": [{"row": r["row"], "dataset": r["dataset"], "status": r["status"],
-                      "reason": r.get("reason"), "overrides": r["overrides"],
-                      "values": ({k: r["metrics"].get(group, {}).get(k) for _, k in columns}
-                                 if r["status"] == "ok" else None)} for r in rows]}
-
-
-def table_markdown(rows: list[dict], group: str, columns) -> list[str]:
-    lines = []
-    for ds in dict.fromkeys(r["dataset"] for r in rows):
-        sub = [r for r in rows if r["dataset"] == ds]
-        lines += [f"**{ds}**", ""]
-        lines += markdown_table(["row"] + [c for c, _ in columns],
-                                [[r["row"], *_cells(r, group, columns)] for r in sub])
-        lines.append("")
-    return lines
-
-
-def bench_mvs(quick: bool, work: Path) -> tuple[dict, str]:
+def run_mvs(specs: list[RowSpec], quick: bool, work: Path, duration_s: float | None = None) -> list[dict]:
     rows = []
-    for ds_label, ds_over in datasets(quick):
-        for label, row_over in mvs_rows(quick):
-            slug = f"{_slug(ds_label)}/{_slug(label)}"
-            rows.append(run_row(label, ds_label, [*ds_over, *common_overrides(quick), *row_over], work / slug))
+    for ds_label, ds_over in datasets(quick, duration_s):
+        for spec in specs:
+            rows.append(run_row(spec.label, ds_label, [*ds_over, *common_overrides(quick), *spec.overrides],
+                                work / slug(ds_label) / spec.key, key=spec.key))
+    return rows
+
+
+def mvs_report(rows: list[dict], quick: bool) -> tuple[dict, list[str]]:
     depth = table("MVS depth", rows, "depth", DEPTH_COLUMNS)
     mesh = table("MVS mesh", rows, "mesh", MESH_COLUMNS)
     result = {"protocol": "tracker=groundtruth (simulated sparse points), keyframes=penalty, fuser=open3d, "
@@ -186,7 +124,7 @@ def bench_mvs(quick: bool, work: Path) -> tuple[dict, str]:
            "(synthetic: the scene mesh; HoloLens: a 1 cm fusion of its sensor depth) at 5 cm.", ""]
     md += table_markdown(rows, "mesh", MESH_COLUMNS)
     md += _shortfalls(rows)
-    return result, "\n".join(md)
+    return result, md
 
 
 def _shortfalls(rows: list[dict]) -> list[str]:
@@ -207,30 +145,39 @@ def _shortfalls(rows: list[dict]) -> list[str]:
     return (["## Against the paper's pattern", "", *notes, ""] if notes else [])
 
 
-def runtime_rows(quick: bool) -> list[tuple[str, list[str]]]:
-    """``(row, overrides)`` of the runtime table: the default system, a sweep over the plane
-    sweep's resolution and number of sources (the default is 256x192, 7 sources), and the
-    paper's full system (full mode only; a row saying so until its weights exist)."""
+# ---------------------------------------------------------------- runtime (Table 7)
+
+
+def runtime_rows(quick: bool) -> list[RowSpec]:
+    """The runtime table's rows: the default system (as shipped: ``completer=spa``, plane
+    sweep), a sweep over the plane sweep's resolution and number of sources (default 256x192,
+    7 sources), the classical system without weights, and the paper's full system."""
     if quick:
         tiny = ["mvs.width=128", "mvs.height=96", "mvs.num_planes=16"]
-        return [("default system", tiny), ("default, 2 sources", [*tiny, "mvs.max_sources=2"])]
-    return [("default system", []),
-            ("default, MVS 128x96", ["mvs.width=128", "mvs.height=96"]),
-            ("default, MVS 512x384", ["mvs.width=512", "mvs.height=384"]),
-            ("default, 3 sources", ["mvs.max_sources=3"]),
-            ("default, 5 sources", ["mvs.max_sources=5"]),
-            ("paper system (gtsam_vio + completer=spa + mvs=spa)", ["tracker=gtsam_vio", "completer=spa", "mvs=spa"])]
+        return [RowSpec("default", "default system", tiny, network=True),
+                RowSpec("default_2src", "default, 2 sources", [*tiny, "mvs.max_sources=2"], network=True)]
+    return [RowSpec("default", "default system", [], network=True),
+            RowSpec("default_128", "default, MVS 128x96", ["mvs.width=128", "mvs.height=96"], network=True),
+            RowSpec("default_512", "default, MVS 512x384", ["mvs.width=512", "mvs.height=384"], network=True),
+            RowSpec("default_3src", "default, 3 sources", ["mvs.max_sources=3"], network=True),
+            RowSpec("default_5src", "default, 5 sources", ["mvs.max_sources=5"], network=True),
+            RowSpec("classical", "classical system (completer=interp, no weights)", ["completer=interp"]),
+            RowSpec("paper", "paper system (gtsam_vio + completer=spa + mvs=spa)",
+                    ["tracker=gtsam_vio", "completer=spa", "mvs=spa"], network=True)]
 
 
-def bench_runtime(quick: bool, work: Path) -> tuple[dict, str]:
-    """The default system (``python -m smapkit`` as shipped, parallel threads) on a held-out
-    sequence: per-stage milliseconds, per-frame time, FPS, real-time factor, peak memory."""
+def run_runtime(specs: list[RowSpec], quick: bool, work: Path) -> list[dict]:
+    """The default system (``python -m smapkit`` as shipped, parallel threads) on a held-out sequence."""
     size = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "evaluation.mesh_samples=20000"] \
         if quick else []
     seed = SYNTHETIC_SEEDS[0]
     base = [f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}", "progress.enabled=false", *size]
-    rows = [run_row(label, f"synthetic seed {seed}", [*base, *extra], work / "runtime" / _slug(label))
-            for label, extra in runtime_rows(quick)]
+    return [run_row(s.label, f"synthetic seed {seed}", [*base, *s.overrides], work / "runtime" / s.key, key=s.key)
+            for s in specs]
+
+
+def runtime_report(rows: list[dict]) -> tuple[dict, list[str]]:
+    """Per-stage milliseconds, per-frame time, FPS, real-time factor and peak memory per row."""
     timings = [r.get("metrics", {}).get("timing_ms", {}) for r in rows]
     stages = [s for s in RUNTIME_STAGES if any(s in t for t in timings)]
     columns = [*stages, *RUNTIME_TOTALS, "peak_rss_mb"]
@@ -243,7 +190,7 @@ def bench_runtime(quick: bool, work: Path) -> tuple[dict, str]:
                                               for r, v in zip(rows, values)]}},
               "runs": rows}
     md = ["## Runtime (Table 7 protocol)", "",
-          "The default system (ground-truth tracking, penalty selection, interpolation prior, plane sweep, "
+          "The default system (ground-truth tracking, penalty selection, the completion network's prior, plane sweep, "
           "Open3D TSDF; parallel threads) on a held-out synthetic sequence, and variants of it. Stage columns are "
           "milliseconds per call as `metrics.json` reports them (tracking per frame; selection, completion, MVS, "
           "fusion per keyframe; meshing per extraction).", ""]
@@ -252,12 +199,13 @@ def bench_runtime(quick: bool, work: Path) -> tuple[dict, str]:
                          [[r["row"], *v.values()] if v else [r["row"], f"{r['status']}: {r['reason']}",
                                                              *[None] * (len(columns) - 1)]
                           for r, v in zip(rows, values)])
+    md.append("")
     for r, v in zip(rows, values):
         rtf = v.get("realtime_factor") if v else None
         if rtf is not None:
-            md.append(f"\n- {r['row']}: real-time factor {rtf}, " + (
+            md.append(f"- {r['row']}: real-time factor {rtf}, " + (
                 "faster than real time." if rtf >= 1 else "slower than real time (target: at least 1 on this CPU)."))
-    return result, "\n".join(md) + "\n"
+    return result, md + [""]
 
 
 # ---------------------------------------------------------------- ablation (Hydra multirun)
@@ -288,9 +236,9 @@ def collect_sweep(sweep_dir: Path) -> list[dict]:
             continue
         metrics = json.loads(metrics_file.read_text())
         if "error" in metrics:
-            rows.append(row | {"status": "failed", "reason": metrics["error"], "metrics": _kept(metrics)})
+            rows.append(row | {"status": "failed", "reason": metrics["error"], "metrics": kept(metrics)})
         else:
-            rows.append(row | {"status": "ok", "metrics": _kept(metrics)})
+            rows.append(row | {"status": "ok", "metrics": kept(metrics)})
     return rows
 
 
@@ -309,7 +257,7 @@ def ablation_report(rows: list[dict], sweep_dir: Path) -> tuple[dict, str]:
     md = ["## Ablation (Table 6 protocol)", "", f"Jobs of the Hydra multirun sweep `{sweep_dir}` (one row per "
           "job; the row names the overrides that differ between jobs).", ""]
     md += markdown_table(["job", *(c for c, _ in columns)], lines)
-    return result, "\n".join(md) + "\n"
+    return result, md + [""]
 
 
 def run_quick_sweep(work: Path) -> Path:
@@ -333,65 +281,112 @@ def run_quick_sweep(work: Path) -> Path:
 # ---------------------------------------------------------------- command line
 
 
-def _slug(text: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in text).strip("_")
+
+# ---------------------------------------------------------------- command line
 
 
-def _report(name: str, title: str, meta: dict, result: dict, body: str, out: Path, quick: bool) -> None:
+def _report(name: str, title: str, meta: dict, result: dict, body: list[str], out: Path, quick: bool,
+            pictures: list[str] = ()) -> None:
     result = {**meta, "quick": quick, **result}
-    md = "\n".join([f"# {title}", "", *header_markdown(meta), "",
-                    *(["Quick mode: tiny inputs (128x96, 2 s, 16 planes), so the numbers only show that the code "
-                       "runs; the full tables come from the same command without `--quick`.", ""] if quick else []),
-                    body])
-    if not quick:
-        md += _pictures(result.get("runs", []), out, f"tables_{name}")
-    paths = write_results(out, f"tables_{name}{'_quick' if quick else ''}", result, md)
-    print(md)
+    md = [f"# {title}", "", *header_markdown(meta), "",
+          *(["Quick mode: tiny inputs (low resolution, seconds-long sequences, few planes), so the numbers only show "
+             "that the code runs; the full tables come from the same command without `--quick`.", ""] if quick else []),
+          *body, *pictures]
+    paths = write_results(out, f"tables_{name}{'_quick' if quick else ''}", result, "\n".join(md))
+    print("\n".join(md))
     print("wrote", *map(str, paths))
 
 
-def _pictures(rows: list[dict], out: Path, folder: str) -> str:
-    """Copy each finished run's ``mesh.png`` (the fused mesh from a fixed viewpoint) and
-    ``trajectory.png`` beside the report; the Markdown lines that show them."""
-    lines = []
-    for r in rows:
-        run_dir = Path(r.get("run_dir", ""))
-        if r["status"] != "ok" or not (run_dir / "mesh.png").is_file():
-            continue
-        dst = out / folder
-        dst.mkdir(parents=True, exist_ok=True)
-        stem = _slug(f"{r['dataset']}_{r['row']}")
-        shutil.copyfile(run_dir / "mesh.png", dst / f"{stem}_mesh.png")
-        lines.append(f"| {r['dataset']} | {r['row']} | ![mesh]({folder}/{stem}_mesh.png) |")
-    if not lines:
-        return ""
-    return "\n".join(["", "## Fused meshes (fixed viewpoint)", "", "| data | row | mesh |", "|---|---|---|", *lines, ""])
+def _settings_check(previous: dict, settings: dict, stem: str) -> None:
+    old = previous.get("settings")
+    if old is not None and {k: old.get(k) for k in settings} != json.loads(json.dumps(settings)):
+        from smapkit.errors import SmapkitError
+        raise SmapkitError(f"--rows merges into {stem}.json, made with settings {old}; these are {settings}: "
+                           "use the same --seeds/--runs/--duration/--depth-cap, or run every row (no --rows)")
+
+
+def _one_table(name: str, title: str, specs_all: list[RowSpec], run_fn, report_fn, a, meta: dict,
+               settings: dict, trajectories: bool, picture_rows=lambda rows: rows) -> None:
+    """Run the chosen rows of one table, merge them into the committed report with ``--rows``,
+    draw the pictures of the runs made now and write the report."""
+    stem = f"tables_{name}{'_quick' if a.quick else ''}"
+    previous = json.loads((a.out / f"{stem}.json").read_text()) if (a.rows and (a.out / f"{stem}.json").is_file()) else {}
+    if a.rows:
+        _settings_check(previous, settings, stem)
+    specs = select_rows(specs_all, a.rows)
+    rows = run_fn(specs)
+    try:
+        gt_meshes = add_pictures(picture_rows(rows), a.out, name + ("_quick" if a.quick else ""), trajectories)
+    except Exception as exc:  # the tables matter more than their pictures
+        print(f"[tables] pictures failed: {type(exc).__name__}: {exc}", flush=True)
+        gt_meshes = {}
+    if a.rows:
+        rows = order_like(merge_runs(previous.get("runs", []), rows), specs_all)
+        gt_meshes = {**previous.get("pictures", {}), **gt_meshes}
+    result, body = report_fn(rows)
+    result |= {"settings": settings, "pictures": gt_meshes, "rows_run": a.rows or "all"}
+    _report(name, title, meta, result, body, a.out, a.quick, pictures_markdown(picture_rows(rows), gt_meshes))
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("table", choices=("mvs", "runtime", "ablation", "all"))
-    p.add_argument("--quick", action="store_true", help="tiny inputs (one seed, 128x96, 2 s, 20 HoloLens frames)")
-    p.add_argument("--out", type=Path, default=RESULTS, help="where the JSON and Markdown go")
+    p.add_argument("table", choices=("mvs", "mapping", "runtime", "ablation", "all"))
+    p.add_argument("--quick", action="store_true", help="tiny inputs (one seed, low resolution, seconds-long sequences)")
+    p.add_argument("--rows", default=None,
+                   help="only these rows (comma-separated keys, or networks / classical), merged into the committed report")
+    p.add_argument("--out", type=Path, default=RESULTS, help="where the JSON, Markdown and pictures go")
     p.add_argument("--work", type=Path, default=None, help="where the run folders go (default: a temporary folder)")
     p.add_argument("--sweep", type=Path, default=None,
                    help="ablation: a Hydra multirun folder to collect (quick without it: a tiny 2-job sweep is run)")
+    p.add_argument("--seeds", default=None, help="mapping: held-out seeds, comma-separated (default %s)"
+                   % ",".join(map(str, FULL["seeds"])))
+    p.add_argument("--runs", type=int, default=None, help=f"mapping: runs per configuration (default {FULL['runs']})")
+    p.add_argument("--duration", type=float, default=None,
+                   help=f"seconds per synthetic sequence (mapping default {FULL['duration_s']:g}; mvs default: the dataset's 15)")
+    p.add_argument("--budget-s", type=float, default=None,
+                   help="wall-clock seconds after which no further run starts (those rows say 'skipped')")
+    p.add_argument("--depth-cap", type=float, default=3.0,
+                   help="mapping: score depth within this many metres (the paper's EuRoC 3 m); 0: no cap")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if a.table == "ablation" and a.sweep is None and not a.quick:
         p.error("ablation needs --sweep DIR (a multirun folder), or --quick to run a tiny sweep")
     meta = header()
+    if a.budget_s:
+        table_runs.DEADLINE[:] = [time.monotonic() + a.budget_s]
     temporary = a.work is None
     work = Path(tempfile.mkdtemp(prefix="smapkit-tables-")) if temporary else a.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
     from smapkit.errors import SmapkitError
     try:
+        size = dict(QUICK if a.quick else FULL)
+        if a.seeds:
+            size["seeds"] = tuple(int(s) for s in a.seeds.split(","))
+        if a.runs:
+            size["runs"] = a.runs
+        if a.duration and not a.quick:
+            size["duration_s"] = a.duration
+        if min(size["seeds"]) < 1000:
+            p.error("--seeds: held-out seeds are 1000 or more (lower seeds are training/tuning seeds)")
         if a.table in ("mvs", "all"):
-            result, body = bench_mvs(a.quick, work / "mvs")
-            _report("mvs", "MVS depth and mesh tables", meta, result, body, a.out, a.quick)
+            _one_table("mvs", "MVS depth and mesh tables", mvs_rows(a.quick),
+                       lambda specs: run_mvs(specs, a.quick, work / "mvs", None if a.quick else a.duration),
+                       lambda rows: mvs_report(rows, a.quick), a, meta,
+                       {"duration_s": None if a.quick else a.duration}, trajectories=False)
+        if a.table in ("mapping", "all"):
+            cap = a.depth_cap or None
+            settings = {**size, "seeds": list(size["seeds"]), "difficulties": list(size["difficulties"]),
+                        "depth_cap_m": cap}
+            first = size["seeds"][0]
+            _one_table("mapping", "Mapping system table", mapping_rows(a.quick),
+                       lambda specs: run_mapping(specs, size, cap, a.quick, work / "mapping"),
+                       lambda rows: mapping_report(rows, mapping_rows(a.quick), settings), a, meta, settings,
+                       trajectories=True,
+                       picture_rows=lambda rows: [r for r in rows if r.get("run") == 0 and r.get("seed") == first])
         if a.table in ("runtime", "all"):
-            result, body = bench_runtime(a.quick, work)
-            _report("runtime", "Runtime table", meta, result, body, a.out, a.quick)
+            _one_table("runtime", "Runtime table", runtime_rows(a.quick),
+                       lambda specs: run_runtime(specs, a.quick, work), runtime_report, a, meta, {}, trajectories=False,
+                       picture_rows=lambda rows: [])
         if a.table == "all" and a.sweep is None and not a.quick:
             print("skipping the ablation table: give --sweep DIR (run the sweep first, see the README)")
         elif a.table in ("ablation", "all"):

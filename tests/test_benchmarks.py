@@ -1,6 +1,8 @@
 """benchmarks/tables.py: the quick mode of every table runs end to end (real runs through
-smapkit.runner.run and a real two-job Hydra multirun sweep), and the JSON / Markdown reports
-have the structure the README promises. Values are not checked (tiny inputs)."""
+smapkit.runner.run and a real two-job Hydra multirun sweep), the JSON / Markdown reports have
+the structure the README promises and link pictures that exist; values are checked where tiny
+inputs still bound them (fractions, the ATE of a tracked sequence, Sim3 for monocular rows).
+The mapping table's averaging, row choice and ``--rows`` merging are checked on their own."""
 from __future__ import annotations
 
 import json
@@ -8,6 +10,8 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+import importlib.util
 
 import pytest
 import yaml
@@ -60,6 +64,125 @@ def test_mvs_tables_have_every_row_on_every_dataset(quick):
     for title in ("## MVS depth", "## MVS mesh", "Command: `python benchmarks/tables.py all --quick"):
         assert title in md
     assert all(label in md for label in labels)
+
+
+def _linked_pictures(folder: Path, md: str, name: str) -> list[str]:
+    links = [line.split("](", 1)[1].split(")", 1)[0] for line in md.splitlines() if "![" in line]
+    for link in links:
+        assert link.startswith(f"{name}_quick/") and (folder / link).stat().st_size > 1000, link
+    return links
+
+
+def test_mvs_report_links_depth_panels_and_fixed_view_meshes(quick):
+    result, md = _report(quick / "results", "mvs")
+    links = _linked_pictures(quick / "results", md, "mvs")
+    ok = [r for r in result["runs"] if r["status"] == "ok"]
+    assert ok and all({"depth", "mesh"} <= set(r["pictures"]) for r in ok)
+    assert set(result["pictures"]) >= {"synthetic seed 1001"}   # the scene's GT mesh from the same viewpoint
+    assert result["pictures"]["synthetic seed 1001"]["gt_mesh"] in links and "## Pictures" in md
+
+
+def test_mapping_table_scores_vio_and_monocular_runs(quick):
+    result, md = _report(quick / "results", "mapping")
+    assert result["settings"]["depth_cap_m"] == 3.0 and result["settings"]["runs"] == 2
+    assert min(result["settings"]["seeds"]) >= 1000
+    keys = ["vio_planesweep", "vo_planesweep", "baseline", "ours", "ours_mono"]
+    agg = {e["key"]: e for e in result["aggregated"]}
+    assert list(agg) == keys and all(e["difficulty"] == "medium" for e in agg.values())
+    assert [agg[k]["total"] for k in keys] == [2, 2, 1, 1, 1]   # quick: the network rows run once
+    runs = result["runs"]
+    assert len(runs) == 7 and all(r["status"] in STATUSES for r in runs)
+    assert {"tracker=gtsam_vio", "completer=spa", "mvs=spa"} <= set({r["key"]: r["overrides"] for r in runs}["ours"])
+    for r in runs:
+        assert "evaluation.depth_max=3" in r["overrides"] and f"seed={r['run']}" in r["overrides"]
+    for key, align in (("vio_planesweep", "se3"), ("vo_planesweep", "sim3")):
+        mine = [r for r in runs if r["key"] == key and r["status"] == "ok"]
+        assert mine, (key, [r.get("reason") for r in runs if r["key"] == key])
+        for r in mine:
+            m = r["metrics"]
+            assert m["trajectory"]["align"] == align and 0 < m["trajectory"]["ate_rmse_m"] < 0.5
+            assert {"depth", "depth_fused", "mesh"} <= set(m)
+            assert 0 < m["depth"]["abs_rel"] < 1 and 0 <= m["mesh"]["fscore"] <= 1
+        values = agg[key]["values"]
+        ate = [r["metrics"]["trajectory"]["ate_rmse_m"] for r in mine]
+        assert values["trajectory"]["ate_rmse_m"] == pytest.approx(sum(ate) / len(ate))
+        assert agg[key]["ok"] == len(mine) and set(values) == {"depth", "depth_fused", "mesh", "trajectory"}
+    for e in agg.values():
+        if e["values"] is None:   # a row whose plugin or weights are missing says so
+            assert e["status"] == "unavailable" and e["reason"] and f"{e['row']} | 0/1 | unavailable" in md
+    for title in ("## Mapping system", "(fused)", "ATE (m)", "within 3 m", "### Against the paper's pattern"):
+        assert title in md
+    links = _linked_pictures(quick / "results", md, "mapping")
+    assert any(link.endswith("_trajectory.png") for link in links)
+    assert any(link.endswith("_depth.png") for link in links) and any(link.endswith("_mesh.png") for link in links)
+
+
+def _module(monkeypatch, name: str):
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _run(row: str, difficulty: str, seed: int, run: int, ate: float | None, status: str = "ok") -> dict:
+    out = {"row": row, "key": row, "dataset": f"{difficulty} seed {seed}", "difficulty": difficulty, "seed": seed,
+           "run": run, "status": status, "overrides": [], "reason": None if status == "ok" else "lost"}
+    if status == "ok":
+        out["metrics"] = {"trajectory": {"ate_rmse_m": ate}, "depth": {"abs_rel": ate * 10}}
+    return out
+
+
+def test_mapping_average_is_over_runs_then_seeds_and_skips_failed_runs(monkeypatch):
+    mapping = _module(monkeypatch, "table_mapping")
+    runs = [_run("a", "easy", 1001, 0, 0.1), _run("a", "easy", 1001, 1, 0.3),
+            _run("a", "easy", 1002, 0, 0.5), _run("a", "easy", 1002, 1, None, "failed"),
+            _run("a", "hard", 1001, 0, None, "failed"),
+            _run("b", "easy", 1001, 0, None, "unavailable"), _run("b", "hard", 1001, 0, None, "unavailable")]
+    specs = [mapping.RowSpec("a", "a"), mapping.RowSpec("b", "b", network=True)]
+    agg = {(e["row"], e["difficulty"]): e for e in mapping.aggregate(runs, specs)}
+    easy = agg[("a", "easy")]
+    assert (easy["ok"], easy["total"]) == (3, 4)
+    assert easy["values"]["trajectory"]["ate_rmse_m"] == pytest.approx((0.2 + 0.5) / 2)   # not (0.1+0.3+0.5)/3
+    assert easy["values"]["depth"]["abs_rel"] == pytest.approx(3.5)
+    assert agg[("a", "hard")]["values"] is None and agg[("a", "hard")]["status"] == "failed"
+    assert agg[("a", "average")]["status"] == "incomplete" and "hard: failed" in agg[("a", "average")]["reason"]
+    assert agg[("b", "easy")]["status"] == "unavailable" and agg[("b", "easy")]["reason"] == "lost"
+    _, lines = mapping.mapping_report(runs, specs, {"seeds": [1001, 1002], "difficulties": ["easy", "hard"], "runs": 2,
+                                                 "duration_s": 6.0, "width": 320, "height": 240, "depth_cap_m": 3.0})
+    md = "\n".join(lines)
+    assert "| b | 0/1 | unavailable: lost |" in md and "| a | 0/1 | failed: lost |" in md
+    assert "ours vs baseline cannot be compared yet" in md
+
+
+def test_rows_choice_and_merge(monkeypatch):
+    runs_mod = _module(monkeypatch, "table_runs")
+    specs = [runs_mod.RowSpec("p", "P"), runs_mod.RowSpec("n", "N", network=True), runs_mod.RowSpec("m", "M", network=True)]
+    assert [s.key for s in runs_mod.select_rows(specs, "networks")] == ["n", "m"]
+    assert [s.key for s in runs_mod.select_rows(specs, "classical,m")] == ["p", "m"]
+    assert [s.key for s in runs_mod.select_rows(specs, None)] == ["p", "n", "m"]
+    from smapkit.errors import SmapkitError
+    with pytest.raises(SmapkitError, match="unknown row 'spa'.*m, n, p"):
+        runs_mod.select_rows(specs, "spa")
+    old = [{"dataset": "d", "row": "P", "v": 1}, {"dataset": "d", "row": "N", "v": 1}]
+    merged = runs_mod.merge_runs(old, [{"dataset": "d", "row": "N", "v": 2}, {"dataset": "e", "row": "N", "v": 3}])
+    assert [(r["dataset"], r["row"], r["v"]) for r in merged] == [("d", "P", 1), ("d", "N", 2), ("e", "N", 3)]
+
+
+def test_rows_rerun_merges_into_the_committed_report(quick, tmp_path):
+    """`--rows prior_interp` re-runs one row into a copy of the quick results; the others stay."""
+    out = tmp_path / "results"
+    shutil.copytree(quick / "results", out)
+    before = json.loads((out / "tables_mvs_quick.json").read_text())
+    done = tables("mvs", "--quick", "--rows", "prior_interp", "--out", str(out), cwd=tmp_path)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    after = json.loads((out / "tables_mvs_quick.json").read_text())
+    assert [(r["dataset"], r["row"]) for r in after["runs"]] == [(r["dataset"], r["row"]) for r in before["runs"]]
+    for b, a in zip(before["runs"], after["runs"]):
+        assert (a["run_dir"] == b["run_dir"]) == (a["key"] != "prior_interp"), a["row"]
+    assert after["rows_run"] == "prior_interp" and "planesweep" in (out / "tables_mvs_quick.md").read_text()
+    bad = tables("mapping", "--quick", "--rows", "spa_net", "--out", str(out), cwd=tmp_path)
+    assert bad.returncode == 2 and "unknown row 'spa_net'" in bad.stderr and "vio_planesweep" in bad.stderr
 
 
 def test_runtime_table_has_the_stage_timings(quick):
