@@ -15,27 +15,30 @@ into the cache):
    exist; the seconds from the signal to the exit, the exit status and which outputs exist.
 
 Writes ``reliability.json`` and ``reliability.md`` into ``--out`` (default
-``benchmarks/results``).
+``benchmarks/results``), with the command, date, commit and the machine's load (sampled with
+the memory, per run: a shared machine slows every timing).
 
-    python benchmarks/reliability.py [--quick] [--out DIR]
+    nice -n 10 python benchmarks/reliability.py [--quick] [--seconds S] [--wait-frames N]
+        [--sigterm-after K] [--run-timeout S] [--note TEXT] [--out DIR]
 
-``--quick`` uses a 60-second sequence and shorter runs.
+``--quick`` uses a 60-second sequence and shorter runs. A run still going after
+``--run-timeout`` seconds is sent SIGTERM (it writes its outputs) and reported as cut, with
+its exit status, never edited by hand; ``--note`` adds the reason for a shorter setting to
+the report.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import platform
 import signal
 import subprocess
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from bench_common import ROOT, header, header_markdown, write_results
 
 
 def rss_mb(pid: int) -> float | None:
@@ -50,25 +53,33 @@ def rss_mb(pid: int) -> float | None:
 
 def run_smapkit(args: list[str], run_dir: Path, *, sigterm_after: int | None = None,
                 timeout_s: float = 7200) -> dict:
-    """Run the CLI, sampling its RSS each second; optionally SIGTERM it after N keyframes."""
+    """Run the CLI, sampling its RSS and the load each second; optionally SIGTERM it after N
+    keyframes. After ``timeout_s`` it is sent SIGTERM (``cut``), 120 s later killed."""
     cmd = [sys.executable, "-m", "smapkit", *args, f"hydra.run.dir={run_dir}"]
     t0 = time.monotonic()
     run_dir.mkdir(parents=True, exist_ok=True)
     console = open(run_dir.parent / f"{run_dir.name}.console.txt", "w+")  # a pipe would fill and block the run
     proc = subprocess.Popen(cmd, stdout=console, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     samples: list[tuple[float, float]] = []
-    sent_at = None
+    loads: list[float] = []
+    sent_at = cut_at = None
+    killed = False
     depth_dir = run_dir / "keyframes" / "depth"
     while proc.poll() is None:
         r = rss_mb(proc.pid)
         if r is not None:
             samples.append((round(time.monotonic() - t0, 1), round(r, 1)))
+            loads.append(os.getloadavg()[0])
         if sigterm_after is not None and sent_at is None and depth_dir.is_dir() \
                 and len(list(depth_dir.glob("*.png"))) >= sigterm_after:
             proc.send_signal(signal.SIGTERM)
             sent_at = time.monotonic()
-        if time.monotonic() - t0 > timeout_s:
+        if cut_at is None and sent_at is None and time.monotonic() - t0 > timeout_s:
+            proc.send_signal(signal.SIGTERM)  # cut: it still writes its outputs
+            cut_at = time.monotonic()
+        if cut_at is not None and time.monotonic() - cut_at > 120:
             proc.kill()
+            killed = True
             break
         time.sleep(1.0 if sent_at is None else 0.05)
     proc.wait()
@@ -78,6 +89,12 @@ def run_smapkit(args: list[str], run_dir: Path, *, sigterm_after: int | None = N
     console.close()
     out = {"command": " ".join(["python -m smapkit", *args]), "exit_status": proc.returncode,
            "wall_s": round(end - t0, 1), "rss_samples": len(samples)}
+    if cut_at is not None:
+        out["cut_after_s"] = round(cut_at - t0, 1)
+        out["killed"] = killed
+    if loads:
+        out["load_1min"] = {"min": round(min(loads), 2), "mean": round(sum(loads) / len(loads), 2),
+                            "max": round(max(loads), 2)}
     if samples:
         rss = [s[1] for s in samples]
         out["peak_rss_sampled_mb"] = max(rss)
@@ -100,30 +117,33 @@ def run_smapkit(args: list[str], run_dir: Path, *, sigterm_after: int | None = N
 
 
 def markdown(result: dict) -> str:
-    m = result["machine"]
-    lines = ["# Reliability of long runs", "",
-             f"Command: `{result['command']}`; {result['date']}, commit {result['commit']}.",
-             f"Machine: {m['cpus']} CPUs, {m['platform']}, Python {m['python']}; 1-minute load average "
-             f"at the start {m['load_start']} and at the end {m['load_end']} (shared machine: other jobs "
-             f"slow the runs).", "",
+    lines = ["# Reliability of long runs", "", *header_markdown(result),
+             f"Load average (1 min) sampled during the runs: {result['load_during']}; niceness "
+             f"{result['niceness']}.", "",
              f"Sequence: {result['sequence']}.", "",
              "| run | exit | wall (s) | frames | keyframes | mapped | backlog | peak RSS (MiB, metrics / sampled) "
-             "| RSS at 25/50/75/100 % (MiB) | SIGTERM to exit (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| RSS at 25/50/75/100 % (MiB) | SIGTERM to exit (s) | load 1 min (min / mean / max) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in result["runs"].items():
         met = r.get("metrics", {})
         b = met.get("backlog") or {}
         backlog = (f"{b.get('policy')}: {b.get('dropped_keyframes', 0)} dropped, {b.get('waits', 0)} waits "
                    f"({b.get('wait_s', 0)} s), {b.get('dropped_on_stop', 0)} dropped on stop") if b else "-"
         peak = (met.get("memory") or {}).get("peak_rss_mb")
-        lines.append(f"| {name} | {r['exit_status']} | {r['wall_s']} | {met.get('frames')} | {met.get('keyframes')} | "
+        load = r.get("load_1min") or {}
+        exit_text = str(r["exit_status"]) + (f" (cut by --run-timeout after {r['cut_after_s']} s)"
+                                             if "cut_after_s" in r else "")
+        lines.append(f"| {name} | {exit_text} | {r['wall_s']} | {met.get('frames')} | {met.get('keyframes')} | "
                      f"{met.get('mapped_keyframes')} | {backlog} | {peak} / {r.get('peak_rss_sampled_mb')} | "
-                     f"{r.get('rss_quarters_mb', '-')} | {r.get('sigterm_to_exit_s', '-')} |")
+                     f"{r.get('rss_quarters_mb', '-')} | {r.get('sigterm_to_exit_s', '-')} | "
+                     f"{load.get('min', '-')} / {load.get('mean', '-')} / {load.get('max', '-')} |")
     lines += ["", "Commands:", ""]
     lines += [f"- {name}: `{r['command']}`" for name, r in result["runs"].items()]
     lines += ["", "The SIGTERM run maps the queued keyframes (at most `pipeline.grace_s`, 20 s by default) "
               "and writes every output before it exits with status 143; the time includes scoring the "
               "interrupted run for `metrics.json`."]
+    if result.get("note"):
+        lines += ["", f"Note: {result['note']}"]
     return "\n".join(lines) + "\n"
 
 
@@ -134,6 +154,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=None, help="sequence length (default 600, quick 60)")
     ap.add_argument("--wait-frames", type=int, default=None)
     ap.add_argument("--sigterm-after", type=int, default=5)
+    ap.add_argument("--run-timeout", type=float, default=7200.0, help="seconds before a run is cut (SIGTERM)")
+    ap.add_argument("--note", default="", help="why a shorter setting was used (goes into the report)")
     args = ap.parse_args()
     seconds = args.seconds or (60.0 if args.quick else 600.0)
     wait_frames = args.wait_frames or (100 if args.quick else 40)
@@ -143,33 +165,31 @@ def main() -> None:
     from smapkit.datasets.synthetic import SyntheticConfig, sequence_config
     from smapkit.world.sequence import ensure_sequence
 
+    meta = header()
     t0 = time.monotonic()
     path = ensure_sequence(sequence_config(SyntheticConfig(width=160, height=120, fps=10.0, duration_s=seconds)))
     render_s = time.monotonic() - t0
-    load_start = round(os.getloadavg()[0], 2)
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        runs["long"] = run_smapkit([*seq, "pipeline.backlog=drop_oldest"], tmp / "long")
+        timeout = {"timeout_s": args.run_timeout}
+        runs["long"] = run_smapkit([*seq, "pipeline.backlog=drop_oldest"], tmp / "long", **timeout)
         runs["wait"] = run_smapkit([*seq, "pipeline.backlog=wait", f"pipeline.max_frames={wait_frames}"],
-                                   tmp / "wait")
+                                   tmp / "wait", **timeout)
         runs["sigterm"] = run_smapkit([*seq, "pipeline.backlog=wait"], tmp / "sigterm",
-                                      sigterm_after=args.sigterm_after)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                            cwd=ROOT).stdout.strip()
-    result = {"command": "python benchmarks/reliability.py" + (" --quick" if args.quick else ""),
-              "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "commit": commit,
-              "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                          "python": platform.python_version(), "load_start": load_start,
-                          "load_end": round(os.getloadavg()[0], 2)},
+                                      sigterm_after=args.sigterm_after, **timeout)
+    loads = [r["load_1min"] for r in runs.values() if "load_1min" in r]
+    result = {**meta, "niceness": os.nice(0),
+              "load_during": (f"{min(x['min'] for x in loads)} to {max(x['max'] for x in loads)}, mean "
+                              f"{sum(x['mean'] for x in loads) / len(loads):.1f}") if loads else "-",
+              "load_at_end": round(os.getloadavg()[0], 2),
               "sequence": f"{seconds:g} s at 10 fps, 160x120 ({int(seconds * 10)} frames), cached at {path} "
                           f"(ready after {render_s:.0f} s)",
-              "runs": runs}
-    args.out.mkdir(parents=True, exist_ok=True)
+              "note": args.note, "runs": runs}
     name = "reliability_quick" if args.quick else "reliability"
-    (args.out / f"{name}.json").write_text(json.dumps(result, indent=2) + "\n")
-    (args.out / f"{name}.md").write_text(markdown(result))
-    print(markdown(result))
+    text = markdown(result)
+    write_results(args.out, name, result, text)
+    print(text)
 
 
 if __name__ == "__main__":

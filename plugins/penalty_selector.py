@@ -80,6 +80,12 @@ class PenaltySelector(KeyframeSelector):
             raise SmapkitError(f"keyframes=penalty: need 1 <= min_sources <= num_sources, got "
                                f"{cfg.min_sources} and {cfg.num_sources}")
 
+    @property
+    def history(self) -> int:
+        """Sources come from the ``candidate_pool`` keyframes before the reference, or (the
+        fallbacks) the ``num_sources`` newest ones: older images can be dropped."""
+        return max(self.config.candidate_pool, self.config.num_sources)
+
     def scored_candidates(self, keyframe_map: KeyframeMap, reference_id: int) -> list[tuple[float, int]]:
         """``[(penalty, keyframe_id)]`` of the candidates of ``reference_id``, lowest first."""
         cfg = self.config

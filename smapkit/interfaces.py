@@ -65,6 +65,11 @@ class KeyframeMap:
 
     The tracker adds keyframes and may refine their poses (bundle adjustment); the
     selector reads consistent snapshots. Covisibility weights count shared landmarks.
+
+    Memory stays bounded on long runs: :meth:`release_before` drops the image and the
+    ground-truth depth of keyframes that can no longer be MVS sources (the pipeline calls it
+    with the selector's :attr:`KeyframeSelector.history`); their pose, observations and
+    covisibility stay, and a released keyframe's ``image`` and ``gt_depth`` are None.
     """
 
     def __init__(self) -> None:
@@ -73,6 +78,8 @@ class KeyframeMap:
         self._covisibility: dict[int, dict[int, int]] = {}
         self._seen_by: dict[int, set[int]] = {}   # landmark id -> ids of the keyframes seeing it
         self._position: dict[int, int] = {}       # keyframe id -> insertion position
+        self._order: list[int] = []               # insertion position -> keyframe id
+        self._released = 0                        # positions below this hold no image
 
     def add(self, keyframe: Keyframe) -> None:
         """Store ``keyframe`` and count landmarks it shares with every stored keyframe.
@@ -95,9 +102,36 @@ class KeyframeMap:
                     self._seen_by.get(lid, set()).discard(kid)
             for lid in new_ids:
                 self._seen_by.setdefault(lid, set()).add(kid)
-            self._position.setdefault(kid, len(self._position))
+            if kid not in self._position:
+                self._position[kid] = len(self._order)
+                self._order.append(kid)
             self._covisibility[kid] = weights
-            self._keyframes[kid] = keyframe
+            self._keyframes[kid] = _released(keyframe) if self._position[kid] < self._released else keyframe
+
+    def release_before(self, keyframe_id: int, history: int) -> int:
+        """Drop the image and ground-truth depth of every keyframe inserted more than
+        ``history`` keyframes before ``keyframe_id``; returns how many were released.
+
+        Call it when ``keyframe_id`` is the oldest keyframe that will still be a reference:
+        sources come from the ``history`` keyframes before a reference, so no later window
+        needs the released images. Costs O(newly released keyframes).
+        """
+        with self._lock:
+            end = self._position[keyframe_id] - max(0, int(history))
+            released = 0
+            while self._released < end:
+                kid = self._order[self._released]
+                kf = self._keyframes[kid]
+                if kf.image is not None or kf.gt_depth is not None:
+                    self._keyframes[kid] = _released(kf)
+                    released += 1
+                self._released += 1
+            return released
+
+    def images_held(self) -> int:
+        """Number of stored keyframes that still hold their image."""
+        with self._lock:
+            return sum(1 for kid in self._order[self._released:] if self._keyframes[kid].image is not None)
 
     def set_covisibility(self, a: int, b: int, weight: int) -> None:
         """Override the covisibility weight of keyframes ``a`` and ``b`` (symmetric)."""
@@ -129,6 +163,10 @@ class KeyframeMap:
             return len(self._keyframes)
 
 
+def _released(keyframe: Keyframe) -> Keyframe:
+    return replace(keyframe, image=None, gt_depth=None)
+
+
 class Tracker(ABC):
     """Estimates a metric pose per frame and decides which frames become keyframes."""
 
@@ -147,6 +185,11 @@ class Tracker(ABC):
 
 class KeyframeSelector(ABC):
     """Chooses the reference keyframe and its source keyframes for MVS."""
+
+    history: int | None = None
+    """How far back sources may come from: only the ``history`` keyframes inserted just
+    before the reference can be sources. The pipeline then drops the images of older
+    keyframes (bounded memory on long runs); None (the default) keeps every image."""
 
     @abstractmethod
     def select(self, keyframe_map: KeyframeMap, reference_id: int) -> KeyframeWindow | None:

@@ -28,12 +28,16 @@ Reliability rules (``pipeline.*`` options, counted in the result and in ``metric
   stop to the outputs bounded: once the grace time is over (or after a second request), a
   keyframe still in completion or MVS is not waited for; its thread ends when that call
   returns (at once, with the process, from the CLI). Fusion is always waited for.
+- Memory: images are held only for keyframes that can still be MVS sources. When a
+  reference keyframe enters the depth stage, the keyframes more than the selector's
+  ``history`` before it lose their image and ground-truth depth in the map
+  (:meth:`KeyframeMap.release_before`); a selector without a ``history`` keeps every image.
+  A fused keyframe keeps only what the outputs need (see :class:`MappedKeyframe`).
 """
 from __future__ import annotations
 
 import logging
 import queue
-import resource
 import threading
 import time
 from collections import defaultdict
@@ -47,6 +51,8 @@ from smapkit.errors import SmapkitError
 from smapkit.geometry import sparse_depth_map
 from smapkit.interfaces import (Dataset, DepthCompleter, Fuser, KeyframeMap, KeyframeSelector,
                                 MVSNet, Tracker)
+from smapkit.pipeline_policy import (Fault, FaultPolicy, StageError, StopRequest, _depth_problem,  # noqa: F401
+                                     _released_sources, canonical_mesh, is_rigid, peak_rss_mb)
 from smapkit.types import DepthPrediction, DepthPrior, Keyframe, Mesh, TrackingResult
 
 log = logging.getLogger(__name__)
@@ -89,9 +95,11 @@ class Observer(Protocol):
 class MappedKeyframe:
     """A keyframe that went through MVS: its snapshot, sparse depth, prior and prediction.
 
-    ``sparse_depth`` and ``prior`` are dropped (None) once the keyframe is fused, so a long
-    run holds only the prediction of each mapped keyframe. ``restored`` marks a keyframe
-    read back from a checkpoint (``+resume``) rather than mapped in this run.
+    Once the keyframe is fused, only what the outputs and the scores need is kept: the
+    image, ``sparse_depth``, ``prior`` and the prediction's confidence are dropped (None),
+    so a long run holds per mapped keyframe its predicted depth, pose, camera, observations
+    and ground-truth depth (when the dataset has it). ``restored`` marks a keyframe read
+    back from a checkpoint (``+resume``) rather than mapped in this run.
     """
 
     keyframe: Keyframe
@@ -100,116 +108,6 @@ class MappedKeyframe:
     prior: DepthPrior | None
     prediction: DepthPrediction
     restored: bool = False
-
-
-@dataclass
-class Fault:
-    """One stage failure: which stage and plugin, on which keyframe or frame, and what."""
-
-    group: str
-    plugin: str
-    what: str
-    keyframe_id: int | None = None
-    frame_index: int | None = None
-    timestamp_ns: int | None = None
-
-    def where(self) -> str:
-        parts = []
-        if self.keyframe_id is not None:
-            parts.append(f"keyframe {self.keyframe_id}")
-        if self.frame_index is not None:
-            parts.append(f"frame {self.frame_index}")
-        if self.timestamp_ns is not None:
-            parts.append(f"t={self.timestamp_ns} ns")
-        return ", ".join(parts) or "the run"
-
-    def as_dict(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if v is not None}
-
-
-class StageError(RuntimeError):
-    """A stage failed and the fault policy stops the run (``raise``, or too many in a row).
-
-    The message names the plugin and the keyframe (or frame); ``fault`` holds the details
-    and ``__cause__`` the plugin's own exception, when it raised one.
-    """
-
-    def __init__(self, message: str, fault: Fault) -> None:
-        super().__init__(message)
-        self.fault = fault
-
-
-class FaultPolicy:
-    """Counts stage failures and decides whether the run goes on (thread-safe)."""
-
-    KEEP = 20  # faults listed in full in metrics.json; the rest are only counted
-
-    def __init__(self, mode: str = "skip", max_consecutive: int = 10,
-                 names: dict[str, str] | None = None) -> None:
-        if mode not in ("skip", "raise"):
-            raise ValueError(f"on_stage_error must be 'skip' or 'raise', got {mode!r}")
-        self.mode, self.max_consecutive = mode, max(0, int(max_consecutive))
-        self.names = dict(names or {})
-        self._lock = threading.Lock()
-        self.counts: dict[str, int] = defaultdict(int)
-        self._in_a_row: dict[str, int] = defaultdict(int)
-        self.faults: list[Fault] = []
-
-    def succeeded(self, group: str) -> None:
-        self._in_a_row[group] = 0
-
-    def failed(self, group: str, what: str, exc: BaseException | None = None, **where) -> None:
-        """Record a failure; raises :class:`StageError` when the policy stops the run."""
-        fault = Fault(group, self.names.get(group, group), what, **where)
-        with self._lock:
-            self.counts[group] += 1
-            self._in_a_row[group] += 1
-            in_a_row = self._in_a_row[group]
-            if len(self.faults) < self.KEEP:
-                self.faults.append(fault)
-        label = f"{group}={fault.plugin}"
-        if self.mode == "raise":
-            raise StageError(f"{label} failed on {fault.where()}: {what}", fault) from exc
-        if self.max_consecutive and in_a_row >= self.max_consecutive:
-            raise StageError(f"{label} failed {in_a_row} times in a row (pipeline."
-                             f"max_consecutive_failures={self.max_consecutive}); stopping. "
-                             f"Last failure on {fault.where()}: {what}", fault) from exc
-        log.warning("%s failed on %s: %s; skipped (pipeline.on_stage_error=skip)", label,
-                    fault.where(), what)
-
-    def summary(self) -> dict:
-        with self._lock:
-            return {"policy": self.mode, "max_consecutive_failures": self.max_consecutive,
-                    "counts": dict(self.counts), "total": int(sum(self.counts.values())),
-                    "first": [f.as_dict() for f in self.faults]}
-
-
-class StopRequest:
-    """Stop requests from signal handlers or other threads.
-
-    The first :meth:`request` asks for a graceful stop (no more frames, map what is queued),
-    a second one for an immediate stop. Only plain attribute writes happen here (no locks),
-    so a signal handler may call it at any point of the main thread.
-    """
-
-    def __init__(self) -> None:
-        self.count = 0
-        self.reason: str | None = None       # e.g. "SIGTERM"
-        self.first_at: float | None = None   # time.monotonic() of the first request
-        self.phase = "setup"                 # "setup", "running" or "writing" (set by the runner)
-
-    def request(self, reason: str) -> None:
-        if self.count == 0:
-            self.reason, self.first_at = reason, time.monotonic()
-        self.count += 1
-
-    @property
-    def stop_reading(self) -> bool:
-        return self.count >= 1
-
-    @property
-    def stop_now(self) -> bool:
-        return self.count >= 2
 
 
 @dataclass
@@ -241,56 +139,6 @@ class RunResult:
         if len(self.timestamps_ns) < 2:
             return 0.0
         return (self.timestamps_ns[-1] - self.timestamps_ns[0]) * 1e-9
-
-
-def peak_rss_mb() -> float:
-    """Peak resident set size of this process so far, in MiB (Linux: ``ru_maxrss`` in KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def is_rigid(T: np.ndarray, atol: float = 1e-4) -> bool:
-    """Whether ``T`` is a finite 4x4 rigid transform (orthonormal rotation, det +1)."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        return False
-    R = T[:3, :3]
-    return (np.allclose(T[3], [0, 0, 0, 1], atol=atol) and np.allclose(R.T @ R, np.eye(3), atol=atol)
-            and abs(np.linalg.det(R) - 1.0) < atol)
-
-
-def canonical_mesh(mesh: Mesh) -> Mesh:
-    """The same surface in a canonical order: vertices sorted by (x, y, z, colour), each
-    triangle rotated to start at its lowest index (orientation kept), triangles sorted.
-
-    Multithreaded fusers (Open3D's marching cubes) emit the same vertices in a run-dependent
-    order; the canonical order makes the mesh, and the scores sampled on it, reproducible.
-    """
-    v = np.asarray(mesh.vertices)
-    if len(v) == 0:
-        return mesh
-    keys = [v[:, 2], v[:, 1], v[:, 0]]
-    if mesh.vertex_colors is not None:
-        c = np.asarray(mesh.vertex_colors)
-        keys = [c[:, 2], c[:, 1], c[:, 0]] + keys
-    order = np.lexsort(keys)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    tri = rank[np.asarray(mesh.triangles, dtype=np.int64).reshape(-1, 3)]
-    if len(tri):
-        first = np.argmin(tri, axis=1)[:, None]
-        tri = np.take_along_axis(tri, (first + np.arange(3)) % 3, axis=1)
-        tri = tri[np.lexsort((tri[:, 2], tri[:, 1], tri[:, 0]))]
-    colors = None if mesh.vertex_colors is None else np.asarray(mesh.vertex_colors)[order]
-    return Mesh(v[order], tri.astype(np.asarray(mesh.triangles).dtype, copy=False), colors)
-
-
-def _depth_problem(depth: np.ndarray, shape: tuple[int, int]) -> str | None:
-    depth = np.asarray(depth)
-    if depth.shape != shape:
-        return f"returned depth of shape {depth.shape}, expected {shape}"
-    if not np.isfinite(depth).all():
-        return f"returned NaN/inf depth ({int((~np.isfinite(depth)).sum())} pixels)"
-    return None
 
 
 _DONE = object()
@@ -405,12 +253,15 @@ class Pipeline:
         if isinstance(item, MappedKeyframe):   # restored from a checkpoint: no MVS
             return item
         keyframe_id = item
+        history = getattr(self.selector, "history", None)
+        if history is not None:  # later references are newer: older keyframes are no source
+            self.keyframe_map.release_before(keyframe_id, history)
         ref = self.keyframe_map.get(keyframe_id)
         where = {"keyframe_id": keyframe_id, "frame_index": ref.frame_index, "timestamp_ns": ref.timestamp_ns}
         shape = (ref.camera.height, ref.camera.width)
         with self.timer.time("selection"):
             ok, window = self._call("keyframes", lambda: self.selector.select(self.keyframe_map, keyframe_id),
-                                    where)
+                                    where, lambda w: _released_sources(w, history))
         if not ok or window is None:
             return None
         ref = window.reference
@@ -444,7 +295,8 @@ class Pipeline:
                                                                          confidence=mapped.prediction.confidence), where)
             if not ok:
                 return
-        mapped = replace(mapped, sparse_depth=None, prior=None)  # keep only what scoring needs
+        mapped = replace(mapped, keyframe=replace(kf, image=None), sparse_depth=None, prior=None,
+                         prediction=replace(mapped.prediction, confidence=None))  # what outputs need
         self.result.mapped.append(mapped)
         self._fusions += 1
         if self.on_keyframe is not None:

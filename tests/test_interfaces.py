@@ -39,3 +39,23 @@ def test_keyframe_map_covisibility_counts_shared_landmarks():
         assert list(kmap.covisibility(i).items()) == list(expected.items())
         for other, shared in expected.items():
             assert kmap.covisibility(other)[i] == shared
+
+
+def test_keyframe_map_releases_images_older_than_the_history():
+    import numpy as np
+
+    from smapkit.interfaces import KeyframeMap
+    from smapkit.types import Keyframe, Observations
+
+    kmap = KeyframeMap()
+    for i in range(10):
+        kmap.add(Keyframe(i, i, i, np.zeros((4, 4, 3), np.uint8), None, np.eye(4), Observations.empty(),
+                          gt_depth=np.ones((4, 4), np.float32)))
+    assert kmap.images_held() == 10
+    assert kmap.release_before(6, history=2) == 4          # 0..3 released, 4 and 5 still sources
+    assert [kmap.get(i).image is None for i in range(10)] == [True] * 4 + [False] * 6
+    assert kmap.get(0).gt_depth is None and kmap.get(4).gt_depth is not None
+    assert kmap.release_before(5, history=2) == 0 and kmap.images_held() == 6   # never re-counted
+    kmap.update_pose(0, np.diag([1.0, 1.0, 1.0, 1.0]))      # a refined pose keeps the release
+    assert kmap.get(0).image is None and kmap.ids() == list(range(10))
+    assert kmap.release_before(9, history=0) == 5 and kmap.images_held() == 1

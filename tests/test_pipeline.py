@@ -354,3 +354,57 @@ def test_after_the_grace_time_a_keyframe_stuck_in_mvs_is_not_waited_for():
             if t.name.startswith("smapkit-"):
                 t.join(60)
     assert not [t for t in threading.enumerate() if t.name.startswith("smapkit-")]  # they end by themselves
+
+
+# ------------------------------------------------------------------ bounded memory: images held
+
+class _SourceMVS(MVSNet):
+    """Ground-truth depth nudged by the mean of the source images: the result depends on
+    every source image, so a missing one would show (it raises, a counted fault)."""
+
+    def predict(self, window, prior):
+        bright = float(np.mean([s.image.mean() for s in window.sources]))
+        return DepthPrediction((window.reference.gt_depth * (1.0 + 1e-4 * bright)).astype(np.float32))
+
+
+class _CountingSelector:
+    """The penalty selector with a small pool; records the images the map holds at each call."""
+
+    def __init__(self, pool, declare=True):
+        from smapkit_plugins.penalty_selector import PenaltySelector, PenaltySelectorConfig
+
+        self.inner = PenaltySelector(PenaltySelectorConfig(candidate_pool=pool, num_sources=3))
+        self.history = self.inner.history if declare else None
+        self.held: list[int] = []
+
+    def select(self, keyframe_map, reference_id):
+        self.held.append(keyframe_map.images_held())
+        return self.inner.select(keyframe_map, reference_id)
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_images_held_stay_bounded_and_results_do_not_change(parallel):
+    keep_all, bounded = _CountingSelector(4, declare=False), _CountingSelector(4)
+    full = _fast(False, keyframes=keep_all, mvs=_SourceMVS()).run()
+    pipe = _fast(parallel, keyframes=bounded, mvs=_SourceMVS())
+    res = pipe.run()
+    total = res.keyframes_total
+    assert total > 2 * bounded.history and res.faults["total"] == full.faults["total"] == 0
+    assert keep_all.held[-1] == len(keep_all.held)          # without a history every image stays
+    # sequential: the reference and its history; parallel: plus what tracking queued meanwhile
+    bound = bounded.history + 1 + (0 if not parallel else pipe.queue_size + 2)
+    assert max(bounded.held) <= bound < total and pipe.keyframe_map.images_held() <= bound
+    assert all(m.keyframe.image is None and m.prediction.confidence is None for m in res.mapped)
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in full.mapped]
+    for a, b in zip(res.mapped, full.mapped):
+        np.testing.assert_array_equal(a.prediction.depth, b.prediction.depth)
+        np.testing.assert_array_equal(a.keyframe.gt_depth, b.keyframe.gt_depth)   # kept for scoring
+    np.testing.assert_array_equal(res.mesh.vertices, full.mesh.vertices)
+
+
+def test_a_selector_reaching_beyond_its_history_is_a_named_fault():
+    sel = _CountingSelector(4)
+    sel.history = 1   # claims less than the pool it uses
+    res = _fast(False, keyframes=sel, mvs=_SourceMVS()).run()
+    assert res.faults["counts"].get("keyframes", 0) > 0
+    assert "beyond its history=1" in res.faults["first"][0]["what"]
