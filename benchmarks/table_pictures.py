@@ -44,7 +44,9 @@ def _tile(rgb: np.ndarray, label: str) -> np.ndarray:
 
     h, w = rgb.shape[:2]
     tile = cv2.resize(rgb, (TILE_W, max(1, round(h * TILE_W / w))), interpolation=cv2.INTER_NEAREST)
-    cv2.putText(tile, label, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
+    (w, h), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.35, 1)
+    cv2.rectangle(tile, (0, 0), (w + 5, h + 6), (0, 0, 0), -1)   # a dark box keeps the label readable
+    cv2.putText(tile, label, (3, h + 2), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
     return tile
 
 
@@ -107,33 +109,59 @@ def depth_panel(run_dir: Path, frames: dict, out_png: Path, count: int = 3, dept
     return picked
 
 
+def _keyframes(run_dir: Path) -> list:
+    """The run's keyframe records sorted by time ([] when it wrote none)."""
+    from smapkit.errors import SmapkitError
+    from smapkit.evaluation.io import read_keyframes
+
+    try:
+        return sorted(read_keyframes(Path(run_dir) / "keyframes"), key=lambda k: k.timestamp_ns)
+    except (SmapkitError, OSError):
+        return []
+
+
 def _trajectory(run_dir: Path):
+    """``(estimate, ground truth)`` of a run folder, each ``(ts_ns (N,), world_T_cam (N, 4, 4))``
+    or None; the estimate from the first keyframe on (before it the tracker initialises and
+    its poses are placeholders)."""
     from smapkit.evaluation.io import read_tum_trajectory
 
-    est, gt = Path(run_dir) / "trajectory.txt", Path(run_dir) / "groundtruth.txt"
-    return (read_tum_trajectory(est) if est.is_file() else None), (read_tum_trajectory(gt) if gt.is_file() else None)
+    est_path, gt_path = Path(run_dir) / "trajectory.txt", Path(run_dir) / "groundtruth.txt"
+    est = read_tum_trajectory(est_path) if est_path.is_file() else None
+    gt = read_tum_trajectory(gt_path) if gt_path.is_file() else None
+    keyframes = _keyframes(run_dir)
+    if est is not None and keyframes:
+        keep = est[0] >= min(k.timestamp_ns for k in keyframes)
+        est = (est[0][keep], est[1][keep])
+    return est, gt
 
 
 def alignment_of(run_dir: Path, align: str):
-    """The run's trajectory alignment to its ground truth (None without a GT trajectory)."""
+    """The similarity that moves the run's map into the ground-truth frame: its keyframe poses
+    (those the map was fused with) aligned to the GT poses (``align``: se3 or sim3); None
+    without ground truth or with fewer than 3 keyframes."""
     from smapkit.errors import SmapkitError
     from smapkit.evaluation.trajectory import align_trajectories
 
-    est, gt = _trajectory(run_dir)
-    if est is None or gt is None or not len(gt[0]):
+    _, gt = _trajectory(run_dir)
+    keyframes = _keyframes(run_dir)
+    if gt is None or not len(gt[0]) or len(keyframes) < 3:
         return None
+    ts = np.array([k.timestamp_ns for k in keyframes], np.int64)
+    poses = np.stack([k.world_T_cam for k in keyframes])
     try:
-        return align_trajectories(est[0], est[1], gt[0], gt[1], align)
+        return align_trajectories(ts, poses, gt[0], gt[1], align)
     except SmapkitError:
         return None
 
 
 def trajectory_plot(run_dir: Path, out_png: Path, align: str, up) -> bool:
-    """Write the run's trajectory against its ground truth (``align``: se3 or sim3)."""
+    """Write the run's trajectory (from its first keyframe on) against its ground truth
+    (``align``: se3 or sim3) with ``smapkit.export.plot_trajectory_png``."""
     from smapkit.export import plot_trajectory_png
 
     est, gt = _trajectory(run_dir)
-    if est is None:
+    if est is None or not len(est[0]):
         return False
     out_png.parent.mkdir(parents=True, exist_ok=True)
     plot_trajectory_png(out_png, est, gt, np.asarray(up, np.float64), align)

@@ -119,6 +119,21 @@ def merge_runs(previous: list[dict], new: list[dict], identity=("dataset", "row"
     return out + list(fresh.values())
 
 
+def not_run_rows(rows: list[dict], specs: list[RowSpec], table_name: str) -> list[dict]:
+    """Placeholder rows for each (dataset, spec) that ``rows`` lack (a ``--rows`` run into a
+    report that does not have them yet): they say how to make them instead of disappearing."""
+    out = []
+    for ds in dict.fromkeys(r["dataset"] for r in rows):
+        sample = next(r for r in rows if r["dataset"] == ds)
+        have = {r["row"] for r in rows if r["dataset"] == ds}
+        context = {k: sample[k] for k in ("difficulty", "seed") if k in sample}
+        out += [{"row": s.label, "key": s.key, "dataset": ds, **context, "run": 0 if "run" in sample else None,
+                 "status": "not run", "overrides": s.overrides, "run_dir": "",
+                 "reason": f"make it with `python benchmarks/tables.py {table_name} --rows {s.key}`"}
+                for s in specs if s.label not in have]
+    return out
+
+
 def order_like(rows: list[dict], specs: list[RowSpec]) -> list[dict]:
     """``rows`` sorted by dataset (first appearance) then by the table's row order."""
     rank = {s.label: i for i, s in enumerate(specs)}

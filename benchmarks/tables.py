@@ -49,8 +49,8 @@ from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table,
 import table_runs
 from table_mapping import FULL, QUICK, mapping_report, mapping_rows, run_mapping
 from table_pictures import add_pictures, pictures_markdown
-from table_runs import (DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, kept, merge_runs, order_like, run_row, select_rows,
-                        slug, table, table_markdown)
+from table_runs import (DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, kept, merge_runs, not_run_rows, order_like, run_row,
+                        select_rows, slug, table, table_markdown)
 
 SYNTHETIC_SEEDS = (1001, 1002, 1003)   # held out: scene and trajectory seed of each sequence
 QUICK_SEEDS = (1001,)
@@ -321,7 +321,8 @@ def _one_table(name: str, title: str, specs_all: list[RowSpec], run_fn, report_f
         print(f"[tables] pictures failed: {type(exc).__name__}: {exc}", flush=True)
         gt_meshes = {}
     if a.rows:
-        rows = order_like(merge_runs(previous.get("runs", []), rows), specs_all)
+        rows = merge_runs([r for r in previous.get("runs", []) if r["status"] != "not run"], rows)
+        rows = order_like(rows + not_run_rows(rows, specs_all, name + (" --quick" if a.quick else "")), specs_all)
         gt_meshes = {**previous.get("pictures", {}), **gt_meshes}
     result, body = report_fn(rows)
     result |= {"settings": settings, "pictures": gt_meshes, "rows_run": a.rows or "all"}

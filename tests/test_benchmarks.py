@@ -167,6 +167,11 @@ def test_rows_choice_and_merge(monkeypatch):
     old = [{"dataset": "d", "row": "P", "v": 1}, {"dataset": "d", "row": "N", "v": 1}]
     merged = runs_mod.merge_runs(old, [{"dataset": "d", "row": "N", "v": 2}, {"dataset": "e", "row": "N", "v": 3}])
     assert [(r["dataset"], r["row"], r["v"]) for r in merged] == [("d", "P", 1), ("d", "N", 2), ("e", "N", 3)]
+    rows = [{"dataset": "d", "row": "P", "difficulty": "easy", "seed": 1001, "run": 1, "status": "ok"}]
+    missing = runs_mod.not_run_rows(rows, specs, "mapping")   # rows never made say how to make them
+    assert [(r["row"], r["status"], r["difficulty"], r["run"]) for r in missing] == [("N", "not run", "easy", 0),
+                                                                                    ("M", "not run", "easy", 0)]
+    assert missing[1]["reason"] == "make it with `python benchmarks/tables.py mapping --rows m`"
 
 
 def test_rows_rerun_merges_into_the_committed_report(quick, tmp_path):
