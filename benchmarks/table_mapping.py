@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_common import markdown_table
-from table_runs import DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, order_like, run_row, slug
+from table_runs import DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, order_like, run_row, short, slug
 
 MAPPING_SEEDS = (1001, 1002)       # held out (scene and trajectory seed); trackers were tuned on seeds 0 and 1
 DIFFICULTIES = ("easy", "medium", "difficult")
@@ -133,7 +133,7 @@ def aggregate(runs: list[dict], specs: list[RowSpec]) -> list[dict]:
 def _line(label: str, entry: dict, group: str, columns) -> list:
     count = f"{entry['ok']}/{entry['total']}"
     if not entry["values"]:
-        return [label, count, f"{entry['status']}: {entry['reason']}"] + [None] * (len(columns) - 1)
+        return [label, count, f"{entry['status']}: {short(entry['reason'])}"] + [None] * (len(columns) - 1)
     values = entry["values"].get(group)
     if not values:
         return [label, count, f"no {group} scores"] + [None] * (len(columns) - 1)

@@ -147,7 +147,7 @@ def order_like(rows: list[dict], specs: list[RowSpec]) -> list[dict]:
 
 def cells(row: dict, group: str, columns) -> list:
     if row["status"] != "ok":
-        return [f"{row['status']}: {row['reason']}"] + [None] * (len(columns) - 1)
+        return [f"{row['status']}: {short(row['reason'])}"] + [None] * (len(columns) - 1)
     values = row["metrics"].get(group)
     if not values:
         return [f"no {group} scores (no ground truth or no mapped keyframe)"] + [None] * (len(columns) - 1)
@@ -172,6 +172,12 @@ def table_markdown(rows: list[dict], group: str, columns) -> list[str]:
                                 [[r["row"], *cells(r, group, columns)] for r in sub])
         lines.append("")
     return lines
+
+
+def short(reason, limit: int = 200) -> str:
+    """A reason as a table cell: its first ``limit`` characters (the JSON keeps all of it)."""
+    text = str(reason)
+    return text if len(text) <= limit else text[:limit].rstrip() + " ..."
 
 
 def slug(text: str) -> str:

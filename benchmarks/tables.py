@@ -314,19 +314,35 @@ def _one_table(name: str, title: str, specs_all: list[RowSpec], run_fn, report_f
     if a.rows:
         _settings_check(previous, settings, stem)
     specs = select_rows(specs_all, a.rows)
-    rows = run_fn(specs)
+    rows = [r | {"made_by": {k: meta[k] for k in ("command", "date", "commit")}} for r in run_fn(specs)]
     try:
         gt_meshes = add_pictures(picture_rows(rows), a.out, name + ("_quick" if a.quick else ""), trajectories)
     except Exception as exc:  # the tables matter more than their pictures
         print(f"[tables] pictures failed: {type(exc).__name__}: {exc}", flush=True)
         gt_meshes = {}
     if a.rows:
-        rows = merge_runs([r for r in previous.get("runs", []) if r["status"] != "not run"], rows)
+        before = {k: previous.get(k) for k in ("command", "date", "commit")}
+        kept_rows = [r if r.get("made_by") else r | {"made_by": before}
+                     for r in previous.get("runs", []) if r["status"] != "not run"]
+        rows = merge_runs(kept_rows, rows)
         rows = order_like(rows + not_run_rows(rows, specs_all, name + (" --quick" if a.quick else "")), specs_all)
         gt_meshes = {**previous.get("pictures", {}), **gt_meshes}
     result, body = report_fn(rows)
     result |= {"settings": settings, "pictures": gt_meshes, "rows_run": a.rows or "all"}
-    _report(name, title, meta, result, body, a.out, a.quick, pictures_markdown(picture_rows(rows), gt_meshes))
+    _report(name, title, meta, result, made_by(rows) + body, a.out, a.quick,
+            pictures_markdown(picture_rows(rows), gt_meshes))
+
+
+def made_by(rows: list[dict]) -> list[str]:
+    """When a report merges rows of several commands (``--rows``), the command, date and commit of each."""
+    makers = list(dict.fromkeys(json.dumps(r["made_by"], sort_keys=True) for r in rows if r.get("made_by")))
+    if len(makers) < 2:
+        return []
+    lines = ["Rows of this report come from several commands (each row's `made_by` in the JSON):", ""]
+    for m in map(json.loads, makers):
+        lines.append(f"- `{m['command']}` ({m['date']}, commit {m['commit']}): "
+                     + ", ".join(dict.fromkeys(r["row"] for r in rows if r.get("made_by") == m)))
+    return lines + [""]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,6 +6,7 @@ The mapping table's averaging, row choice and ``--rows`` merging are checked on 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -67,7 +68,7 @@ def test_mvs_tables_have_every_row_on_every_dataset(quick):
 
 
 def _linked_pictures(folder: Path, md: str, name: str) -> list[str]:
-    links = [line.split("](", 1)[1].split(")", 1)[0] for line in md.splitlines() if "![" in line]
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     for link in links:
         assert link.startswith(f"{name}_quick/") and (folder / link).stat().st_size > 1000, link
     return links
