@@ -55,11 +55,18 @@ def sparse_pools(depth_b1hw: torch.Tensor, min_sizes, max_sizes) -> torch.Tensor
     big = torch.finfo(depth_b1hw.dtype).max / 4
     masked = torch.where(valid, depth_b1hw, torch.full_like(depth_b1hw, big))
     outs = []
-    for k in min_sizes:
-        m = -_pool_max(-masked, k)
-        outs.append(torch.where(m < big / 2, m, torch.zeros_like(m)))
-    for k in max_sizes:
-        outs.append(_pool_max(depth_b1hw, k))
+    # max-pooling composes (a k1 window pooled again by k2 - k1 + 1 is a k2 window), so each
+    # size pools the previous result with the small difference kernel
+    m, prev = -masked, 1
+    for k in sorted(min_sizes):
+        m = _pool_max(m, k - prev + 1)
+        prev = k
+        outs.append(torch.where(-m < big / 2, -m, torch.zeros_like(m)))
+    m, prev = depth_b1hw, 1
+    for k in sorted(max_sizes):
+        m = _pool_max(m, k - prev + 1)
+        prev = k
+        outs.append(m)
     return torch.cat(outs, 1)
 
 

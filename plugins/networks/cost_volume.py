@@ -8,12 +8,14 @@ n_1 = 31, n_2 = 32 for 64 surfaces).
 
 For every source and hypothesis the reference pixel is lifted to 3D, moved into the source
 and projected; the source's matching features are sampled there. Per (source, hypothesis,
-pixel) the volume holds SimpleRecon-style metadata (``metadata="full"``): the feature dot
+pixel) the volume computes SimpleRecon-style metadata (``metadata="full"``): the feature dot
 product, validity, the depth of the point in the source relative to the hypothesis depth,
-the cosine of the angle between the two viewing rays, the normalised hypothesis depth and
-the pose-distance terms of the pair. A small MLP reduces these to one matching score, which
-is averaged over the valid sources: the result is (B, D, h, w). ``metadata="dot"`` keeps
-only the dot product (SimpleRecon's fast variant).
+the cosine of the angle between the two viewing rays and the pose-distance terms of the
+pair. These are pooled over the valid sources (mean, and the max of the dot product) before
+a small MLP reduces them, with the hypothesis' log depth, to one matching score: the result
+is (B, D, h, w). Pooling before the MLP (SimpleRecon pools after it) runs the MLP once per
+hypothesis instead of once per source and hypothesis, which is what keeps 7 sources within
+the CPU budget. ``metadata="dot"`` keeps only the mean dot product (SimpleRecon's fast variant).
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from smapkit.geometry import backproject_torch, project_torch
+from smapkit.geometry import backproject_torch
 
 METADATA_CHANNELS = {"full": 9, "dot": 1}
 
@@ -59,26 +61,33 @@ def warp_source(src_feat_bchw: torch.Tensor, hyp_bdhw: torch.Tensor, invK_ref_b4
                 K_src_b44: torch.Tensor, src_T_ref_b44: torch.Tensor, min_depth: float = 1e-3):
     """Sample source features at the projections of every hypothesis.
 
+    A reference pixel ``p`` at depth ``d`` lands at ``K (R K_ref^-1 p d + t)`` in the source, so
+    the per-pixel term ``K R K_ref^-1 p`` is computed once and every hypothesis costs one
+    multiply-add per coordinate.
+
     Returns:
-        feats_bcdhw: (B, C, D, h, w) sampled features (0 where invalid),
+        feats_bcdhw: (B, C, D, h, w) sampled features (0 outside the image; not masked by
+            ``valid``, callers mask what they compute from them),
         valid_bdhw: (B, D, h, w) bool, inside the source image and in front of both cameras,
         src_depth_bdhw: (B, D, h, w) depth of the hypothesis point in the source camera,
-        points_ref_b3dn: (B, 3, D, h*w) the hypothesis points in the reference camera,
-        uv_b2dn: (B, 2, D, h*w) their pixel coordinates in the source.
+        rays_b3n: (B, 3, h*w) the reference rays ``K_ref^-1 p`` (z = 1),
+        uv_b2dn: (B, 2, D, h*w) the hypotheses' pixel coordinates in the source.
     """
     b, c, h, w = src_feat_bchw.shape
     d = hyp_bdhw.shape[1]
     rays = backproject_torch(torch.ones_like(hyp_bdhw[:, :1]), invK_ref_b44)[:, :3]  # (B, 3, h*w)
-    points = rays.unsqueeze(2) * hyp_bdhw.reshape(b, 1, d, h * w)                     # (B, 3, D, h*w)
-    homo = torch.cat([points, torch.ones_like(points[:, :1])], 1).reshape(b, 4, d * h * w)
-    uv, z = project_torch(src_T_ref_b44 @ homo, K_src_b44)
-    grid = torch.stack([(uv[:, 0] + 0.5) / w * 2 - 1, (uv[:, 1] + 0.5) / h * 2 - 1], dim=-1)
+    KR = K_src_b44[:, :3, :3] @ src_T_ref_b44[:, :3, :3]
+    Kt = K_src_b44[:, :3, :3] @ src_T_ref_b44[:, :3, 3:]                              # (B, 3, 1)
+    per_pixel = (KR @ rays).unsqueeze(2)                                              # (B, 3, 1, h*w)
+    cam = per_pixel * hyp_bdhw.reshape(b, 1, d, h * w) + Kt.unsqueeze(-1)             # (B, 3, D, h*w)
+    z = cam[:, 2]
+    inv_z = 1.0 / z.clamp(min=1e-6)
+    u, v = cam[:, 0] * inv_z, cam[:, 1] * inv_z
+    grid = torch.stack([(u + 0.5) * (2.0 / w) - 1, (v + 0.5) * (2.0 / h) - 1], dim=-1)  # (B, D, h*w, 2)
     feats = F.grid_sample(src_feat_bchw, grid.view(b, d * h, w, 2), mode="bilinear",
                           padding_mode="zeros", align_corners=False).view(b, c, d, h, w)
-    valid = ((z[:, 0] > min_depth) & (grid.abs() <= 1).all(-1)).view(b, d, h, w)
-    valid &= hyp_bdhw > min_depth
-    return (feats * valid.unsqueeze(1), valid, z.view(b, d, h, w), points,
-            uv.view(b, 2, d, h * w))
+    valid = (z > min_depth) & (grid.abs() <= 1).all(-1) & (hyp_bdhw.reshape(b, d, h * w) > min_depth)
+    return feats, valid.view(b, d, h, w), z.view(b, d, h, w), rays, torch.stack([u, v], 1)
 
 
 class CostVolume(nn.Module):
@@ -99,9 +108,9 @@ class CostVolume(nn.Module):
             layers: list[nn.Module] = []
             c = METADATA_CHANNELS[metadata]
             for width in mlp_channels:
-                layers += [nn.Conv2d(c, width, 1), nn.LeakyReLU(0.2, inplace=True)]
+                layers += [nn.Linear(c, width), nn.LeakyReLU(0.2, inplace=True)]
                 c = width
-            layers.append(nn.Conv2d(c, 1, 1))
+            layers.append(nn.Linear(c, 1))
             self.mlp = nn.Sequential(*layers)
 
     def forward(self, ref_feat_bchw: torch.Tensor, src_feats_bschw: torch.Tensor, hyp_bdhw: torch.Tensor,
@@ -109,38 +118,48 @@ class CostVolume(nn.Module):
         """All features (B, C, h, w) at the same scale with intrinsics ``K_b44`` of that scale;
         ``src_T_ref_bs44`` (B, S, 4, 4). Returns (B, D, h, w)."""
         b, s = src_feats_bschw.shape[:2]
-        c, h, w = ref_feat_bchw.shape[1:]
-        d = hyp_bdhw.shape[1]
-        ref_unit = F.normalize(ref_feat_bchw, dim=1).unsqueeze(2)                      # (B, C, 1, h, w)
-        total = hyp_bdhw.new_zeros(b, d, h, w)
-        count = hyp_bdhw.new_zeros(b, d, h, w)
+        d, h, w = hyp_bdhw.shape[1:]
+        ref_unit = F.normalize(ref_feat_bchw, dim=1)
+        src_unit = F.normalize(src_feats_bschw.flatten(0, 1), dim=1).view_as(src_feats_bschw)
+        ref_T_src = torch.linalg.inv(src_T_ref_bs44)
+        full = self.metadata == "full"
+        zeros = hyp_bdhw.new_zeros(b, d, h, w)
+        count, sum_dot = zeros.clone(), zeros.clone()
+        if full:
+            sum_rel, sum_cos, max_dot = zeros.clone(), zeros.clone(), torch.full_like(zeros, -1.0)
+            sum_pose = hyp_bdhw.new_zeros(b, 3, d, h, w)
+            safe_hyp = hyp_bdhw.clamp(min=1e-3)
         for i in range(s):
-            src_T_ref = src_T_ref_bs44[:, i]
-            feats, valid, z_src, points, _ = warp_source(F.normalize(src_feats_bschw[:, i], dim=1), hyp_bdhw,
-                                                         invK_b44, K_b44, src_T_ref)
-            dot = (feats * ref_unit).sum(1)                                              # (B, D, h, w)
+            feats, valid, z_src, rays, _ = warp_source(src_unit[:, i], hyp_bdhw, invK_b44, K_b44,
+                                                       src_T_ref_bs44[:, i])
+            dot = feats[:, 0] * ref_unit[:, :1]
+            for c in range(1, feats.shape[1]):                  # a channel loop: no (B, C, D, h, w) temporary
+                dot = dot + feats[:, c] * ref_unit[:, c:c + 1]
             validf = valid.to(dot.dtype)
-            if self.metadata == "dot":
-                score = dot
-            else:
-                score = self.mlp(self._metadata(dot, validf, z_src, points, hyp_bdhw, src_T_ref)
-                                 .view(b, -1, d * h, w)).view(b, d, h, w)
-            total = total + score * validf
             count = count + validf
-        return total / count.clamp(min=1.0)
+            sum_dot = sum_dot + dot * validf
+            if full:
+                max_dot = torch.maximum(max_dot, torch.where(valid, dot, torch.full_like(dot, -1.0)))
+                sum_rel = sum_rel + torch.log(z_src.clamp(min=1e-3) / safe_hyp) * validf
+                sum_cos = sum_cos + ray_cosine(rays, hyp_bdhw, ref_T_src[:, i, :3, 3]) * validf
+                sum_pose = sum_pose + pose_terms(ref_T_src[:, i]).view(b, 3, 1, 1, 1) * validf.unsqueeze(1)
+        norm = 1.0 / count.clamp(min=1.0)
+        if not full:
+            return sum_dot * norm
+        seen = count > 0
+        metadata = torch.cat([torch.stack([sum_dot * norm, torch.where(seen, max_dot, zeros), count / s,
+                                           sum_rel * norm, sum_cos * norm,
+                                           torch.log(safe_hyp) - self.log_depth_centre], -1),
+                              (sum_pose * norm.unsqueeze(1)).permute(0, 2, 3, 4, 1)], -1)   # (B, D, h, w, 9)
+        return self.mlp(metadata).squeeze(-1)
 
-    def _metadata(self, dot, validf, z_src, points_b3dn, hyp_bdhw, src_T_ref_b44) -> torch.Tensor:
-        """(B, 9, D, h, w): dot, validity, log source/hypothesis depth, ray-angle cosine,
-        normalised log depth, the three pose terms, and the validity-weighted dot."""
-        b, d, h, w = hyp_bdhw.shape
-        ref_T_src = torch.linalg.inv(src_T_ref_b44)
-        centre_src = ref_T_src[:, :3, 3].view(b, 3, 1, 1)                               # in the ref frame
-        ray_ref = F.normalize(points_b3dn, dim=1)
-        ray_src = F.normalize(points_b3dn - centre_src, dim=1)
-        cos = (ray_ref * ray_src).sum(1).view(b, d, h, w)
-        safe_hyp = hyp_bdhw.clamp(min=1e-3)
-        rel_depth = torch.log(z_src.clamp(min=1e-3) / safe_hyp) * validf
-        log_depth = torch.log(safe_hyp) - self.log_depth_centre
-        terms = pose_terms(ref_T_src).view(b, 3, 1, 1, 1).expand(b, 3, d, h, w)
-        return torch.cat([torch.stack([dot, validf, rel_depth, cos * validf, log_depth, dot * validf], 1),
-                          terms], 1)
+
+def ray_cosine(rays_b3n: torch.Tensor, hyp_bdhw: torch.Tensor, centre_b3: torch.Tensor) -> torch.Tensor:
+    """Cosine between the reference ray ``r`` (the point ``r z``) and the ray from the source
+    centre ``c`` to that point, ``(|r|^2 z - r.c) / (|r| |r z - c|)``, (B, D, h, w)."""
+    b, d, h, w = hyp_bdhw.shape
+    r2 = (rays_b3n * rays_b3n).sum(1).view(b, 1, h, w)
+    rc = (rays_b3n * centre_b3.unsqueeze(-1)).sum(1).view(b, 1, h, w)
+    c2 = (centre_b3 * centre_b3).sum(1).view(b, 1, 1, 1)
+    z = hyp_bdhw
+    return (r2 * z - rc) * torch.rsqrt((r2 * (r2 * z * z - 2 * rc * z + c2)).clamp(min=1e-12))

@@ -53,7 +53,8 @@ class MVSNetConfig:
     metadata: str = "full"
     """Cost-volume metadata: "full" (MLP over SimpleRecon-style metadata) or "dot"."""
     mlp_channels: tuple = (16, 16)
-    matching_channels: int = 16
+    matching_channels: int = 12
+    """Channels of the matching features at 1/4 (SimpleRecon: 16; 12 keeps 7 sources within the CPU budget)."""
     image_channels: tuple = (16, 24, 40, 64, 96)
     """Reference image pyramid at strides 2 .. 32."""
     encoder_channels: tuple = (48, 64, 96, 128)
