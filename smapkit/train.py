@@ -468,10 +468,11 @@ def main(argv: list[str] | None = None) -> int:
     names = register_train_schema()
     choice = _model_choice(argv)
     presets = sorted(p.stem for p in (Path(CONF_DIR) / "model").glob("*.yaml"))
-    if choice is not None and choice not in names and choice not in presets:
-        print(f"smapkit.train: error: unknown model '{choice}'; available: {', '.join(names + presets)}",
-              file=sys.stderr)
-        return 2
+    for one in (choice.split(",") if choice is not None else []):  # a sweep lists several (-m)
+        if one not in names and one not in presets:
+            print(f"smapkit.train: error: unknown model '{one}'; available: {', '.join(names + presets)}",
+                  file=sys.stderr)
+            return 2
 
     import hydra
     from hydra.core.hydra_config import HydraConfig

@@ -91,3 +91,22 @@ def test_cli_names_an_unknown_model(capsys):
     assert main(["+model=nope"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown model 'nope'" in err[0] and "spa" in err[0]
+
+
+def test_ablation_presets_train_as_one_multirun_sweep(tiny_set, tmp_path):
+    """The paper's ablations are one Hydra sweep (``-m``): each job trains its preset. Keys of the
+    presets that the default model lacks take ``++`` (the sweep composes the default first)."""
+    from smapkit.train import main
+    from smapkit_plugins.networks.checkpoint import read_weights
+
+    stage1 = tmp_path / "stage1"
+    train(_cfg(tiny_set, stage1, "train.steps=1"), stage1)
+    sweep = tmp_path / "sweep"
+    rc = main(["-m", "+model=spa_dgcv_l002,spa_cv_dec5", f"++model.completion_weights={stage1 / 'weights.pt'}",
+               f"data.train={tiny_set / 'train'}", "data.val=", "data.height=64", "data.width=96",
+               "data.num_sources=2", "data.workers=0", "train.batch_size=1", "train.threads=1", "train.steps=1",
+               f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=${hydra.job.num}"])
+    assert rc == 0
+    mvs = {job: read_weights(sweep / job / "weights.pt")["modules"]["mvs"]["config"] for job in ("0", "1")}
+    assert (mvs["0"]["volume"], mvs["0"]["interval"], mvs["0"]["fuse"]) == ("prior", 0.02, "none")
+    assert (mvs["1"]["volume"], mvs["1"]["fuse"], mvs["1"]["num_prior_features"]) == ("planes", "decoder", 5)

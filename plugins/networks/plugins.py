@@ -8,8 +8,10 @@ decoder features (``DepthPrior.features``) enter the MVS decoder.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -19,7 +21,7 @@ from smapkit.devices import resolve_device
 from smapkit.errors import SmapkitError
 from smapkit.interfaces import DepthCompleter, MVSNet, PluginSpec
 from smapkit.types import DepthPrediction, DepthPrior, KeyframeWindow, PinholeCamera
-from smapkit_plugins.networks.checkpoint import build_module, resolve_weights
+from smapkit_plugins.networks.checkpoint import build_module, resolve_weights, save_weights
 from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConfig
 from smapkit_plugins.networks.inputs import K_tensor, image_tensor, resize_sparse_depth, upsample_depth, working_size
 from smapkit_plugins.networks.mvs import MVSNet as MVSNetwork
@@ -147,6 +149,32 @@ class SpaMVS(_NetworkMVS):
     def __init__(self, config: SpaMVSConfig | None = None) -> None:
         super().__init__(config or SpaMVSConfig())
 
+    def adapt(self, windows: list[KeyframeWindow], completer: DepthCompleter, options: dict[str, str],
+              out_path: Path) -> dict:
+        """Self-supervised fine-tuning on a recording's windows (``python -m smapkit.adapt``);
+        writes this network and the completer's to ``out_path``; returns the loss over all
+        windows before and after, and the step history."""
+        from smapkit_plugins.networks.adaptation import AdaptOptions, adapt_networks
+
+        if not isinstance(completer, SpaCompleter):
+            raise SmapkitError("mvs=spa adapts together with completer=spa; add completer=spa")
+        known = {f.name: f.type for f in dataclasses.fields(AdaptOptions)}
+        unknown = sorted(set(options) - set(known))
+        if unknown:
+            raise SmapkitError(f"unknown adaptation option adapt.{unknown[0]} (known: {', '.join(known)})")
+        defaults = AdaptOptions()
+        try:
+            opts = AdaptOptions(**{k: _parse_like(getattr(defaults, k), v) for k, v in options.items()})
+        except ValueError as exc:
+            raise SmapkitError(f"adaptation options: {exc}") from None
+        result = adapt_networks(completer.net, self.net, windows, self.config.height, self.config.width,
+                                opts, self.device)
+        save_weights(out_path, {"completion": completer.net, "mvs": self.net},
+                     {"adapted": {"options": dataclasses.asdict(opts), "windows": len(windows),
+                                  "before": result["before"], "after": result["after"]}})
+        return result
+
+
     def _prior(self, prior, ref, h, w):
         cfg = self.net.cfg
         if prior is None or not np.any(prior.depth > 0):
@@ -168,6 +196,16 @@ class SpaMVS(_NetworkMVS):
                                         align_corners=False)
                      for i, f in enumerate(prior.features)]
         return depth, feats
+
+
+
+def _parse_like(default, text: str):
+    """``text`` as the type of ``default`` (bool, int, float or str)."""
+    if isinstance(default, bool):
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(f"expected true or false, got {text!r}")
+        return text.lower() in ("true", "1")
+    return type(default)(text)
 
 
 SPEC_COMPLETER = PluginSpec(name="spa", config=SpaCompleterConfig, target=SpaCompleter,

@@ -1,0 +1,123 @@
+"""``python -m smapkit.adapt [run overrides] [adapt.KEY=VALUE ...]``: adapt the networks to a
+recording without ground truth, then map it with the adapted weights.
+
+1. The configured tracker and keyframe selector run over the dataset (as in a mapping run)
+   and every keyframe window is kept, stripped of its ground truth: what adaptation sees is
+   the images, the tracker's poses and the tracker's sparse points, never dense depth.
+2. The MVS plugin fine-tunes itself on those windows (it must offer ``adapt``; ``mvs=spa``
+   does, see :mod:`smapkit_plugins.networks.adaptation`) and writes ``adapted.pt``.
+3. The same configuration maps the recording with ``mvs.weights`` and ``completer.weights``
+   set to ``adapted.pt``; ground truth, when the dataset has it, is used for scoring only.
+
+Outputs in ``adapt.out`` (default ``outputs/adapt/<date>/<time>``): ``adapted.pt``,
+``adapt.json`` (options, windows, the loss over all windows before and after, the step history) and every output of a mapping run
+(``metrics.json``, ``mesh.ply``, ...). Exit status as ``python -m smapkit``: 0, or 2 with one
+line for a user error.
+
+    python -m smapkit.adapt dataset=folder dataset.path=my_walk completer=spa mvs=spa adapt.steps=200
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from smapkit.errors import SmapkitError
+
+log = logging.getLogger("smapkit.adapt")
+
+PREFIX = "adapt."
+APP_KEYS = ("out",)
+
+
+def split_arguments(argv: list[str]) -> tuple[list[str], dict[str, str], dict[str, str]]:
+    """(run overrides, adaptation options, app options ``adapt.out``) of a command line."""
+    run, options, app = [], {}, {}
+    for arg in argv:
+        if arg.startswith(PREFIX):
+            key, sep, value = arg[len(PREFIX):].partition("=")
+            if not sep or not key:
+                raise SmapkitError(f"malformed option {arg!r}; write adapt.KEY=VALUE")
+            (app if key in APP_KEYS else options)[key] = value
+        else:
+            run.append(arg)
+    return run, options, app
+
+
+def collect_windows(cfg, registry=None) -> list:
+    """Every keyframe window the configured tracker and selector make on the dataset, with
+    the keyframes' ground truth removed (``gt_depth`` and ``gt_world_T_cam`` are None)."""
+    from smapkit.interfaces import KeyframeMap
+    from smapkit.runner import build_dataset, build_stage
+
+    dataset = build_dataset(cfg, registry)
+    _, tracker = build_stage(cfg, "tracker", registry)
+    _, selector = build_stage(cfg, "keyframes", registry)
+    kmap = KeyframeMap()
+    tracker.start(dataset.rig, kmap)
+    max_frames = cfg.pipeline.get("max_frames")
+    windows = []
+    for i, frame in enumerate(dataset):
+        if max_frames is not None and i >= max_frames:
+            break
+        result = tracker.track(frame)
+        if result.keyframe is None:
+            continue
+        window = selector.select(kmap, result.keyframe.keyframe_id)
+        if window is not None and window.sources:
+            windows.append(dataclasses.replace(
+                window, reference=_blind(window.reference), sources=tuple(_blind(k) for k in window.sources)))
+    tracker.finish()
+    return windows
+
+
+def _blind(keyframe):
+    return dataclasses.replace(keyframe, gt_depth=None, gt_world_T_cam=None)
+
+
+def adapt(run_overrides: list[str], options: dict[str, str], out_dir: Path) -> dict:
+    """Collect, adapt, map; returns the mapping run's metrics."""
+    from smapkit.config import compose_config
+    from smapkit.runner import build_stage, run
+
+    cfg = compose_config(run_overrides)
+    mvs_name, mvs = build_stage(cfg, "mvs")
+    if not hasattr(mvs, "adapt"):
+        raise SmapkitError(f"mvs={mvs_name} cannot adapt itself (no adapt method); use mvs=spa")
+    completer_name, completer = build_stage(cfg, "completer")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    windows = collect_windows(cfg)
+    if not windows:
+        raise SmapkitError("the tracker made no keyframe window with sources on this dataset; nothing to adapt on")
+    log.info("adapting mvs=%s + completer=%s on %d keyframe windows", mvs_name, completer_name, len(windows))
+    weights = out_dir / "adapted.pt"
+    result = mvs.adapt(windows, completer, options, weights)
+    record = {"run_overrides": run_overrides, "options": options, "windows": len(windows),
+              "reference_keyframes": [w.reference.keyframe_id for w in windows],
+              "seconds": round(time.perf_counter() - t0, 1), "weights": str(weights), **result}
+    (out_dir / "adapt.json").write_text(json.dumps(record, indent=2))
+    mapped_cfg = compose_config([*run_overrides, f"mvs.weights={weights}", f"completer.weights={weights}"])
+    return run(mapped_cfg, out_dir)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
+    try:
+        run_overrides, options, app = split_arguments(argv)
+        out = Path(app.get("out") or Path("outputs") / "adapt" / time.strftime("%Y-%m-%d/%H-%M-%S"))
+        metrics = adapt(run_overrides, options, out)
+    except SmapkitError as exc:
+        print(f"smapkit.adapt: error: {exc}", file=sys.stderr)
+        return 2
+    depth = metrics.get("depth", {}) if isinstance(metrics, dict) else {}
+    print(f"adapted and mapped into {out}" + (f": AbsRel {depth['abs_rel']:.4f}" if "abs_rel" in depth else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
