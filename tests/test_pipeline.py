@@ -405,6 +405,6 @@ def test_images_held_stay_bounded_and_results_do_not_change(parallel):
 def test_a_selector_reaching_beyond_its_history_is_a_named_fault():
     sel = _CountingSelector(4)
     sel.history = 1   # claims less than the pool it uses
-    res = _fast(False, keyframes=sel, mvs=_SourceMVS()).run()
-    assert res.faults["counts"].get("keyframes", 0) > 0
+    res = _fast(False, keyframes=sel, mvs=_SourceMVS(), max_consecutive_failures=0).run()
+    assert res.faults["counts"].get("keyframes", 0) > 0 and res.frames == 60
     assert "beyond its history=1" in res.faults["first"][0]["what"]
