@@ -102,11 +102,17 @@ def test_ablation_presets_train_as_one_multirun_sweep(tiny_set, tmp_path):
     stage1 = tmp_path / "stage1"
     train(_cfg(tiny_set, stage1, "train.steps=1"), stage1)
     sweep = tmp_path / "sweep"
-    rc = main(["-m", "+model=spa_dgcv_l002,spa_cv_dec5", f"++model.completion_weights={stage1 / 'weights.pt'}",
+    rc = main(["-m", "+model=spa_dgcv_l002,spa_cv_dec5,spa_joint", f"++model.completion_weights={stage1 / 'weights.pt'}",
                f"data.train={tiny_set / 'train'}", "data.val=", "data.height=64", "data.width=96",
                "data.num_sources=2", "data.workers=0", "train.batch_size=1", "train.threads=1", "train.steps=1",
                f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=${hydra.job.num}"])
     assert rc == 0
-    mvs = {job: read_weights(sweep / job / "weights.pt")["modules"]["mvs"]["config"] for job in ("0", "1")}
+    blobs = {job: read_weights(sweep / job / "weights.pt")["modules"] for job in ("0", "1", "2")}
+    mvs = {job: blob["mvs"]["config"] for job, blob in blobs.items()}
     assert (mvs["0"]["volume"], mvs["0"]["interval"], mvs["0"]["fuse"]) == ("prior", 0.02, "none")
     assert (mvs["1"]["volume"], mvs["1"]["fuse"], mvs["1"]["num_prior_features"]) == ("planes", "decoder", 5)
+    # stage 3 (spa_joint) trains the completion network too; stage 2 presets keep it frozen
+    before = read_weights(stage1 / "weights.pt")["modules"]["completion"]["state_dict"]
+    moved = lambda job: any(not torch.equal(v, before[k])  # noqa: E731
+                            for k, v in blobs[job]["completion"]["state_dict"].items() if v.is_floating_point())
+    assert moved("2") and not moved("0")
