@@ -325,12 +325,20 @@ def _one_table(name: str, title: str, specs_all: list[RowSpec], run_fn, report_f
         kept_rows = [r if r.get("made_by") else r | {"made_by": before}
                      for r in previous.get("runs", []) if r["status"] != "not run"]
         rows = merge_runs(kept_rows, rows)
-        rows = order_like(rows + not_run_rows(rows, specs_all, name + (" --quick" if a.quick else "")), specs_all)
+        rows = order_like(rows + not_run_rows(rows, specs_all, name + _flags(a)), specs_all)
         gt_meshes = {**previous.get("pictures", {}), **gt_meshes}
     result, body = report_fn(rows)
     result |= {"settings": settings, "pictures": gt_meshes, "rows_run": a.rows or "all"}
     _report(name, title, meta, result, made_by(rows) + body, a.out, a.quick,
             pictures_markdown(picture_rows(rows), gt_meshes))
+
+
+def _flags(a) -> str:
+    """The options a ``--rows`` run into the same report must repeat (its settings)."""
+    flags = [" --quick" if a.quick else "", f" --seeds {a.seeds}" if a.seeds else "",
+             f" --runs {a.runs}" if a.runs else "", f" --duration {a.duration:g}" if a.duration else "",
+             f" --depth-cap {a.depth_cap:g}" if a.depth_cap != 3.0 else ""]
+    return "".join(flags)
 
 
 def made_by(rows: list[dict]) -> list[str]:
