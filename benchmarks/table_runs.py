@@ -71,12 +71,16 @@ def run_row(label: str, dataset: str, overrides: list[str], run_dir: Path, **ext
     if DEADLINE and time.monotonic() > DEADLINE[0]:
         return row | {"status": "skipped", "reason": "not run: the --budget-s wall-clock budget was spent "
                                                      "(fill it with --rows)"}
-    print(f"[tables] {dataset} / {label}: python -m smapkit {' '.join(overrides)}", flush=True)
+    from smapkit.adapt import adapt, split_arguments
+
+    run_overrides, adapt_options, _ = split_arguments(overrides)
+    app = "smapkit.adapt" if adapt_options else "smapkit"    # adapt.* options: adapt, then map
+    print(f"[tables] {dataset} / {label}: python -m {app} {' '.join(overrides)}", flush=True)
     try:
-        cfg = compose_config(overrides)
+        cfg = compose_config(run_overrides)
         run_dir.mkdir(parents=True, exist_ok=True)
-        _write_hydra_files(run_dir, cfg, overrides)
-        metrics = run(cfg, run_dir)
+        _write_hydra_files(run_dir, cfg, run_overrides)
+        metrics = adapt(run_overrides, adapt_options, run_dir) if adapt_options else run(cfg, run_dir)
     except SmapkitError as exc:
         print(f"[tables]   unavailable: {exc}", flush=True)
         return row | {"status": "unavailable", "reason": str(exc)}

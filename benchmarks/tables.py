@@ -12,8 +12,10 @@ Protocol of the MVS tables: ground-truth poses (``tracker=groundtruth``, its sim
 points), the paper's keyframe selection, Open3D TSDF fusion for the mesh, sequential mode.
 Rows: ``mvs=planesweep``; the prior alone (``mvs=prior``: the completer's depth passed
 through, scored and fused like any MVS depth) of ``completer=interp`` and ``completer=spa``;
-``mvs=simplerecon``; ``completer=spa mvs=spa``. A row whose plugin or weights are missing is
-a row saying so (its SmapkitError), never dropped.
+``mvs=simplerecon``; ``completer=spa mvs=spa``; and ``spa`` adapted to each sequence by
+``python -m smapkit.adapt`` (self-supervised, the sequence's images, poses and sparse points
+only; then mapped with the adapted weights). A row whose plugin or weights are missing is a
+row saying so (its SmapkitError), never dropped.
 
 Data: held-out synthetic scenes (``SYNTHETIC_SEEDS``, fixed here, never used for training or
 tuning: the training sets use seeds 0 and 500 of ``smapkit.world.training``) and the shared
@@ -73,11 +75,14 @@ def mvs_rows(quick: bool) -> list[RowSpec]:
     planes = ["mvs.width=128", "mvs.height=96", "mvs.num_planes=16"] if quick else []
     net = ["mvs.height=96"] if quick else []
     comp = ["completer.height=96"] if quick else []
+    adapt_steps = 5 if quick else 150
     return [RowSpec("planesweep", "planesweep", ["completer=interp", "mvs=planesweep", *planes]),
             RowSpec("prior_interp", "prior alone (completer=interp)", ["completer=interp", "mvs=prior"]),
             RowSpec("prior_spa", "prior alone (completer=spa)", ["completer=spa", "mvs=prior", *comp], network=True),
             RowSpec("simplerecon", "simplerecon", ["completer=none", "mvs=simplerecon", *net], network=True),
-            RowSpec("spa", "spa (completer=spa mvs=spa)", ["completer=spa", "mvs=spa", *comp, *net], network=True)]
+            RowSpec("spa", "spa (completer=spa mvs=spa)", ["completer=spa", "mvs=spa", *comp, *net], network=True),
+            RowSpec("spa_adapted", f"spa adapted (python -m smapkit.adapt, {adapt_steps} steps)",
+                    ["completer=spa", "mvs=spa", *comp, *net, f"adapt.steps={adapt_steps}"], network=True)]
 
 
 def datasets(quick: bool, duration_s: float | None = None) -> list[tuple[str, list[str]]]:

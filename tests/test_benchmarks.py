@@ -48,7 +48,7 @@ def test_mvs_tables_have_every_row_on_every_dataset(quick):
     depth, mesh = result["tables"]["mvs_depth"], result["tables"]["mvs_mesh"]
     assert depth["columns"][:4] == ["AbsDiff", "AbsRel", "SqRel", "RMSE"] and "F-score" in mesh["columns"]
     labels = ["planesweep", "prior alone (completer=interp)", "prior alone (completer=spa)", "simplerecon",
-              "spa (completer=spa mvs=spa)"]
+              "spa (completer=spa mvs=spa)", "spa adapted (python -m smapkit.adapt, 5 steps)"]
     datasets = list(dict.fromkeys(r["dataset"] for r in depth["rows"]))
     assert datasets[0] == "synthetic seed 1001"
     assert [r["row"] for r in depth["rows"]] == labels * len(datasets)
