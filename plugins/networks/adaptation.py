@@ -111,10 +111,12 @@ def self_supervised_loss(depth_b1hw: torch.Tensor, images_bv3hw: torch.Tensor, K
 
 @dataclass
 class _Sample:
-    images: torch.Tensor   # (1, V, 3, H, W) at the working size
-    K: torch.Tensor        # (1, 4, 4) at the working size
-    poses: torch.Tensor    # (1, V, 4, 4) relative to the reference
-    sparse: torch.Tensor   # (1, 1, H, W)
+    images: torch.Tensor        # (1, V, 3, H, W) at the working size
+    K: torch.Tensor             # (1, 4, 4) at the working size
+    poses: torch.Tensor         # (1, V, 4, 4) relative to the reference
+    sparse: torch.Tensor        # (1, 1, H, W)
+    images_half: torch.Tensor   # (1, V, 3, H/2, W/2): the loss runs at the MVS output's size
+    sparse_half: torch.Tensor   # (1, 1, H/2, W/2)
 
 
 def window_sample(window: KeyframeWindow, height: int, width: int, max_sources: int) -> _Sample:
@@ -126,8 +128,9 @@ def window_sample(window: KeyframeWindow, height: int, width: int, max_sources: 
     poses = torch.from_numpy(np.stack([np.asarray(kf.world_T_cam, np.float64) for kf in views]))
     rel = (torch.linalg.inv(poses[:1]) @ poses).float()[None]
     sparse = resize_sparse_depth(sparse_depth_map(ref.observations, ref.camera), h, w)
-    return _Sample(images, K_tensor(ref.camera, h, w)[None], rel, torch.from_numpy(sparse)[None, None])
-
+    half = F.interpolate(images.flatten(0, 1), size=(h // 2, w // 2), mode="area").view(1, len(views), 3, h // 2, w // 2)
+    return _Sample(images, K_tensor(ref.camera, h, w)[None], rel, torch.from_numpy(sparse)[None, None], half,
+                   torch.from_numpy(resize_sparse_depth(sparse, h // 2, w // 2))[None, None])
 
 def _sample_loss(completion, mvs, sample: _Sample, options: AdaptOptions, device, prior=None) -> dict:
     """Loss terms of one window; ``prior`` = (depth, features) when the completer is frozen."""
@@ -136,11 +139,12 @@ def _sample_loss(completion, mvs, sample: _Sample, options: AdaptOptions, device
         out = completion(images[:, 0], sparse)
         prior = (out.depth_b1hw, list(out.features))
     depth = mvs(images, K, poses, *prior).depth_b1hw                                # (1, 1, H/2, W/2)
-    h2, w2 = depth.shape[-2:]
-    small = F.interpolate(images.flatten(0, 1), size=(h2, w2), mode="area").view(*images.shape[:3], h2, w2)
-    sparse2 = torch.from_numpy(resize_sparse_depth(sample.sparse[0, 0].numpy(), h2, w2))[None, None].to(device)
-    return self_supervised_loss(depth, small, scale_intrinsics(K, w2 / images.shape[-1]), poses, sparse2, options)
-
+    small, sparse_small = sample.images_half.to(device), sample.sparse_half.to(device)
+    if depth.shape[-2:] != small.shape[-2:]:
+        raise ValueError(f"adaptation: the MVS network predicts {tuple(depth.shape[-2:])}, expected half the "
+                         f"working size {tuple(small.shape[-2:])}")
+    return self_supervised_loss(depth, small, scale_intrinsics(K, small.shape[-1] / images.shape[-1]), poses,
+                                sparse_small, options)
 
 def mean_loss(completion, mvs, samples: list[_Sample], options: AdaptOptions, device) -> dict[str, float]:
     """Loss terms averaged over every window (no gradient): adaptation's before/after figure."""
@@ -164,9 +168,8 @@ def adapt_networks(completion: torch.nn.Module, mvs: torch.nn.Module, windows: l
     samples = [window_sample(w, height, width, options.max_sources) for w in windows]
     before = mean_loss(completion, mvs, samples, options, device)
     params = list(mvs.parameters()) + (list(completion.parameters()) if options.finetune_completion else [])
-    opt = torch.optim.Adam(params, lr=options.lr)
-    completion.eval()
-    mvs.eval()  # frozen batch-norm statistics: one window per step
+    opt = torch.optim.Adam(params, lr=options.lr)  # both stay in eval mode (set by mean_loss):
+    # frozen batch-norm statistics, one window per step
     priors: dict[int, tuple] = {}
     rng = np.random.default_rng(options.seed)
     history, t0 = [], time.perf_counter()

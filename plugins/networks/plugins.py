@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from smapkit.devices import resolve_device
 from smapkit.errors import SmapkitError
@@ -158,15 +160,15 @@ class SpaMVS(_NetworkMVS):
 
         if not isinstance(completer, SpaCompleter):
             raise SmapkitError("mvs=spa adapts together with completer=spa; add completer=spa")
-        known = {f.name: f.type for f in dataclasses.fields(AdaptOptions)}
+        known = [f.name for f in dataclasses.fields(AdaptOptions)]
         unknown = sorted(set(options) - set(known))
         if unknown:
             raise SmapkitError(f"unknown adaptation option adapt.{unknown[0]} (known: {', '.join(known)})")
-        defaults = AdaptOptions()
-        try:
-            opts = AdaptOptions(**{k: _parse_like(getattr(defaults, k), v) for k, v in options.items()})
-        except ValueError as exc:
-            raise SmapkitError(f"adaptation options: {exc}") from None
+        try:  # OmegaConf checks and converts the values against the dataclass's types
+            opts = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(AdaptOptions),
+                                                       OmegaConf.from_dotlist([f"{k}={v}" for k, v in options.items()])))
+        except OmegaConfBaseException as exc:
+            raise SmapkitError(f"adaptation options: {str(exc).splitlines()[0]}") from None
         result = adapt_networks(completer.net, self.net, windows, self.config.height, self.config.width,
                                 opts, self.device)
         save_weights(out_path, {"completion": completer.net, "mvs": self.net},
@@ -198,14 +200,6 @@ class SpaMVS(_NetworkMVS):
         return depth, feats
 
 
-
-def _parse_like(default, text: str):
-    """``text`` as the type of ``default`` (bool, int, float or str)."""
-    if isinstance(default, bool):
-        if text.lower() not in ("true", "false", "1", "0"):
-            raise ValueError(f"expected true or false, got {text!r}")
-        return text.lower() in ("true", "1")
-    return type(default)(text)
 
 
 SPEC_COMPLETER = PluginSpec(name="spa", config=SpaCompleterConfig, target=SpaCompleter,
