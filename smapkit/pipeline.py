@@ -16,8 +16,9 @@ Reliability rules (``pipeline.*`` options, counted in the result and in ``metric
   run goes on. ``max_consecutive_failures`` failures in a row of the same stage stop the run
   with a :class:`StageError`; with ``raise`` the first failure does. A
   :class:`~smapkit.errors.SmapkitError` from a stage (a user error: bad configuration or
-  data) is never skipped: it ends the run. Either way the outputs built so far are kept
-  (``Pipeline.result``) for the caller to write.
+  data) is never skipped: it ends the run. Either way no new frame is read and no new
+  keyframe is predicted, the keyframes already predicted are still fused, and the outputs
+  built so far are kept (``Pipeline.result``) for the caller to write.
 - Backlog (``backlog``): when mapping falls behind tracking and the depth queue is full,
   ``wait`` makes tracking wait (no keyframe lost; waits counted), ``drop_oldest`` drops the
   oldest queued keyframe (for live use; drops counted).
@@ -199,7 +200,9 @@ class Pipeline:
         self.keyframe_map = KeyframeMap()
         self.timer = StageTimer()
         self.result = RunResult()
-        self._stop = threading.Event()       # drop whatever is queued (errors, second request)
+        self._stop = threading.Event()       # drop whatever is queued (second request, grace over)
+        self._failed = threading.Event()     # a stage raised: read no more frames, map nothing new,
+                                             # but fuse what is already predicted
         self._errors: list[BaseException] = []
         self._fusions = 0
         self._backlog = {"waits": 0, "wait_s": 0.0, "dropped_keyframes": 0, "dropped_on_stop": 0,
@@ -416,7 +419,7 @@ class Pipeline:
                         break
                     self._busy[name] = True  # set before the halt check (see _close)
                     try:
-                        if self._halted():
+                        if self._halted() or (self._failed.is_set() and name != "fusion"):
                             self._backlog["dropped_on_stop"] += 1
                             continue  # drain so the producer never blocks
                         out = step(item)
@@ -426,7 +429,7 @@ class Pipeline:
                         self._put(outbox, out)
             except BaseException as exc:  # surfaced in the main thread
                 self._errors.append(exc)
-                self._stop.set()
+                self._failed.set()
                 while inbox.get() is not _DONE:
                     pass
             finally:
@@ -480,7 +483,7 @@ class Pipeline:
         try:
             try:
                 for frame in self._frames():
-                    if self._stop.is_set():
+                    if self._stop.is_set() or self._failed.is_set():
                         break
                     res = self._track(frame)
                     if res is None or res.keyframe is None:
@@ -492,7 +495,7 @@ class Pipeline:
             except KeyboardInterrupt:
                 self._keyboard_interrupt()
         except BaseException:
-            self._stop.set()
+            self._failed.set()
             raise
         finally:
             self._close(to_depth, threads)

@@ -159,6 +159,14 @@ class _GatedFuser:
         return self.inner.integrate(*args, **kwargs)
 
 
+class _SlowFuser(_GatedFuser):
+    """An Open3D fuser that takes 0.3 s per keyframe: fusion lags the depth stage."""
+
+    def integrate(self, *args, **kwargs):
+        time.sleep(0.3)
+        return self.inner.integrate(*args, **kwargs)
+
+
 def _fast(parallel=True, n=60, **stages_and_options):
     stages = {"tracker": build("tracker", "groundtruth"), "keyframes": build("keyframes", "penalty"),
               "completer": build("completer", "interp"), "mvs": _GroundTruthMVS(),
@@ -207,8 +215,9 @@ def test_nan_depth_and_inf_prior_are_faults(reference):
 @pytest.mark.parametrize("parallel", [False, True])
 def test_raise_policy_stops_naming_plugin_and_keyframe_and_keeps_what_was_made(parallel, reference):
     ids = [m.keyframe.keyframe_id for m in reference.mapped]
-    pipe = _fast(parallel, mvs=_FailOn(_GroundTruthMVS(), [ids[2]]), on_stage_error="raise",
-                 names={"mvs": "mynet"})
+    # a slow fuser leaves keyframes ids[:2] predicted but not yet fused when ids[2] fails
+    pipe = _fast(parallel, mvs=_FailOn(_GroundTruthMVS(), [ids[2]]), fuser=_SlowFuser(),
+                 on_stage_error="raise", names={"mvs": "mynet"})
     with pytest.raises(StageError, match=rf"mvs=mynet failed on keyframe {ids[2]}.*boom") as info:
         pipe.run()
     assert isinstance(info.value.__cause__, RuntimeError)
