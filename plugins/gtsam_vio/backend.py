@@ -49,6 +49,9 @@ class BackendConfig:
     """Observations with a larger reprojection error after optimisation are removed."""
     landmark_prior_sigma: float = 3.0
     """Weak prior on a landmark's triangulated position (m; 0 disables)."""
+    held_landmark_sigma: float = 0.3
+    """m: prior at its estimate on a landmark whose outlier removal leaves it fewer than two
+    views (0: none)."""
     extra_iterations: int = 1
     """Extra iSAM2 iterations after each keyframe update."""
     relinearize_threshold: float = 0.05
@@ -356,7 +359,14 @@ class Backend:
         bad_set = {(int(kfs[i]), int(lids[i])) for i in bad}
         self.obs = [o for o in self.obs if (o[0], o[1]) not in bad_set]
         import gtsam
-        self.smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), {}, remove)
+        # a landmark left with fewer than two views is held where it is (its weak prior
+        # alone leaves iSAM2's system too poorly conditioned: an indeterminate-system error)
+        hold = gtsam.NonlinearFactorGraph()
+        noise = gtsam.noiseModel.Isotropic.Sigma(3, self.cfg.held_landmark_sigma)
+        for lid in dropped if self.cfg.held_landmark_sigma > 0 else ():
+            if len(self.landmarks[lid]["kfs"]) < 2:
+                hold.add(gtsam.PriorFactorPoint3(L(lid), self.estimate.atPoint3(L(lid)), noise))
+        self.smoother.update(hold, gtsam.Values(), {}, remove)
         self.estimate = self.smoother.calculateEstimate()
         self._prune()
         return dropped

@@ -418,6 +418,28 @@ def align_visual_inertial(pims: list, dts: list[float], c0_R_b: np.ndarray, pbar
     return Alignment(s, g, v, g_norm_free, res)
 
 
+def refine_scale(errors: dict[float, float]) -> float | None:
+    """The next scale to try: the vertex, in log scale, of the parabola through the best of
+    ``errors`` ``{scale: window error}`` and its two neighbours (clipped inside them), or half
+    (twice) the smallest (largest) tried scale when that one is the best; None when the
+    vertex was tried."""
+    scales = sorted(errors)
+    i = min(range(len(scales)), key=lambda k: errors[scales[k]])
+    if i == 0:
+        return scales[0] / 2
+    if i == len(scales) - 1:
+        return scales[-1] * 2
+    x = np.log(scales[i - 1:i + 2])
+    y = np.array([errors[s] for s in scales[i - 1:i + 2]])
+    denom = (x[1] - x[0]) * (y[1] - y[2]) - (x[1] - x[2]) * (y[1] - y[0])
+    if abs(denom) < 1e-12:
+        return None
+    num = (x[1] - x[0]) ** 2 * (y[1] - y[2]) - (x[1] - x[2]) ** 2 * (y[1] - y[0])
+    vertex = float(np.clip(x[1] - 0.5 * num / denom, x[0] + 0.1 * (x[1] - x[0]), x[2] - 0.1 * (x[2] - x[1])))
+    scale = float(np.exp(vertex))
+    return None if any(abs(np.log(scale / s)) < 1e-3 for s in scales) else scale
+
+
 def world_from_c0(gravity_c0: np.ndarray, gravity_world: np.ndarray) -> np.ndarray:
     """``world_R_c0``: the smallest rotation taking the estimated gravity onto the world's."""
     return rotation_between(np.asarray(gravity_c0, np.float64), np.asarray(gravity_world, np.float64))

@@ -88,10 +88,13 @@ class GtsamVioConfig:
     time_offset_s: float = 0.0
     """Camera-IMU time offset: IMU time = camera timestamp + offset."""
     # initialisation
-    init_keyframes: int = 10
+    init_keyframes: int = 15
     """Keyframes of the moving-start window."""
-    init_min_span_s: float = 1.0
-    """... spanning at least this long."""
+    init_min_span_s: float = 4.0
+    """... spanning at least this long (tuning seeds 0-2, 20 s, all difficulties: mean ATE
+    4.7 cm with a 1 s / 10 keyframe window, 2.3 cm with 3 s / 12, 1.8 cm with 4 s / 15, 1.6 cm
+    with 4 s / 25, which starts 1-2 s later on slow motion: a short window's scale sits in a
+    flat valley, and the sliding window needs seconds to leave it)."""
     init_kf_parallax_deg: float = 1.5
     """Parallax between the initialisation window's keyframes."""
     init_ref_parallax_deg: float = 3.0
@@ -100,6 +103,13 @@ class GtsamVioConfig:
     """Multiples of the linear alignment's scale the window is solved from (the best is kept)."""
     init_absolute_scales: List[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.4, 0.8, 1.6])
     """Metres of the reference pair's baseline the window is also solved from."""
+    init_scale_min_rise: float = 0.5
+    """The window error (chi^2 / 2) at half and at twice the chosen scale must exceed its
+    minimum by this much (0.5: one sigma), else the window slides on: slow motion leaves the
+    scale unobservable."""
+    init_scale_refinements: int = 5
+    """Steps of a 1-D search from the best of those hypotheses (parabola in log scale, or the
+    range doubled past an end)."""
     gravity_tolerance: float = 0.15
     """Relative |g| error allowed in the unconstrained alignment."""
     static_window_s: float = 0.5
@@ -129,6 +139,9 @@ class GtsamVoConfig(GtsamVioConfig):
     """Monocular GTSAM visual odometry (up to scale; scored with Sim3)."""
 
     inertial: bool = False
+    init_keyframes: int = 10
+    init_min_span_s: float = 1.0
+    """No scale to observe: a 1 s window of 10 keyframes starts it."""
 
 
 class _Kf:
@@ -438,7 +451,8 @@ class GtsamVioTracker(Tracker):
 
         from .backend import State
         from .imu import bias
-        from .init import align_visual_inertial, gyro_bias_from_rotations, structure_from_motion, world_from_c0
+        from .init import (align_visual_inertial, gyro_bias_from_rotations, refine_scale, structure_from_motion,
+                           world_from_c0)
 
         cfg = self.config
         kfs = [k for k, _ in self.init_kfs]
@@ -528,16 +542,34 @@ class GtsamVioTracker(Tracker):
                 self.backend.add_keyframe(k.kf_id, st, pim=pims[i - 1] if i > 0 else None, prior=prior,
                                           new_landmarks=new, motion_prior=motion)
 
-        best = (np.inf, 1.0)
         hypotheses = [1.0]
         if self.inertial:   # multiples of the linear scale, and absolute ones (unit = the reference baseline)
             hypotheses = ([h for h in cfg.init_scale_hypotheses] if al.scale > 0 else []) + \
                 [h / s for h in cfg.init_absolute_scales]
+        tried: dict[float, float] = {}
+
+        def window_error(scale: float) -> float:
+            if scale not in tried:
+                build(scale)
+                tried[scale] = self.backend.solve_queued(30)
+            return tried[scale]
+
         for scale in hypotheses:
-            build(scale)
-            err = self.backend.solve_queued(30)
-            if err < best[0]:
-                best = (err, scale)
+            window_error(scale)
+        for _ in range(cfg.init_scale_refinements if self.inertial else 0):   # LM barely moves the scale
+            scale = refine_scale(tried)
+            if scale is None:
+                break
+            window_error(scale)
+        best = min((e, sc) for sc, e in tried.items())
+        rise = min(window_error(best[1] / 2), window_error(best[1] * 2)) - best[0] if self.inertial else np.inf
+        log.debug("init: window error per scale (multiple of the linear scale): %s; rise at x0.5 / x2: %.2f",
+                  [(round(sc, 3), round(e, 1)) for sc, e in sorted(tried.items())], rise)
+        if rise < cfg.init_scale_min_rise:
+            log.debug("init: the scale is not observable yet (window error flat in scale)")
+            self.timing_ms["backend"].append((time.perf_counter() - t0) * 1e3)
+            self.backend.reset()
+            return None
         build(best[1])
         self.backend.solve_queued(100)
         self.backend.update()

@@ -69,12 +69,22 @@ def test_static_start_of_real_v101():
     ok = np.stack([r.world_T_cam[:3, 3] for r in results if r.ok])
     assert len(ok) >= 60
     assert np.linalg.norm(ok - ok[0], axis=1).max() < 0.02
-    # gravity: the accelerometer's direction in the body frame against the ground truth's
-    # (the ground-truth file's rotation is read as EuRoC's T_W_cam0, w x y z)
+    # gravity. The file's quaternion is that of cam0_R_world, the inverse of its header's
+    # T_W_cam0 rotation: its transpose times T_BS^T matches EuRoC's body ground truth at the
+    # start (state_groundtruth_estimate0, q_wxyz 0.0605 -0.8285 -0.0590 -0.5536) to 0.02 deg.
+    # A static start cannot tell tilt from accelerometer bias, and V1_01's ground-truth bias is
+    # large, (-0.0125, 0.5477, 0.0691) m/s^2 (same row): the accelerometer's direction is 2.7 deg
+    # from gravity. So the estimate is checked against the specific force the ground truth
+    # predicts with that bias (1 deg), and against gravity alone (3 deg; a wrong sign, unit or
+    # frame gives tens of degrees).
     first = next(f for f in ds if f.gt_world_T_cam is not None)
-    world_R_body = first.gt_world_T_cam[:3, :3] @ ds.rig.imu_T_cam[:3, :3].T
-    g_gt = world_R_body.T @ np.array([0.0, 0.0, -1.0])
+    world_R_body = first.gt_world_T_cam[:3, :3].T @ ds.rig.imu_T_cam[:3, :3].T
+    up_body = world_R_body.T @ np.array([0.0, 0.0, 9.81])
+    accel_bias_gt = np.array([-0.0125, 0.5477, 0.0691])
     g_est = tracker.gravity_body_at_init / np.linalg.norm(tracker.gravity_body_at_init)
-    angle = np.degrees(np.arccos(np.clip(g_gt @ g_est, -1.0, 1.0)))
-    if angle > 1.0:   # known open point, see the report: the file's rotation convention
-        pytest.xfail(f"gravity {angle:.1f} deg from the ground-truth file's T_W_cam0 rotation")
+
+    def angle(a, b):
+        return np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0)))
+
+    assert angle(-g_est, up_body + accel_bias_gt) < 1.0
+    assert angle(-g_est, up_body) < 3.0

@@ -11,19 +11,22 @@ from smapkit.types import ImuSample
 from smapkit_plugins.gtsam_vio.tracker import GtsamVioConfig, GtsamVioTracker, GtsamVoConfig
 
 
+SHORT_INIT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10)
+
+
 class TestGtsamVio(TrackerSuite):
-    """The suite's sequence (160x120, 3 s) starts slowly: with the default initialisation
-    parallax (1.5 deg, tuned on the 512x384 default sequence) the moving initialisation
-    completes at frame 41, after the suite's 40 frames, so the suite runs with 1.0 deg."""
+    """The suite's sequence (160x120, 3 s) is shorter than the default moving initialisation's
+    4 s window, so the suite runs with a 1 s window of 10 keyframes at 1.0 deg parallax."""
 
     plugin = "gtsam_vio"
 
     @pytest.fixture
     def instance(self):
-        return GtsamVioTracker(GtsamVioConfig(init_kf_parallax_deg=1.0))
+        return GtsamVioTracker(SHORT_INIT)
 
-    @pytest.mark.xfail(reason="known shortfall: a 1.3 s moving initialisation at 160x120 leaves the scale and "
-                              "gyro bias of the 3-s suite sequence off (ATE 5-22 cm); see the report", strict=False)
+    @pytest.mark.xfail(reason="known shortfall: the 3-s suite sequence is shorter than the default 4 s "
+                              "initialisation window; with a 1 s window at 160x120 the scale stays off "
+                              "(ATE 21 cm on 33 tracked frames)", strict=False)
     def test_poses_lie_near_the_ground_truth(self, instance):
         super().test_poses_lie_near_the_ground_truth(instance)
 
@@ -83,7 +86,7 @@ def test_nan_imu_dropped_burst_textureless_frames_and_a_gap_are_survived():
     # a timestamp gap of 2 s before the last 5 frames
     gap = int(2e9)
     bad = bad[:55] + [dataclasses.replace(f, timestamp_ns=f.timestamp_ns + gap) for f in bad[55:]]
-    tracker = GtsamVioTracker(GtsamVioConfig(init_kf_parallax_deg=1.0))
+    tracker = GtsamVioTracker(SHORT_INIT)
     results, _ = _run(tracker, bad)
     assert len(results) == len(bad)
     _assert_rigid(results)
