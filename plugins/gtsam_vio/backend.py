@@ -47,6 +47,10 @@ class BackendConfig:
     """Kernel width in sigmas."""
     outlier_px: float = 3.0
     """Observations with a larger reprojection error after optimisation are removed."""
+    settle_outlier_share: float = 0.1
+    settle_iterations: int = 4
+    """When more than that share of the observations are beyond ``outlier_px``, up to this
+    many more iSAM2 iterations run before any is removed."""
     landmark_prior_sigma: float = 3.0
     """Weak prior on a landmark's triangulated position (m; 0 disables)."""
     held_landmark_sigma: float = 0.3
@@ -347,6 +351,15 @@ class Backend:
         returns the landmark ids that lost an observation (the tracker drops them)."""
         kfs, lids, err, _ = self.residuals()
         bad = np.flatnonzero(err > self.cfg.outlier_px)
+        for _ in range(self.cfg.settle_iterations):
+            if bad.size <= self.cfg.settle_outlier_share * max(1, err.size):
+                break
+            # many "outliers" at once: the window has not converged yet (a first keyframe
+            # after initialisation); iterate before removing inliers with them
+            self.smoother.update()
+            self.estimate = self.smoother.calculateEstimate()
+            kfs, lids, err, _ = self.residuals()
+            bad = np.flatnonzero(err > self.cfg.outlier_px)
         if bad.size == 0:
             return set()
         remove, dropped = [], set()

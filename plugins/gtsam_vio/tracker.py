@@ -90,6 +90,9 @@ class GtsamVioConfig:
     # initialisation
     init_keyframes: int = 15
     """Keyframes of the moving-start window."""
+    init_fallback_keyframes: int = 10
+    """When structure from motion fails over the whole window, it is tried on this many of the
+    newest keyframes (the scale checks below still apply)."""
     init_min_span_s: float = 4.0
     """... spanning at least this long (tuning seeds 0-2, 20 s, all difficulties: mean ATE
     4.7 cm with a 1 s / 10 keyframe window, 2.3 cm with 3 s / 12, 1.8 cm with 4 s / 15, 1.6 cm
@@ -107,6 +110,10 @@ class GtsamVioConfig:
     """The window error (chi^2 / 2) at half and at twice the chosen scale must exceed its
     minimum by this much (0.5: one sigma), else the window slides on: slow motion leaves the
     scale unobservable."""
+    init_max_wait_s: float = 6.0
+    """After this long of unobservable windows the best window solve is taken anyway (logged)."""
+    init_failed_solve_ratio: float = 1.5
+    """A window solve ending above this multiple of the lowest error counts as failed."""
     init_scale_refinements: int = 5
     """Steps of a 1-D search from the best of those hypotheses (parabola in log scale, or the
     range doubled past an end)."""
@@ -228,6 +235,7 @@ class GtsamVioTracker(Tracker):
         self.kfs: dict[int, _Kf] = {}          # backend keyframes in the window
         self.track_obs: dict[int, dict[int, np.ndarray]] = {}   # track id -> {kf: uv} (not landmarks)
         self.init_kfs: list = []
+        self.init_rejected_since: int | None = None    # IMU time of the first unobservable window
         self.static_since: int | None = None
         self.pim = None
         self.last_kf: _Kf | None = None
@@ -455,15 +463,19 @@ class GtsamVioTracker(Tracker):
                            world_from_c0)
 
         cfg = self.config
-        kfs = [k for k, _ in self.init_kfs]
         f = self.K[0, 0]
-        cam_R = None
-        if self.inertial:
-            cam_R = [self._cam_rotation(kfs[i].t_ns, kfs[i + 1].t_ns) for i in range(len(kfs) - 1)]
-        sfm = structure_from_motion(kfs, self.K, cam_R, min_parallax_px=f * np.radians(cfg.init_ref_parallax_deg),
-                                    max_reproj_px=cfg.max_triangulation_px)
+        everything = [k for k, _ in self.init_kfs]
+        # the whole window, or its newest keyframes when too few tracks span it (real footage)
+        for kfs in (everything, everything[-cfg.init_fallback_keyframes:]):
+            cam_R = None
+            if self.inertial:
+                cam_R = [self._cam_rotation(kfs[i].t_ns, kfs[i + 1].t_ns) for i in range(len(kfs) - 1)]
+            sfm = structure_from_motion(kfs, self.K, cam_R, min_parallax_px=f * np.radians(cfg.init_ref_parallax_deg),
+                                        max_reproj_px=cfg.max_triangulation_px)
+            if sfm is not None or len(everything) <= cfg.init_fallback_keyframes:
+                break
         if sfm is None:
-            log.debug("init: structure from motion failed over %d keyframes", len(kfs))
+            log.debug("init: structure from motion failed over %d keyframes", len(everything))
             return None
         c0_T_c = sfm.c0_T_c
         times = [k.t_ns for k in kfs]
@@ -556,17 +568,32 @@ class GtsamVioTracker(Tracker):
 
         for scale in hypotheses:
             window_error(scale)
+        def converged() -> dict[float, float]:   # a solve that failed ends far above the others
+            low = min(tried.values())
+            return {sc: e for sc, e in tried.items() if e <= cfg.init_failed_solve_ratio * low}
+
         for _ in range(cfg.init_scale_refinements if self.inertial else 0):   # LM barely moves the scale
-            scale = refine_scale(tried)
+            scale = refine_scale(converged())
             if scale is None:
                 break
             window_error(scale)
         best = min((e, sc) for sc, e in tried.items())
-        rise = min(window_error(best[1] / 2), window_error(best[1] * 2)) - best[0] if self.inertial else np.inf
+        rise = np.inf
+        if self.inertial:
+            sides = (window_error(best[1] / 2), window_error(best[1] * 2))
+            ok = converged()
+            # a failed solve beside the minimum says nothing about the scale: not yet
+            rise = min(sides) - best[0] if best[1] / 2 in ok and best[1] * 2 in ok else -np.inf
         log.debug("init: window error per scale (multiple of the linear scale): %s; rise at x0.5 / x2: %.2f",
                   [(round(sc, 3), round(e, 1)) for sc, e in sorted(tried.items())], rise)
-        if rise < cfg.init_scale_min_rise:
-            log.debug("init: the scale is not observable yet (window error flat in scale)")
+        if self.init_rejected_since is None:
+            self.init_rejected_since = times[-1]
+        waited = (times[-1] - self.init_rejected_since) * 1e-9
+        if rise < cfg.init_scale_min_rise and waited >= cfg.init_max_wait_s:
+            log.warning("tracker=%s: the scale was not observable for %.0f s of moving start (slow motion); "
+                        "initialising at the best window solve anyway", self.name, waited)
+        elif rise < cfg.init_scale_min_rise:
+            log.debug("init: the scale is not observable yet (window error flat in scale, or failed solves)")
             self.timing_ms["backend"].append((time.perf_counter() - t0) * 1e3)
             self.backend.reset()
             return None
