@@ -100,13 +100,16 @@ def sparse_point_stats(kmap) -> dict:
             "depth_err_p90_m": round(float(np.percentile(errs, 90)), 4) if errs.size else None}
 
 
-def sequences(quick: bool):
+VARIANTS = {"plain": (False, ""), "blur+distortion": (True, DISTORTION)}
+
+
+def sequences(quick: bool, variants: list[str] | None = None):
     seeds = HELD_OUT[:1] if quick else HELD_OUT
-    variants = [("plain", False, "")] if quick else [("plain", False, ""), ("blur+distortion", True, DISTORTION)]
+    variants = variants or (["plain"] if quick else list(VARIANTS))
     for difficulty in ("easy", "medium", "difficult"):
         for scene, traj in seeds:
-            for label, blur, dist in variants:
-                yield difficulty, scene, traj, label, blur, dist
+            for label in variants:
+                yield (difficulty, scene, traj, label) + VARIANTS[label]
 
 
 def main() -> None:
@@ -114,12 +117,18 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--duration", type=float, default=None, help="seconds per sequence (default 60, quick 20)")
     ap.add_argument("--trackers", default="gtsam_vio,gtsam_vo,groundtruth")
+    ap.add_argument("--variants", default=None,
+                    help=f"comma-separated subset of {','.join(VARIANTS)} (default: all; quick: plain)")
     args = ap.parse_args()
     duration = args.duration or (20.0 if args.quick else 60.0)
     from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
 
     rows = []
-    for difficulty, scene, traj, label, blur, dist in sequences(args.quick):
+    variants = args.variants.split(",") if args.variants else None
+    unknown = set(variants or ()) - set(VARIANTS)
+    if unknown:
+        ap.error(f"--variants: unknown {', '.join(sorted(unknown))}; choose from {', '.join(VARIANTS)}")
+    for difficulty, scene, traj, label, blur, dist in sequences(args.quick, variants):
         t0 = time.perf_counter()
         ds = SyntheticDataset(SyntheticConfig(scene_seed=scene, trajectory_seed=traj, difficulty=difficulty,
                                               duration_s=duration, width=752, height=480, gray=True,
@@ -144,7 +153,8 @@ def write(rows, args, duration) -> None:
     stem = "vio_quick" if args.quick else "vio"
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=ROOT).stdout.strip()
-    meta = {"command": "python benchmarks/vio.py" + (" --quick" if args.quick else ""),
+    meta = {"command": "python benchmarks/vio.py" + (" --quick" if args.quick else "")
+            + (f" --variants {args.variants}" if args.variants else ""),
             "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "commit": commit,
             "machine": f"{os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}",
             "load_average_end": os.getloadavg()[0], "duration_s": duration,
@@ -162,6 +172,21 @@ def write(rows, args, duration) -> None:
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         lines.append("| " + " | ".join("" if r.get(c) is None else str(r.get(c)) for c in cols) + " |")
+    lines += ["", "Per difficulty (mean over scenes; ATE also the worst):", "",
+              "| difficulty | variant | tracker | runs | ate_mean_m | ate_max_m | scale_error_mean | "
+              "longest_not_ok_max_s | frontend_ms | backend_ms_per_kf |", "|" + "---|" * 10]
+    for key in dict.fromkeys((r["difficulty"], r["variant"], r["tracker"]) for r in rows):
+        group = [r for r in rows if (r["difficulty"], r["variant"], r["tracker"]) == key]
+
+        def mean(c, g=group):
+            vals = [r[c] for r in g if r.get(c) is not None and np.isfinite(r[c])]
+            return round(float(np.mean(vals)), 4) if vals else ""
+
+        ates = [r["ate_rmse_m"] for r in group if r.get("ate_rmse_m") is not None]
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {len(group)} | {mean('ate_rmse_m')} | "
+                     f"{max(ates) if ates else ''} | {mean('scale_error')} | "
+                     f"{max(r.get('longest_not_ok_s') or 0 for r in group)} | {mean('frontend_ms')} | "
+                     f"{mean('backend_ms_per_kf')} |")
     (out_dir / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out_dir / stem}.json/.md")
 
