@@ -21,7 +21,7 @@ from table_runs import DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, order_like, run_row
 
 MAPPING_SEEDS = (1001, 1002)       # held out (scene and trajectory seed); trackers were tuned on seeds 0 and 1
 DIFFICULTIES = ("easy", "medium", "difficult")
-FULL = {"seeds": MAPPING_SEEDS, "difficulties": DIFFICULTIES, "runs": 3, "duration_s": 6.0,
+FULL = {"seeds": MAPPING_SEEDS, "difficulties": DIFFICULTIES, "runs": 3, "duration_s": 12.0,   # VIO starts after 4 s
         "width": 320, "height": 240}
 QUICK = {"seeds": MAPPING_SEEDS[:1], "difficulties": ("medium",), "runs": 2, "duration_s": 3.0,
          "width": 160, "height": 120}   # network rows run once in quick mode
@@ -35,14 +35,17 @@ def mapping_rows(quick: bool) -> list[RowSpec]:
     planes = ["mvs.width=160", "mvs.height=120", "mvs.num_planes=16"] if quick else []
     net = ["mvs.height=96"] if quick else []
     comp = ["completer.height=96"] if quick else []
+    # quick sequences (3 s) are shorter than gtsam_vio's 4 s moving start: a 1 s one
+    vio = ["tracker=gtsam_vio", "tracker.init_min_span_s=1", "tracker.init_keyframes=10"] if quick \
+        else ["tracker=gtsam_vio"]
     return [RowSpec("vio_planesweep", "classical (gtsam_vio + interp + planesweep)",
-                    ["tracker=gtsam_vio", "completer=interp", "mvs=planesweep", *planes]),
+                    [*vio, "completer=interp", "mvs=planesweep", *planes]),
             RowSpec("vo_planesweep", "classical mono (gtsam_vo + interp + planesweep, Sim3)",
                     ["tracker=gtsam_vo", "completer=interp", "mvs=planesweep", *planes]),
             RowSpec("baseline", "baseline (gtsam_vio + simplerecon)",
-                    ["tracker=gtsam_vio", "completer=none", "mvs=simplerecon", *net], network=True),
+                    [*vio, "completer=none", "mvs=simplerecon", *net], network=True),
             RowSpec("ours", "ours (gtsam_vio + completer=spa + mvs=spa)",
-                    ["tracker=gtsam_vio", "completer=spa", "mvs=spa", *comp, *net], network=True),
+                    [*vio, "completer=spa", "mvs=spa", *comp, *net], network=True),
             RowSpec("ours_mono", "ours mono (gtsam_vo + completer=spa + mvs=spa, Sim3)",
                     ["tracker=gtsam_vo", "completer=spa", "mvs=spa", *comp, *net], network=True)]
 
