@@ -58,6 +58,7 @@ def run_tracker(name: str, frames, rig, gt) -> dict:
     timing = tracker.stage_timing_ms() if hasattr(tracker, "stage_timing_ms") else {}
     out.update({"frontend_ms": round(timing.get("frontend", np.nan), 2),
                 "backend_ms_per_kf": round(timing.get("backend", np.nan), 2),
+                "init_ms_per_attempt": round(timing.get("initialisation", np.nan), 1),
                 "initialised_at_frame": stats.get("initialised_at_frame"),
                 "reinitialisations": stats.get("reinitialisations")})
     init = int(np.argmax(ok)) if ok.any() else len(ok)
@@ -161,14 +162,16 @@ def write(rows, args, duration) -> None:
             "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
     (out_dir / f"{stem}.json").write_text(json.dumps({"meta": meta, "runs": rows}, indent=1) + "\n")
     cols = ["difficulty", "scene_seed", "variant", "tracker", "ate_rmse_m", "align", "scale_error",
-            "initialised_at_frame", "longest_not_ok_s", "frontend_ms", "backend_ms_per_kf", "points_per_kf",
+            "initialised_at_frame", "longest_not_ok_s", "frontend_ms", "backend_ms_per_kf", "init_ms_per_attempt",
+            "points_per_kf",
             "depth_err_median_m", "depth_err_p90_m"]
     lines = [f"# VIO benchmark{' (quick)' if args.quick else ''}", "",
              f"Command: `{meta['command']}`; {meta['date']}, commit {commit}; {meta['machine']}; "
              f"1-minute load average at the end {meta['load_average_end']:.1f} (the machine is shared: timings "
              f"are upper bounds). {duration:g} s sequences, 752x480 gray, IMU noise on, held-out seeds.", "",
              "Targets (issue 6): ATE <= 3 cm easy/medium, <= 6 cm difficult, scale error < 1 %, no loss > 1 s, "
-             "frontend <= 16 ms/frame, backend <= 78 ms/keyframe.", "",
+             "frontend <= 16 ms/frame, backend <= 78 ms/keyframe (while tracking; a start's window solves are "
+             "`init_ms_per_attempt`).", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         lines.append("| " + " | ".join("" if r.get(c) is None else str(r.get(c)) for c in cols) + " |")

@@ -177,7 +177,7 @@ class GtsamVioTracker(Tracker):
             self.trajectory_align = "sim3"
             self.scale_observable = False
         self.counts: dict[str, int] = {}
-        self.timing_ms: dict[str, list[float]] = {"backend": [], "frontend": []}
+        self.timing_ms: dict[str, list[float]] = {"backend": [], "frontend": [], "initialisation": []}
 
     # ================================================================== set-up
     def start(self, rig: SensorRig, keyframe_map: KeyframeMap) -> None:
@@ -189,7 +189,7 @@ class GtsamVioTracker(Tracker):
                        "timestamp_gaps": 0, "timestamp_backwards": 0, "imu_gaps": 0,
                        "bad_imu_samples": 0, "frames_without_imu": 0, "bad_images": 0,
                        "bad_calibration": 0, "static_initialisations": 0, "moving_initialisations": 0}
-        self.timing_ms = {"backend": [], "frontend": []}
+        self.timing_ms = {"backend": [], "frontend": [], "initialisation": []}
         self.disabled = False
         self.initialised = False
         self.kf_state = None
@@ -256,7 +256,9 @@ class GtsamVioTracker(Tracker):
         return out
 
     def stage_timing_ms(self) -> dict[str, float]:
-        """Mean milliseconds of the tracker's stages (``backend`` per keyframe)."""
+        """Mean milliseconds of the tracker's stages: ``frontend`` per frame, ``backend`` per
+        keyframe while tracking, ``initialisation`` per start attempt (a moving start solves its
+        window many times)."""
         return {k: float(np.mean(v)) for k, v in self.timing_ms.items() if v}
 
     # ================================================================== per frame
@@ -448,7 +450,7 @@ class GtsamVioTracker(Tracker):
         self.backend.add_keyframe(kf.kf_id, state, prior={"pose": np.array([0.02, 0.02, 0.02, 1e-3, 1e-3, 1e-3]),
                                                           "velocity": 0.01, "bias": (0.2, 0.002)}, at_rest=True)
         self.backend.update()
-        self.timing_ms["backend"].append((time.perf_counter() - t0) * 1e3)
+        self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
         self.counts["static_initialisations"] += 1
         log.info("tracker=%s: static initialisation at frame %d (gyro bias %s rad/s)", self.name, frame.index,
                  np.round(bg, 4).tolist())
@@ -594,7 +596,7 @@ class GtsamVioTracker(Tracker):
                         "initialising at the best window solve anyway", self.name, waited)
         elif rise < cfg.init_scale_min_rise:
             log.debug("init: the scale is not observable yet (window error flat in scale, or failed solves)")
-            self.timing_ms["backend"].append((time.perf_counter() - t0) * 1e3)
+            self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
             self.backend.reset()
             return None
         build(best[1])
@@ -604,7 +606,7 @@ class GtsamVioTracker(Tracker):
             self.backend.smoother.update()
         self.backend.estimate = self.backend.smoother.calculateEstimate()
         self.backend.reject_outliers()
-        self.timing_ms["backend"].append((time.perf_counter() - t0) * 1e3)
+        self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
         last = kfs[-1]
         state = self.backend.state(last.kf_id)
         if not self._healthy(state):
