@@ -104,8 +104,8 @@ def sparse_point_stats(kmap) -> dict:
 VARIANTS = {"plain": (False, ""), "blur+distortion": (True, DISTORTION)}
 
 
-def sequences(quick: bool, variants: list[str] | None = None):
-    seeds = HELD_OUT[:1] if quick else HELD_OUT
+def sequences(quick: bool, variants: list[str] | None = None, scenes: int | None = None):
+    seeds = HELD_OUT[:1] if quick else HELD_OUT[:scenes]
     variants = variants or (["plain"] if quick else list(VARIANTS))
     for difficulty in ("easy", "medium", "difficult"):
         for scene, traj in seeds:
@@ -118,18 +118,27 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--duration", type=float, default=None, help="seconds per sequence (default 60, quick 20)")
     ap.add_argument("--trackers", default="gtsam_vio,gtsam_vo,groundtruth")
+    ap.add_argument("--scenes", type=int, default=None, help="the first N held-out scenes (default: all 3)")
+    ap.add_argument("--append", action="store_true",
+                    help="add to the committed table (runs of the same sequence and tracker are replaced)")
     ap.add_argument("--variants", default=None,
                     help=f"comma-separated subset of {','.join(VARIANTS)} (default: all; quick: plain)")
     args = ap.parse_args()
     duration = args.duration or (20.0 if args.quick else 60.0)
     from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
 
-    rows = []
+    rows, kept = [], []
+    stem = "vio_quick" if args.quick else "vio"
+    if args.append and (ROOT / "benchmarks" / "results" / f"{stem}.json").is_file():
+        old = json.loads((ROOT / "benchmarks" / "results" / f"{stem}.json").read_text())
+        kept = old["runs"]
+        args.earlier = old["meta"].get("earlier", []) + [f"{old['meta']['command']} ({old['meta']['date']}, "
+                                                         f"commit {old['meta']['commit']})"]
     variants = args.variants.split(",") if args.variants else None
     unknown = set(variants or ()) - set(VARIANTS)
     if unknown:
         ap.error(f"--variants: unknown {', '.join(sorted(unknown))}; choose from {', '.join(VARIANTS)}")
-    for difficulty, scene, traj, label, blur, dist in sequences(args.quick, variants):
+    for difficulty, scene, traj, label, blur, dist in sequences(args.quick, variants, args.scenes):
         t0 = time.perf_counter()
         ds = SyntheticDataset(SyntheticConfig(scene_seed=scene, trajectory_seed=traj, difficulty=difficulty,
                                               duration_s=duration, width=752, height=480, gray=True,
@@ -143,9 +152,17 @@ def main() -> None:
             r.update({"difficulty": difficulty, "scene_seed": scene, "trajectory_seed": traj, "variant": label})
             rows.append(r)
             print(json.dumps(r), flush=True)
-            write(rows, args, duration)          # partial tables survive an interrupted benchmark
+            write(merged(kept, rows), args, duration)   # partial tables survive an interrupted benchmark
         del frames
-    write(rows, args, duration)
+    write(merged(kept, rows), args, duration)
+
+
+def merged(kept: list[dict], new: list[dict]) -> list[dict]:
+    """``kept`` runs not redone by ``new`` (same difficulty, scene, variant, tracker), then ``new``."""
+    def key(r):
+        return r["difficulty"], r["scene_seed"], r["variant"], r["tracker"]
+    redone = {key(r) for r in new}
+    return [r for r in kept if key(r) not in redone] + new
 
 
 def write(rows, args, duration) -> None:
@@ -155,11 +172,13 @@ def write(rows, args, duration) -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=ROOT).stdout.strip()
     meta = {"command": "python benchmarks/vio.py" + (" --quick" if args.quick else "")
-            + (f" --variants {args.variants}" if args.variants else ""),
+            + (f" --variants {args.variants}" if args.variants else "")
+            + (f" --scenes {args.scenes}" if args.scenes else "") + (" --append" if args.append else ""),
             "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "commit": commit,
             "machine": f"{os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}",
             "load_average_end": os.getloadavg()[0], "duration_s": duration,
-            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+            "earlier": getattr(args, "earlier", [])}
     (out_dir / f"{stem}.json").write_text(json.dumps({"meta": meta, "runs": rows}, indent=1) + "\n")
     cols = ["difficulty", "scene_seed", "variant", "tracker", "ate_rmse_m", "align", "scale_error",
             "initialised_at_frame", "longest_not_ok_s", "frontend_ms", "backend_ms_per_kf", "init_ms_per_attempt",
@@ -168,7 +187,8 @@ def write(rows, args, duration) -> None:
     lines = [f"# VIO benchmark{' (quick)' if args.quick else ''}", "",
              f"Command: `{meta['command']}`; {meta['date']}, commit {commit}; {meta['machine']}; "
              f"1-minute load average at the end {meta['load_average_end']:.1f} (the machine is shared: timings "
-             f"are upper bounds). {duration:g} s sequences, 752x480 gray, IMU noise on, held-out seeds.", "",
+             f"are upper bounds). {duration:g} s sequences, 752x480 gray, IMU noise on, held-out seeds."
+             + "".join(f" Earlier runs kept in the table: `{c}`." for c in meta["earlier"]), "",
              "Targets (issue 6): ATE <= 3 cm easy/medium, <= 6 cm difficult, scale error < 1 %, no loss > 1 s, "
              "frontend <= 16 ms/frame, backend <= 78 ms/keyframe (while tracking; a start's window solves are "
              "`init_ms_per_attempt`).", "",
