@@ -95,9 +95,9 @@ class GtsamVioConfig:
     newest keyframes (the scale checks below still apply)."""
     init_min_span_s: float = 4.0
     """... spanning at least this long (tuning seeds 0-2, 20 s, all difficulties: mean ATE
-    4.7 cm with a 1 s / 10 keyframe window, 2.3 cm with 3 s / 12, 1.8 cm with 4 s / 15, 1.6 cm
-    with 4 s / 25, which starts 1-2 s later on slow motion: a short window's scale sits in a
-    flat valley, and the sliding window needs seconds to leave it)."""
+    4.7 cm with a 1 s / 10 keyframe window, 2.0 cm with 4 s / 15; 25 keyframes were a little
+    better and started 1-2 s later on slow motion: a short window's scale sits in a flat
+    valley, and the sliding window needs seconds to leave it)."""
     init_kf_parallax_deg: float = 1.5
     """Parallax between the initialisation window's keyframes."""
     init_ref_parallax_deg: float = 3.0
@@ -568,12 +568,12 @@ class GtsamVioTracker(Tracker):
                 tried[scale] = self.backend.solve_queued(30)
             return tried[scale]
 
-        for scale in hypotheses:
-            window_error(scale)
         def converged() -> dict[float, float]:   # a solve that failed ends far above the others
             low = min(tried.values())
             return {sc: e for sc, e in tried.items() if e <= cfg.init_failed_solve_ratio * low}
 
+        for scale in hypotheses:
+            window_error(scale)
         for _ in range(cfg.init_scale_refinements if self.inertial else 0):   # LM barely moves the scale
             scale = refine_scale(converged())
             if scale is None:
@@ -588,17 +588,17 @@ class GtsamVioTracker(Tracker):
             rise = min(sides) - best[0] if best[1] / 2 in ok and best[1] * 2 in ok else -np.inf
         log.debug("init: window error per scale (multiple of the linear scale): %s; rise at x0.5 / x2: %.2f",
                   [(round(sc, 3), round(e, 1)) for sc, e in sorted(tried.items())], rise)
-        if self.init_rejected_since is None:
-            self.init_rejected_since = times[-1]
-        waited = (times[-1] - self.init_rejected_since) * 1e-9
-        if rise < cfg.init_scale_min_rise and waited >= cfg.init_max_wait_s:
+        if rise < cfg.init_scale_min_rise:
+            if self.init_rejected_since is None:
+                self.init_rejected_since = times[-1]
+            waited = (times[-1] - self.init_rejected_since) * 1e-9
+            if waited < cfg.init_max_wait_s:
+                log.debug("init: the scale is not observable yet (window error flat in scale, or failed solves)")
+                self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
+                self.backend.reset()
+                return None
             log.warning("tracker=%s: the scale was not observable for %.0f s of moving start (slow motion); "
                         "initialising at the best window solve anyway", self.name, waited)
-        elif rise < cfg.init_scale_min_rise:
-            log.debug("init: the scale is not observable yet (window error flat in scale, or failed solves)")
-            self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
-            self.backend.reset()
-            return None
         build(best[1])
         self.backend.solve_queued(100)
         self.backend.update()
