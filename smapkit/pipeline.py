@@ -28,7 +28,8 @@ Reliability rules (``pipeline.*`` options, counted in the result and in ``metric
   :meth:`Pipeline.run` returns or raises, with one exception that keeps the time from a
   stop to the outputs bounded: once the grace time is over (or after a second request), a
   keyframe still in completion or MVS is not waited for; its thread ends when that call
-  returns (at once, with the process, from the CLI). Fusion is always waited for.
+  returns (at once, with the process, from the CLI). Fusion is always waited for, and the
+  keyframes already predicted are always fused.
 - Memory: images are held only for keyframes that can still be MVS sources. When a
   reference keyframe enters the depth stage, the keyframes more than the selector's
   ``history`` before it lose their image and ground-truth depth in the map
@@ -419,7 +420,9 @@ class Pipeline:
                         break
                     self._busy[name] = True  # set before the halt check (see _close)
                     try:
-                        if self._halted() or (self._failed.is_set() and name != "fusion"):
+                        # what was predicted is always fused (fast); the depth stage drops its
+                        # queue on an error, a second stop request or the end of the grace time
+                        if name != "fusion" and (self._halted() or self._failed.is_set()):
                             self._backlog["dropped_on_stop"] += 1
                             continue  # drain so the producer never blocks
                         out = step(item)
