@@ -50,28 +50,14 @@ def split_arguments(argv: list[str]) -> tuple[list[str], dict[str, str], dict[st
 def collect_windows(cfg, registry=None) -> list:
     """Every keyframe window the configured tracker and selector make on the dataset, with
     the keyframes' ground truth removed (``gt_depth`` and ``gt_world_T_cam`` are None)."""
-    from smapkit.interfaces import KeyframeMap
+    from smapkit.interfaces import keyframe_windows
     from smapkit.runner import build_dataset, build_stage
 
     dataset = build_dataset(cfg, registry)
     _, tracker = build_stage(cfg, "tracker", registry)
     _, selector = build_stage(cfg, "keyframes", registry)
-    kmap = KeyframeMap()
-    tracker.start(dataset.rig, kmap)
-    max_frames = cfg.pipeline.get("max_frames")
-    windows = []
-    for i, frame in enumerate(dataset):
-        if max_frames is not None and i >= max_frames:
-            break
-        result = tracker.track(frame)
-        if result.keyframe is None:
-            continue
-        window = selector.select(kmap, result.keyframe.keyframe_id)
-        if window is not None and window.sources:
-            windows.append(dataclasses.replace(
-                window, reference=_blind(window.reference), sources=tuple(_blind(k) for k in window.sources)))
-    tracker.finish()
-    return windows
+    return [dataclasses.replace(w, reference=_blind(w.reference), sources=tuple(_blind(k) for k in w.sources))
+            for w in keyframe_windows(dataset, tracker, selector, cfg.pipeline.get("max_frames")) if w.sources]
 
 
 def _blind(keyframe):

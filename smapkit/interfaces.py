@@ -196,6 +196,24 @@ class KeyframeSelector(ABC):
         """Window for the new keyframe ``reference_id``, or None when MVS should wait."""
 
 
+def keyframe_windows(dataset: Dataset, tracker: Tracker, selector: KeyframeSelector,
+                     max_frames: int | None = None) -> Iterator[KeyframeWindow]:
+    """The windows a mapping run would send to MVS: ``tracker`` over the first ``max_frames``
+    frames of ``dataset`` (all when None), ``selector`` on each new keyframe; windows the
+    selector declines (None) are skipped. The tracker is started and finished here."""
+    keyframe_map = KeyframeMap()
+    tracker.start(dataset.rig, keyframe_map)
+    for i, frame in enumerate(dataset):
+        if max_frames is not None and i >= max_frames:
+            break
+        result = tracker.track(frame)
+        if result.keyframe is not None:
+            window = selector.select(keyframe_map, result.keyframe.keyframe_id)
+            if window is not None:
+                yield window
+    tracker.finish()
+
+
 class DepthCompleter(ABC):
     """Densifies the sparse depth of one image (single view)."""
 

@@ -85,7 +85,7 @@ def index_scene(dataset: str, path: Path, spec: TupleSpec) -> SceneTuples:
     if cached.is_file():
         data = json.loads(cached.read_text())
         return SceneTuples(str(path), tuple(tuple(t) for t in data["tuples"]))
-    from smapkit.interfaces import KeyframeMap
+    from smapkit.interfaces import keyframe_windows
     from smapkit.registry import default_registry
 
     loader = build_loader(dataset, path)
@@ -93,18 +93,9 @@ def index_scene(dataset: str, path: Path, spec: TupleSpec) -> SceneTuples:
     selector = reg.build("keyframes", "penalty", reg.get("keyframes", "penalty").config(num_sources=spec.num_sources))
     tracker = reg.build("tracker", "groundtruth",
                         reg.get("tracker", "groundtruth").config(keyframe_distance=spec.keyframe_distance))
-    kmap = KeyframeMap()
-    tracker.start(loader.rig, kmap)
     by_ts = {int(r.timestamp_ns): i for i, r in enumerate(loader.records)}
-    tuples = []
-    for frame in loader:
-        res = tracker.track(frame)
-        if res.keyframe is None:
-            continue
-        window = selector.select(kmap, res.keyframe.keyframe_id)
-        if window is None or len(window.sources) < spec.num_sources:
-            continue
-        tuples.append(tuple(by_ts[int(kf.timestamp_ns)] for kf in (window.reference,) + tuple(window.sources)))
+    tuples = [tuple(by_ts[int(kf.timestamp_ns)] for kf in (window.reference,) + tuple(window.sources))
+              for window in keyframe_windows(loader, tracker, selector) if len(window.sources) >= spec.num_sources]
     cached.parent.mkdir(parents=True, exist_ok=True)
     tmp = cached.with_name(cached.name + f".tmp{os.getpid()}")
     tmp.write_text(json.dumps({"path": str(path), "dataset": dataset, "spec": asdict(spec), "tuples": tuples}))

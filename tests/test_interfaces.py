@@ -59,3 +59,17 @@ def test_keyframe_map_releases_images_older_than_the_history():
     kmap.update_pose(0, np.diag([1.0, 1.0, 1.0, 1.0]))      # a refined pose keeps the release
     assert kmap.get(0).image is None and kmap.ids() == list(range(10))
     assert kmap.release_before(9, history=0) == 5 and kmap.images_held() == 1
+
+
+def test_keyframe_windows_are_the_selectors_windows_of_each_new_keyframe():
+    from smapkit.interfaces import keyframe_windows
+    from smapkit.testing import build, small_sequence
+
+    _, ds = small_sequence()
+    windows = list(keyframe_windows(ds, build("tracker", "groundtruth"), build("keyframes", "penalty")))
+    refs = [w.reference.keyframe_id for w in windows]
+    assert len(refs) >= 3 and refs == sorted(set(refs))
+    assert all(s.keyframe_id < w.reference.keyframe_id for w in windows for s in w.sources)
+    short = list(keyframe_windows(ds, build("tracker", "groundtruth"), build("keyframes", "penalty"), max_frames=20))
+    assert 0 < len(short) < len(windows)
+    assert max(w.reference.frame_index for w in short) < 20

@@ -132,12 +132,18 @@ def window_sample(window: KeyframeWindow, height: int, width: int, max_sources: 
     return _Sample(images, K_tensor(ref.camera, h, w)[None], rel, torch.from_numpy(sparse)[None, None], half,
                    torch.from_numpy(resize_sparse_depth(sparse, h // 2, w // 2))[None, None])
 
+
+def _completion_prior(completion, sample: _Sample, device) -> tuple:
+    """``(depth (1, 1, H, W), decoder features)`` of the completion network on one window."""
+    out = completion(sample.images[:, 0].to(device), sample.sparse.to(device))
+    return out.depth_b1hw, list(out.features)
+
+
 def _sample_loss(completion, mvs, sample: _Sample, options: AdaptOptions, device, prior=None) -> dict:
     """Loss terms of one window; ``prior`` = (depth, features) when the completer is frozen."""
-    images, K, poses, sparse = (t.to(device) for t in (sample.images, sample.K, sample.poses, sample.sparse))
+    images, K, poses = (t.to(device) for t in (sample.images, sample.K, sample.poses))
     if prior is None:
-        out = completion(images[:, 0], sparse)
-        prior = (out.depth_b1hw, list(out.features))
+        prior = _completion_prior(completion, sample, device)
     depth = mvs(images, K, poses, *prior).depth_b1hw                                # (1, 1, H/2, W/2)
     small, sparse_small = sample.images_half.to(device), sample.sparse_half.to(device)
     if depth.shape[-2:] != small.shape[-2:]:
@@ -145,6 +151,7 @@ def _sample_loss(completion, mvs, sample: _Sample, options: AdaptOptions, device
                          f"working size {tuple(small.shape[-2:])}")
     return self_supervised_loss(depth, small, scale_intrinsics(K, small.shape[-1] / images.shape[-1]), poses,
                                 sparse_small, options)
+
 
 def mean_loss(completion, mvs, samples: list[_Sample], options: AdaptOptions, device) -> dict[str, float]:
     """Loss terms averaged over every window (no gradient): adaptation's before/after figure."""
@@ -178,10 +185,8 @@ def adapt_networks(completion: torch.nn.Module, mvs: torch.nn.Module, windows: l
         prior = None
         if not options.finetune_completion:
             if i not in priors:
-                s = samples[i]
                 with torch.no_grad():
-                    out = completion(s.images[:, 0].to(device), s.sparse.to(device))
-                priors[i] = (out.depth_b1hw, [f.detach() for f in out.features])
+                    priors[i] = _completion_prior(completion, samples[i], device)
             prior = priors[i]
         terms = _sample_loss(completion, mvs, samples[i], options, device, prior)
         opt.zero_grad()

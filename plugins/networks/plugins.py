@@ -176,7 +176,6 @@ class SpaMVS(_NetworkMVS):
                                   "before": result["before"], "after": result["after"]}})
         return result
 
-
     def _prior(self, prior, ref, h, w):
         cfg = self.net.cfg
         if prior is None or not np.any(prior.depth > 0):
@@ -198,8 +197,6 @@ class SpaMVS(_NetworkMVS):
                                         align_corners=False)
                      for i, f in enumerate(prior.features)]
         return depth, feats
-
-
 
 
 SPEC_COMPLETER = PluginSpec(name="spa", config=SpaCompleterConfig, target=SpaCompleter,
