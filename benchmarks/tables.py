@@ -5,7 +5,8 @@ through ``smapkit.runner.run`` with a config composed by ``smapkit.config.compos
     python benchmarks/tables.py mvs [--quick]        # "MVS depth" (Table 1) and "MVS mesh" (Table 2)
     python benchmarks/tables.py mapping [--quick]    # "Mapping system" (Tables 3-5): VIO/VO + MVS + fusion, 3 runs each
     python benchmarks/tables.py runtime [--quick]    # "Runtime" (Table 7): per-stage ms of the default system
-    python benchmarks/tables.py ablation --sweep multirun/DATE/TIME   # "Ablation" (Table 6) from a Hydra sweep
+    python benchmarks/tables.py ablation [--quick]   # "Ablation" (Table 6): its Hydra multirun sweeps, collected
+    python benchmarks/tables.py ablation --sweep multirun/DATE/TIME   # collect a sweep you ran (e.g. on SLURM)
     python benchmarks/tables.py all --quick          # every table on tiny inputs (CI)
 
 Protocol of the MVS tables: ground-truth poses (``tracker=groundtruth``, its simulated sparse
@@ -28,7 +29,7 @@ folder unless given).
 trained weights, ``classical``: the others) and merges them into the committed report of the
 same table, keeping its other rows; e.g. after new weights land:
 ``python benchmarks/tables.py mvs --rows networks`` (see the README for each table's command).
-The mapping table lives in ``table_mapping.py``, the row harness in ``table_runs.py``, the
+The mapping table lives in ``table_mapping.py``, the ablation sweeps in ``table_ablation.py``, the row harness in ``table_runs.py``, the
 pictures in ``table_pictures.py``.
 """
 from __future__ import annotations
@@ -38,7 +39,6 @@ import json
 import logging
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -46,9 +46,9 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: spinning idle threads slow a busy CPU
 
-import yaml
 from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table, write_results
 import table_runs
+from table_ablation import ablation_blocks, ablation_report, collect_sweep, run_sweep
 from table_mapping import FULL, QUICK, mapping_report, mapping_rows, run_mapping
 from table_pictures import add_pictures, pictures_markdown
 from table_runs import (DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, kept, merge_runs, not_run_rows, order_like, run_row,
@@ -213,80 +213,6 @@ def runtime_report(rows: list[dict]) -> tuple[dict, list[str]]:
     return result, md + [""]
 
 
-# ---------------------------------------------------------------- ablation (Hydra multirun)
-
-
-def collect_sweep(sweep_dir: Path) -> list[dict]:
-    """Rows of a Hydra multirun folder: each job folder (``N_<overrides>/``) with its
-    ``.hydra/overrides.yaml`` and ``metrics.json`` (a job without metrics.json is a row
-    saying so). ``swept`` holds the overrides that differ between the jobs."""
-    import json
-
-    sweep_dir = Path(sweep_dir)
-    jobs = sorted((p for p in sweep_dir.iterdir() if (p / ".hydra" / "overrides.yaml").is_file()),
-                  key=lambda p: (int(p.name.split("_")[0]) if p.name.split("_")[0].isdigit() else 1 << 30, p.name))
-    if not jobs:
-        from smapkit.errors import SmapkitError
-        raise SmapkitError(f"{sweep_dir}: no job folders with .hydra/overrides.yaml (is it a Hydra multirun folder?)")
-    overrides = {p: list(yaml.safe_load((p / ".hydra" / "overrides.yaml").read_text()) or []) for p in jobs}
-    common = set.intersection(*(set(o) for o in overrides.values()))
-    rows = []
-    for p in jobs:
-        swept = [o for o in overrides[p] if o not in common]
-        row = {"row": " ".join(swept) or p.name, "job": p.name, "overrides": overrides[p], "swept": swept,
-               "dataset": "sweep", "run_dir": str(p)}
-        metrics_file = p / "metrics.json"
-        if not metrics_file.is_file():
-            rows.append(row | {"status": "failed", "reason": f"no metrics.json in {p.name} (the job failed or was cut)"})
-            continue
-        metrics = json.loads(metrics_file.read_text())
-        if "error" in metrics:
-            rows.append(row | {"status": "failed", "reason": metrics["error"], "metrics": kept(metrics)})
-        else:
-            rows.append(row | {"status": "ok", "metrics": kept(metrics)})
-    return rows
-
-
-def ablation_report(rows: list[dict], sweep_dir: Path) -> tuple[dict, str]:
-    columns = DEPTH_COLUMNS[:4] + DEPTH_COLUMNS[6:7] + MESH_COLUMNS[2:3] + MESH_COLUMNS[5:]
-    result = {"sweep": str(sweep_dir), "runs": rows,
-              "tables": {"ablation_depth": table("Ablation depth", rows, "depth", DEPTH_COLUMNS),
-                         "ablation_mesh": table("Ablation mesh", rows, "mesh", MESH_COLUMNS)}}
-    lines = []
-    for r in rows:
-        if r["status"] != "ok":
-            lines.append([r["row"], f"{r['status']}: {r['reason']}"] + [None] * (len(columns) - 1))
-            continue
-        d, m = r["metrics"].get("depth", {}), r["metrics"].get("mesh", {})
-        lines.append([r["row"], *(d.get(k) for _, k in columns[:5]), *(m.get(k) for _, k in columns[5:])])
-    md = ["## Ablation (Table 6 protocol)", "", f"Jobs of the Hydra multirun sweep `{sweep_dir}` (one row per "
-          "job; the row names the overrides that differ between jobs).", ""]
-    md += markdown_table(["job", *(c for c, _ in columns)], lines)
-    return result, md + [""]
-
-
-def run_quick_sweep(work: Path) -> Path:
-    """A tiny two-job sweep through the real CLI (``-m``, joblib launcher); returns its folder."""
-    sweep = work / "sweep"
-    cmd = [sys.executable, "-m", "smapkit", "-m", "mvs.num_planes=12,16", "hydra/launcher=joblib",
-           "hydra.launcher.n_jobs=1", f"hydra.sweep.dir={sweep}", "tracker=groundtruth", "pipeline.parallel=false",
-           f"dataset.scene_seed={QUICK_SEEDS[0]}", f"dataset.trajectory_seed={QUICK_SEEDS[0]}",
-           "dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs.width=128", "mvs.height=96",
-           "evaluation.mesh_samples=20000", "progress.enabled=false"]
-    print("[tables] sweep:", " ".join(cmd[1:]), flush=True)
-    done = subprocess.run(cmd, cwd=work, capture_output=True, text=True)
-    (work / "sweep_console.txt").write_text(done.stdout + done.stderr)
-    if done.returncode != 0:
-        from smapkit.errors import SmapkitError
-        raise SmapkitError(f"the quick sweep failed with status {done.returncode}: "
-                           f"{(done.stderr.strip().splitlines() or ['?'])[-1]} (console: {work / 'sweep_console.txt'})")
-    return sweep
-
-
-# ---------------------------------------------------------------- command line
-
-
-
 # ---------------------------------------------------------------- command line
 
 
@@ -366,8 +292,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="only these rows (comma-separated keys, or networks / classical), merged into the committed report")
     p.add_argument("--out", type=Path, default=RESULTS, help="where the JSON, Markdown and pictures go")
     p.add_argument("--work", type=Path, default=None, help="where the run folders go (default: a temporary folder)")
-    p.add_argument("--sweep", type=Path, default=None,
-                   help="ablation: a Hydra multirun folder to collect (quick without it: a tiny 2-job sweep is run)")
+    p.add_argument("--sweep", type=Path, nargs="+", default=None,
+                   help="ablation: Hydra multirun folders to collect, one block each (without it the table's sweeps run)")
     p.add_argument("--seeds", default=None, help="mapping: held-out seeds, comma-separated (default %s)"
                    % ",".join(map(str, FULL["seeds"])))
     p.add_argument("--runs", type=int, default=None, help=f"mapping: runs per configuration (default {FULL['runs']})")
@@ -379,8 +305,6 @@ def main(argv: list[str] | None = None) -> int:
                    help="mapping: score depth within this many metres (the paper's EuRoC 3 m); 0: no cap")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    if a.table == "ablation" and a.sweep is None and not a.quick:
-        p.error("ablation needs --sweep DIR (a multirun folder), or --quick to run a tiny sweep")
     meta = header()
     if a.budget_s:
         table_runs.DEADLINE[:] = [time.monotonic() + a.budget_s]
@@ -417,11 +341,15 @@ def main(argv: list[str] | None = None) -> int:
             _one_table("runtime", "Runtime table", runtime_rows(a.quick),
                        lambda specs: run_runtime(specs, a.quick, work), runtime_report, a, meta, {}, trajectories=False,
                        picture_rows=lambda rows: [])
-        if a.table == "all" and a.sweep is None and not a.quick:
-            print("skipping the ablation table: give --sweep DIR (run the sweep first, see the README)")
-        elif a.table in ("ablation", "all"):
-            sweep = a.sweep.resolve() if a.sweep else run_quick_sweep(work)
-            result, body = ablation_report(collect_sweep(sweep), sweep)
+        if a.table in ("ablation", "all"):
+            if a.sweep:
+                blocks = [(str(d), d.resolve(), collect_sweep(d.resolve())) for d in a.sweep]
+            else:
+                blocks = []
+                for i, (title, swept) in enumerate(ablation_blocks(a.quick)):
+                    sweep = run_sweep(work / "ablation" / f"sweep{i}", swept, a.quick, a.duration)
+                    blocks.append((title, sweep, collect_sweep(sweep)))
+            result, body = ablation_report(blocks)
             _report("ablation", "Ablation table", meta, result, body, a.out, a.quick)
     except SmapkitError as exc:
         print(f"error: {exc}", file=sys.stderr)

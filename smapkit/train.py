@@ -337,6 +337,8 @@ def train(cfg, out_dir: Path) -> dict:
     log.info("training %s (%s) on %s: %d tuples, %d trainable parameters, steps %d -> %d, batch %d x %d",
              model_name, spec.description, device, len(train_set), sum(p.numel() for p in params), step,
              opts.steps, opts.batch_size, world)
+    if step == 0 and opts.init:
+        run_validation()      # the initial weights' score: best.pt is never worse than them
     bad = 0
     window_t0, window_start, sums = time.perf_counter(), step, {}
     task.set_training(True)

@@ -203,14 +203,15 @@ def test_runtime_table_has_the_stage_timings(quick):
 
 def test_ablation_collects_the_two_sweep_jobs(quick):
     result, md = _report(quick / "results", "ablation")
-    rows = result["runs"]
+    rows = result["blocks"][0]["runs"]
     assert [r["swept"] for r in rows] == [["mvs.num_planes=12"], ["mvs.num_planes=16"]]
     assert all(r["status"] == "ok" and r["metrics"]["depth"]["abs_rel"] > 0 for r in rows)
     assert "mvs.num_planes=12" in md and "mvs.num_planes=16" in md
 
 
-def test_ablation_of_a_folder_with_a_failed_job_reports_it(quick, tmp_path):
-    """Two copies of a real quick run as a sweep, one without metrics.json: both rows, one failed."""
+def test_ablation_of_a_folder_with_failed_jobs_reports_them(quick, tmp_path):
+    """Copies of a real quick run as a sweep, one without metrics.json and one that only has
+    its error line in its log: every job is a row, the failed ones with their reason."""
     run = quick / "work" / "mvs" / "synthetic_seed_1001" / "planesweep"
     sweep = tmp_path / "multirun"
     for job, planes in ((0, 12), (1, 16)):
@@ -220,11 +221,18 @@ def test_ablation_of_a_folder_with_a_failed_job_reports_it(quick, tmp_path):
         overrides = [o for o in overrides if not o.startswith("mvs.num_planes=")] + [f"mvs.num_planes={planes}"]
         (dst / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
     (sweep / "1_mvs.num_planes=16" / "metrics.json").unlink()
+    (sweep / "2_mvs.num_planes=20").mkdir()
+    shutil.copytree(sweep / "0_mvs.num_planes=12" / ".hydra", sweep / "2_mvs.num_planes=20" / ".hydra")
+    (sweep / "2_mvs.num_planes=20" / "smapkit.log").write_text(
+        "[2026-12-15 12:00:00,000][smapkit.cli][ERROR] - weights/ablations/x.pt: no such weights file\n")
     done = tables("ablation", "--sweep", str(sweep), "--out", str(tmp_path / "out"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     result = json.loads((tmp_path / "out" / "tables_ablation.json").read_text())
-    assert [(r["swept"], r["status"]) for r in result["runs"]] == [(["mvs.num_planes=12"], "ok"),
-                                                                  (["mvs.num_planes=16"], "failed")]
-    assert "no metrics.json" in (tmp_path / "out" / "tables_ablation.md").read_text()
+    runs = result["blocks"][0]["runs"]
+    assert [r["status"] for r in runs] == ["ok", "failed", "failed"]
+    assert runs[1]["reason"] == "no metrics.json in 1_mvs.num_planes=16"
+    assert runs[2]["reason"] == "weights/ablations/x.pt: no such weights file"   # the job's own error line
+    md = (tmp_path / "out" / "tables_ablation.md").read_text()
+    assert "no metrics.json" in md and "no such weights file" in md
     empty = tables("ablation", "--sweep", str(tmp_path / "out"), "--out", str(tmp_path / "out2"), cwd=tmp_path)
     assert empty.returncode == 2 and "no job folders" in empty.stderr

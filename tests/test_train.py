@@ -72,6 +72,22 @@ def test_exported_weights_load_into_the_completer(tiny_set, tmp_path):
     assert [f.shape[-1] for f in prior.features] == [96, 48, 24, 12, 6]
 
 
+def test_a_run_initialised_from_weights_scores_them_first(tiny_set, tmp_path):
+    """With ``train.init`` the first validation is at step 0, on the initial weights, and a
+    second run from the same file scores the same (so best.pt never ends worse than the init)."""
+    first = tmp_path / "first"
+    train(_cfg(tiny_set, first, "train.steps=2"), first)
+    runs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        train(_cfg(tiny_set, out, "train.steps=2", f"train.init={first / 'weights.pt'}"), out)
+        runs.append(json.loads((out / "history.json").read_text())["val"])
+    assert [r["step"] for r in runs[0]] == [0, 2]
+    assert runs[0][0]["abs_rel"] == runs[1][0]["abs_rel"]
+    start = json.loads((first / "history.json").read_text())["val"][-1]
+    assert runs[0][0]["abs_rel"] == pytest.approx(start["abs_rel"], rel=1e-5)   # the init file's own score
+
+
 def test_spa_stage_two_needs_the_stage_one_weights(tiny_set, tmp_path):
     cfg = compose_train_config(["+model=spa", f"data.train={tiny_set / 'train'}"])
     with pytest.raises(SmapkitError, match="completion_weights"):
