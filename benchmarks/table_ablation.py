@@ -29,6 +29,7 @@ from table_runs import DEPTH_COLUMNS, MESH_COLUMNS, kept, short, table
 ABLATION_SEED = 1001   # held out: scene and trajectory seed of the sweeps' sequence
 ARCHITECTURE_PRESETS = ("spa_dgcv_l002", "spa_dgcv_l004", "spa_dgcv_l0075", "spa_cv_dec5", "spa_cv_enc5",
                         "spa_cv_both5", "spa_dgcv_enc4", "spa_dgcv_enc5", "spa_dgcv_dec4", "spa_dgcv_both5")
+PAPER_NOISE_ABSDIFF = (0.0696, 0.0763, 0.0825, 0.0850, 0.0897)   # the paper's Table 6, noise settings 1-5 (ScanNet)
 COLUMNS = DEPTH_COLUMNS[:4] + DEPTH_COLUMNS[6:7] + MESH_COLUMNS[2:3] + MESH_COLUMNS[5:]
 
 
@@ -124,5 +125,26 @@ def ablation_report(blocks: list[tuple[str, Path, list[dict]]]) -> tuple[dict, l
             d, m = r["metrics"].get("depth", {}), r["metrics"].get("mesh", {})
             lines.append([r["row"], *(d.get(k) for _, k in COLUMNS[:5]), *(m.get(k) for _, k in COLUMNS[5:])])
         md += [f"### {title}", "", f"Sweep folder: `{sweep_dir}`", ""]
-        md += markdown_table(["job", *(c for c, _ in COLUMNS)], lines) + [""]
+        md += markdown_table(["job", *(c for c, _ in COLUMNS)], lines) + [""] + block_words(rows)
     return result, md
+
+
+def block_words(rows: list[dict]) -> list[str]:
+    """What a reader should take from a block, in words: failed jobs, and for the noise
+    settings how our AbsDiff grows against the paper's."""
+    words = []
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        words.append(f"{len(failed)} of {len(rows)} jobs have no numbers (each row says why).")
+    noise = {int(o.rsplit("noise", 1)[1]): r for r in rows if r["status"] == "ok"
+             for o in r["swept"] if o.startswith("tracker=groundtruth_noise")}
+    if 1 in noise and len(noise) > 1:
+        base = noise[1]["metrics"]["depth"]["abs_diff"]
+        ours = ", ".join(f"{k}: x{noise[k]['metrics']['depth']['abs_diff'] / base:.2f}" for k in sorted(noise) if k > 1)
+        paper = ", ".join(f"{k}: x{PAPER_NOISE_ABSDIFF[k - 1] / PAPER_NOISE_ABSDIFF[0]:.2f}"
+                          for k in sorted(noise) if 1 < k <= len(PAPER_NOISE_ABSDIFF))
+        worst = max(noise[k]["metrics"]["depth"]["abs_diff"] / base for k in noise)
+        verdict = "degrades mildly, as the paper's" if worst <= 1.5 else "degrades far more than the paper's"
+        words.append(f"AbsDiff relative to noise setting 1, ours: {ours}; the paper's (ScanNet): {paper}. "
+                     f"Our network {verdict}.")
+    return words + ([""] if words else [])

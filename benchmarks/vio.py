@@ -2,6 +2,7 @@
 
     python benchmarks/vio.py            # the issue's table: 3 scenes x 3 difficulties x {plain, blur+distortion}, 60 s
     python benchmarks/vio.py --quick    # 1 scene per difficulty, plain, 20 s
+    python benchmarks/vio.py --memory   # gtsam_vio's memory over a 10-minute sequence (vio_memory.json/.md)
 
 Sequences: smapkit's world at 752x480 gray (EuRoC's camera), IMU noise on, scene and trajectory
 seeds ``HELD_OUT`` (never used for tuning: the trackers were tuned on scene 0, trajectory 0, the
@@ -79,6 +80,102 @@ def run_tracker(name: str, frames, rig, gt) -> dict:
     return out
 
 
+def current_rss_mb() -> float:
+    """Resident memory of this process now (Linux ``/proc``; the peak where it is absent)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def memory_run(duration: float, width: int, height: int, every_s: float = 30.0) -> dict:
+    """``gtsam_vio`` on one long held-out sequence, streamed as the pipeline streams it: the
+    map keeps every keyframe, and images older than the penalty selector's history are
+    released as the pipeline releases them. Samples the process's resident memory, the map's
+    keyframe count and the bytes of arrays it still holds every ``every_s`` seconds of sensor time."""
+    from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
+    from smapkit.interfaces import KeyframeMap
+    from smapkit.registry import default_registry
+    from smapkit_plugins.penalty_selector import PenaltySelectorConfig
+
+    scene, traj = HELD_OUT[0]
+    t0 = time.perf_counter()
+    ds = SyntheticDataset(SyntheticConfig(scene_seed=scene, trajectory_seed=traj, difficulty="medium",
+                                          duration_s=duration, width=width, height=height, gray=True, imu_noise=True))
+    frames = iter(ds)
+    first = next(frames)
+    print(f"memory: {duration:g} s sequence ready in {time.perf_counter() - t0:.0f} s", flush=True)
+    reg = default_registry()
+    tracker = reg.build("tracker", "gtsam_vio", reg.get("tracker", "gtsam_vio").config())
+    kmap = KeyframeMap()
+    history = max(PenaltySelectorConfig().candidate_pool, PenaltySelectorConfig().num_sources)
+    tracker.start(ds.rig, kmap)
+    samples, start_ns, next_s, ok = [], first.timestamp_ns, 0.0, 0
+    base = current_rss_mb()
+    for frame in _chain(first, frames):
+        r = tracker.track(frame)
+        ok += bool(r.ok)
+        if r.keyframe is not None:
+            kmap.release_before(r.keyframe.keyframe_id, history)
+        t = (frame.timestamp_ns - start_ns) * 1e-9
+        if t >= next_s:
+            held = sum(a.nbytes for kid in kmap.ids() for a in _arrays(kmap.get(kid)))
+            samples.append({"t_s": round(t, 1), "rss_mb": round(current_rss_mb(), 1), "map_keyframes": len(kmap),
+                            "map_images_held": kmap.images_held(), "map_arrays_mb": round(held / 2 ** 20, 2)})
+            print(json.dumps(samples[-1]), flush=True)
+            next_s += every_s
+    tracker.finish()
+    last, half = samples[-1], min(samples, key=lambda s: abs(s["t_s"] - samples[-1]["t_s"] / 2))
+    minutes = (last["t_s"] - half["t_s"]) / 60
+    return {"scene_seed": scene, "difficulty": "medium", "duration_s": duration, "width": width, "height": height,
+            "frames_ok": ok, "rss_before_tracking_mb": round(base, 1),
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+            "rss_growth_second_half_mb_per_min": round((last["rss_mb"] - half["rss_mb"]) / max(minutes, 1e-9), 2),
+            "map_growth_second_half_mb_per_min": round((last["map_arrays_mb"] - half["map_arrays_mb"])
+                                                       / max(minutes, 1e-9), 3),
+            "samples": samples}
+
+
+def _chain(first, rest):
+    yield first
+    yield from rest
+
+
+def _arrays(kf):
+    o = kf.observations
+    return [a for a in (kf.image, kf.gt_depth, kf.world_T_cam, o.uv, o.depth, o.reproj_error, o.landmark_ids)
+            if isinstance(a, np.ndarray)]
+
+
+def write_memory(result: dict, command: str, stem: str) -> None:
+    out_dir = ROOT / "benchmarks" / "results"
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=ROOT).stdout.strip()
+    meta = {"command": command, "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "commit": commit,
+            "machine": f"{os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}",
+            "load_average_end": os.getloadavg()[0]}
+    (out_dir / f"{stem}.json").write_text(json.dumps({"meta": meta, **result}, indent=1) + "\n")
+    r = result
+    lines = ["# VIO memory over a long sequence", "",
+             f"Command: `{command}`; {meta['date']}, commit {commit}; {meta['machine']}.", "",
+             f"`tracker=gtsam_vio` alone on a {r['duration_s']:g} s medium sequence (held-out scene {r['scene_seed']}, "
+             f"{r['width']}x{r['height']} gray, IMU noise on), streamed; the map keeps every keyframe and releases "
+             "images older than the penalty selector's history, as the pipeline does. "
+             f"{r['frames_ok']} frames ok.", "",
+             f"- resident memory before tracking {r['rss_before_tracking_mb']} MB, peak {r['peak_rss_mb']} MB",
+             f"- growth over the second half: process {r['rss_growth_second_half_mb_per_min']} MB/min, "
+             f"arrays held by the map {r['map_growth_second_half_mb_per_min']} MB/min "
+             "(per keyframe: pose and observations, by design)", "",
+             "| t (s) | RSS (MB) | map keyframes | images held | map arrays (MB) |", "|---|---|---|---|---|"]
+    lines += [f"| {s['t_s']} | {s['rss_mb']} | {s['map_keyframes']} | {s['map_images_held']} | {s['map_arrays_mb']} |"
+              for s in r["samples"]]
+    (out_dir / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out_dir / stem}.json/.md")
+
+
 def sparse_point_stats(kmap) -> dict:
     """Per map keyframe: points passing the paper's filter and their depth error vs GT."""
     counts, errs = [], []
@@ -104,8 +201,10 @@ def sparse_point_stats(kmap) -> dict:
 VARIANTS = {"plain": (False, ""), "blur+distortion": (True, DISTORTION)}
 
 
-def sequences(quick: bool, variants: list[str] | None = None, scenes: int | None = None):
-    seeds = HELD_OUT[:1] if quick else HELD_OUT[:scenes]
+def sequences(quick: bool, variants: list[str] | None = None, scenes: list[int] | None = None):
+    """``(difficulty, scene seed, trajectory seed, variant, blur, distortion)`` of each run;
+    ``scenes``: scene seeds of ``HELD_OUT`` (default all; quick: the first)."""
+    seeds = HELD_OUT[:1] if quick else [s for s in HELD_OUT if scenes is None or s[0] in scenes]
     variants = variants or (["plain"] if quick else list(VARIANTS))
     for difficulty in ("easy", "medium", "difficult"):
         for scene, traj in seeds:
@@ -118,12 +217,22 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--duration", type=float, default=None, help="seconds per sequence (default 60, quick 20)")
     ap.add_argument("--trackers", default="gtsam_vio,gtsam_vo,groundtruth")
-    ap.add_argument("--scenes", type=int, default=None, help="the first N held-out scenes (default: all 3)")
+    ap.add_argument("--scenes", default=None,
+                    help=f"comma-separated held-out scene seeds (default: all of {', '.join(str(s) for s, _ in HELD_OUT)})")
     ap.add_argument("--append", action="store_true",
                     help="add to the committed table (runs of the same sequence and tracker are replaced)")
     ap.add_argument("--variants", default=None,
                     help=f"comma-separated subset of {','.join(VARIANTS)} (default: all; quick: plain)")
+    ap.add_argument("--memory", action="store_true",
+                    help="gtsam_vio's memory over one long sequence (default 600 s at 376x240) instead of the table")
     args = ap.parse_args()
+    if args.memory:
+        duration = args.duration or (30.0 if args.quick else 600.0)
+        write_memory(memory_run(duration, 376, 240, 5.0 if args.quick else 30.0),
+                     "python benchmarks/vio.py --memory" + (" --quick" if args.quick else "")
+                     + (f" --duration {args.duration:g}" if args.duration else ""),
+                     "vio_memory_quick" if args.quick else "vio_memory")
+        return
     duration = args.duration or (20.0 if args.quick else 60.0)
     from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
 
@@ -135,10 +244,13 @@ def main() -> None:
         args.earlier = old["meta"].get("earlier", []) + [f"{old['meta']['command']} ({old['meta']['date']}, "
                                                          f"commit {old['meta']['commit']})"]
     variants = args.variants.split(",") if args.variants else None
+    scenes = [int(s) for s in args.scenes.split(",")] if args.scenes else None
+    if scenes and not set(scenes) <= {s for s, _ in HELD_OUT}:
+        ap.error(f"--scenes: held-out scene seeds are {', '.join(str(s) for s, _ in HELD_OUT)}")
     unknown = set(variants or ()) - set(VARIANTS)
     if unknown:
         ap.error(f"--variants: unknown {', '.join(sorted(unknown))}; choose from {', '.join(VARIANTS)}")
-    for difficulty, scene, traj, label, blur, dist in sequences(args.quick, variants, args.scenes):
+    for difficulty, scene, traj, label, blur, dist in sequences(args.quick, variants, scenes):
         t0 = time.perf_counter()
         ds = SyntheticDataset(SyntheticConfig(scene_seed=scene, trajectory_seed=traj, difficulty=difficulty,
                                               duration_s=duration, width=752, height=480, gray=True,

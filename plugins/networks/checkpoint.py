@@ -48,6 +48,11 @@ def resolve_weights(weights: str, shipped_name: str, who: str) -> Path:
             path = WEIGHTS_DIR / path
     if not path.is_file():
         group = who.split("=")[0]
+        if weights.startswith("ablations/"):
+            preset = Path(weights).stem
+            raise SmapkitError(f"{who}: weights file {WEIGHTS_DIR / weights} not found: this ablation preset is not "
+                               f"trained yet (`python -m smapkit.train +model={preset} ...`, then copy its "
+                               f"weights.pt there or pass {group}.weights=PATH)")
         raise SmapkitError(f"{who}: weights file {path} not found (train it with `python -m smapkit.train`, "
                            f"then pass {group}.weights=PATH)")
     return path

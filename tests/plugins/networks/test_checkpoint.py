@@ -1,0 +1,27 @@
+"""Where weights files are looked for, and the one line a missing one gets."""
+from __future__ import annotations
+
+import pytest
+
+from smapkit.errors import SmapkitError
+from smapkit_plugins.networks.checkpoint import WEIGHTS_DIR, resolve_weights
+
+
+def test_shipped_and_relative_names_resolve_under_the_weights_folder(tmp_path):
+    assert resolve_weights("shipped", "spa.pt", "mvs=spa") == WEIGHTS_DIR / "spa.pt"
+    own = tmp_path / "mine.pt"
+    own.write_bytes(b"x")
+    assert resolve_weights(str(own), "spa.pt", "mvs=spa") == own   # a user's file is taken as given
+
+
+def test_a_missing_ablation_preset_says_how_to_train_it():
+    with pytest.raises(SmapkitError) as err:
+        resolve_weights("ablations/spa_cv_dec5.pt", "spa.pt", "mvs=spa")
+    message = str(err.value)
+    assert str(WEIGHTS_DIR / "ablations" / "spa_cv_dec5.pt") in message
+    assert "+model=spa_cv_dec5" in message and "mvs.weights=PATH" in message and "\n" not in message
+
+
+def test_a_missing_file_of_the_user_is_named(tmp_path):
+    with pytest.raises(SmapkitError, match=f"completer=spa: weights file {tmp_path / 'none.pt'} not found"):
+        resolve_weights(str(tmp_path / "none.pt"), "spa.pt", "completer=spa")
