@@ -21,8 +21,10 @@ from table_runs import DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, order_like, run_row
 
 MAPPING_SEEDS = (1001, 1002)       # held out (scene and trajectory seed); trackers were tuned on seeds 0 and 1
 DIFFICULTIES = ("easy", "medium", "difficult")
+# 640x480: at 320x240 gtsam_vio lost its scale on the slow (easy) tuning sequences (seeds 0-1,
+# 12 s: ATE 25-66 cm vs 0.9-2.4 cm at 640x480); the networks resample to their working size anyway
 FULL = {"seeds": MAPPING_SEEDS, "difficulties": DIFFICULTIES, "runs": 3, "duration_s": 12.0,   # VIO starts after 4 s
-        "width": 320, "height": 240}
+        "width": 640, "height": 480}
 QUICK = {"seeds": MAPPING_SEEDS[:1], "difficulties": ("medium",), "runs": 2, "duration_s": 3.0,
          "width": 160, "height": 120}   # network rows run once in quick mode
 
