@@ -99,23 +99,19 @@ def memory_run(duration: float, width: int, height: int, every_s: float = 30.0) 
     from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
     from smapkit.interfaces import KeyframeMap
     from smapkit.registry import default_registry
-    from smapkit_plugins.penalty_selector import PenaltySelectorConfig
 
     scene, traj = HELD_OUT[0]
-    t0 = time.perf_counter()
     ds = SyntheticDataset(SyntheticConfig(scene_seed=scene, trajectory_seed=traj, difficulty="medium",
                                           duration_s=duration, width=width, height=height, gray=True, imu_noise=True))
-    frames = iter(ds)
-    first = next(frames)
-    print(f"memory: {duration:g} s sequence ready in {time.perf_counter() - t0:.0f} s", flush=True)
     reg = default_registry()
     tracker = reg.build("tracker", "gtsam_vio", reg.get("tracker", "gtsam_vio").config())
+    history = reg.build("keyframes", "penalty", reg.get("keyframes", "penalty").config()).history
     kmap = KeyframeMap()
-    history = max(PenaltySelectorConfig().candidate_pool, PenaltySelectorConfig().num_sources)
     tracker.start(ds.rig, kmap)
-    samples, start_ns, next_s, ok = [], first.timestamp_ns, 0.0, 0
-    base = current_rss_mb()
-    for frame in _chain(first, frames):
+    samples, start_ns, next_s, ok, base = [], None, 0.0, 0, None
+    for frame in ds:
+        if start_ns is None:           # the sequence is rendered (or read from the cache) by now
+            start_ns, base = frame.timestamp_ns, current_rss_mb()
         r = tracker.track(frame)
         ok += bool(r.ok)
         if r.keyframe is not None:
@@ -139,24 +135,25 @@ def memory_run(duration: float, width: int, height: int, every_s: float = 30.0) 
             "samples": samples}
 
 
-def _chain(first, rest):
-    yield first
-    yield from rest
-
-
 def _arrays(kf):
     o = kf.observations
     return [a for a in (kf.image, kf.gt_depth, kf.world_T_cam, o.uv, o.depth, o.reproj_error, o.landmark_ids)
             if isinstance(a, np.ndarray)]
 
 
-def write_memory(result: dict, command: str, stem: str) -> None:
-    out_dir = ROOT / "benchmarks" / "results"
+def report_meta(command: str) -> dict:
+    """Command, date, commit and machine of a report (both reports of this script)."""
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=ROOT).stdout.strip()
-    meta = {"command": command, "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "commit": commit,
+    return {"command": command, "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "commit": commit,
             "machine": f"{os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}",
             "load_average_end": os.getloadavg()[0]}
+
+
+def write_memory(result: dict, command: str, stem: str) -> None:
+    out_dir = ROOT / "benchmarks" / "results"
+    meta = report_meta(command)
+    commit = meta["commit"]
     (out_dir / f"{stem}.json").write_text(json.dumps({"meta": meta, **result}, indent=1) + "\n")
     r = result
     lines = ["# VIO memory over a long sequence", "",
@@ -165,7 +162,8 @@ def write_memory(result: dict, command: str, stem: str) -> None:
              f"{r['width']}x{r['height']} gray, IMU noise on), streamed; the map keeps every keyframe and releases "
              "images older than the penalty selector's history, as the pipeline does. "
              f"{r['frames_ok']} frames ok.", "",
-             f"- resident memory before tracking {r['rss_before_tracking_mb']} MB, peak {r['peak_rss_mb']} MB",
+             f"- resident memory before tracking {r['rss_before_tracking_mb']} MB, process peak {r['peak_rss_mb']} MB "
+             "(rendering the sequence included)",
              f"- growth over the second half: process {r['rss_growth_second_half_mb_per_min']} MB/min, "
              f"arrays held by the map {r['map_growth_second_half_mb_per_min']} MB/min "
              "(per keyframe: pose and observations, by design)", "",
@@ -281,16 +279,12 @@ def write(rows, args, duration) -> None:
     out_dir = ROOT / "benchmarks" / "results"
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = "vio_quick" if args.quick else "vio"
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                            cwd=ROOT).stdout.strip()
-    meta = {"command": "python benchmarks/vio.py" + (" --quick" if args.quick else "")
-            + (f" --variants {args.variants}" if args.variants else "")
-            + (f" --scenes {args.scenes}" if args.scenes else "") + (" --append" if args.append else ""),
-            "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "commit": commit,
-            "machine": f"{os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}",
-            "load_average_end": os.getloadavg()[0], "duration_s": duration,
-            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-            "earlier": getattr(args, "earlier", [])}
+    meta = report_meta("python benchmarks/vio.py" + (" --quick" if args.quick else "")
+                       + (f" --variants {args.variants}" if args.variants else "")
+                       + (f" --scenes {args.scenes}" if args.scenes else "") + (" --append" if args.append else ""))
+    commit = meta["commit"]
+    meta |= {"duration_s": duration, "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+             "earlier": getattr(args, "earlier", [])}
     (out_dir / f"{stem}.json").write_text(json.dumps({"meta": meta, "runs": rows}, indent=1) + "\n")
     cols = ["difficulty", "scene_seed", "variant", "tracker", "ate_rmse_m", "align", "scale_error",
             "initialised_at_frame", "longest_not_ok_s", "frontend_ms", "backend_ms_per_kf", "init_ms_per_attempt",
