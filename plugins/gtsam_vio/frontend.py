@@ -222,3 +222,13 @@ class Frontend:
                 if len(keep) >= budget:
                     break
         return c[keep], float(textured) / n_cells
+
+
+class KeyframeTracks:
+    """The tracks of one backend keyframe: ids ``(N,)`` and pixels ``(N, 2)`` at ``t_ns``."""
+
+    __slots__ = ("kf_id", "t_ns", "frame_index", "ids", "uv")
+
+    def __init__(self, kf_id: int, t_ns: int, frame_index: int, ids: np.ndarray, uv: np.ndarray) -> None:
+        self.kf_id, self.t_ns, self.frame_index = kf_id, t_ns, frame_index
+        self.ids, self.uv = ids, uv

@@ -1,8 +1,9 @@
 """``tracker=gtsam_vio`` (visual-inertial) and ``tracker=gtsam_vo`` (monocular, up to scale).
 
-One tracker class, two modes; the parts live beside this module: :mod:`.frontend` (KLT
-tracks), :mod:`.imu` (sample buffer, preintegration set-up), :mod:`.init` (static and moving
-initialisation), :mod:`.backend` (GTSAM sliding window).
+One tracker class, two modes; the parts live beside this module: :mod:`.config` (settings),
+:mod:`.frontend` (KLT tracks), :mod:`.imu` (sample buffer, preintegration set-up),
+:mod:`.start` (how tracking starts) on :mod:`.init` (static and moving initialisation maths),
+:mod:`.backend` (GTSAM sliding window).
 
 Per frame:
 
@@ -38,8 +39,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
-from typing import List
 
 import numpy as np
 
@@ -47,123 +46,15 @@ from smapkit.errors import SmapkitError
 from smapkit.interfaces import KeyframeMap, PluginSpec, Tracker
 from smapkit.types import Frame, Keyframe, Observations, SensorRig, TrackingResult
 
-from .backend import BackendConfig
-from .frontend import FrontendConfig
-from .poses import calibration_problem, make_T, rigid, yaw_anchor
+from .config import GtsamVioConfig, GtsamVoConfig
+from .frontend import KeyframeTracks
+from .poses import calibration_problem, make_T, rigid
+from .start import StartMixin
 
 log = logging.getLogger(__name__)
 
 
-@dataclass
-class GtsamVioConfig:
-    """GTSAM visual-inertial odometry: KLT frontend, IMU preintegration, sliding window."""
-
-    frontend: FrontendConfig = field(default_factory=FrontendConfig)
-    backend: BackendConfig = field(default_factory=BackendConfig)
-    inertial: bool = True
-    """Use the IMU (gtsam_vio); False is the visual-only gtsam_vo."""
-    # keyframes
-    kf_parallax_deg: float = 1.0
-    """New keyframe when the median rotation-compensated parallax to the last one reaches this."""
-    kf_min_tracked_ratio: float = 0.6
-    """... or when fewer than this share of the last keyframe's tracks remain."""
-    kf_max_interval_s: float = 0.5
-    """... or after this long."""
-    kf_min_interval_s: float = 0.09
-    """Never sooner than this after the last keyframe."""
-    map_keyframe_distance: float = 0.1
-    """Keyframes go to the map at this pose distance (t + R, as tracker=groundtruth; 0 = all)."""
-    # landmarks
-    min_ray_angle_deg: float = 1.2
-    """Triangulate a track once two of its window views see it at this angle."""
-    max_triangulation_px: float = 2.0
-    """Reprojection error allowed in every view of a new landmark."""
-    min_depth_m: float = 0.1
-    max_depth_m: float = 40.0
-    # imu
-    imu_noise_scale: float = 1.0
-    """Multiplies the calibration's white-noise densities."""
-    imu_bias_walk_scale: float = 1.0
-    """Multiplies the calibration's bias random walks."""
-    time_offset_s: float = 0.0
-    """Camera-IMU time offset: IMU time = camera timestamp + offset."""
-    # initialisation
-    init_keyframes: int = 15
-    """Keyframes of the moving-start window."""
-    init_fallback_keyframes: int = 10
-    """When structure from motion fails over the whole window, it is tried on this many of the
-    newest keyframes (the scale checks below still apply)."""
-    init_min_span_s: float = 4.0
-    """... spanning at least this long (tuning seeds 0-2, 20 s, all difficulties: mean ATE
-    4.7 cm with a 1 s / 10 keyframe window, 2.0 cm with 4 s / 15; 25 keyframes were a little
-    better and started 1-2 s later on slow motion: a short window's scale sits in a flat
-    valley, and the sliding window needs seconds to leave it)."""
-    init_kf_parallax_deg: float = 1.5
-    """Parallax between the initialisation window's keyframes."""
-    init_ref_parallax_deg: float = 3.0
-    """Parallax of the structure-from-motion reference pair."""
-    init_scale_hypotheses: List[float] = field(default_factory=lambda: [0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0])
-    """Multiples of the linear alignment's scale the window is solved from (the best is kept)."""
-    init_absolute_scales: List[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.4, 0.8, 1.6])
-    """Metres of the reference pair's baseline the window is also solved from."""
-    init_scale_min_rise: float = 0.5
-    """The window error (chi^2 / 2) at half and at twice the chosen scale must exceed its
-    minimum by this much (0.5: one sigma), else the window slides on: slow motion leaves the
-    scale unobservable."""
-    init_max_wait_s: float = 6.0
-    """After this long of unobservable windows the best window solve is taken anyway (logged)."""
-    init_failed_solve_ratio: float = 1.5
-    """A window solve ending above this multiple of the lowest error counts as failed."""
-    init_scale_refinements: int = 5
-    """Steps of a 1-D search from the best of those hypotheses (parabola in log scale, or the
-    range doubled past an end)."""
-    gravity_tolerance: float = 0.15
-    """Relative |g| error allowed in the unconstrained alignment."""
-    static_window_s: float = 0.5
-    """A static start needs this long at rest."""
-    static_gyro_std: float = 0.05
-    static_accel_std: float = 1.0
-    static_flow_px: float = 1.0
-    """Median image motion per frame below which the image counts as still."""
-    # failure bounds
-    min_tracked_landmarks: int = 10
-    """Fewer landmarks tracked in a frame: it is reported ok=False (IMU only)."""
-    max_visual_loss_s: float = 2.0
-    """Re-initialise after this long without enough landmarks."""
-    max_speed_mps: float = 6.0
-    max_gyro_bias: float = 0.3
-    max_accel_bias: float = 1.5
-    max_imu_gap_s: float = 0.25
-    """A longer IMU hole inside a keyframe interval resets the estimate."""
-    max_frame_gap_s: float = 0.6
-    """A longer gap between frames resets the estimate."""
-    vo_scene_depth: float = 2.0
-    """gtsam_vo: the up-to-scale map is scaled so its first median depth is this."""
-
-
-@dataclass
-class GtsamVoConfig(GtsamVioConfig):
-    """Monocular GTSAM visual odometry (up to scale; scored with Sim3)."""
-
-    inertial: bool = False
-    init_keyframes: int = 10
-    init_min_span_s: float = 1.0
-    """No scale to observe: a 1 s window of 10 keyframes starts it."""
-
-
-class _Kf:
-    """What the tracker keeps of a backend keyframe."""
-
-    __slots__ = ("kf_id", "t_ns", "frame_index", "ids", "uv", "map_id", "world_T_cam")
-
-    def __init__(self, kf_id, t_ns, frame_index, ids, uv) -> None:
-        self.kf_id, self.t_ns, self.frame_index = kf_id, t_ns, frame_index
-        self.ids, self.uv = ids, uv
-        self.map_id = None
-        self.world_T_cam = None
-
-
-class GtsamVioTracker(Tracker):
+class GtsamVioTracker(StartMixin, Tracker):
     """See the module docstring."""
 
     trajectory_align = "se3"
@@ -232,13 +123,13 @@ class GtsamVioTracker(Tracker):
     def _reset_estimate(self) -> None:
         """Back to the uninitialised state (tracks and the pose anchor are kept)."""
         self.initialised = False
-        self.kfs: dict[int, _Kf] = {}          # backend keyframes in the window
+        self.kfs: dict[int, KeyframeTracks] = {}          # backend keyframes in the window
         self.track_obs: dict[int, dict[int, np.ndarray]] = {}   # track id -> {kf: uv} (not landmarks)
         self.init_kfs: list = []
         self.init_rejected_since: int | None = None    # IMU time of the first unobservable window
         self.static_since: int | None = None
         self.pim = None
-        self.last_kf: _Kf | None = None
+        self.last_kf: KeyframeTracks | None = None
         self.kf_state = None
         self.visual_loss_since: int | None = None
         self.prev_pose: np.ndarray | None = None      # VO constant velocity
@@ -378,276 +269,6 @@ class GtsamVioTracker(Tracker):
             return self._initialise(frame, t, prev_t, tracks)
         return self._tracking(frame, t, prev_t, tracks)
 
-    # ================================================================== initialisation
-    def _at_rest(self, t: int) -> bool:
-        cfg = self.config
-        if not self.inertial:
-            return False
-        from .init import detect_static
-        w = int(cfg.static_window_s * 1e9)
-        return (self.still_since is not None and t - self.still_since >= w
-                and detect_static(self.imu, t - w, t, cfg.static_gyro_std, cfg.static_accel_std,
-                                  min_samples=int(0.8 * cfg.static_window_s * self.imu_rate())))
-
-    def imu_rate(self) -> float:
-        return 1.0 / self.imu.dt_nominal
-
-    def _initialise(self, frame: Frame, t: int, prev_t: int | None, tracks) -> TrackingResult:
-        cfg = self.config
-        if self.inertial and self._at_rest(t):
-            return self._static_init(frame, t, tracks)
-        # moving start: collect keyframes by parallax
-        from .init import InitKeyframe, rotation_compensated_parallax
-        if len(tracks) < 30:
-            self.init_kfs = []
-            return self._not_ok(frame)
-        if not self.init_kfs:
-            self.init_kfs.append((InitKeyframe(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
-            self.next_kf += 1
-            return self._not_ok(frame)
-        last, _ = self.init_kfs[-1]
-        ids, ia, ib = np.intersect1d(last.ids, tracks.ids, assume_unique=True, return_indices=True)
-        if len(ids) < 20:         # lost the window's tracks: start over
-            self.init_kfs = []
-            return self._not_ok(frame)
-        R = self._cam_rotation(last.t_ns, t)
-        par = rotation_compensated_parallax(last.uv[ia], tracks.uv[ib], R, self.K)
-        dt = (t - last.t_ns) * 1e-9
-        f = self.K[0, 0]
-        if (par < f * np.radians(cfg.init_kf_parallax_deg) and dt < cfg.kf_max_interval_s) or dt < cfg.kf_min_interval_s:
-            return self._not_ok(frame)
-        self.init_kfs.append((InitKeyframe(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
-        self.next_kf += 1
-        span = (t - self.init_kfs[0][0].t_ns) * 1e-9
-        if len(self.init_kfs) < cfg.init_keyframes or span < cfg.init_min_span_s:
-            return self._not_ok(frame)
-        result = self._moving_init(frame, tracks)
-        if result is None:
-            # slide the window
-            self.init_kfs = self.init_kfs[max(1, len(self.init_kfs) - cfg.init_keyframes + 1):]
-            return self._not_ok(frame)
-        return result
-
-    def _static_init(self, frame: Frame, t: int, tracks) -> TrackingResult:
-        from .backend import State
-        from .imu import bias
-        from .init import static_state
-
-        cfg = self.config
-        w = int(cfg.static_window_s * 1e9)
-        R, bg, g_body = static_state(self.imu, t - w, t, self.gravity)
-        self._static_bg = bg
-        self.gravity_body_at_init = g_body
-        anchor = self.last_pose @ np.linalg.inv(self.imu_T_cam) if self.counts["initialisations"] else None
-        world_T_body = np.eye(4)
-        world_T_body[:3, :3] = R
-        if anchor is not None:             # keep the yaw and position of where we were
-            world_T_body = yaw_anchor(world_T_body, anchor)
-        state = State(world_T_body, np.zeros(3), bias(bg, np.zeros(3)))
-        kf = _Kf(self.next_kf, t, frame.index, tracks.ids.copy(), tracks.uv.copy())
-        self.next_kf += 1
-        t0 = time.perf_counter()
-        self.backend.add_keyframe(kf.kf_id, state, prior={"pose": np.array([0.02, 0.02, 0.02, 1e-3, 1e-3, 1e-3]),
-                                                          "velocity": 0.01, "bias": (0.2, 0.002)}, at_rest=True)
-        self.backend.update()
-        self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
-        self.counts["static_initialisations"] += 1
-        log.info("tracker=%s: static initialisation at frame %d (gyro bias %s rad/s)", self.name, frame.index,
-                 np.round(bg, 4).tolist())
-        return self._start_tracking(frame, t, kf, tracks)
-
-    def _moving_init(self, frame: Frame, tracks) -> TrackingResult | None:
-        import gtsam
-
-        from .backend import State
-        from .imu import bias
-        from .init import (align_visual_inertial, gyro_bias_from_rotations, refine_scale, structure_from_motion,
-                           world_from_c0)
-
-        cfg = self.config
-        f = self.K[0, 0]
-        everything = [k for k, _ in self.init_kfs]
-        # the whole window, or its newest keyframes when too few tracks span it (real footage)
-        for kfs in (everything, everything[-cfg.init_fallback_keyframes:]):
-            cam_R = None
-            if self.inertial:
-                cam_R = [self._cam_rotation(kfs[i].t_ns, kfs[i + 1].t_ns) for i in range(len(kfs) - 1)]
-            sfm = structure_from_motion(kfs, self.K, cam_R, min_parallax_px=f * np.radians(cfg.init_ref_parallax_deg),
-                                        max_reproj_px=cfg.max_triangulation_px)
-            if sfm is not None or len(everything) <= cfg.init_fallback_keyframes:
-                break
-        if sfm is None:
-            log.debug("init: structure from motion failed over %d keyframes", len(everything))
-            return None
-        c0_T_c = sfm.c0_T_c
-        times = [k.t_ns for k in kfs]
-        if self.inertial:
-            c0_R_b = np.stack([T[:3, :3] @ self.R_bc.T for T in c0_T_c])
-            bg = gyro_bias_from_rotations(self.imu, times, c0_R_b)
-            if not np.isfinite(bg).all() or np.linalg.norm(bg) > cfg.max_gyro_bias:
-                log.debug("init: implausible gyro bias %s", bg)
-                return None
-            b0 = bias(bg, np.zeros(3))
-            pims = []
-            for i in range(len(kfs) - 1):
-                pim = gtsam.PreintegratedCombinedMeasurements(self.pim_params, b0)
-                self.imu.integrate(pim, times[i], times[i + 1])
-                pims.append(pim)
-            dts = [(times[i + 1] - times[i]) * 1e-9 for i in range(len(kfs) - 1)]
-            g_norm = float(np.linalg.norm(self.gravity))
-            al = align_visual_inertial(pims, dts, c0_R_b, c0_T_c[:, :3, 3], self.imu_T_cam[:3, 3], g_norm)
-            if al is None or abs(al.gravity_norm_free / g_norm - 1) > cfg.gravity_tolerance:
-                log.debug("init: alignment rejected (%s)", None if al is None else
-                          f"scale {al.scale:.3f}, |g| {al.gravity_norm_free:.2f}")
-                return None
-            world_R_c0 = world_from_c0(al.gravity_c0, self.gravity)
-            s = al.scale if al.scale > 0 else 1.0
-            states = []
-            for i, T in enumerate(c0_T_c):
-                R_wb = world_R_c0 @ c0_R_b[i]
-                p_wb = world_R_c0 @ (s * T[:3, 3]) - R_wb @ self.imu_T_cam[:3, 3]
-                states.append(State(make_T(R_wb, p_wb), world_R_c0 @ al.velocities_c0[i], b0))
-            points = {tid: world_R_c0 @ (s * X) for tid, X in sfm.points.items()}
-        else:
-            pims = [None] * (len(kfs) - 1)
-            depths = []
-            T0inv = np.linalg.inv(c0_T_c[0])
-            for X in sfm.points.values():
-                depths.append((T0inv[:3, :3] @ X + T0inv[:3, 3])[2])
-            s = cfg.vo_scene_depth / max(float(np.median(depths)), 1e-9)
-            world_R_c0 = np.eye(3)
-            states = [State(make_T(T[:3, :3], s * T[:3, 3]), np.zeros(3), None) for T in c0_T_c]
-            points = {tid: s * X for tid, X in sfm.points.items()}
-        # anchor a re-initialisation at the last pose (yaw and position; VO: the whole pose)
-        if self.counts["initialisations"]:
-            anchor = self.last_pose @ np.linalg.inv(self.imu_T_cam)
-            A = yaw_anchor(states[-1].world_T_body, anchor, full=not self.inertial) @ np.linalg.inv(states[-1].world_T_body)
-            states = [State(A @ st.world_T_body, A[:3, :3] @ st.velocity, st.bias) for st in states]
-            points = {tid: A[:3, :3] @ X + A[:3, 3] for tid, X in points.items()}
-        # the window: every keyframe, landmark and factor, solved in batch from several
-        # scales (the linear scale of a short window can sit in the wrong basin), the best kept
-        t0 = time.perf_counter()
-        landmark_views: dict[int, dict[int, np.ndarray]] = {}
-        for k in kfs:
-            for tid, uv in zip(k.ids.tolist(), k.uv):
-                if tid in points:
-                    landmark_views.setdefault(tid, {})[k.kf_id] = uv
-
-        def build(scale: float) -> None:
-            self.backend.reset()
-            origin = states[-1].world_T_body[:3, 3]
-            scaled = [origin + scale * (st.world_T_body[:3, 3] - origin) for st in states]
-            for i, k in enumerate(kfs):
-                st = states[i]
-                T = st.world_T_body.copy()
-                T[:3, 3] = scaled[i]
-                a, b = max(i - 1, 0), min(i + 1, len(kfs) - 1)
-                vel = (scaled[b] - scaled[a]) / max((times[b] - times[a]) * 1e-9, 1e-3)
-                st = State(T, vel, st.bias)
-                new = {tid: (origin + scale * (points[tid] - origin), views) for tid, views in landmark_views.items()
-                       if max(views) == k.kf_id and len(views) >= 2}
-                prior = None
-                if i == 0:   # the gauge (VIO: yaw and position; VO: the whole pose)
-                    rot = 0.05 if self.inertial else 1e-3
-                    prior = {"pose": np.array([rot] * 3 + [1e-3] * 3), "velocity": 2.0, "bias": (0.1, 0.01)}
-                motion = None
-                if not self.inertial and i > 0:
-                    motion = (np.linalg.inv(states[i - 1].world_T_body) @ states[i].world_T_body, 0.2, 1.0)
-                self.backend.add_keyframe(k.kf_id, st, pim=pims[i - 1] if i > 0 else None, prior=prior,
-                                          new_landmarks=new, motion_prior=motion)
-
-        hypotheses = [1.0]
-        if self.inertial:   # multiples of the linear scale, and absolute ones (unit = the reference baseline)
-            hypotheses = ([h for h in cfg.init_scale_hypotheses] if al.scale > 0 else []) + \
-                [h / s for h in cfg.init_absolute_scales]
-        tried: dict[float, float] = {}
-
-        def window_error(scale: float) -> float:
-            if scale not in tried:
-                build(scale)
-                tried[scale] = self.backend.solve_queued(30)
-            return tried[scale]
-
-        def converged() -> dict[float, float]:   # a solve that failed ends far above the others
-            low = min(tried.values())
-            return {sc: e for sc, e in tried.items() if e <= cfg.init_failed_solve_ratio * low}
-
-        for scale in hypotheses:
-            window_error(scale)
-        for _ in range(cfg.init_scale_refinements if self.inertial else 0):   # LM barely moves the scale
-            scale = refine_scale(converged())
-            if scale is None:
-                break
-            window_error(scale)
-        best = min((e, sc) for sc, e in tried.items())
-        rise = np.inf
-        if self.inertial:
-            sides = (window_error(best[1] / 2), window_error(best[1] * 2))
-            ok = converged()
-            # a failed solve beside the minimum says nothing about the scale: not yet
-            rise = min(sides) - best[0] if best[1] / 2 in ok and best[1] * 2 in ok else -np.inf
-        log.debug("init: window error per scale (multiple of the linear scale): %s; rise at x0.5 / x2: %.2f",
-                  [(round(sc, 3), round(e, 1)) for sc, e in sorted(tried.items())], rise)
-        if rise < cfg.init_scale_min_rise:
-            if self.init_rejected_since is None:
-                self.init_rejected_since = times[-1]
-            waited = (times[-1] - self.init_rejected_since) * 1e-9
-            if waited < cfg.init_max_wait_s:
-                log.debug("init: the scale is not observable yet (window error flat in scale, or failed solves)")
-                self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
-                self.backend.reset()
-                return None
-            log.warning("tracker=%s: the scale was not observable for %.0f s of moving start (slow motion); "
-                        "initialising at the best window solve anyway", self.name, waited)
-        build(best[1])
-        self.backend.solve_queued(100)
-        self.backend.update()
-        for _ in range(2):
-            self.backend.smoother.update()
-        self.backend.estimate = self.backend.smoother.calculateEstimate()
-        self.backend.reject_outliers()
-        self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
-        last = kfs[-1]
-        state = self.backend.state(last.kf_id)
-        if not self._healthy(state):
-            self.counts["diverged"] += 1
-            log.debug("init: window optimisation diverged")
-            self.backend.reset()
-            return None
-        for k in kfs[:-1]:
-            self.kfs[k.kf_id] = _Kf(k.kf_id, k.t_ns, -1, k.ids, k.uv)
-        # remember which tracks are candidates (seen in the window but not landmarks)
-        for k in kfs[:-1]:
-            for tid, uv in zip(k.ids.tolist(), k.uv):
-                if not self.backend.has_landmark(tid):
-                    self.track_obs.setdefault(tid, {})[k.kf_id] = uv
-        self.counts["moving_initialisations"] += 1
-        kf = _Kf(last.kf_id, last.t_ns, frame.index, tracks.ids.copy(), tracks.uv.copy())
-        log.info("tracker=%s: moving initialisation at frame %d over %d keyframes (%d landmarks%s)", self.name,
-                 frame.index, len(kfs), len(self.backend.landmarks),
-                 f", linear scale {al.scale:.3f}, kept x{best[1]:.2f}, |g| free {al.gravity_norm_free:.2f}"
-                 if self.inertial else "")
-        self.init_kfs = []
-        return self._start_tracking(frame, last.t_ns, kf, tracks)
-
-    def _start_tracking(self, frame: Frame, t: int, kf: _Kf, tracks) -> TrackingResult:
-        self.initialised = True
-        if self.counts["initialised_at_frame"] < 0:
-            self.counts["initialised_at_frame"] = int(frame.index)
-        self.counts["initialisations"] += 1
-        self.kfs[kf.kf_id] = kf
-        self.last_kf = kf
-        self.kf_state = self.backend.state(kf.kf_id)
-        self._new_pim()
-        self.counts["keyframes"] += 1
-        for tid, uv in zip(tracks.ids.tolist(), tracks.uv):
-            if not self.backend.has_landmark(tid):
-                self.track_obs.setdefault(tid, {})[kf.kf_id] = uv
-        pose = self.kf_state.world_T_body @ self.imu_T_cam
-        self.prev_pose = None
-        keyframe = self._maybe_map_keyframe(frame, kf, pose)
-        return self._ok(frame, pose, keyframe)
-
     def _new_pim(self) -> None:
         if self.inertial:
             import gtsam
@@ -715,7 +336,7 @@ class GtsamVioTracker(Tracker):
             return self._ok(frame, pose, ok=visual_ok)
         # ---- keyframe
         t0 = time.perf_counter()
-        kf = _Kf(self.next_kf, t, frame.index, tracks.ids.copy(), tracks.uv.copy())
+        kf = KeyframeTracks(self.next_kf, t, frame.index, tracks.ids.copy(), tracks.uv.copy())
         self.next_kf += 1
         guess = State(world_T_body, vel, self.kf_state.bias if self.inertial else None)
         obs = {tid: uv for tid, uv, m in zip(tracks.ids.tolist(), tracks.uv, is_lm) if m}
@@ -788,7 +409,7 @@ class GtsamVioTracker(Tracker):
         ba = np.asarray(state.bias.accelerometer())
         return bool(np.linalg.norm(bg) <= cfg.max_gyro_bias and np.linalg.norm(ba) <= cfg.max_accel_bias)
 
-    def _triangulate(self, kf: _Kf, world_T_body: np.ndarray, tracks, is_lm) -> dict:
+    def _triangulate(self, kf: KeyframeTracks, world_T_body: np.ndarray, tracks, is_lm) -> dict:
         """New landmarks among the tracks of keyframe ``kf`` (predicted pose ``world_T_body``)."""
         from .init import triangulate
 
@@ -861,7 +482,7 @@ class GtsamVioTracker(Tracker):
         self.prev_pose = self.last_pose @ np.linalg.inv(self.imu_T_cam)
 
     # ------------------------------------------------------------------ map
-    def _maybe_map_keyframe(self, frame: Frame, kf: _Kf, world_T_cam: np.ndarray) -> Keyframe | None:
+    def _maybe_map_keyframe(self, frame: Frame, kf: KeyframeTracks, world_T_cam: np.ndarray) -> Keyframe | None:
         from smapkit.geometry import pose_distance
 
         d = self.config.map_keyframe_distance

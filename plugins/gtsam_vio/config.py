@@ -1,0 +1,105 @@
+"""Settings of ``tracker=gtsam_vio`` and ``tracker=gtsam_vo`` (Hydra's ``tracker.*`` keys)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import List
+
+from .backend import BackendConfig
+from .frontend import FrontendConfig
+
+
+@dataclass
+class GtsamVioConfig:
+    """GTSAM visual-inertial odometry: KLT frontend, IMU preintegration, sliding window."""
+
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    backend: BackendConfig = field(default_factory=BackendConfig)
+    inertial: bool = True
+    """Use the IMU (gtsam_vio); False is the visual-only gtsam_vo."""
+    # keyframes
+    kf_parallax_deg: float = 1.0
+    """New keyframe when the median rotation-compensated parallax to the last one reaches this."""
+    kf_min_tracked_ratio: float = 0.6
+    """... or when fewer than this share of the last keyframe's tracks remain."""
+    kf_max_interval_s: float = 0.5
+    """... or after this long."""
+    kf_min_interval_s: float = 0.09
+    """Never sooner than this after the last keyframe."""
+    map_keyframe_distance: float = 0.1
+    """Keyframes go to the map at this pose distance (t + R, as tracker=groundtruth; 0 = all)."""
+    # landmarks
+    min_ray_angle_deg: float = 1.2
+    """Triangulate a track once two of its window views see it at this angle."""
+    max_triangulation_px: float = 2.0
+    """Reprojection error allowed in every view of a new landmark."""
+    min_depth_m: float = 0.1
+    max_depth_m: float = 40.0
+    # imu
+    imu_noise_scale: float = 1.0
+    """Multiplies the calibration's white-noise densities."""
+    imu_bias_walk_scale: float = 1.0
+    """Multiplies the calibration's bias random walks."""
+    time_offset_s: float = 0.0
+    """Camera-IMU time offset: IMU time = camera timestamp + offset."""
+    # initialisation
+    init_keyframes: int = 15
+    """Keyframes of the moving-start window."""
+    init_fallback_keyframes: int = 10
+    """When structure from motion fails over the whole window, it is tried on this many of the
+    newest keyframes (the scale checks below still apply)."""
+    init_min_span_s: float = 4.0
+    """... spanning at least this long (tuning seeds 0-2, 20 s, all difficulties: mean ATE
+    4.7 cm with a 1 s / 10 keyframe window, 2.0 cm with 4 s / 15; 25 keyframes were a little
+    better and started 1-2 s later on slow motion: a short window's scale sits in a flat
+    valley, and the sliding window needs seconds to leave it)."""
+    init_kf_parallax_deg: float = 1.5
+    """Parallax between the initialisation window's keyframes."""
+    init_ref_parallax_deg: float = 3.0
+    """Parallax of the structure-from-motion reference pair."""
+    init_scale_hypotheses: List[float] = field(default_factory=lambda: [0.7, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0])
+    """Multiples of the linear alignment's scale the window is solved from (the best is kept)."""
+    init_absolute_scales: List[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.4, 0.8, 1.6])
+    """Metres of the reference pair's baseline the window is also solved from."""
+    init_scale_min_rise: float = 0.5
+    """The window error (chi^2 / 2) at half and at twice the chosen scale must exceed its
+    minimum by this much (0.5: one sigma), else the window slides on: slow motion leaves the
+    scale unobservable."""
+    init_max_wait_s: float = 6.0
+    """After this long of unobservable windows the best window solve is taken anyway (logged)."""
+    init_failed_solve_ratio: float = 1.5
+    """A window solve ending above this multiple of the lowest error counts as failed."""
+    init_scale_refinements: int = 5
+    """Steps of a 1-D search from the best of those hypotheses (parabola in log scale, or the
+    range doubled past an end)."""
+    gravity_tolerance: float = 0.15
+    """Relative |g| error allowed in the unconstrained alignment."""
+    static_window_s: float = 0.5
+    """A static start needs this long at rest."""
+    static_gyro_std: float = 0.05
+    static_accel_std: float = 1.0
+    static_flow_px: float = 1.0
+    """Median image motion per frame below which the image counts as still."""
+    # failure bounds
+    min_tracked_landmarks: int = 10
+    """Fewer landmarks tracked in a frame: it is reported ok=False (IMU only)."""
+    max_visual_loss_s: float = 2.0
+    """Re-initialise after this long without enough landmarks."""
+    max_speed_mps: float = 6.0
+    max_gyro_bias: float = 0.3
+    max_accel_bias: float = 1.5
+    max_imu_gap_s: float = 0.25
+    """A longer IMU hole inside a keyframe interval resets the estimate."""
+    max_frame_gap_s: float = 0.6
+    """A longer gap between frames resets the estimate."""
+    vo_scene_depth: float = 2.0
+    """gtsam_vo: the up-to-scale map is scaled so its first median depth is this."""
+
+
+@dataclass
+class GtsamVoConfig(GtsamVioConfig):
+    """Monocular GTSAM visual odometry (up to scale; scored with Sim3)."""
+
+    inertial: bool = False
+    init_keyframes: int = 10
+    init_min_span_s: float = 1.0
+    """No scale to observe: a 1 s window of 10 keyframes starts it."""
