@@ -94,10 +94,25 @@ def sequence_camera(config: SequenceConfig) -> PinholeCamera:
     return PinholeCamera(w, h, f, f, 0.4883 * w, 0.5175 * h, tuple(float(d) for d in config.distortion))
 
 
+def _canonical(value):
+    """A config as plain JSON values, each float field a float (``duration_s=600`` and
+    ``600.0`` are one sequence)."""
+    if dataclasses.is_dataclass(value):
+        out = {}
+        for f in dataclasses.fields(value):
+            v = getattr(value, f.name)
+            if f.type in (float, "float") and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            out[f.name] = _canonical(v)
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_canonical(v) for v in value]
+    return value
+
+
 def config_hash(config: SequenceConfig) -> str:
     """12 hex digits identifying the config and the format version."""
-    blob = json.dumps({"format": FORMAT_VERSION, "config": dataclasses.asdict(config)},
-                      sort_keys=True, default=str)
+    blob = json.dumps({"format": FORMAT_VERSION, "config": _canonical(config)}, sort_keys=True, default=str)
     return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
 

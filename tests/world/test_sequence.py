@@ -130,6 +130,16 @@ def test_cache_hit_costs_nothing(seq, monkeypatch):
     assert sequence_name(other) != sequence_name(CFG)
 
 
+def test_whole_number_float_fields_name_the_same_sequence(seq, monkeypatch):
+    """``fps=20`` (an int from a script) is the cached ``20.0`` sequence, not a new render."""
+    monkeypatch.setattr(seqmod, "write_sequence", lambda *a, **k: pytest.fail("re-rendered a cached sequence"))
+    as_ints = dataclasses.replace(CFG, fps=int(CFG.fps))
+    assert isinstance(as_ints.fps, int) and as_ints.fps == CFG.fps
+    assert sequence_name(as_ints) == sequence_name(CFG)
+    assert ensure_sequence(as_ints, seq.parent.parent) == seq
+    assert sequence_name(dataclasses.replace(CFG, duration_s=CFG.duration_s + 1)) != sequence_name(CFG)
+
+
 def test_interrupted_write_leaves_nothing(tmp_path, monkeypatch):
     real = seqmod.Renderer
 
