@@ -130,10 +130,9 @@ class Backend:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
         params.relinearizeSkip = 1
-        params.findUnusedFactorSlots = False
+        params.findUnusedFactorSlots = True   # reuse the slots of removed and marginalised factors: bounded memory
         self.smoother = gtsam.IncrementalFixedLagSmoother(float(max(1, self.cfg.window - 1)), params)
         self.seq = -1                     # sequence number of the newest keyframe
-        self.kf_seq: dict[int, int] = {}  # keyframe id -> sequence number
         self.window_kfs: list[int] = []   # keyframe ids in the window, oldest first
         self.landmarks: dict[int, dict] = {}   # id -> {"kfs": {kf: factor index}, "last": seq}
         self.obs: list[tuple[int, int, np.ndarray]] = []  # pending (kf, lid, uv) of the current update
@@ -189,7 +188,6 @@ class Backend:
             self._new_obs: list[tuple[int, int]] = []
         g, vals, stamps = self._graph, self._values, self._stamps
         self.seq += 1
-        self.kf_seq[kf] = self.seq
         prev = self.last_kf
         vals.insert(X(kf), gtsam.Pose3(guess.world_T_body))
         stamps[X(kf)] = float(self.seq)
