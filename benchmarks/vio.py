@@ -119,8 +119,11 @@ def memory_run(duration: float, width: int, height: int, every_s: float = 30.0) 
         t = (frame.timestamp_ns - start_ns) * 1e-9
         if t >= next_s:
             held = sum(a.nbytes for kid in kmap.ids() for a in _arrays(kmap.get(kid)))
+            backend = getattr(tracker, "backend", None)   # the window's size: bounded while the map grows
             samples.append({"t_s": round(t, 1), "rss_mb": round(current_rss_mb(), 1), "map_keyframes": len(kmap),
-                            "map_images_held": kmap.images_held(), "map_arrays_mb": round(held / 2 ** 20, 2)})
+                            "map_images_held": kmap.images_held(), "map_arrays_mb": round(held / 2 ** 20, 2),
+                            "factor_slots": backend.smoother.getFactors().size() if backend is not None else None,
+                            "window_landmarks": len(backend.landmarks) if backend is not None else None})
             print(json.dumps(samples[-1]), flush=True)
             next_s += every_s
     tracker.finish()
@@ -132,6 +135,10 @@ def memory_run(duration: float, width: int, height: int, every_s: float = 30.0) 
             "rss_growth_second_half_mb_per_min": round((last["rss_mb"] - half["rss_mb"]) / max(minutes, 1e-9), 2),
             "map_growth_second_half_mb_per_min": round((last["map_arrays_mb"] - half["map_arrays_mb"])
                                                        / max(minutes, 1e-9), 3),
+            "map_keyframes_second_half_per_min": round((last["map_keyframes"] - half["map_keyframes"])
+                                                       / max(minutes, 1e-9), 1),
+            "rss_growth_per_map_keyframe_kb": round(1024 * (last["rss_mb"] - half["rss_mb"])
+                                                    / max(last["map_keyframes"] - half["map_keyframes"], 1), 1),
             "samples": samples}
 
 
@@ -166,10 +173,15 @@ def write_memory(result: dict, command: str, stem: str) -> None:
              "(rendering the sequence included)",
              f"- growth over the second half: process {r['rss_growth_second_half_mb_per_min']} MB/min, "
              f"arrays held by the map {r['map_growth_second_half_mb_per_min']} MB/min "
-             "(per keyframe: pose and observations, by design)", "",
-             "| t (s) | RSS (MB) | map keyframes | images held | map arrays (MB) |", "|---|---|---|---|---|"]
-    lines += [f"| {s['t_s']} | {s['rss_mb']} | {s['map_keyframes']} | {s['map_images_held']} | {s['map_arrays_mb']} |"
-              for s in r["samples"]]
+             "(per keyframe: pose and observations, by design)",
+             f"- the map gained {r['map_keyframes_second_half_per_min']} keyframes/min: "
+             f"{r['rss_growth_per_map_keyframe_kb']} KB of process growth per map keyframe (its pose, "
+             "observations, covisibility weights and landmark index: the map is the output and grows with the "
+             "keyframes); the tracker's window (factor slots, landmarks) stays bounded, see the table", "",
+             "| t (s) | RSS (MB) | map keyframes | images held | map arrays (MB) | factor slots | window landmarks |",
+             "|---|---|---|---|---|---|---|"]
+    lines += [f"| {s['t_s']} | {s['rss_mb']} | {s['map_keyframes']} | {s['map_images_held']} | {s['map_arrays_mb']} "
+              f"| {s.get('factor_slots')} | {s.get('window_landmarks')} |" for s in r["samples"]]
     (out_dir / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out_dir / stem}.json/.md")
 
