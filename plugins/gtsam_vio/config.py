@@ -78,7 +78,11 @@ class GtsamVioConfig:
     static_gyro_std: float = 0.05
     static_accel_std: float = 1.0
     static_flow_px: float = 1.0
-    """Median image motion per frame below which the image counts as still."""
+    """Median image motion per frame below which the image counts as still ..."""
+    static_drift_px: float = 3.0
+    """... while its tracks also move less than this (median) over every ``static_window_s``.
+    Vibration at rest moves them up to 1.1 px in 0.5 s on EuRoC V1_01's start; a camera creeping
+    at 0.8 px a frame, 8 px."""
     # failure bounds
     min_tracked_landmarks: int = 10
     """Fewer landmarks tracked in a frame: it is reported ok=False (IMU only)."""

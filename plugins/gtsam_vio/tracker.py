@@ -85,6 +85,7 @@ class GtsamVioTracker(StartMixin, Tracker):
         self.initialised = False
         self.kf_state = None
         self.still_since: int | None = None
+        self.still_tracks: list = []           # (t, ids, uv) of the still frames of the last window
         self.last_pose = np.eye(4)
         self.last_frame_t: int | None = None
         cam = rig.camera
@@ -260,14 +261,32 @@ class GtsamVioTracker(StartMixin, Tracker):
         prev_R_cur = self._cam_rotation(prev_t, t) if prev_t is not None else None
         tracks = self.frontend.process(frame.image, prev_R_cur)
         self.timing_ms["frontend"].append((time.perf_counter() - t0) * 1e3)
-        if tracks.flow_px < cfg.static_flow_px and prev_t is not None and tracks.tracked > 20:
-            if self.still_since is None:
-                self.still_since = prev_t
-        else:
-            self.still_since = None
+        self._update_still(tracks, t, prev_t)
         if not self.initialised:
             return self._initialise(frame, t, prev_t, tracks)
         return self._tracking(frame, t, prev_t, tracks)
+
+    def _update_still(self, tracks, t: int, prev_t: int | None) -> None:
+        """``still_since``: since when the image has not moved: under ``static_flow_px`` per frame
+        and under ``static_drift_px`` over every ``static_window_s``. A camera creeping at under
+        ``static_flow_px`` a frame is not at rest (a zero-motion factor there rejects every landmark)."""
+        cfg = self.config
+        if not (tracks.flow_px < cfg.static_flow_px and prev_t is not None and tracks.tracked > 20):
+            self.still_since, self.still_tracks = None, []
+            return
+        window = int(cfg.static_window_s * 1e9)
+        history = self.still_tracks
+        while len(history) > 1 and history[1][0] <= t - window:
+            history.pop(0)                     # keep one entry at least a window old
+        if self.still_since is not None and history:
+            _, ref_ids, ref_uv = history[0]
+            _, ia, ib = np.intersect1d(ref_ids, tracks.ids, assume_unique=True, return_indices=True)
+            if len(ia) <= 20 or np.median(np.linalg.norm(tracks.uv[ib] - ref_uv[ia], axis=1)) >= cfg.static_drift_px:
+                self.still_since, history = None, []
+        if self.still_since is None:
+            self.still_since = prev_t
+        history.append((t, tracks.ids.copy(), tracks.uv.copy()))
+        self.still_tracks = history
 
     def _new_pim(self) -> None:
         if self.inertial:

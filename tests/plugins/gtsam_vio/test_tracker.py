@@ -24,12 +24,6 @@ class TestGtsamVio(TrackerSuite):
     def instance(self):
         return GtsamVioTracker(SHORT_INIT)
 
-    @pytest.mark.xfail(reason="known shortfall: the 3-s suite sequence is shorter than the default 4 s "
-                              "initialisation window; with a 1 s window at 160x120 the scale stays off "
-                              "(ATE 21 cm on 33 tracked frames)", strict=False)
-    def test_poses_lie_near_the_ground_truth(self, instance):
-        super().test_poses_lie_near_the_ground_truth(instance)
-
 
 class TestGtsamVo(TrackerSuite):
     plugin = "gtsam_vo"
@@ -93,3 +87,30 @@ def test_nan_imu_dropped_burst_textureless_frames_and_a_gap_are_survived():
     stats = tracker.stats()
     assert stats["bad_imu_samples"] >= 20 and stats["imu_gaps"] >= 1 and stats["timestamp_gaps"] == 1
     assert stats["frames_not_ok"] == sum(not r.ok for r in results)
+
+
+def test_a_creeping_camera_is_not_at_rest_a_vibrating_one_is():
+    """Under ``static_flow_px`` a frame both, but only the vibrating image stays put over the
+    static window; a creeping camera given a zero-motion factor would lose every landmark."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    ids = np.arange(60)
+    base = rng.uniform(0, 700, (60, 2))
+    dt = int(0.05e9)
+
+    def still_for_s(motion_px_per_frame: float, jitter_px: float) -> float:
+        tracker = GtsamVioTracker(GtsamVioConfig())
+        tracker.still_since, tracker.still_tracks = None, []
+        prev_uv = base
+        for k in range(1, 30):
+            uv = base + [motion_px_per_frame * k, 0.0] + rng.normal(0, jitter_px, base.shape)
+            flow = float(np.median(np.linalg.norm(uv - prev_uv, axis=1)))
+            tracks = SimpleNamespace(ids=ids, uv=uv, flow_px=flow, tracked=len(ids))
+            tracker._update_still(tracks, k * dt, (k - 1) * dt)
+            prev_uv = uv
+        return (29 * dt - tracker.still_since) * 1e-9
+
+    cfg = GtsamVioConfig()
+    assert still_for_s(0.0, 0.3) >= cfg.static_window_s     # vibration: at rest once the window is full
+    assert still_for_s(0.8, 0.05) < cfg.static_window_s     # 0.8 px a frame: never a full window
