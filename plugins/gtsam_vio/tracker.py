@@ -256,7 +256,6 @@ class GtsamVioTracker(StartMixin, Tracker):
         return getattr(self, "_static_bg", np.zeros(3))
 
     def _track(self, frame: Frame, t: int, prev_t: int | None) -> TrackingResult:
-        cfg = self.config
         t0 = time.perf_counter()
         prev_R_cur = self._cam_rotation(prev_t, t) if prev_t is not None else None
         tracks = self.frontend.process(frame.image, prev_R_cur)

@@ -8,7 +8,7 @@ from smapkit.errors import SmapkitError
 from smapkit.interfaces import KeyframeMap
 from smapkit.testing import TrackerSuite, small_sequence
 from smapkit.types import ImuSample
-from smapkit_plugins.gtsam_vio.tracker import GtsamVioConfig, GtsamVioTracker, GtsamVoConfig
+from smapkit_plugins.gtsam_vio.tracker import GtsamVioConfig, GtsamVioTracker
 
 
 SHORT_INIT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10)
