@@ -2,7 +2,8 @@
 
 For the working resolution (default 256x192, 7 sources) it times, side by side in one run:
 ``completer=spa`` alone, ``mvs=simplerecon``, ``mvs=spa`` (with the completion prior and
-features), completion + ``spa`` together (the paper's 138 ms on an RTX 3070 at 512x384;
+features), completion + ``spa`` together (as the plugins run them, BatchNorm folded into the
+convolutions, and unfolded beside it) (the paper's 138 ms on an RTX 3070 at 512x384;
 the CPU target here is 150 ms), plane sweep as the classical peer, and one training step of
 each stage (batch 4, 3 training sources, as the CPU runs train). Parameter counts too.
 Networks are built with freshly initialised weights (speed does not depend on them).
@@ -38,6 +39,7 @@ def _params(module: torch.nn.Module) -> int:
 
 
 def run(height: int, width: int, sources: int, repeats: int, device: str) -> dict:
+    from smapkit_plugins.networks.blocks import folded_for_inference
     from smapkit_plugins.networks.completion import CompletionNet
     from smapkit_plugins.networks.losses import completion_loss, mvs_loss
     from smapkit_plugins.networks.mvs import MVSNet, MVSNetConfig
@@ -62,16 +64,21 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     idx = torch.randperm(height * width)[:250]
     sparse.view(-1)[idx] = 1.0 + 3.0 * torch.rand(250, device=dev)
     rows = {}
+    # the plugins run copies with BatchNorm folded into the convolutions; the unfolded pair is the peer
+    fast_completion = folded_for_inference(completion)
+    fast = {name: folded_for_inference(net) for name, net in nets.items()}
     with torch.no_grad():
-        prior = completion(images[:, 0], sparse)
-        rows["completer=spa"] = _time(lambda: completion(images[:, 0], sparse), repeats)
-        rows["mvs=simplerecon"] = _time(lambda: nets["simplerecon"](images, K, poses), repeats)
-        rows["mvs=spa"] = _time(lambda: nets["spa"](images, K, poses, prior.depth_b1hw, prior.features), repeats)
+        prior = fast_completion(images[:, 0], sparse)
+        rows["completer=spa"] = _time(lambda: fast_completion(images[:, 0], sparse), repeats)
+        rows["mvs=simplerecon"] = _time(lambda: fast["simplerecon"](images, K, poses), repeats)
+        rows["mvs=spa"] = _time(lambda: fast["spa"](images, K, poses, prior.depth_b1hw, prior.features), repeats)
 
-        def both():
-            p = completion(images[:, 0], sparse)
-            nets["spa"](images, K, poses, p.depth_b1hw, p.features)
+        def both(c=fast_completion, spa=fast["spa"]):
+            p = c(images[:, 0], sparse)
+            spa(images, K, poses, p.depth_b1hw, p.features)
         rows["completer=spa + mvs=spa"] = _time(both, repeats)
+        rows["completer=spa + mvs=spa, BatchNorm not folded"] = _time(
+            lambda: both(completion, nets["spa"]), repeats)
     # plane sweep through its plugin, on keyframes of the same size (CPU reference peer)
     cam = PinholeCamera(width, height, 0.61 * width, 0.61 * width, (width - 1) / 2, (height - 1) / 2)
     rng = np.random.default_rng(0)

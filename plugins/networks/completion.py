@@ -16,7 +16,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from smapkit_plugins.networks.blocks import PyramidEncoder, VGGBlock, conv_bn_act, normalise_rgb, upsample_to
+from smapkit_plugins.networks.blocks import PyramidEncoder, VGGBlock, normalise_rgb, upsample_to
 
 #: depth is divided by this before entering the network (metres -> about unit scale)
 DEPTH_SCALE = 5.0

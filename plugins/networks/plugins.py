@@ -23,6 +23,7 @@ from smapkit.devices import resolve_device
 from smapkit.errors import SmapkitError
 from smapkit.interfaces import DepthCompleter, MVSNet, PluginSpec
 from smapkit.types import DepthPrediction, DepthPrior, KeyframeWindow, PinholeCamera
+from smapkit_plugins.networks.blocks import folded_for_inference
 from smapkit_plugins.networks.checkpoint import build_module, resolve_weights, save_weights
 from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConfig
 from smapkit_plugins.networks.inputs import K_tensor, image_tensor, resize_sparse_depth, upsample_depth, working_size
@@ -54,13 +55,14 @@ class SpaCompleter(DepthCompleter):
         self.device = resolve_device(c.device)
         path = resolve_weights(c.weights, "spa.pt", "completer=spa")
         self.net = build_module(path, "completion", CompletionNet, CompletionNetConfig, "completer=spa").to(self.device)
+        self.fast = folded_for_inference(self.net)     # what runs; self.net is what adapts and saves
 
     def complete(self, image: np.ndarray, sparse_depth: np.ndarray, camera: PinholeCamera) -> DepthPrior:
         h, w = working_size(camera, self.config.height, self.config.width)
         img = image_tensor(image, h, w)[None].to(self.device)
         sparse = torch.from_numpy(resize_sparse_depth(sparse_depth, h, w))[None, None].to(self.device)
         with torch.no_grad():
-            out = self.net(img, sparse)
+            out = self.fast(img, sparse)
         depth = upsample_depth(out.depth_b1hw, camera.height, camera.width)
         if not (sparse > 0).any():
             log.warning("completer=spa: no sparse points; the prior is the network's single-view guess")
@@ -103,6 +105,7 @@ class _NetworkMVS(MVSNet):
         self.net = build_module(path, "mvs", MVSNetwork, MVSNetConfig, f"mvs={self.name}").to(self.device)
         if getattr(c, "interval", 0.0) > 0:
             self.net.cfg.interval = float(c.interval)
+        self.fast = folded_for_inference(self.net)     # what runs; self.net is what adapts and saves
 
     def predict(self, window: KeyframeWindow, prior: DepthPrior | None = None) -> DepthPrediction:
         ref = window.reference
@@ -123,7 +126,7 @@ class _NetworkMVS(MVSNet):
         rel = torch.linalg.inv(poses[:1]) @ poses
         prior_t, feats = self._prior(prior, ref, h, w)
         with torch.no_grad():
-            out = self.net(images, K, rel.float()[None].to(self.device), prior_t, feats)
+            out = self.fast(images, K, rel.float()[None].to(self.device), prior_t, feats)
         return DepthPrediction(depth=upsample_depth(out.depth_b1hw, ref.camera.height, ref.camera.width))
 
     def _prior(self, prior, ref, h, w):
@@ -171,6 +174,7 @@ class SpaMVS(_NetworkMVS):
             raise SmapkitError(f"adaptation options: {str(exc).splitlines()[0]}") from None
         result = adapt_networks(completer.net, self.net, windows, self.config.height, self.config.width,
                                 opts, self.device)
+        completer.fast, self.fast = folded_for_inference(completer.net), folded_for_inference(self.net)
         save_weights(out_path, {"completion": completer.net, "mvs": self.net},
                      {"adapted": {"options": dataclasses.asdict(opts), "windows": len(windows),
                                   "before": result["before"], "after": result["after"]}})

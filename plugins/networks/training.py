@@ -114,7 +114,7 @@ class CompletionTask(_NetworkTask):
 
 class SimpleReconTask(_NetworkTask):
     def __init__(self, cfg: SimpleReconTaskConfig | None = None) -> None:
-        self.cfg = c = cfg or SimpleReconTaskConfig()
+        self.cfg = cfg or SimpleReconTaskConfig()
         self.net = MVSNet(self._net_config())
 
     def _net_config(self) -> MVSNetConfig:
