@@ -317,6 +317,15 @@ def test_the_grace_time_bounds_the_mapping_after_a_stop():
     res = _fast(stop=stop, fuser=fuser, grace_s=0.0, backlog="drop_oldest",
                 observers=[_RequestStopAt(stop, [40], then=fuser.gate.set)]).run()
     assert res.interrupted and res.backlog["dropped_on_stop"] > 0
+    _join_stage_threads()   # a stage busy at the stop finishes its item after run() returns
+
+
+def _join_stage_threads() -> None:
+    """Wait for stage threads that a stop left finishing their current item; they must end."""
+    for t in threading.enumerate():
+        if t.name.startswith("smapkit-"):
+            t.join(60)
+    assert not [t for t in threading.enumerate() if t.name.startswith("smapkit-")]  # they end by themselves
 
 
 class _UserError:
@@ -359,10 +368,7 @@ def test_after_the_grace_time_a_keyframe_stuck_in_mvs_is_not_waited_for():
         assert any(t.name == "smapkit-depth" for t in threading.enumerate())  # still in predict
     finally:
         mvs.gate.set()
-        for t in threading.enumerate():
-            if t.name.startswith("smapkit-"):
-                t.join(60)
-    assert not [t for t in threading.enumerate() if t.name.startswith("smapkit-")]  # they end by themselves
+    _join_stage_threads()
 
 
 # ------------------------------------------------------------------ bounded memory: images held
