@@ -251,8 +251,6 @@ def main() -> None:
     if args.append and (ROOT / "benchmarks" / "results" / f"{stem}.json").is_file():
         old = json.loads((ROOT / "benchmarks" / "results" / f"{stem}.json").read_text())
         kept = old["runs"]
-        args.earlier = old["meta"].get("earlier", []) + [f"{old['meta']['command']} ({old['meta']['date']}, "
-                                                         f"commit {old['meta']['commit']})"]
     variants = args.variants.split(",") if args.variants else None
     scenes = [int(s) for s in args.scenes.split(",")] if args.scenes else None
     if scenes and not set(scenes) <= {s for s, _ in HELD_OUT}:
@@ -260,6 +258,8 @@ def main() -> None:
     unknown = set(variants or ()) - set(VARIANTS)
     if unknown:
         ap.error(f"--variants: unknown {', '.join(sorted(unknown))}; choose from {', '.join(VARIANTS)}")
+    started = report_meta(command_line(args))
+    made_by = f"{started['command']} ({started['date']}, commit {started['commit']})"   # each row says its run
     for difficulty, scene, traj, label, blur, dist in sequences(args.quick, variants, scenes):
         t0 = time.perf_counter()
         ds = SyntheticDataset(SyntheticConfig(scene_seed=scene, trajectory_seed=traj, difficulty=difficulty,
@@ -271,7 +271,8 @@ def main() -> None:
               flush=True)
         for name in args.trackers.split(","):
             r = run_tracker(name, frames, ds.rig, gt)
-            r.update({"difficulty": difficulty, "scene_seed": scene, "trajectory_seed": traj, "variant": label})
+            r.update({"difficulty": difficulty, "scene_seed": scene, "trajectory_seed": traj, "variant": label,
+                      "made_by": made_by})
             rows.append(r)
             print(json.dumps(r), flush=True)
             write(merged(kept, rows), args, duration)   # partial tables survive an interrupted benchmark
@@ -287,16 +288,23 @@ def merged(kept: list[dict], new: list[dict]) -> list[dict]:
     return [r for r in kept if key(r) not in redone] + new
 
 
+def command_line(args) -> str:
+    """The command that reproduces this run of the table."""
+    return ("python benchmarks/vio.py" + (" --quick" if args.quick else "")
+            + (f" --variants {args.variants}" if args.variants else "")
+            + (f" --scenes {args.scenes}" if args.scenes else "") + (" --append" if args.append else ""))
+
+
 def write(rows, args, duration) -> None:
     out_dir = ROOT / "benchmarks" / "results"
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = "vio_quick" if args.quick else "vio"
-    meta = report_meta("python benchmarks/vio.py" + (" --quick" if args.quick else "")
-                       + (f" --variants {args.variants}" if args.variants else "")
-                       + (f" --scenes {args.scenes}" if args.scenes else "") + (" --append" if args.append else ""))
+    meta = report_meta(command_line(args))
     commit = meta["commit"]
-    meta |= {"duration_s": duration, "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-             "earlier": getattr(args, "earlier", [])}
+    meta |= {"duration_s": duration, "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+    runs = {}
+    for r in rows:
+        runs[r.get("made_by", "unrecorded")] = runs.get(r.get("made_by", "unrecorded"), 0) + 1
     (out_dir / f"{stem}.json").write_text(json.dumps({"meta": meta, "runs": rows}, indent=1) + "\n")
     cols = ["difficulty", "scene_seed", "variant", "tracker", "ate_rmse_m", "align", "scale_error",
             "initialised_at_frame", "longest_not_ok_s", "frontend_ms", "backend_ms_per_kf", "init_ms_per_attempt",
@@ -305,8 +313,9 @@ def write(rows, args, duration) -> None:
     lines = [f"# VIO benchmark{' (quick)' if args.quick else ''}", "",
              f"Command: `{meta['command']}`; {meta['date']}, commit {commit}; {meta['machine']}; "
              f"1-minute load average at the end {meta['load_average_end']:.1f} (the machine is shared: timings "
-             f"are upper bounds). {duration:g} s sequences, 752x480 gray, IMU noise on, held-out seeds."
-             + "".join(f" Earlier runs kept in the table: `{c}`." for c in meta["earlier"]), "",
+             f"are upper bounds). {duration:g} s sequences, 752x480 gray, IMU noise on, held-out seeds.", "",
+             "Rows come from (each row's `made_by` in the JSON):", "",
+             *[f"- `{run}`: {n} rows" for run, n in runs.items()], "",
              "Targets (issue 6): ATE <= 3 cm easy/medium, <= 6 cm difficult, scale error < 1 %, no loss > 1 s, "
              "frontend <= 16 ms/frame, backend <= 78 ms/keyframe (while tracking; a start's window solves are "
              "`init_ms_per_attempt`).", "",
