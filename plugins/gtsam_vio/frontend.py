@@ -224,11 +224,11 @@ class Frontend:
         return c[keep], float(textured) / n_cells
 
 
+@dataclass
 class KeyframeTracks:
-    """The tracks of one backend keyframe: ids ``(N,)`` and pixels ``(N, 2)`` at ``t_ns``."""
+    """The tracks of one keyframe (the tracker's window and the moving start's)."""
 
-    __slots__ = ("kf_id", "t_ns", "frame_index", "ids", "uv")
-
-    def __init__(self, kf_id: int, t_ns: int, frame_index: int, ids: np.ndarray, uv: np.ndarray) -> None:
-        self.kf_id, self.t_ns, self.frame_index = kf_id, t_ns, frame_index
-        self.ids, self.uv = ids, uv
+    kf_id: int
+    t_ns: int
+    ids: np.ndarray      # (N,) track ids
+    uv: np.ndarray       # (N, 2) pixels

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .frontend import KeyframeTracks
 from .imu import ImuBuffer, gravity_aligned_rotation, rotation_between
 
 log = logging.getLogger(__name__)
@@ -62,16 +63,6 @@ def static_state(buffer: ImuBuffer, t0_ns: int, t1_ns: int, gravity_world: np.nd
 # ---------------------------------------------------------------------------- moving start
 
 @dataclass
-class InitKeyframe:
-    """What the moving initialisation needs of a keyframe."""
-
-    kf_id: int
-    t_ns: int
-    ids: np.ndarray      # (N,) track ids
-    uv: np.ndarray       # (N, 2) pixels
-
-
-@dataclass
 class SfmResult:
     """Up-to-scale camera poses ``c0_T_ck`` (K, 4, 4) and points ``{track id: (3,) in c0}``."""
 
@@ -81,7 +72,7 @@ class SfmResult:
     reproj_px: float
 
 
-def _common(a: InitKeyframe, b: InitKeyframe):
+def _common(a: KeyframeTracks, b: KeyframeTracks):
     ids, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
     return ids, a.uv[ia], b.uv[ib]
 
@@ -146,7 +137,7 @@ def pnp(points_world: np.ndarray, uv: np.ndarray, K: np.ndarray, guess_c_T_w: np
     return T
 
 
-def structure_from_motion(kfs: list[InitKeyframe], K: np.ndarray, cam_rotations: list[np.ndarray] | None,
+def structure_from_motion(kfs: list[KeyframeTracks], K: np.ndarray, cam_rotations: list[np.ndarray] | None,
                           min_parallax_px: float = 20.0, min_common: int = 30,
                           max_reproj_px: float = 2.0) -> SfmResult | None:
     """Up-to-scale poses and points of ``kfs`` (see the module docstring), or None.

@@ -43,12 +43,12 @@ class StartMixin:
         if self.inertial and self._at_rest(t):
             return self._static_init(frame, t, tracks)
         # moving start: collect keyframes by parallax
-        from .init import InitKeyframe, rotation_compensated_parallax
+        from .init import rotation_compensated_parallax
         if len(tracks) < 30:
             self.init_kfs = []
             return self._not_ok(frame)
         if not self.init_kfs:
-            self.init_kfs.append((InitKeyframe(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
+            self.init_kfs.append((KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
             self.next_kf += 1
             return self._not_ok(frame)
         last, _ = self.init_kfs[-1]
@@ -62,7 +62,7 @@ class StartMixin:
         f = self.K[0, 0]
         if (par < f * np.radians(cfg.init_kf_parallax_deg) and dt < cfg.kf_max_interval_s) or dt < cfg.kf_min_interval_s:
             return self._not_ok(frame)
-        self.init_kfs.append((InitKeyframe(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
+        self.init_kfs.append((KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
         self.next_kf += 1
         span = (t - self.init_kfs[0][0].t_ns) * 1e-9
         if len(self.init_kfs) < cfg.init_keyframes or span < cfg.init_min_span_s:
@@ -90,7 +90,7 @@ class StartMixin:
         if anchor is not None:             # keep the yaw and position of where we were
             world_T_body = yaw_anchor(world_T_body, anchor)
         state = State(world_T_body, np.zeros(3), bias(bg, np.zeros(3)))
-        kf = KeyframeTracks(self.next_kf, t, frame.index, tracks.ids.copy(), tracks.uv.copy())
+        kf = KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy())
         self.next_kf += 1
         t0 = time.perf_counter()
         self.backend.add_keyframe(kf.kf_id, state, prior={"pose": np.array([0.02, 0.02, 0.02, 1e-3, 1e-3, 1e-3]),
@@ -260,15 +260,13 @@ class StartMixin:
             log.debug("init: window optimisation diverged")
             self.backend.reset()
             return None
-        for k in kfs[:-1]:
-            self.kfs[k.kf_id] = KeyframeTracks(k.kf_id, k.t_ns, -1, k.ids, k.uv)
-        # remember which tracks are candidates (seen in the window but not landmarks)
-        for k in kfs[:-1]:
+        for k in kfs[:-1]:   # the window's keyframes, and its tracks that are not landmarks (candidates)
+            self.kfs[k.kf_id] = k
             for tid, uv in zip(k.ids.tolist(), k.uv):
                 if not self.backend.has_landmark(tid):
                     self.track_obs.setdefault(tid, {})[k.kf_id] = uv
         self.counts["moving_initialisations"] += 1
-        kf = KeyframeTracks(last.kf_id, last.t_ns, frame.index, tracks.ids.copy(), tracks.uv.copy())
+        kf = KeyframeTracks(last.kf_id, last.t_ns, tracks.ids.copy(), tracks.uv.copy())
         log.info("tracker=%s: moving initialisation at frame %d over %d keyframes (%d landmarks%s)", self.name,
                  frame.index, len(kfs), len(self.backend.landmarks),
                  f", linear scale {al.scale:.3f}, kept x{best[1]:.2f}, |g| free {al.gravity_norm_free:.2f}"

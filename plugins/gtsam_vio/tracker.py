@@ -354,7 +354,7 @@ class GtsamVioTracker(StartMixin, Tracker):
             return self._ok(frame, pose, ok=visual_ok)
         # ---- keyframe
         t0 = time.perf_counter()
-        kf = KeyframeTracks(self.next_kf, t, frame.index, tracks.ids.copy(), tracks.uv.copy())
+        kf = KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy())
         self.next_kf += 1
         guess = State(world_T_body, vel, self.kf_state.bias if self.inertial else None)
         obs = {tid: uv for tid, uv, m in zip(tracks.ids.tolist(), tracks.uv, is_lm) if m}
