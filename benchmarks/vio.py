@@ -23,6 +23,7 @@ import resource
 import subprocess
 import sys
 import time
+from collections import Counter
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -302,9 +303,7 @@ def write(rows, args, duration) -> None:
     meta = report_meta(command_line(args))
     commit = meta["commit"]
     meta |= {"duration_s": duration, "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
-    runs = {}
-    for r in rows:
-        runs[r.get("made_by", "unrecorded")] = runs.get(r.get("made_by", "unrecorded"), 0) + 1
+    runs = Counter(r.get("made_by", "unrecorded") for r in rows)
     (out_dir / f"{stem}.json").write_text(json.dumps({"meta": meta, "runs": rows}, indent=1) + "\n")
     cols = ["difficulty", "scene_seed", "variant", "tracker", "ate_rmse_m", "align", "scale_error",
             "initialised_at_frame", "longest_not_ok_s", "frontend_ms", "backend_ms_per_kf", "init_ms_per_attempt",

@@ -82,7 +82,7 @@ def upsample_to(x_bchw: torch.Tensor, like_bchw: torch.Tensor, mode: str = "bili
 
 def folded_for_inference(module: nn.Module) -> nn.Module:
     """An eval-mode copy of ``module`` with every BatchNorm folded into the convolution before
-    it (same outputs to float rounding, about 10 % faster on CPU). The copy has other
+    it (same outputs to float rounding; 4 % faster in benchmarks/networks.py). The copy has other
     parameters than the original: train and save the original, run the copy."""
     fast = copy.deepcopy(module).eval()
     for seq in [m for m in fast.modules() if isinstance(m, nn.Sequential)]:
