@@ -152,6 +152,10 @@ depth_maps = arrays(np.float64, (6, 7), elements=st.one_of(st.just(0.0), st.floa
 @given(depth_maps, depth_maps, st.floats(0.1, 10.0))
 def test_depth_metrics_scale_with_both_maps(pred, gt, s):
     assume(((pred > 0) & (gt > 1e-3) & (s * gt > 1e-3)).any())
+    valid = (pred > 0) & (gt > 0)
+    ratio = np.maximum(pred[valid] / gt[valid], gt[valid] / pred[valid])
+    # a ratio exactly on a delta threshold (16 / 20 = 1 / 1.25) falls either side after scaling by rounding
+    assume(not any(np.isclose(ratio, t, rtol=1e-9, atol=0).any() for t in (1.05, 1.10, 1.25)))
     a, b = depth_metrics(pred, gt), depth_metrics(s * pred, s * gt)
     for key in ("abs_rel", "sq_rel"):  # sq_rel = mean((p-g)^2 / g) scales with s
         factor = s if key == "sq_rel" else 1.0
