@@ -145,6 +145,10 @@ class TrainOptions:
     """Stop with a checkpoint after this step (time-sliced jobs); rerun to resume."""
     max_bad_steps: int = 20
     """Consecutive non-finite losses that stop the run."""
+    bn_recalibration_batches: int = 50
+    """Before each validation and export, re-estimate the BatchNorm running statistics of
+    the trainable modules on this many fixed training batches (0 = off). Their moving
+    averages lag the weights mid-schedule and made validation jump (weights/README.md)."""
 
 
 @dataclass
@@ -247,6 +251,30 @@ def validate(task: TrainingTask, val, device: torch.device, limit: int, batch: i
     return acc.result()
 
 
+def recalibrate_batchnorm(task: TrainingTask, train_set, device: torch.device, batches: int, batch: int) -> int:
+    """Reset the BatchNorm running statistics of the task's trainable modules and re-estimate
+    them as plain averages over ``batches`` fixed training batches (forward passes in train
+    mode, no gradient); returns the BatchNorm layers reset (0 when there are none)."""
+    layers = [m for module in task.trainable() for m in module.modules()
+              if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.track_running_stats]
+    n = min(max(batches, 0) * batch, len(train_set))
+    if not layers or n < 1:
+        return 0
+    momenta = [m.momentum for m in layers]
+    for m in layers:
+        m.reset_running_stats()
+        m.momentum = None                       # cumulative average over the batches
+    order = np.random.default_rng(54321).permutation(len(train_set))[:n]
+    task.set_training(True)
+    with torch.no_grad():
+        for i in range(0, n, batch):
+            items = [train_set[(int(j), 20_000_000 + int(j))] for j in order[i:i + batch]]
+            task.predict(_to(_collate(items), device))
+    for m, momentum in zip(layers, momenta):
+        m.momentum = momentum
+    return len(layers)
+
+
 def train(cfg, out_dir: Path) -> dict:
     """Run (or resume) training; returns the last validation metrics (or {})."""
     import torch.distributed as dist
@@ -316,10 +344,15 @@ def train(cfg, out_dir: Path) -> dict:
                 "wall_s": round(sum(h.get("seconds", 0.0) for h in history["train"]), 1),
                 "torch": torch.__version__, "device": str(device)}
 
+    def recalibrate() -> None:
+        if opts.bn_recalibration_batches > 0 and step > 0:
+            recalibrate_batchnorm(task, train_set, device, opts.bn_recalibration_batches, opts.batch_size)
+
     def run_validation() -> None:
         nonlocal best
         if rank != 0 or val_set is None or len(val_set) == 0:
             return
+        recalibrate()
         metrics = validate(task, val_set, device, cfg.data.val_tuples, opts.batch_size)
         metrics["step"] = step
         history["val"].append(metrics)
@@ -392,6 +425,7 @@ def train(cfg, out_dir: Path) -> dict:
     if rank == 0:
         save_checkpoint()
         if not history["val"] or history["val"][-1]["step"] != step:
+            recalibrate()
             task.export(out_dir / "weights.pt", meta())
         write_history(out_dir, history)
     if world > 1:

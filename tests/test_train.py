@@ -132,3 +132,37 @@ def test_ablation_presets_train_as_one_multirun_sweep(tiny_set, tmp_path):
     moved = lambda job: any(not torch.equal(v, before[k])  # noqa: E731
                             for k, v in blobs[job]["completion"]["state_dict"].items() if v.is_floating_point())
     assert moved("2") and not moved("0")
+
+
+class _BatchNormTask:
+    """A task whose one trainable module is a BatchNorm over the reference image's channels."""
+
+    single_view = True
+
+    def __init__(self) -> None:
+        self.bn = torch.nn.BatchNorm2d(3)
+
+    def trainable(self):
+        return [self.bn]
+
+    def set_training(self, training: bool) -> None:
+        self.bn.train(training)
+
+    def predict(self, batch):
+        return self.bn(batch["images"][:, 0]).mean(1, keepdim=True)
+
+
+def test_batchnorm_statistics_are_re_estimated_as_the_mean_of_the_batches():
+    from smapkit.train import recalibrate_batchnorm
+
+    gen = torch.Generator().manual_seed(0)
+    samples = [{"images": torch.rand(1, 3, 4, 5, generator=gen) * (1 + i)} for i in range(6)]
+    train_set = {(j, 20_000_000 + j): s for j, s in enumerate(samples)}
+    task = _BatchNormTask()
+    task.bn.running_mean.fill_(100.0)         # stale statistics of earlier weights
+    momentum = task.bn.momentum
+    assert recalibrate_batchnorm(task, train_set, torch.device("cpu"), batches=3, batch=2) == 1
+    expected = torch.stack([s["images"][0].mean((1, 2)) for s in samples]).mean(0)
+    assert torch.allclose(task.bn.running_mean, expected, atol=1e-5)
+    assert task.bn.momentum == momentum
+    assert recalibrate_batchnorm(task, train_set, torch.device("cpu"), batches=0, batch=2) == 0
