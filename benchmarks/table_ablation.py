@@ -36,7 +36,7 @@ COLUMNS = DEPTH_COLUMNS[:4] + DEPTH_COLUMNS[6:7] + MESH_COLUMNS[2:3] + MESH_COLU
 def ablation_blocks(quick: bool) -> list[tuple[str, list[str]]]:
     """``(block title, swept overrides)``: quick is a tiny two-job sweep (the code path only)."""
     if quick:
-        return [("Quick sweep (code path only)", ["mvs.num_planes=12,16"])]
+        return [("Quick sweep (code path only)", ["mvs.max_sources=2,3"])]
     noise = ",".join(f"groundtruth_noise{i}" for i in range(1, 6))
     return [("Architecture (shipped mvs=spa and the presets of conf/mvs/)",
              ["mvs=" + ",".join(("spa",) + ARCHITECTURE_PRESETS)]),

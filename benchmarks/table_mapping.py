@@ -48,6 +48,8 @@ def mapping_rows(quick: bool) -> list[RowSpec]:
                     [*vio, "completer=none", "mvs=simplerecon", *net], network=True),
             RowSpec("ours", "ours (gtsam_vio + completer=spa + mvs=spa)",
                     [*vio, "completer=spa", "mvs=spa", *comp, *net], network=True),
+            RowSpec("ours_checked", "ours, checked (gtsam_vio + completer=spa + mvs=spa_checked)",
+                    [*vio, "completer=spa", "mvs=spa_checked", *comp, *net], network=True),
             RowSpec("ours_mono", "ours mono (gtsam_vo + completer=spa + mvs=spa, Sim3)",
                     ["tracker=gtsam_vo", "completer=spa", "mvs=spa", *comp, *net], network=True)]
 

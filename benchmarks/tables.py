@@ -81,6 +81,8 @@ def mvs_rows(quick: bool) -> list[RowSpec]:
             RowSpec("prior_spa", "prior alone (completer=spa)", ["completer=spa", "mvs=prior", *comp], network=True),
             RowSpec("simplerecon", "simplerecon", ["completer=none", "mvs=simplerecon", *net], network=True),
             RowSpec("spa", "spa (completer=spa mvs=spa)", ["completer=spa", "mvs=spa", *comp, *net], network=True),
+            RowSpec("spa_checked", "spa + photometric check (mvs=spa_checked, the default)",
+                    ["completer=spa", "mvs=spa_checked", *comp, *net], network=True),
             RowSpec("spa_adapted", f"spa adapted (python -m smapkit.adapt, {adapt_steps} steps)",
                     ["completer=spa", "mvs=spa", *comp, *net, f"adapt.steps={adapt_steps}"], network=True)]
 
@@ -154,11 +156,12 @@ def _shortfalls(rows: list[dict]) -> list[str]:
 
 
 def runtime_rows(quick: bool) -> list[RowSpec]:
-    """The runtime table's rows: the default system (as shipped: ``completer=spa``, plane
-    sweep), a sweep over the plane sweep's resolution and number of sources (default 256x192,
-    7 sources), the classical system without weights, and the paper's full system."""
+    """The runtime table's rows: the default system (as shipped: ``completer=spa``,
+    ``mvs=spa_checked``), a sweep over its MVS working resolution and number of sources
+    (default 256x192, 7 sources), the classical system without weights, and the paper's full
+    system."""
     if quick:
-        tiny = ["mvs.width=128", "mvs.height=96", "mvs.num_planes=16"]
+        tiny = ["completer.height=96", "mvs.height=96"]
         return [RowSpec("default", "default system", tiny, network=True),
                 RowSpec("default_2src", "default, 2 sources", [*tiny, "mvs.max_sources=2"], network=True)]
     return [RowSpec("default", "default system", [], network=True),
@@ -166,7 +169,8 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
             RowSpec("default_512", "default, MVS 512x384", ["mvs.width=512", "mvs.height=384"], network=True),
             RowSpec("default_3src", "default, 3 sources", ["mvs.max_sources=3"], network=True),
             RowSpec("default_5src", "default, 5 sources", ["mvs.max_sources=5"], network=True),
-            RowSpec("classical", "classical system (completer=interp, no weights)", ["completer=interp"]),
+            RowSpec("classical", "classical system (completer=interp mvs=planesweep, no weights)",
+                    ["completer=interp", "mvs=planesweep"]),
             RowSpec("paper", "paper system (gtsam_vio + completer=spa + mvs=spa)",
                     ["tracker=gtsam_vio", "completer=spa", "mvs=spa"], network=True)]
 

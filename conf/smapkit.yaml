@@ -1,6 +1,7 @@
 # The primary config: the embedded default run (a synthetic room, ground-truth tracking,
-# the paper's keyframe selection, SPA-MVSNet's completion network (weights/spa.pt), plane-sweep
-# stereo, Open3D TSDF). `mvs=spa` / `mvs=simplerecon` swap in the networks.
+# the paper's keyframe selection, SPA-MVSNet's completion network and SPA-MVSNet (weights/spa.pt)
+# with the photometric check of its depth (mvs=spa_checked), Open3D TSDF). `mvs=spa` is the
+# network alone, `mvs=planesweep` the classical matcher, `mvs=simplerecon` the baseline network.
 # Every stage group can be swapped: `python -m smapkit mvs=planesweep tracker=groundtruth`
 # (a leading `+` is accepted too). `python -m smapkit --plugins` lists what is installed.
 defaults:
@@ -9,7 +10,7 @@ defaults:
   - tracker: groundtruth
   - keyframes: penalty
   - completer: spa
-  - mvs: planesweep
+  - mvs: spa_checked
   - fuser: open3d
   - viewer: none      # viewer=rerun: live 3D view / recording.rrd
   - _self_

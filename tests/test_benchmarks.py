@@ -48,7 +48,8 @@ def test_mvs_tables_have_every_row_on_every_dataset(quick):
     depth, mesh = result["tables"]["mvs_depth"], result["tables"]["mvs_mesh"]
     assert depth["columns"][:4] == ["AbsDiff", "AbsRel", "SqRel", "RMSE"] and "F-score" in mesh["columns"]
     labels = ["planesweep", "prior alone (completer=interp)", "prior alone (completer=spa)", "simplerecon",
-              "spa (completer=spa mvs=spa)", "spa adapted (python -m smapkit.adapt, 5 steps)"]
+              "spa (completer=spa mvs=spa)", "spa + photometric check (mvs=spa_checked, the default)",
+              "spa adapted (python -m smapkit.adapt, 5 steps)"]
     datasets = list(dict.fromkeys(r["dataset"] for r in depth["rows"]))
     assert datasets[0] == "synthetic seed 1001"
     assert [r["row"] for r in depth["rows"]] == labels * len(datasets)
@@ -87,12 +88,12 @@ def test_mapping_table_scores_vio_and_monocular_runs(quick):
     result, md = _report(quick / "results", "mapping")
     assert result["settings"]["depth_cap_m"] == 3.0 and result["settings"]["runs"] == 2
     assert min(result["settings"]["seeds"]) >= 1000
-    keys = ["vio_planesweep", "vo_planesweep", "baseline", "ours", "ours_mono"]
+    keys = ["vio_planesweep", "vo_planesweep", "baseline", "ours", "ours_checked", "ours_mono"]
     agg = {e["key"]: e for e in result["aggregated"]}
     assert list(agg) == keys and all(e["difficulty"] == "medium" for e in agg.values())
-    assert [agg[k]["total"] for k in keys] == [2, 2, 1, 1, 1]   # quick: the network rows run once
+    assert [agg[k]["total"] for k in keys] == [2, 2, 1, 1, 1, 1]   # quick: the network rows run once
     runs = result["runs"]
-    assert len(runs) == 7 and all(r["status"] in STATUSES for r in runs)
+    assert len(runs) == 8 and all(r["status"] in STATUSES for r in runs)
     assert {"tracker=gtsam_vio", "completer=spa", "mvs=spa"} <= set({r["key"]: r["overrides"] for r in runs}["ours"])
     for r in runs:
         assert "evaluation.depth_max=3" in r["overrides"] and f"seed={r['run']}" in r["overrides"]
@@ -204,9 +205,9 @@ def test_runtime_table_has_the_stage_timings(quick):
 def test_ablation_collects_the_two_sweep_jobs(quick):
     result, md = _report(quick / "results", "ablation")
     rows = result["blocks"][0]["runs"]
-    assert [r["swept"] for r in rows] == [["mvs.num_planes=12"], ["mvs.num_planes=16"]]
+    assert [r["swept"] for r in rows] == [["mvs.max_sources=2"], ["mvs.max_sources=3"]]
     assert all(r["status"] == "ok" and r["metrics"]["depth"]["abs_rel"] > 0 for r in rows)
-    assert "mvs.num_planes=12" in md and "mvs.num_planes=16" in md
+    assert "mvs.max_sources=2" in md and "mvs.max_sources=3" in md
 
 
 def test_ablation_of_a_folder_with_failed_jobs_reports_them(quick, tmp_path):

@@ -93,7 +93,7 @@ def test_third_party_plugin_is_listed_and_usable(toy_site, tmp_path, tmp_path_fa
 
 def test_joblib_multirun_sweeps_in_parallel_sharing_one_cached_world(tmp_path):
     env = dict(os.environ, SMAPKIT_CACHE=str(tmp_path / "fresh_cache"))  # both jobs need the world
-    out = smapkit("-m", "mvs.num_planes=24,32", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *TINY,
+    out = smapkit("-m", "mvs=planesweep", "mvs.num_planes=24,32", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *TINY,
                   f"hydra.sweep.dir={tmp_path / 'sweep'}", env=env)
     assert out.returncode == 0, out.stderr[-3000:]
     runs = sorted((tmp_path / "sweep").glob("*/metrics.json"))

@@ -7,7 +7,7 @@ from smapkit.config import compose_config
 from smapkit.runner import run
 
 # planesweep (a real MVS) with few planes and a short sequence, so two runs stay cheap
-SMALL = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs.num_planes=16",
+SMALL = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.num_planes=16",
          "evaluation.mesh_samples=5000", "pipeline.parallel=false"]
 
 

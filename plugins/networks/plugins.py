@@ -4,13 +4,15 @@ Each loads its network from a weights file (:mod:`.checkpoint`; ``weights=shippe
 file under ``weights/``), runs it at a working resolution (``height`` rows, width from the
 camera's aspect ratio unless given, multiples of 32) and returns depth at the camera's size.
 ``mvs=spa`` needs the prior of ``completer=spa``: its depth centres the cost volume and its
-decoder features (``DepthPrior.features``) enter the MVS decoder.
+decoder features (``DepthPrior.features``) enter the MVS decoder. ``refine=sweep`` (the
+``mvs=spa_checked`` preset, the default run's MVS) checks a network's depth with a narrow
+plane sweep around it and keeps the pixels the sweep confirms.
 """
 from __future__ import annotations
 
 import dataclasses
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +31,11 @@ from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConf
 from smapkit_plugins.networks.inputs import K_tensor, image_tensor, resize_sparse_depth, upsample_depth, working_size
 from smapkit_plugins.networks.mvs import MVSNet as MVSNetwork
 from smapkit_plugins.networks.mvs import MVSNetConfig
+from smapkit_plugins.planesweep import PlaneSweep, PlaneSweepConfig
 
 log = logging.getLogger(__name__)
+
+_REFINE = ("none", "sweep")
 
 
 @dataclass
@@ -80,6 +85,17 @@ class SimpleReconConfig:
     max_sources: int = 7
     """Use at most this many source keyframes of the window."""
     device: str = "auto"
+    refine: str = "none"
+    """"none": the network's dense depth as it is. "sweep": a photometric check of it (beyond
+    the paper): a plane sweep in a narrow band around the network's depth (``sweep``, windowed
+    ZNCC over the sources, :mod:`smapkit_plugins.planesweep`) refines each pixel and keeps
+    only those its filters confirm; the rest get depth 0, or with ``refine_keep`` keep the
+    network's depth at confidence 0 (for a fuser's ``min_confidence``)."""
+    sweep: PlaneSweepConfig = field(default_factory=lambda: PlaneSweepConfig(
+        num_planes=24, use_prior=True, prior_band=0.2))
+    """The refining sweep (its working size and sources follow the network's)."""
+    refine_keep: bool = False
+    """Keep unconfirmed pixels' network depth (confidence 0) instead of dropping them."""
 
 
 @dataclass
@@ -106,6 +122,19 @@ class _NetworkMVS(MVSNet):
         if getattr(c, "interval", 0.0) > 0:
             self.net.cfg.interval = float(c.interval)
         self.fast = folded_for_inference(self.net)     # what runs; self.net is what adapts and saves
+        self.refiner = self._refiner()
+
+    def _refiner(self) -> PlaneSweep | None:
+        c = self.config
+        if c.refine not in _REFINE:
+            raise SmapkitError(f"mvs={self.name}: refine={c.refine!r}; choose one of {', '.join(_REFINE)}")
+        if c.refine == "none":
+            return None
+        try:
+            return PlaneSweep(dataclasses.replace(c.sweep, use_prior=True, max_sources=c.max_sources,
+                                                  device=str(self.device)))
+        except ValueError as exc:
+            raise SmapkitError(f"mvs={self.name}: {exc}") from None
 
     def predict(self, window: KeyframeWindow, prior: DepthPrior | None = None) -> DepthPrediction:
         ref = window.reference
@@ -127,7 +156,20 @@ class _NetworkMVS(MVSNet):
         prior_t, feats = self._prior(prior, ref, h, w)
         with torch.no_grad():
             out = self.fast(images, K, rel.float()[None].to(self.device), prior_t, feats)
-        return DepthPrediction(depth=upsample_depth(out.depth_b1hw, ref.camera.height, ref.camera.width))
+        depth = upsample_depth(out.depth_b1hw, ref.camera.height, ref.camera.width)
+        if self.refiner is None:
+            return DepthPrediction(depth=depth)
+        return self._refined(window, depth, w, h)
+
+    def _refined(self, window: KeyframeWindow, depth: np.ndarray, w: int, h: int) -> DepthPrediction:
+        """The photometric check of ``depth`` (HxW) at the working size ``w`` x ``h``."""
+        self.refiner.config.width, self.refiner.config.height = w, h
+        checked = self.refiner.predict(window, DepthPrior(depth=depth))
+        confirmed = checked.depth > 0
+        if self.config.refine_keep:
+            return DepthPrediction(depth=np.where(confirmed, checked.depth, depth).astype(np.float32),
+                                   confidence=checked.confidence)
+        return checked
 
     def _prior(self, prior, ref, h, w):
         return None, None

@@ -140,7 +140,7 @@ def test_mapping_runs_on_a_colmap_model(sequence, tmp_path):
     write_images(tmp_path / "scene", frames)
     write_text_model(tmp_path / "scene", frames, camera)
     cfg = compose_config(["dataset=colmap", f"dataset.path={tmp_path / 'scene'}", "tracker=groundtruth",
-                          "mvs.width=64", "mvs.height=48", "mvs.num_planes=16", "mvs.max_sources=3"])
+                          "mvs=planesweep", "mvs.width=64", "mvs.height=48", "mvs.num_planes=16", "mvs.max_sources=3"])
     metrics = run(cfg, tmp_path / "run")
     assert metrics["frames"] == len(frames) and metrics["mapped_keyframes"] > 0
     assert (tmp_path / "run" / "mesh.glb").stat().st_size > 1000

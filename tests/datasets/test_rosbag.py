@@ -71,7 +71,7 @@ def test_mapping_runs_on_a_bag(sequence, tmp_path):
     write_bag(tmp_path / "seq.bag", frames)
     cfg = compose_config(["dataset=rosbag", f"dataset.path={tmp_path / 'seq.bag'}", "dataset.groundtruth_topic=/gt/pose",
                           "dataset.groundtruth_is_camera=true", f"dataset.calibration={ds.mav0 / 'cam0' / 'sensor.yaml'}",
-                          "tracker=groundtruth", "mvs.width=64", "mvs.height=48", "mvs.num_planes=16",
+                          "tracker=groundtruth", "mvs=planesweep", "mvs.width=64", "mvs.height=48", "mvs.num_planes=16",
                           "mvs.max_sources=3", "evaluation.mesh_samples=5000"])
     metrics = run(cfg, tmp_path / "run")
     assert metrics["frames"] == len(frames) and metrics["mapped_keyframes"] > 0

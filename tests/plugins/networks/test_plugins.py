@@ -1,0 +1,54 @@
+"""The network plugins with the shipped weights: completer=spa, mvs=spa and its photometric check."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from smapkit.errors import SmapkitError
+from smapkit.geometry import sparse_depth_map
+from smapkit_plugins.networks.plugins import SpaCompleter, SpaCompleterConfig, SpaMVS, SpaMVSConfig
+from smapkit_plugins.planesweep import PlaneSweepConfig
+
+SIZE = dict(height=96)
+
+
+@pytest.fixture(scope="module")
+def prior(window):
+    ref = window.reference
+    completer = SpaCompleter(SpaCompleterConfig(device="cpu", **SIZE))
+    return completer.complete(ref.image, sparse_depth_map(ref.observations, ref.camera), ref.camera)
+
+
+def _abs_rel(depth, gt, mask):
+    return float(np.mean(np.abs(depth[mask] - gt[mask]) / gt[mask]))
+
+
+def test_the_photometric_check_keeps_pixels_near_the_network_depth_and_more_accurate(window, prior):
+    gt = window.reference.gt_depth
+    dense = SpaMVS(SpaMVSConfig(device="cpu", **SIZE)).predict(window, prior)
+    assert dense.confidence is None and (dense.depth > 0).all()
+    band = 0.2
+    checked = SpaMVS(SpaMVSConfig(device="cpu", refine="sweep", **SIZE,
+                                  sweep=PlaneSweepConfig(num_planes=24, prior_band=band))).predict(window, prior)
+    kept = checked.depth > 0
+    assert 0.1 < kept.mean() < 1.0
+    assert (checked.confidence[~kept] == 0).all() and (checked.confidence[kept] > 0).all()
+    ratio = checked.depth[kept] / dense.depth[kept]
+    assert ratio.min() >= 1 / (1 + band) - 0.02 and ratio.max() <= 1 + band + 0.02
+    scored = kept & (gt > 0)
+    assert _abs_rel(checked.depth, gt, scored) < _abs_rel(dense.depth, gt, scored)
+
+
+def test_refine_keep_leaves_the_unconfirmed_network_depth_at_confidence_zero(window, prior):
+    dense = SpaMVS(SpaMVSConfig(device="cpu", **SIZE)).predict(window, prior)
+    kept = SpaMVS(SpaMVSConfig(device="cpu", refine="sweep", refine_keep=True, **SIZE)).predict(window, prior)
+    unconfirmed = kept.confidence == 0
+    assert unconfirmed.any() and (kept.depth > 0).all()
+    np.testing.assert_allclose(kept.depth[unconfirmed], dense.depth[unconfirmed])
+
+
+@pytest.mark.parametrize("change, words", [(dict(refine="photo"), "refine='photo'"),
+                                           (dict(refine="sweep", sweep=PlaneSweepConfig(window=4)), "window=4")])
+def test_a_bad_refinement_setting_is_named(change, words):
+    with pytest.raises(SmapkitError, match=words.replace("(", r"\(")):
+        SpaMVS(SpaMVSConfig(device="cpu", **SIZE, **change))
