@@ -199,8 +199,8 @@ def runtime_report(rows: list[dict]) -> tuple[dict, list[str]]:
                                               for r, v in zip(rows, values)]}},
               "runs": rows}
     md = ["## Runtime (Table 7 protocol)", "",
-          "The default system (ground-truth tracking, penalty selection, the completion network's prior, plane sweep, "
-          "Open3D TSDF; parallel threads) on a held-out synthetic sequence, and variants of it. Stage columns are "
+          "The default system (ground-truth tracking, penalty selection, completer=spa, mvs=spa_checked: SPA-MVSNet "
+          "and its photometric check, Open3D TSDF; parallel threads) on a held-out synthetic sequence, and variants of it. Stage columns are "
           "milliseconds per call as `metrics.json` reports them (tracking per frame; selection, completion, MVS, "
           "fusion per keyframe; meshing per extraction).", ""]
     md += markdown_table(["row", *(f"{s} (ms)" for s in stages), "per frame (ms)", "FPS", "real-time factor",
