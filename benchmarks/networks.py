@@ -4,7 +4,8 @@ For the working resolution (default 256x192, 7 sources) it times, side by side i
 ``completer=spa`` alone, ``mvs=simplerecon``, ``mvs=spa`` (with the completion prior and
 features), completion + ``spa`` together (as the plugins run them, BatchNorm folded into the
 convolutions, and unfolded beside it) (the paper's 138 ms on an RTX 3070 at 512x384;
-the CPU target here is 150 ms), plane sweep as the classical peer, and one training step of
+the CPU target here is 150 ms), plane sweep as the classical peer, the photometric check that
+``mvs=spa_checked`` adds (its band sweep), and one training step of
 each stage (batch 4, 3 training sources, as the CPU runs train). Parameter counts too.
 Networks are built with freshly initialised weights (speed does not depend on them).
 
@@ -15,6 +16,7 @@ Writes ``networks.json`` and ``networks.md`` (``networks_quick.*`` with ``--quic
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import time
 from pathlib import Path
@@ -44,7 +46,8 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     from smapkit_plugins.networks.losses import completion_loss, mvs_loss
     from smapkit_plugins.networks.mvs import MVSNet, MVSNetConfig
     from smapkit_plugins.planesweep import PlaneSweep, PlaneSweepConfig
-    from smapkit.types import Keyframe, KeyframeWindow, Observations, PinholeCamera
+    from smapkit.types import DepthPrior, Keyframe, KeyframeWindow, Observations, PinholeCamera
+    from smapkit_plugins.networks.plugins import SpaMVSConfig
 
     dev = torch.device(device)
     torch.manual_seed(0)
@@ -91,6 +94,11 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     window = KeyframeWindow(kfs[0], tuple(kfs[1:]))
     ps = PlaneSweep(PlaneSweepConfig(width=width, height=height))
     rows["mvs=planesweep"] = _time(lambda: ps.predict(window), max(2, repeats // 2))
+    # mvs=spa_checked's photometric check: the same sweep in a band around a depth (the default's settings)
+    check = PlaneSweep(dataclasses.replace(SpaMVSConfig().sweep, width=width, height=height, device=device))
+    around = DepthPrior(depth=np.full((height, width), 2.0, np.float32))
+    rows["photometric check of mvs=spa_checked (band sweep)"] = _time(lambda: check.predict(window, around),
+                                                                      max(2, repeats // 2))
 
     # training steps (batch 4, 3 sources), as the CPU runs train
     b, s_train = 4, min(3, sources)
@@ -133,8 +141,10 @@ def markdown(res: dict) -> str:
     for k, r in res["inference"].items():
         lines.append(f"| {k} | {r['median_ms']} | {r['min_ms']} |")
     both = res["inference"]["completer=spa + mvs=spa"]["median_ms"]
+    check = res["inference"]["photometric check of mvs=spa_checked (band sweep)"]["median_ms"]
     lines += ["", f"Target: completion + SPA at most 150 ms per keyframe on this CPU: "
-              f"{'met' if both <= 150 else 'NOT met'} ({both} ms).", "",
+              f"{'met' if both <= 150 else 'NOT met'} ({both} ms). The default run's MVS "
+              f"(mvs=spa_checked) adds its photometric check: {round(both + check, 1)} ms in all.", "",
               "| training step (batch 4, 3 sources) | median ms | steps/s |", "|---|---|---|"]
     for k, r in res["training_batch4"].items():
         lines.append(f"| {k} | {r['median_ms']} | {r['steps_per_s']} |")
