@@ -21,6 +21,7 @@ DistributedDataParallel does, without its bucketing); rank 0 validates and write
 """
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import math
@@ -146,9 +147,11 @@ class TrainOptions:
     max_bad_steps: int = 20
     """Consecutive non-finite losses that stop the run."""
     bn_recalibration_batches: int = 50
-    """Before each validation and export, re-estimate the BatchNorm running statistics of
-    the trainable modules on this many fixed training batches (0 = off). Their moving
-    averages lag the weights mid-schedule and made validation jump (weights/README.md)."""
+    """At each validation, also re-estimate the BatchNorm running statistics of the trainable
+    modules on this many fixed training batches and keep whichever statistics (moving
+    averages or re-estimated) validate better (0 = off). The moving averages lag the weights
+    mid-schedule and made validation jump; at the end of a cosine schedule they are slightly
+    better than the re-estimate from augmented batches (weights/README.md)."""
 
 
 @dataclass
@@ -251,12 +254,16 @@ def validate(task: TrainingTask, val, device: torch.device, limit: int, batch: i
     return acc.result()
 
 
+def _batchnorm_layers(task: TrainingTask) -> list[torch.nn.Module]:
+    return [m for module in task.trainable() for m in module.modules()
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.track_running_stats]
+
+
 def recalibrate_batchnorm(task: TrainingTask, train_set, device: torch.device, batches: int, batch: int) -> int:
     """Reset the BatchNorm running statistics of the task's trainable modules and re-estimate
     them as plain averages over ``batches`` fixed training batches (forward passes in train
     mode, no gradient); returns the BatchNorm layers reset (0 when there are none)."""
-    layers = [m for module in task.trainable() for m in module.modules()
-              if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.track_running_stats]
+    layers = _batchnorm_layers(task)
     n = min(max(batches, 0) * batch, len(train_set))
     if not layers or n < 1:
         return 0
@@ -344,16 +351,29 @@ def train(cfg, out_dir: Path) -> dict:
                 "wall_s": round(sum(h.get("seconds", 0.0) for h in history["train"]), 1),
                 "torch": torch.__version__, "device": str(device)}
 
-    def recalibrate() -> None:
-        if opts.bn_recalibration_batches > 0 and step > 0:
-            recalibrate_batchnorm(task, train_set, device, opts.bn_recalibration_batches, opts.batch_size)
+    def validate_both_statistics() -> dict:
+        """Validation metrics; with re-estimation on, of the better of the moving-average and
+        the re-estimated BatchNorm statistics, which the modules keep (``batchnorm`` says which)."""
+        metrics = validate(task, val_set, device, cfg.data.val_tuples, opts.batch_size)
+        layers = _batchnorm_layers(task)
+        if opts.bn_recalibration_batches <= 0 or step == 0 or not layers:
+            return metrics
+        moving = [copy.deepcopy(m.state_dict()) for m in layers]
+        recalibrate_batchnorm(task, train_set, device, opts.bn_recalibration_batches, opts.batch_size)
+        again = validate(task, val_set, device, cfg.data.val_tuples, opts.batch_size)
+        log.info("val step %d: BatchNorm moving averages AbsRel %.4f, re-estimated %.4f", step,
+                 metrics["abs_rel"], again["abs_rel"])
+        if again["abs_rel"] < metrics["abs_rel"]:
+            return again | {"batchnorm": "re-estimated", "abs_rel_moving_averages": metrics["abs_rel"]}
+        for m, state in zip(layers, moving):
+            m.load_state_dict(state)
+        return metrics | {"batchnorm": "moving averages", "abs_rel_re_estimated": again["abs_rel"]}
 
     def run_validation() -> None:
         nonlocal best
         if rank != 0 or val_set is None or len(val_set) == 0:
             return
-        recalibrate()
-        metrics = validate(task, val_set, device, cfg.data.val_tuples, opts.batch_size)
+        metrics = validate_both_statistics()
         metrics["step"] = step
         history["val"].append(metrics)
         log.info("val step %d: AbsDiff %.4f AbsRel %.4f d<1.25 %.3f", step, metrics["abs_diff"],
@@ -425,7 +445,6 @@ def train(cfg, out_dir: Path) -> dict:
     if rank == 0:
         save_checkpoint()
         if not history["val"] or history["val"][-1]["step"] != step:
-            recalibrate()
             task.export(out_dir / "weights.pt", meta())
         write_history(out_dir, history)
     if world > 1:

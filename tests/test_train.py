@@ -166,3 +166,14 @@ def test_batchnorm_statistics_are_re_estimated_as_the_mean_of_the_batches():
     assert torch.allclose(task.bn.running_mean, expected, atol=1e-5)
     assert task.bn.momentum == momentum
     assert recalibrate_batchnorm(task, train_set, torch.device("cpu"), batches=0, batch=2) == 0
+
+
+def test_validation_keeps_the_better_batchnorm_statistics(tiny_set, tmp_path):
+    out = tmp_path / "run"
+    train(_cfg(tiny_set, out, "train.steps=2", "train.bn_recalibration_batches=2"), out)
+    last = json.loads((out / "history.json").read_text())["val"][-1]
+    other = {"moving averages": "abs_rel_re_estimated", "re-estimated": "abs_rel_moving_averages"}[last["batchnorm"]]
+    assert last["abs_rel"] <= last[other]
+    off = tmp_path / "off"
+    train(_cfg(tiny_set, off, "train.steps=2", "train.bn_recalibration_batches=0"), off)
+    assert "batchnorm" not in json.loads((off / "history.json").read_text())["val"][-1]
