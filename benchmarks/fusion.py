@@ -500,7 +500,7 @@ def main(argv: list[str] | None = None) -> int:
             ref = sensor_depth_reference(ds)
             return (ref.points, ref.description) if ref is not None else (None, None)
 
-        extra = ["mvs=planesweep"] + (["dataset.max_frames=100"] if a.quick else [])   # the committed depth
+        extra = ["mvs=planesweep"] + (["dataset.max_frames=100"] if a.quick else [])   # the depth fusion.md was made with
         r["fused"] = [bench_fused("synthetic default", extra, synthetic_points)]
         if HOLOLENS.is_dir():
             r["fused"].append(bench_fused("HoloLens office (real)",

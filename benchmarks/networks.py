@@ -16,7 +16,6 @@ Writes ``networks.json`` and ``networks.md`` (``networks_quick.*`` with ``--quic
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import statistics
 import time
 from pathlib import Path
@@ -47,7 +46,7 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     from smapkit_plugins.networks.mvs import MVSNet, MVSNetConfig
     from smapkit_plugins.planesweep import PlaneSweep, PlaneSweepConfig
     from smapkit.types import DepthPrior, Keyframe, KeyframeWindow, Observations, PinholeCamera
-    from smapkit_plugins.networks.plugins import SpaMVSConfig
+    from smapkit_plugins.networks.plugins import SpaMVSConfig, refining_sweep
 
     dev = torch.device(device)
     torch.manual_seed(0)
@@ -95,7 +94,7 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     ps = PlaneSweep(PlaneSweepConfig(width=width, height=height))
     rows["mvs=planesweep"] = _time(lambda: ps.predict(window), max(2, repeats // 2))
     # mvs=spa_checked's photometric check: the same sweep in a band around a depth (the default's settings)
-    check = PlaneSweep(dataclasses.replace(SpaMVSConfig().sweep, width=width, height=height, device=device))
+    check = refining_sweep(SpaMVSConfig().sweep, width, height, sources, device)
     around = DepthPrior(depth=np.full((height, width), 2.0, np.float32))
     rows["photometric check of mvs=spa_checked (band sweep)"] = _time(lambda: check.predict(window, around),
                                                                       max(2, repeats // 2))

@@ -38,6 +38,13 @@ log = logging.getLogger(__name__)
 _REFINE = ("none", "sweep")
 
 
+def refining_sweep(sweep: PlaneSweepConfig, width: int, height: int, max_sources: int, device: str) -> PlaneSweep:
+    """The plane sweep of ``refine=sweep``: ``sweep`` at the network's working size and sources,
+    searching the band around the depth it is handed as a prior. ValueError on bad settings."""
+    return PlaneSweep(dataclasses.replace(sweep, width=width, height=height, use_prior=True,
+                                          max_sources=max_sources, device=device))
+
+
 @dataclass
 class SpaCompleterConfig:
     """SPA-MVSNet's single-view depth-completion network."""
@@ -122,17 +129,15 @@ class _NetworkMVS(MVSNet):
         if getattr(c, "interval", 0.0) > 0:
             self.net.cfg.interval = float(c.interval)
         self.fast = folded_for_inference(self.net)     # what runs; self.net is what adapts and saves
-        self.refiner = self._refiner()
-
-    def _refiner(self) -> PlaneSweep | None:
-        c = self.config
         if c.refine not in _REFINE:
             raise SmapkitError(f"mvs={self.name}: refine={c.refine!r}; choose one of {', '.join(_REFINE)}")
-        if c.refine == "none":
-            return None
+        if c.refine == "sweep":
+            self._check(c.sweep.width, c.sweep.height)     # a bad sweep setting fails here, not mid-run
+
+    def _check(self, w: int, h: int) -> PlaneSweep:
+        c = self.config
         try:
-            return PlaneSweep(dataclasses.replace(c.sweep, use_prior=True, max_sources=c.max_sources,
-                                                  device=str(self.device)))
+            return refining_sweep(c.sweep, w, h, c.max_sources, str(self.device))
         except ValueError as exc:
             raise SmapkitError(f"mvs={self.name}: {exc}") from None
 
@@ -157,17 +162,11 @@ class _NetworkMVS(MVSNet):
         with torch.no_grad():
             out = self.fast(images, K, rel.float()[None].to(self.device), prior_t, feats)
         depth = upsample_depth(out.depth_b1hw, ref.camera.height, ref.camera.width)
-        if self.refiner is None:
+        if self.config.refine == "none":
             return DepthPrediction(depth=depth)
-        return self._refined(window, depth, w, h)
-
-    def _refined(self, window: KeyframeWindow, depth: np.ndarray, w: int, h: int) -> DepthPrediction:
-        """The photometric check of ``depth`` (HxW) at the working size ``w`` x ``h``."""
-        self.refiner.config.width, self.refiner.config.height = w, h
-        checked = self.refiner.predict(window, DepthPrior(depth=depth))
-        confirmed = checked.depth > 0
+        checked = self._check(w, h).predict(window, DepthPrior(depth=depth))   # the photometric check
         if self.config.refine_keep:
-            return DepthPrediction(depth=np.where(confirmed, checked.depth, depth).astype(np.float32),
+            return DepthPrediction(depth=np.where(checked.depth > 0, checked.depth, depth).astype(np.float32),
                                    confidence=checked.confidence)
         return checked
 
