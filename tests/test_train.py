@@ -99,6 +99,8 @@ def test_presets_resolve_to_their_base_model():
     assert cfg.model_name == "spa" and cfg.model.interval == 0.02 and cfg.model.fuse == "none"
     cfg = compose_train_config(["+model=spa_joint"])
     assert cfg.model_name == "spa" and cfg.model.finetune_completion
+    cfg = compose_train_config(["+model=spa_fine"])
+    assert cfg.model_name == "spa" and cfg.model.fine_hypotheses == 12 and cfg.model.freeze_coarse
 
 
 def test_cli_names_an_unknown_model(capsys):
@@ -177,3 +179,37 @@ def test_validation_keeps_the_better_batchnorm_statistics(tiny_set, tmp_path):
     off = tmp_path / "off"
     train(_cfg(tiny_set, off, "train.steps=2", "train.bn_recalibration_batches=0"), off)
     assert "batchnorm" not in json.loads((off / "history.json").read_text())["val"][-1]
+
+
+def _mvs_state(path):
+    from smapkit_plugins.networks.checkpoint import read_weights
+
+    return read_weights(path)["modules"]["mvs"]["state_dict"]
+
+
+def _mvs_run(tiny_set, out, *extra):
+    """A model=simplerecon run on the tiny set without validation."""
+    train(compose_train_config([
+        "+model=simplerecon", f"data.train={tiny_set / 'train'}", "data.val=", "data.height=64", "data.width=96",
+        "data.num_sources=2", "data.workers=0", "train.batch_size=2", "train.threads=1", f"train.out_dir={out}",
+        *extra]), out)
+    return out / "weights.pt"
+
+
+def test_a_fine_stage_trains_alone_on_top_of_a_file_without_one(tiny_set, tmp_path):
+    """``train.init`` from a network without a fine stage, ``model.freeze_coarse``: the coarse
+    weights stay the file's, the fresh fine stage learns, and the export holds both."""
+    base = _mvs_run(tiny_set, tmp_path / "base", "train.steps=1")
+    fine = _mvs_run(tiny_set, tmp_path / "fine", "model.fine_hypotheses=4", "model.freeze_coarse=true",
+                    f"train.init={base}", "train.steps=3", "train.lr=1e-2")
+    before, after = _mvs_state(base), _mvs_state(fine)
+    coarse = [k for k in after if not k.startswith("fine.")]
+    assert set(coarse) == set(before)
+    assert all(torch.equal(before[k], after[k]) for k in coarse)     # BatchNorm statistics included
+    assert any(k.startswith("fine.refine") and after[k].abs().sum() > 0 for k in after)   # left its zero start
+
+
+def test_freezing_the_coarse_network_needs_a_fine_stage(tiny_set, tmp_path):
+    cfg = compose_train_config(["+model=simplerecon", "model.freeze_coarse=true", f"data.train={tiny_set / 'train'}"])
+    with pytest.raises(SmapkitError, match="fine_hypotheses"):
+        train(cfg, tmp_path)

@@ -19,9 +19,15 @@ with the completion decoder's features:
 With a prior, ``prior_residual`` predicts log-depth as ``log(prior) + residual``. Without a
 usable prior (no valid pixel) the prior-guided net falls back to the plain volume and the
 absolute head.
+
+5. (beyond the paper, ``fine_hypotheses > 0``) a fine matching stage (:mod:`.fine_stage`)
+   refines the stride-2 depth with a narrow cost volume at half resolution; its depth is the
+   last output. ``freeze_coarse`` (an attribute, not architecture) runs steps 1-4 without
+   gradient, for training the fine stage alone on top of a trained network.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 from dataclasses import dataclass, field
@@ -32,6 +38,7 @@ import torch.nn.functional as F
 
 from smapkit_plugins.networks.blocks import BasicBlock, PyramidEncoder, VGGBlock, conv_bn_act, normalise_rgb, upsample_to
 from smapkit_plugins.networks.cost_volume import CostVolume, fronto_parallel_hypotheses, prior_guided_hypotheses
+from smapkit_plugins.networks.fine_stage import FineStage
 
 log = logging.getLogger(__name__)
 
@@ -69,11 +76,16 @@ class MVSNetConfig:
     """Channels of the completion feature maps, finest first (must match the completer)."""
     prior_residual: bool = False
     """Predict log-depth relative to the prior when one is given."""
+    fine_hypotheses: int = 0
+    """Hypotheses of the fine matching stage at 1/2 (0: none, the paper's network)."""
+    fine_spacing: float = 0.02
+    """Log-depth step between the fine stage's hypotheses."""
 
 
 @dataclass
 class MVSOutput:
-    """``depths``: (B, 1, H_i, W_i) metres at strides 16, 8, 4, 2 (coarse to fine)."""
+    """``depths``: (B, 1, H_i, W_i) metres at strides 16, 8, 4, 2 (coarse to fine), then the
+    fine stage's at stride 2 when the network has one."""
 
     depths: list = field(default_factory=list)
 
@@ -133,6 +145,9 @@ class MVSNet(nn.Module):
         self.decoder = nn.ModuleList(VGGBlock(u + skip_c[s] + dec_prior[s], c, 1)
                                      for u, s, c in zip(ups, (16, 8, 4, 2), dec))
         self.heads = nn.ModuleList(nn.Conv2d(c, 1, 3, 1, 1) for c in dec)
+        self.fine = (FineStage(self.matching[0][0].out_channels, dec[-1], cfg.fine_hypotheses, cfg.fine_spacing)
+                     if cfg.fine_hypotheses > 0 else None)
+        self.freeze_coarse = False
 
     def _prior_channels_by_stride(self) -> dict[int, int]:
         cfg = self.cfg
@@ -148,10 +163,24 @@ class MVSNet(nn.Module):
         """``images_bv3hw`` RGB in [0, 1], view 0 the reference; ``K_b44`` at the input size;
         ``world_T_cam_bv44`` camera-to-world; ``prior_b1hw`` metres (0 = none) at the input size;
         ``prior_features`` the completion decoder maps, finest first (strides 1 .. 16)."""
+        frozen = self.fine is not None and self.freeze_coarse
+        with torch.no_grad() if frozen else contextlib.nullcontext():
+            depths, decoded, stem, src_T_ref = self._coarse(images_bv3hw, K_b44, world_T_cam_bv44,
+                                                            prior_b1hw, prior_features)
+        if self.fine is not None:
+            b, v = images_bv3hw.shape[:2]
+            stem = stem.view(b, v, *stem.shape[1:])
+            depths.append(self.fine(stem, depths[-1], decoded, scale_intrinsics(K_b44, 0.5), src_T_ref))
+        return MVSOutput(depths)
+
+    def _coarse(self, images_bv3hw, K_b44, world_T_cam_bv44, prior_b1hw, prior_features):
+        """Steps 1-4: (depths at strides 16 .. 2, the stride-2 decoder features, the matching
+        encoder's stride-2 map of every view (B*V, C, H/2, W/2), src_T_ref (B, S, 4, 4))."""
         cfg = self.cfg
         b, v, _, h, w = images_bv3hw.shape
         x = normalise_rgb(images_bv3hw.reshape(b * v, 3, h, w))
-        match = self.matching(x)
+        stem = self.matching[0](x)
+        match = self.matching[1:](stem)
         match = match.view(b, v, *match.shape[1:])
         K4 = scale_intrinsics(K_b44, 0.25)
         invK4 = torch.linalg.inv(K4)
@@ -207,7 +236,7 @@ class MVSNet(nn.Module):
             else:
                 log_depth = base + half * torch.tanh(out)
             depths.append(log_depth.exp())
-        return MVSOutput(depths)
+        return depths, z, stem, src_T_ref
 
     def _prior_maps(self, prior_features) -> dict[int, torch.Tensor]:
         """The fused completion maps by stride (empty when not fusing or not given)."""

@@ -8,7 +8,9 @@ The paper's three stages:
   3. ``model=spa_joint train.init=<stage 2 file>``: both fine-tuned together (completion loss
      added to the MVS loss).
 ``model=simplerecon`` trains the baseline MVS network (no prior) with the same budget.
-The ablation presets in ``conf/model/`` change the architecture knobs of ``model=spa``.
+The ablation presets in ``conf/model/`` change the architecture knobs of ``model=spa``;
+``model=spa_fine`` (beyond the paper) trains a fine matching stage alone on top of a trained
+SPA-MVSNet (:mod:`.fine_stage`).
 """
 from __future__ import annotations
 
@@ -47,6 +49,13 @@ class SimpleReconTaskConfig:
     w_grad: float = 1.0
     w_normals: float = 1.0
     w_multiview: float = 0.2
+    fine_hypotheses: int = 0
+    """Add the fine matching stage at 1/2 with this many hypotheses (0: none, the paper's
+    network; beyond the paper, :mod:`.fine_stage`)."""
+    fine_spacing: float = 0.02
+    """Log-depth step between the fine stage's hypotheses."""
+    freeze_coarse: bool = False
+    """Train only the fine stage; the rest of the MVS network keeps ``train.init``'s weights."""
 
 
 @dataclass
@@ -77,12 +86,19 @@ class _NetworkTask(TrainingTask):
         save_weights(path, self.modules(), meta)
 
     def initialise(self, path: Path) -> list[str]:
+        """Load the modules of ``path`` this task has; a file without a fine stage initialises
+        a network with one (the stage starts fresh)."""
         blob = read_weights(path)
         loaded = []
         for name, module in self.modules().items():
             if name in blob["modules"]:
+                state = blob["modules"][name]["state_dict"]
+                fresh = [k for k in module.state_dict() if k.startswith("fine.") and k not in state]
                 try:
-                    module.load_state_dict(blob["modules"][name]["state_dict"])
+                    missing, unexpected = module.load_state_dict(state, strict=False)
+                    if unexpected or set(missing) - set(fresh):
+                        raise RuntimeError(f"missing keys {sorted(set(missing) - set(fresh))[:3]}, "
+                                           f"unexpected keys {sorted(unexpected)[:3]}")
                 except RuntimeError as exc:
                     raise SmapkitError(f"{path}: module '{name}' does not fit this model: "
                                        f"{str(exc).strip().splitlines()[0]}") from None
@@ -116,14 +132,29 @@ class SimpleReconTask(_NetworkTask):
     def __init__(self, cfg: SimpleReconTaskConfig | None = None) -> None:
         self.cfg = cfg or SimpleReconTaskConfig()
         self.net = MVSNet(self._net_config())
+        self._freeze()
 
     def _net_config(self) -> MVSNetConfig:
         c = self.cfg
         return MVSNetConfig(num_hypotheses=c.num_hypotheses, min_depth=c.min_depth, max_depth=c.max_depth,
-                            metadata=c.metadata)
+                            metadata=c.metadata, fine_hypotheses=c.fine_hypotheses, fine_spacing=c.fine_spacing)
+
+    def _freeze(self) -> None:
+        if self.cfg.freeze_coarse:
+            if self.net.fine is None:
+                raise SmapkitError("model.freeze_coarse=true trains only the fine stage; add model.fine_hypotheses=N")
+            self.net.freeze_coarse = True
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"mvs": self.net}
+
+    def trainable(self) -> list[torch.nn.Module]:
+        return [self.net.fine] if self.cfg.freeze_coarse else [self.net]
+
+    def set_training(self, training: bool) -> None:
+        super().set_training(training)
+        if self.cfg.freeze_coarse:
+            self.net.fine.train(training)
 
     def _mvs_loss(self, depths, batch) -> dict:
         c = self.cfg
@@ -155,13 +186,15 @@ class SpaTask(SimpleReconTask):
         return MVSNetConfig(num_hypotheses=c.num_hypotheses, min_depth=c.min_depth, max_depth=c.max_depth,
                             metadata=c.metadata, volume=c.volume, interval=c.interval, fuse=c.fuse,
                             num_prior_features=c.num_prior_features, prior_residual=c.prior_residual,
-                            prior_feature_channels=tuple(self.completion.feature_channels))
+                            prior_feature_channels=tuple(self.completion.feature_channels),
+                            fine_hypotheses=c.fine_hypotheses, fine_spacing=c.fine_spacing)
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"completion": self.completion, "mvs": self.net}
 
     def trainable(self) -> list[torch.nn.Module]:
-        return [self.completion, self.net] if self.cfg.finetune_completion else [self.net]
+        mvs = super().trainable()
+        return [self.completion] + mvs if self.cfg.finetune_completion else mvs
 
     def _forward(self, batch):
         ref = batch["images"][:, 0]
