@@ -206,7 +206,7 @@ def test_a_fine_stage_trains_alone_on_top_of_a_file_without_one(tiny_set, tmp_pa
     coarse = [k for k in after if not k.startswith("fine.")]
     assert set(coarse) == set(before)
     assert all(torch.equal(before[k], after[k]) for k in coarse)     # BatchNorm statistics included
-    assert any(k.startswith("fine.refine") and after[k].abs().sum() > 0 for k in after)   # left its zero start
+    assert after["fine.refine.2.weight"].abs().sum() > 0          # the zero-initialised last layer learned
 
 
 def test_freezing_the_coarse_network_needs_a_fine_stage(tiny_set, tmp_path):

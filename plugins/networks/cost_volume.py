@@ -96,10 +96,15 @@ class CostVolume(nn.Module):
     Args:
         metadata: ``"full"`` (SimpleRecon-style metadata through an MLP) or ``"dot"``.
         mlp_channels: hidden widths of the metadata MLP.
+        with_share: ``"dot"`` only: also return the share of sources that see each hypothesis,
+            (B, 2D, h, w) (the fine stage's input).
     """
 
-    def __init__(self, metadata: str = "full", mlp_channels: tuple = (16, 16)) -> None:
+    def __init__(self, metadata: str = "full", mlp_channels: tuple = (16, 16), with_share: bool = False) -> None:
         super().__init__()
+        if with_share and metadata != "dot":
+            raise ValueError("cost volume: with_share needs metadata='dot'")
+        self.with_share = with_share
         if metadata not in METADATA_CHANNELS:
             raise ValueError(f"cost volume metadata must be one of {sorted(METADATA_CHANNELS)}, not {metadata!r}")
         self.metadata = metadata
@@ -145,7 +150,7 @@ class CostVolume(nn.Module):
                 sum_pose = sum_pose + pose_terms(ref_T_src[:, i]).view(b, 3, 1, 1, 1) * validf.unsqueeze(1)
         norm = 1.0 / count.clamp(min=1.0)
         if not full:
-            return sum_dot * norm
+            return torch.cat([sum_dot * norm, count / s], 1) if self.with_share else sum_dot * norm
         seen = count > 0
         metadata = torch.cat([torch.stack([sum_dot * norm, torch.where(seen, max_dot, zeros), count / s,
                                            sum_rel * norm, sum_cos * norm,

@@ -24,10 +24,9 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from smapkit_plugins.networks.blocks import conv_bn_act
-from smapkit_plugins.networks.cost_volume import warp_source
+from smapkit_plugins.networks.cost_volume import CostVolume
 
 
 class FineStage(nn.Module):
@@ -49,6 +48,7 @@ class FineStage(nn.Module):
             raise ValueError("FineStage: hypotheses must be >= 2 and spacing > 0")
         self.hypotheses, self.spacing = hypotheses, spacing
         self.matching = nn.Sequential(conv_bn_act(stem_channels, 16, 3, 1), nn.Conv2d(16, channels, 1))
+        self.volume = CostVolume("dot", with_share=True)          # no parameters
         self.refine = nn.Sequential(conv_bn_act(2 * hypotheses + decoder_channels, width, 3, 1),
                                     conv_bn_act(width, width, 3, 1), nn.Conv2d(width, hypotheses, 3, 1, 1))
         nn.init.zeros_(self.refine[-1].weight)
@@ -65,19 +65,10 @@ class FineStage(nn.Module):
         share of sources that see it. ``stem_bvchw`` (B, V, C, h, w), view 0 the reference;
         ``centre_b1hw`` metres; ``K_b44`` intrinsics at (h, w); ``src_T_ref_bs44`` (B, V-1, 4, 4)."""
         b, v, c, h, w = stem_bvchw.shape
-        feats = F.normalize(self.matching(stem_bvchw.reshape(b * v, c, h, w)), dim=1)
+        feats = self.matching(stem_bvchw.reshape(b * v, c, h, w))
         feats = feats.view(b, v, *feats.shape[1:])
         hyp = centre_b1hw * self.offsets(centre_b1hw).exp()                          # (B, D, h, w)
-        invK = torch.linalg.inv(K_b44)
-        ref = feats[:, 0].unsqueeze(2)
-        sum_dot = hyp.new_zeros(hyp.shape)
-        count = hyp.new_zeros(hyp.shape)
-        for i in range(v - 1):
-            sampled, valid, *_ = warp_source(feats[:, i + 1], hyp, invK, K_b44, src_T_ref_bs44[:, i])
-            validf = valid.to(hyp.dtype)
-            sum_dot = sum_dot + (sampled * ref).sum(1) * validf
-            count = count + validf
-        return torch.cat([sum_dot / count.clamp(min=1.0), count / max(v - 1, 1)], 1)
+        return self.volume(feats[:, 0], feats[:, 1:], hyp, K_b44, torch.linalg.inv(K_b44), src_T_ref_bs44)
 
     def forward(self, stem_bvchw: torch.Tensor, coarse_b1hw: torch.Tensor, decoder_bchw: torch.Tensor,
                 K_b44: torch.Tensor, src_T_ref_bs44: torch.Tensor) -> torch.Tensor:

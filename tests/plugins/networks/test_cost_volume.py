@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from smapkit.geometry import invert_pose, make_pose, project, so3_exp, transform_points
@@ -68,6 +69,20 @@ def test_invalid_hypotheses_do_not_count():
     K[0, :3, :3] = torch.from_numpy(CAM.K).float()
     out = vol(ref, ref[:, None], hyp, K, torch.linalg.inv(K), torch.eye(4)[None, None])
     assert (out == 0).all()
+
+
+def test_the_share_channel_counts_the_sources_that_see_a_hypothesis():
+    vol = CostVolume("dot", with_share=True)
+    ref = torch.rand(1, 4, CAM.height, CAM.width)
+    hyp = torch.stack([torch.full((CAM.height, CAM.width), 2.0), torch.full((CAM.height, CAM.width), -1.0)])[None]
+    K = torch.eye(4)[None]
+    K[0, :3, :3] = torch.from_numpy(CAM.K).float()
+    out = vol(ref, torch.stack([ref, ref], 1), hyp, K, torch.linalg.inv(K), torch.eye(4).repeat(1, 2, 1, 1))
+    assert out.shape == (1, 4, CAM.height, CAM.width)
+    assert torch.allclose(out[:, 0], torch.ones(1, CAM.height, CAM.width), atol=1e-5)   # same view: dot 1
+    assert (out[:, 2] == 1).all() and (out[:, 3] == 0).all()                            # both see it / none
+    with pytest.raises(ValueError, match="with_share"):
+        CostVolume("full", with_share=True)
 
 
 def test_pose_terms_match_deepvideomvs():

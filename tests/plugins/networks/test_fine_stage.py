@@ -8,6 +8,7 @@ import torch
 
 from smapkit.geometry import invert_pose, make_pose, so3_exp
 from smapkit.types import PinholeCamera
+from smapkit_plugins.networks.blocks import normalise_rgb
 from smapkit_plugins.networks.fine_stage import FineStage
 from smapkit_plugins.networks.mvs import MVSNet, scale_intrinsics
 
@@ -75,7 +76,6 @@ def test_the_stage_learns_the_depth_of_a_real_tuple_better_than_the_coarse_guess
     b, v = batch["images"].shape[:2]
     with torch.no_grad():
         x = batch["images"].reshape(b * v, *batch["images"].shape[2:])
-        from smapkit_plugins.networks.blocks import normalise_rgb
         stem = net.matching[0](normalise_rgb(x))
     stem = stem.view(b, v, *stem.shape[1:])
     h, w = stem.shape[-2:]
