@@ -22,7 +22,6 @@ DistributedDataParallel does, without its bucketing); rank 0 validates and write
 from __future__ import annotations
 
 import copy
-import json
 import logging
 import math
 import os
@@ -39,6 +38,9 @@ import torch
 from omegaconf import MISSING
 
 from smapkit.errors import SmapkitError
+from smapkit.training_loop import (BatchKeys, atomic_save, batchnorm_layers, collate, lr_factor, make_datasets,
+                                    recalibrate_batchnorm, rng_state, set_rng_state, to_device, validate,
+                                    write_history)
 
 log = logging.getLogger("smapkit.train")
 
@@ -144,6 +146,12 @@ class TrainOptions:
     seed: int = 0
     stop_at_step: Optional[int] = None
     """Stop with a checkpoint after this step (time-sliced jobs); rerun to resume."""
+    max_minutes: float = 0.0
+    """A time budget (0 = none): stop with a validation, a checkpoint and the exports once this
+    many minutes of training steps (validations not counted) have run, and let the cosine
+    schedule end there (or at ``steps``, whichever comes first). For a lent machine of unknown
+    speed (``python -m smapkit.device_training``); a resumed run goes on from the time already
+    spent, so a time-limited run is not bit-reproducible."""
     max_bad_steps: int = 20
     """Consecutive non-finite losses that stop the run."""
     bn_recalibration_batches: int = 50
@@ -159,127 +167,6 @@ class TrainConfig:
     model: Any = MISSING
     data: TrainData = field(default_factory=TrainData)
     train: TrainOptions = field(default_factory=TrainOptions)
-
-
-# ----------------------------------------------------------------------------------- data
-class BatchKeys(torch.utils.data.Sampler):
-    """Batches of ``(sample index, sample seed)`` from ``start_step`` on: epoch ``e`` visits the
-    samples in the order of ``default_rng([seed, e])``; the seed of a sample is its global
-    position, so any step's batch is the same in a fresh and a resumed run."""
-
-    def __init__(self, n: int, batch: int, seed: int, start_step: int, steps: int, rank: int = 0,
-                 world: int = 1) -> None:
-        self.n, self.batch, self.seed, self.start, self.steps = n, batch, seed, start_step, steps
-        self.rank, self.world = rank, world
-
-    def __len__(self) -> int:
-        return max(0, self.steps - self.start)
-
-    def __iter__(self):
-        per_epoch = max(1, self.n // (self.batch * self.world))
-        for step in range(self.start, self.steps):
-            epoch, k = divmod(step, per_epoch)
-            order = np.random.default_rng([self.seed, epoch]).permutation(self.n)
-            first = k * self.batch * self.world + self.rank * self.batch
-            pos = step * self.batch * self.world + self.rank * self.batch
-            yield [(int(order[(first + j) % self.n]), pos + j) for j in range(self.batch)]
-
-
-def _collate(items: list[dict]) -> dict:
-    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
-
-
-def _to(batch: dict, device: torch.device) -> dict:
-    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-
-
-def make_datasets(cfg, single_view: bool):
-    from smapkit.simulation import SparseNoise
-    from smapkit.tuples import SampleOptions, TupleDataset, TupleSpec, load_tuples
-
-    d = cfg.data
-    spec = TupleSpec(num_sources=d.num_sources, keyframe_distance=d.keyframe_distance)
-    noise = SparseNoise(num_points=d.num_points, sigma_f=d.sigma_f, sigma_c=d.sigma_c, sigma_R=d.sigma_R,
-                        sigma_t=d.sigma_t, sigma_d=d.sigma_d, sigma_uv=d.sigma_uv)
-    train_opts = SampleOptions(height=d.height, width=d.width, noise=noise, augment=d.augment,
-                               max_sources=d.train_sources)
-    val_opts = SampleOptions(height=d.height, width=d.width, noise=noise, augment=False)
-    train = TupleDataset(d.dataset, load_tuples(d.dataset, d.train, spec, d.max_scenes), train_opts, single_view)
-    val = None
-    if d.val:
-        val = TupleDataset(d.dataset, load_tuples(d.dataset, d.val, spec), val_opts, single_view)
-    return train, val
-
-
-# ------------------------------------------------------------------------------ training
-def _lr_factor(step: int, opts: TrainOptions) -> float:
-    if step < opts.warmup_steps:
-        return (step + 1) / max(1, opts.warmup_steps)
-    t = (step - opts.warmup_steps) / max(1, opts.steps - opts.warmup_steps)
-    return opts.final_lr_fraction + (1 - opts.final_lr_fraction) * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
-
-
-def _rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
-
-
-def _set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
-
-
-def _atomic_save(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    tmp.replace(path)
-
-
-def validate(task: TrainingTask, val, device: torch.device, limit: int, batch: int) -> dict:
-    """Mean depth metrics of the task's predictions on the first ``limit`` val samples
-    (fixed order and sparse-point seeds)."""
-    from smapkit.evaluation.depth import DepthAccumulator
-
-    acc = DepthAccumulator()
-    n = min(limit, len(val))
-    order = np.random.default_rng(12345).permutation(len(val))[:n]
-    task.set_training(False)
-    with torch.no_grad():
-        for i in range(0, n, batch):
-            items = [val[(int(j), 10_000_000 + int(j))] for j in order[i:i + batch]]
-            b = _to(_collate(items), device)
-            pred = task.predict(b).float().cpu().numpy()
-            for p, g in zip(pred[:, 0], b["depth"][:, 0, 0].cpu().numpy()):
-                acc.add(p, g)
-    return acc.result()
-
-
-def _batchnorm_layers(task: TrainingTask) -> list[torch.nn.Module]:
-    return [m for module in task.trainable() for m in module.modules()
-            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.track_running_stats]
-
-
-def recalibrate_batchnorm(task: TrainingTask, train_set, device: torch.device, batches: int, batch: int) -> int:
-    """Reset the BatchNorm running statistics of the task's trainable modules and re-estimate
-    them as plain averages over ``batches`` fixed training batches (forward passes in train
-    mode, no gradient); returns the BatchNorm layers reset (0 when there are none)."""
-    layers = _batchnorm_layers(task)
-    n = min(max(batches, 0) * batch, len(train_set))
-    if not layers or n < 1:
-        return 0
-    momenta = [m.momentum for m in layers]
-    for m in layers:
-        m.reset_running_stats()
-        m.momentum = None                       # cumulative average over the batches
-    order = np.random.default_rng(54321).permutation(len(train_set))[:n]
-    task.set_training(True)
-    with torch.no_grad():
-        for i in range(0, n, batch):
-            items = [train_set[(int(j), 20_000_000 + int(j))] for j in order[i:i + batch]]
-            task.predict(_to(_collate(items), device))
-    for m, momentum in zip(layers, momenta):
-        m.momentum = momentum
-    return len(layers)
 
 
 def train(cfg, out_dir: Path) -> dict:
@@ -316,7 +203,8 @@ def train(cfg, out_dir: Path) -> dict:
         m.to(device)
     params = [p for m in task.trainable() for p in m.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=opts.lr, weight_decay=opts.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: _lr_factor(s, opts))
+    clock = {"trained_s": 0.0}     # seconds of training steps, saved in the checkpoint
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, opts, clock["trained_s"]))
     train_set, val_set = make_datasets(cfg, task.single_view)
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -331,16 +219,17 @@ def train(cfg, out_dir: Path) -> dict:
             m.load_state_dict(ckpt["modules"][name])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
-        _set_rng_state(ckpt["rng"])
+        set_rng_state(ckpt["rng"])
         step, history, best = int(ckpt["step"]), ckpt["history"], float(ckpt["best"])
+        clock["trained_s"] = float(ckpt.get("trained_s", 0.0))
         log.info("resumed %s at step %d from %s", model_name, step, ckpt_path)
 
     def save_checkpoint() -> None:
         if rank == 0:
-            _atomic_save({"model": model_name, "step": step, "best": best, "history": history,
+            atomic_save({"model": model_name, "step": step, "best": best, "history": history,
                           "modules": {n: m.state_dict() for n, m in task.modules().items()},
                           "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                          "rng": _rng_state()}, ckpt_path)
+                          "rng": rng_state(), "trained_s": clock["trained_s"]}, ckpt_path)
 
     def meta() -> dict:
         from omegaconf import OmegaConf as OC
@@ -355,7 +244,7 @@ def train(cfg, out_dir: Path) -> dict:
         """Validation metrics; with re-estimation on, of the better of the moving-average and
         the re-estimated BatchNorm statistics, which the modules keep (``batchnorm`` says which)."""
         metrics = validate(task, val_set, device, cfg.data.val_tuples, opts.batch_size)
-        layers = _batchnorm_layers(task)
+        layers = batchnorm_layers(task)
         if opts.bn_recalibration_batches <= 0 or step == 0 or not layers:
             return metrics
         moving = [copy.deepcopy(m.state_dict()) for m in layers]
@@ -386,7 +275,7 @@ def train(cfg, out_dir: Path) -> dict:
 
     sampler = BatchKeys(len(train_set), opts.batch_size, opts.seed, step, opts.steps, rank, world)
     loader = torch.utils.data.DataLoader(train_set, batch_sampler=sampler, num_workers=cfg.data.workers,
-                                         collate_fn=_collate, persistent_workers=False)
+                                         collate_fn=collate, persistent_workers=False)
     log.info("training %s (%s) on %s: %d tuples, %d trainable parameters, steps %d -> %d, batch %d x %d",
              model_name, spec.description, device, len(train_set), sum(p.numel() for p in params), step,
              opts.steps, opts.batch_size, world)
@@ -395,8 +284,9 @@ def train(cfg, out_dir: Path) -> dict:
     bad = 0
     window_t0, window_start, sums = time.perf_counter(), step, {}
     task.set_training(True)
+    tick = time.perf_counter()
     for batch in loader:
-        batch = _to(batch, device)
+        batch = to_device(batch, device)
         losses = task.loss(batch)
         loss = losses["loss"]
         optimizer.zero_grad(set_to_none=True)
@@ -423,7 +313,9 @@ def train(cfg, out_dir: Path) -> dict:
         step += 1
         for k, v in losses.items():
             sums[k] = sums.get(k, 0.0) + float(v.detach() if torch.is_tensor(v) else v)
-        if step % opts.log_every == 0 or step == opts.steps:
+        clock["trained_s"] += time.perf_counter() - tick
+        out_of_time = opts.max_minutes > 0 and _all_ranks_max(clock["trained_s"], world, device) >= 60.0 * opts.max_minutes
+        if step % opts.log_every == 0 or step == opts.steps or out_of_time:
             seconds = time.perf_counter() - window_t0
             n = step - window_start
             row = {"step": step, "seconds": round(seconds, 2), "lr": scheduler.get_last_lr()[0],
@@ -434,7 +326,7 @@ def train(cfg, out_dir: Path) -> dict:
                      ", ".join(f"{k} {v:.4f}" for k, v in row.items() if k not in ("step", "seconds", "lr", "loss")),
                      rate, (opts.steps - step) / max(rate, 1e-9) / 60)
             window_t0, window_start, sums = time.perf_counter(), step, {}
-        if step % opts.val_every == 0 or step == opts.steps:
+        if step % opts.val_every == 0 or step == opts.steps or out_of_time:
             run_validation()
             task.set_training(True)
         if step % opts.checkpoint_every == 0 or step == opts.steps:
@@ -442,6 +334,11 @@ def train(cfg, out_dir: Path) -> dict:
         if opts.stop_at_step is not None and step >= opts.stop_at_step:
             log.info("stopping at step %d as asked (train.stop_at_step); rerun to resume", step)
             break
+        if out_of_time:
+            log.info("stopping at step %d: the time budget of %.1f minutes is spent (train.max_minutes)",
+                     step, opts.max_minutes)
+            break
+        tick = time.perf_counter()
     if rank == 0:
         save_checkpoint()
         if not history["val"] or history["val"][-1]["step"] != step:
@@ -452,28 +349,15 @@ def train(cfg, out_dir: Path) -> dict:
     return history["val"][-1] if history["val"] else {}
 
 
-def write_history(out_dir: Path, history: dict) -> None:
-    """``history.json`` and, with matplotlib, ``history.png`` (training loss, validation AbsRel)."""
-    tmp = out_dir / "history.json.tmp"
-    tmp.write_text(json.dumps(history, indent=1, default=float))
-    tmp.replace(out_dir / "history.json")
-    try:
-        import matplotlib
+def _all_ranks_max(value: float, world: int, device: torch.device) -> float:
+    """``value``, the largest over the ranks in a multi-process run (so all stop together)."""
+    if world <= 1:
+        return value
+    import torch.distributed as dist
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-    if history["train"]:
-        axes[0].plot([r["step"] for r in history["train"]], [r["loss"] for r in history["train"]])
-    axes[0].set(title="training loss", xlabel="step", yscale="log")
-    if history["val"]:
-        axes[1].plot([r["step"] for r in history["val"]], [r["abs_rel"] for r in history["val"]], "o-")
-    axes[1].set(title="validation AbsRel", xlabel="step")
-    fig.tight_layout()
-    fig.savefig(out_dir / "history.png", dpi=80)
-    plt.close(fig)
+    t = torch.tensor([value], dtype=torch.float64, device=device)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return float(t)
 
 
 # ------------------------------------------------------------------------------------ CLI

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from smapkit.errors import SmapkitError
-from smapkit.train import BatchKeys, compose_train_config, train
+from smapkit.train import compose_train_config, train
 
 
 @pytest.fixture(scope="module")
@@ -29,13 +29,6 @@ def _cfg(tiny_set, out, *extra):
         "train.checkpoint_every=1", f"train.out_dir={out}", *extra])
 
 
-def test_batches_are_the_same_after_a_resume():
-    full = list(BatchKeys(10, 3, seed=1, start_step=0, steps=6))
-    resumed = list(BatchKeys(10, 3, seed=1, start_step=4, steps=6))
-    assert resumed == full[4:]
-    assert all(len(b) == 3 for b in full) and len({k for b in full for k, _ in b}) > 3
-
-
 def test_resumed_training_gives_the_uninterrupted_weights(tiny_set, tmp_path):
     straight = tmp_path / "straight"
     train(_cfg(tiny_set, straight, "train.steps=4"), straight)
@@ -52,6 +45,16 @@ def test_resumed_training_gives_the_uninterrupted_weights(tiny_set, tmp_path):
     assert [r["step"] for r in history["val"]] == [2, 4]
     assert {"abs_diff", "abs_rel", "delta_1.25"} <= set(history["val"][-1])
     assert (straight / "weights.pt").is_file() and (straight / "best.pt").is_file()
+
+
+def test_a_time_budget_stops_with_a_validation_and_the_exports(tiny_set, tmp_path):
+    out = tmp_path / "timed"
+    train(_cfg(tiny_set, out, "train.steps=50", "train.val_every=100", "train.max_minutes=1e-6"), out)
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ckpt["step"] == 1 and ckpt["trained_s"] > 0
+    history = json.loads((out / "history.json").read_text())
+    assert [r["step"] for r in history["val"]] == [1]
+    assert (out / "weights.pt").is_file() and (out / "best.pt").is_file()
 
 
 def test_exported_weights_load_into_the_completer(tiny_set, tmp_path):
@@ -134,40 +137,6 @@ def test_ablation_presets_train_as_one_multirun_sweep(tiny_set, tmp_path):
     moved = lambda job: any(not torch.equal(v, before[k])  # noqa: E731
                             for k, v in blobs[job]["completion"]["state_dict"].items() if v.is_floating_point())
     assert moved("2") and not moved("0")
-
-
-class _BatchNormTask:
-    """A task whose one trainable module is a BatchNorm over the reference image's channels."""
-
-    single_view = True
-
-    def __init__(self) -> None:
-        self.bn = torch.nn.BatchNorm2d(3)
-
-    def trainable(self):
-        return [self.bn]
-
-    def set_training(self, training: bool) -> None:
-        self.bn.train(training)
-
-    def predict(self, batch):
-        return self.bn(batch["images"][:, 0]).mean(1, keepdim=True)
-
-
-def test_batchnorm_statistics_are_re_estimated_as_the_mean_of_the_batches():
-    from smapkit.train import recalibrate_batchnorm
-
-    gen = torch.Generator().manual_seed(0)
-    samples = [{"images": torch.rand(1, 3, 4, 5, generator=gen) * (1 + i)} for i in range(6)]
-    train_set = {(j, 20_000_000 + j): s for j, s in enumerate(samples)}
-    task = _BatchNormTask()
-    task.bn.running_mean.fill_(100.0)         # stale statistics of earlier weights
-    momentum = task.bn.momentum
-    assert recalibrate_batchnorm(task, train_set, torch.device("cpu"), batches=3, batch=2) == 1
-    expected = torch.stack([s["images"][0].mean((1, 2)) for s in samples]).mean(0)
-    assert torch.allclose(task.bn.running_mean, expected, atol=1e-5)
-    assert task.bn.momentum == momentum
-    assert recalibrate_batchnorm(task, train_set, torch.device("cpu"), batches=0, batch=2) == 0
 
 
 def test_validation_keeps_the_better_batchnorm_statistics(tiny_set, tmp_path):

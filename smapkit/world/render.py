@@ -1,4 +1,5 @@
-"""Ray-traced rendering of a :class:`~smapkit.world.scene.Scene` with Open3D's RaycastingScene.
+"""Ray-traced rendering of a :class:`~smapkit.world.scene.Scene` (rays cast by
+:mod:`smapkit.world.raycast`: Open3D's RaycastingScene, or torch where Open3D is missing).
 
 One primary ray per pixel (pixel centres at integer coordinates, OpenCV camera: x right,
 y down, z forward), textured Lambertian shading with the scene's point lights and cast
@@ -67,17 +68,14 @@ class Renderer:
     # ------------------------------------------------------------------ rays
 
     def _cast(self, camera: PinholeCamera, world_T_cam: np.ndarray):
-        """Primary rays -> (origin (3,), dirs (H*W, 3) world with unit camera z, Open3D hits)."""
-        from smapkit._o3d import open3d
-
-        o3d = open3d()
+        """Primary rays -> (origin (3,), dirs (H*W, 3) world with unit camera z, the hits)."""
         R = np.asarray(world_T_cam[:3, :3], np.float32)
         origin = np.asarray(world_T_cam[:3, 3], np.float32)
         dirs = cv2.transform(self._cam_dirs(camera).reshape(-1, 1, 3), R).reshape(-1, 3)
         rays = np.empty((dirs.shape[0], 6), np.float32)
         rays[:, :3] = origin
         rays[:, 3:] = dirs
-        return origin, dirs, self._rc.cast_rays(o3d.core.Tensor(rays))
+        return origin, dirs, self._rc.cast_rays(rays)
 
     def _cam_dirs(self, camera: PinholeCamera) -> np.ndarray:
         """(H*W, 3) float32 ray directions in the camera frame, z = 1 (cached per camera)."""
@@ -92,7 +90,7 @@ class Renderer:
     def render_depth(self, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.ndarray:
         """HxW float32 z-depth in metres (0 where the ray hits nothing)."""
         _, _, hits = self._cast(camera, world_T_cam)
-        t = hits["t_hit"].numpy()
+        t = hits["t_hit"]
         depth = np.where(np.isfinite(t), t, 0.0).astype(np.float32)
         return depth.reshape(camera.height, camera.width)
 
@@ -103,15 +101,15 @@ class Renderer:
         sc = self.scene
         h, w = camera.height, camera.width
         origin, d, hits = self._cast(camera, world_T_cam)
-        t = hits["t_hit"].numpy()
+        t = hits["t_hit"]
         hit = np.isfinite(t)
         all_hit = bool(hit.all())
         if not all_hit:  # misses (camera outside the room): shade a dummy hit, zero it below
             t = np.where(hit, t, 0.0).astype(np.float32)
-        tri = hits["primitive_ids"].numpy()
+        tri = hits["primitive_ids"]
         tri = tri if all_hit else np.where(hit, tri, 0)
-        bary = hits["primitive_uvs"].numpy()
-        n = hits["primitive_normals"].numpy()
+        bary = hits["primitive_uvs"]
+        n = hits["primitive_normals"]
         dn = np.einsum("ij,ij->i", n, d)
         n *= np.where(dn > 0, -1.0, 1.0).astype(np.float32)[:, None]  # face the camera (two-sided)
         p = origin + d * t[:, None]
@@ -150,14 +148,11 @@ class Renderer:
 
     def _occlusion_free(self, o: np.ndarray) -> np.ndarray:
         """(K, 3) surface points -> (K, L) float32: 1 where light l is visible, 0 where occluded."""
-        from smapkit._o3d import open3d
-
-        o3d = open3d()
         n_l = len(self._light_pos)
         rays = np.empty((o.shape[0], n_l, 6), np.float32)
         rays[:, :, :3] = o[:, None, :]
         rays[:, :, 3:] = self._light_pos[None, :, :] - o[:, None, :]
-        occ = self._rc.test_occlusions(o3d.core.Tensor(rays.reshape(-1, 6)), tnear=1e-4, tfar=0.999).numpy()
+        occ = self._rc.test_occlusions(rays.reshape(-1, 6), tnear=1e-4, tfar=0.999)
         return (1 - occ.reshape(-1, n_l)).astype(np.float32)
 
     def _visibility(self, o: np.ndarray, depth: np.ndarray, camera: PinholeCamera) -> np.ndarray:

@@ -67,7 +67,7 @@ class Scene:
     num_shell_triangles: int = 0  # the first triangles are floor, ceiling, walls, baseboards
     _rc: object = field(default=None, repr=False, compare=False)
 
-    def __getstate__(self):  # the Open3D scene is rebuilt on demand after unpickling
+    def __getstate__(self):  # the ray caster is rebuilt on demand after unpickling
         state = dict(self.__dict__)
         state["_rc"] = None
         return state
@@ -77,16 +77,11 @@ class Scene:
         return int(self.corners.shape[0])
 
     def raycasting_scene(self):
-        """Open3D ``RaycastingScene`` of all triangles (built once, cached)."""
+        """Ray caster of all triangles (:mod:`smapkit.world.raycast`; built once, cached)."""
         if self._rc is None:
-            from smapkit._o3d import open3d
+            from smapkit.world.raycast import make_raycaster
 
-            o3d = open3d()
-            rc = o3d.t.geometry.RaycastingScene()
-            verts = np.ascontiguousarray(self.corners.reshape(-1, 3), np.float32)
-            tris = np.arange(verts.shape[0], dtype=np.uint32).reshape(-1, 3)
-            rc.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))
-            self._rc = rc
+            self._rc = make_raycaster(self.corners)
         return self._rc
 
     def mesh(self) -> Mesh:
@@ -111,9 +106,6 @@ class Scene:
         (N, 3) whose rays hit furniture or wall items (not the bare floor, ceiling, walls) at
         least ``min_depth`` m away: (N,) in [0, 1]. Look-at choosers use it to avoid views of
         bare walls and close-ups that fill the frame with one surface."""
-        from smapkit._o3d import open3d
-
-        o3d = open3d()
         eye = np.asarray(eye, np.float64)
         targets = np.asarray(targets, np.float64).reshape(-1, 3)
         f = w / (2 * np.tan(np.radians(fov_deg) / 2))
@@ -123,9 +115,9 @@ class Scene:
                       for t in targets])                                             # (N, 3, 3)
         d = np.einsum("nij,kj->nki", R, cam).reshape(-1, 3)
         rays = np.concatenate([np.broadcast_to(eye, d.shape), d], 1).astype(np.float32)
-        hit = self.raycasting_scene().cast_rays(o3d.core.Tensor(rays))
-        ids = hit["primitive_ids"].numpy().astype(np.int64)
-        t = hit["t_hit"].numpy()
+        hit = self.raycasting_scene().cast_rays(rays)
+        ids = hit["primitive_ids"].astype(np.int64)
+        t = hit["t_hit"]
         ok = np.isfinite(t) & (ids >= self.num_shell_triangles) & (t >= min_depth)
         return ok.reshape(len(targets), -1).mean(axis=1)
 
@@ -140,11 +132,7 @@ class Scene:
                 continue
             ok &= ~np.all((p > lo - margin) & (p < hi + margin), axis=1)
         if ok.any():
-            from smapkit._o3d import open3d
-
-            o3d = open3d()
-            q = o3d.core.Tensor(np.ascontiguousarray(p[ok], np.float32))
-            dist = self.raycasting_scene().compute_distance(q).numpy()
+            dist = self.raycasting_scene().compute_distance(p[ok])
             idx = np.nonzero(ok)[0]
             ok[idx] = dist >= margin
         return ok

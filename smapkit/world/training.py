@@ -113,7 +113,10 @@ def _progress(path: Path, done: int, total: int, t0: float, config: TrainingConf
 
 
 def _init_worker() -> None:
+    import torch
+
     cv2.setNumThreads(1)
+    torch.set_num_threads(1)       # the torch ray caster's CPU work (smapkit.world.raycast)
 
 
 def _scene_job(job) -> Path:
