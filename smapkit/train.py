@@ -31,7 +31,7 @@ import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Dict, Optional
 
 import numpy as np
 import torch
@@ -99,6 +99,11 @@ class TrainData:
     val: str = "~/.cache/smapkit/training/val"
     """Folder of held-out validation scenes ("" = none)."""
     max_scenes: Optional[int] = None
+    train_loader: Dict[str, Any] = field(default_factory=dict)
+    """More settings of every training scene's loader, e.g. ``{start: 0, max_frames: 90}``: a
+    time split of a real recording, whose later frames then stay unseen for testing."""
+    val_loader: Dict[str, Any] = field(default_factory=dict)
+    """The same for the validation scenes."""
     height: int = 192
     width: int = 256
     num_sources: int = 7

@@ -59,10 +59,12 @@ def make_datasets(cfg, single_view: bool):
     train_opts = SampleOptions(height=d.height, width=d.width, noise=noise, augment=d.augment,
                                max_sources=d.train_sources)
     val_opts = SampleOptions(height=d.height, width=d.width, noise=noise, augment=False)
-    train = TupleDataset(d.dataset, load_tuples(d.dataset, d.train, spec, d.max_scenes), train_opts, single_view)
+    train = TupleDataset(d.dataset, load_tuples(d.dataset, d.train, spec, d.max_scenes, dict(d.train_loader)),
+                         train_opts, single_view)
     val = None
     if d.val:
-        val = TupleDataset(d.dataset, load_tuples(d.dataset, d.val, spec), val_opts, single_view)
+        val = TupleDataset(d.dataset, load_tuples(d.dataset, d.val, spec, loader=dict(d.val_loader)), val_opts,
+                           single_view)
     return train, val
 
 

@@ -49,6 +49,8 @@ class SceneTuples:
 
     path: str
     tuples: tuple
+    loader: tuple = ()
+    """Extra settings of the scene's loader as sorted (key, value) pairs (e.g. a time split)."""
 
 
 def cache_dir() -> Path:
@@ -66,29 +68,36 @@ def scene_folders(root: str | Path) -> list[Path]:
     return [root] if looks_like_scene or not scenes else scenes
 
 
-def build_loader(dataset: str, path: Path):
-    """A loader of ``dataset`` type for ``path`` that supports random access (records)."""
+def build_loader(dataset: str, path: Path, options: tuple = ()):
+    """A loader of ``dataset`` type for ``path`` that supports random access (records);
+    ``options`` are more (key, value) settings of its config (``start``, ``max_frames``, ...)."""
     from smapkit.registry import default_registry
 
     spec = default_registry().get("dataset", dataset)
-    loader = default_registry().build("dataset", dataset, spec.config(path=str(path)))
+    try:
+        config = spec.config(path=str(path), **dict(options))
+    except TypeError as exc:
+        raise SmapkitError(f"dataset={dataset} loader settings {dict(options)}: {exc}") from None
+    loader = default_registry().build("dataset", dataset, config)
     if not hasattr(loader, "records") or not hasattr(loader, "load_record"):
         raise SmapkitError(f"dataset={dataset} cannot be used for training: its loader has no random "
                            "access (records / load_record)")
     return loader
 
 
-def index_scene(dataset: str, path: Path, spec: TupleSpec) -> SceneTuples:
-    """Tuples of one scene, from the cache or computed with the run-time keyframe rules."""
-    key = hashlib.sha1(json.dumps([INDEX_VERSION, dataset, str(path.resolve()), asdict(spec)]).encode()).hexdigest()[:16]
+def index_scene(dataset: str, path: Path, spec: TupleSpec, options: tuple = ()) -> SceneTuples:
+    """Tuples of one scene, from the cache or computed with the run-time keyframe rules;
+    ``options``: extra loader settings, as in :func:`build_loader`."""
+    ident = [INDEX_VERSION, dataset, str(path.resolve()), asdict(spec)] + ([list(options)] if options else [])
+    key = hashlib.sha1(json.dumps(ident).encode()).hexdigest()[:16]
     cached = cache_dir() / f"{key}.json"
     if cached.is_file():
         data = json.loads(cached.read_text())
-        return SceneTuples(str(path), tuple(tuple(t) for t in data["tuples"]))
+        return SceneTuples(str(path), tuple(tuple(t) for t in data["tuples"]), options)
     from smapkit.interfaces import keyframe_windows
     from smapkit.registry import default_registry
 
-    loader = build_loader(dataset, path)
+    loader = build_loader(dataset, path, options)
     reg = default_registry()
     selector = reg.build("keyframes", "penalty", reg.get("keyframes", "penalty").config(num_sources=spec.num_sources))
     tracker = reg.build("tracker", "groundtruth",
@@ -100,7 +109,7 @@ def index_scene(dataset: str, path: Path, spec: TupleSpec) -> SceneTuples:
     tmp = cached.with_name(cached.name + f".tmp{os.getpid()}")
     tmp.write_text(json.dumps({"path": str(path), "dataset": dataset, "spec": asdict(spec), "tuples": tuples}))
     tmp.replace(cached)
-    return SceneTuples(str(path), tuple(tuples))
+    return SceneTuples(str(path), tuple(tuples), options)
 
 
 @dataclass
@@ -137,7 +146,7 @@ class TupleDataset(torch.utils.data.Dataset):
 
     def _loader(self, si: int):
         if si not in self._loaders:
-            self._loaders[si] = build_loader(self.dataset, Path(self.scenes[si].path))
+            self._loaders[si] = build_loader(self.dataset, Path(self.scenes[si].path), self.scenes[si].loader)
         return self._loaders[si]
 
     def __getitem__(self, key) -> dict[str, torch.Tensor]:
@@ -181,12 +190,15 @@ class TupleDataset(torch.utils.data.Dataset):
                 "sparse": torch.from_numpy(sparse)[None]}
 
 
-def load_tuples(dataset: str, root: str, spec: TupleSpec, max_scenes: int | None = None) -> list[SceneTuples]:
-    """Index every scene under ``root`` (cached)."""
+def load_tuples(dataset: str, root: str, spec: TupleSpec, max_scenes: int | None = None,
+                loader: dict | None = None) -> list[SceneTuples]:
+    """Index every scene under ``root`` (cached); ``loader``: extra settings of every scene's
+    loader (e.g. ``{"max_frames": 90}``: only the first 90 frames of each recording)."""
     scenes = scene_folders(root)[:max_scenes] if max_scenes else scene_folders(root)
+    options = tuple(sorted((loader or {}).items()))
     out = []
     for i, path in enumerate(scenes):
-        out.append(index_scene(dataset, path, spec))
+        out.append(index_scene(dataset, path, spec, options))
         if (i + 1) % 25 == 0:
             log.info("indexed %d / %d scenes under %s", i + 1, len(scenes), root)
     n = sum(len(s.tuples) for s in out)
