@@ -92,31 +92,51 @@ def _linear_in_triangles(points: np.ndarray, values: np.ndarray, h: int, w: int)
     for index, triangle in enumerate(corners):
         cv2.fillConvexPoly(owner, triangle, int(index))
     v, u = np.nonzero(owner >= 0)
-    uv = np.stack([u, v], axis=1).astype(np.float64)
+    uv = (u.astype(np.float64), v.astype(np.float64))
     simplex = owner[v, u].astype(np.int64)
+    coeffs = _barycentric_coefficients(tri)
     # Rasterisation may hand a pixel on an edge to the neighbouring triangle: walk across the
     # edge facing the most negative barycentric coordinate (-1 = left the hull).
     eps = 1e-9
-    bary = _barycentric(tri, simplex, uv)
+    bary = _barycentric(coeffs, simplex, *uv)
     wrong = np.flatnonzero(bary.min(axis=1) < -eps)
     for _ in range(4):
         if wrong.size == 0:
             break
         simplex[wrong] = tri.neighbors[simplex[wrong], bary[wrong].argmin(axis=1)]
         wrong = wrong[simplex[wrong] >= 0]
-        bary[wrong] = _barycentric(tri, simplex[wrong], uv[wrong])
+        bary[wrong] = _barycentric(coeffs, simplex[wrong], uv[0][wrong], uv[1][wrong])
         wrong = wrong[bary[wrong].min(axis=1) < -eps]
     good = simplex >= 0
     good[wrong] = False
-    out[v[good], u[good]] = (bary[good] * values[tri.simplices[simplex[good]]]).sum(axis=1)
+    corner_values = values[tri.simplices[simplex[good]]]                   # (M, 3)
+    out[v[good], u[good]] = np.einsum("mk,mk->m", bary[good], corner_values)
     return out
 
 
-def _barycentric(tri, simplex: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """(M, 3) barycentric coordinates of pixels ``uv`` (M, 2) in triangles ``simplex`` (M,)."""
-    transform = tri.transform[simplex]  # (M, 3, 2): 2x2 map, then the offset vertex
-    b01 = np.einsum("mij,mj->mi", transform[:, :2], uv - transform[:, 2])
-    return np.concatenate([b01, 1.0 - b01.sum(axis=1, keepdims=True)], axis=1)
+def _barycentric_coefficients(tri) -> tuple[np.ndarray, ...]:
+    """Per-triangle (T,) arrays of the affine map to barycentrics, ``(b0, b1) = M^-1 (x - p2)``
+    with ``M = [p0 - p2, p1 - p2]`` (rows of ``M^-1``, then ``p2``). Computed here, not read from
+    ``Delaunay.transform``, which took ~90 ms for 500 triangles; gathering six flat arrays per
+    pixel is also cheaper than gathering a (T, 3, 2) array."""
+    p = tri.points[tri.simplices]                                           # (T, 3, 2)
+    m00, m10 = p[:, 0, 0] - p[:, 2, 0], p[:, 0, 1] - p[:, 2, 1]             # columns p0 - p2, p1 - p2
+    m01, m11 = p[:, 1, 0] - p[:, 2, 0], p[:, 1, 1] - p[:, 2, 1]
+    det = m00 * m11 - m01 * m10
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / det
+    return m11 * inv, -m01 * inv, -m10 * inv, m00 * inv, p[:, 2, 0].copy(), p[:, 2, 1].copy()
+
+
+def _barycentric(coeffs: tuple[np.ndarray, ...], simplex: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(M, 3) barycentric coordinates of pixels ``(u, v)`` (M,) each in triangles ``simplex`` (M,)."""
+    a, b, c, d, r0, r1 = coeffs
+    du, dv = u - r0[simplex], v - r1[simplex]
+    out = np.empty((simplex.shape[0], 3))
+    out[:, 0] = a[simplex] * du + b[simplex] * dv
+    out[:, 1] = c[simplex] * du + d[simplex] * dv
+    out[:, 2] = 1.0 - out[:, 0] - out[:, 1]
+    return out
 
 
 @dataclass
