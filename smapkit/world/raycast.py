@@ -18,10 +18,13 @@ unit geometric normals ``(b - a) x (c - a)``; misses have ``t_hit = inf`` and
 """
 from __future__ import annotations
 
+import logging
 import os
 
 import numpy as np
 import torch
+
+log = logging.getLogger(__name__)
 
 INVALID_ID = np.uint32(2 ** 32 - 1)
 _BACKENDS = ("open3d", "torch")
@@ -124,16 +127,30 @@ class TorchRaycaster:
         if self.compiled:
             self._hit_fn = torch.compile(_nearest_hit, dynamic=True)
             self._dist_fn = torch.compile(_nearest_distance, dynamic=True)
-            self._chunk = 2 ** 16
-        else:
+        self._eager_chunk = max(1, (2 ** 24 if self.device.type == "cuda" else 2 ** 20) // max(1, c.shape[0]))
+        self._chunk = 2 ** 16 if self.compiled else self._eager_chunk      # eager: 12 MB (CPU) per (r, N, 3)
+        if not self.compiled:
             self._hit_fn, self._dist_fn = _nearest_hit, _nearest_distance
-            self._chunk = max(1, 2 ** 20 // max(1, c.shape[0]))        # ~12 MB per (r, N, 3) float
+
+    def _fall_back(self, exc: Exception) -> None:
+        """A compile that fails (no compiler, an unsupported GPU) leaves the eager kernels."""
+        log.warning("ray caster: torch.compile failed (%s); casting eagerly", str(exc).splitlines()[0] if str(exc) else exc)
+        self.compiled, self._chunk = False, self._eager_chunk
+        self._hit_fn, self._dist_fn = _nearest_hit, _nearest_distance
 
     def _rays(self, rays: np.ndarray):
         r = torch.as_tensor(np.ascontiguousarray(rays, np.float32).reshape(-1, 6), device=self.device)
         return r[:, :3].contiguous(), r[:, 3:].contiguous()
 
     def _nearest(self, o: torch.Tensor, d: torch.Tensor, tnear: float):
+        if self.compiled:
+            try:
+                return self._nearest_chunks(o, d, tnear)
+            except Exception as exc:  # noqa: BLE001 (inductor and its compilers raise many kinds)
+                self._fall_back(exc)
+        return self._nearest_chunks(o, d, tnear)
+
+    def _nearest_chunks(self, o: torch.Tensor, d: torch.Tensor, tnear: float):
         ts, ks = [], []
         for i in range(0, o.shape[0], self._chunk):
             t, k = self._hit_fn(o[i:i + self._chunk], d[i:i + self._chunk], self._tri, tnear)
@@ -164,8 +181,18 @@ class TorchRaycaster:
     def compute_distance(self, points: np.ndarray) -> np.ndarray:
         """As :meth:`Open3DRaycaster.compute_distance`."""
         p = torch.as_tensor(np.ascontiguousarray(points, np.float32).reshape(-1, 3), device=self.device)
-        out = [self._dist_fn(p[i:i + self._chunk], self._tri, self._corners) for i in range(0, p.shape[0], self._chunk)]
-        return torch.cat(out).cpu().numpy().astype(np.float32) if out else np.zeros(0, np.float32)
+
+        def distances():
+            out = [self._dist_fn(p[i:i + self._chunk], self._tri, self._corners)
+                   for i in range(0, p.shape[0], self._chunk)]
+            return torch.cat(out).cpu().numpy().astype(np.float32) if out else np.zeros(0, np.float32)
+
+        if self.compiled:
+            try:
+                return distances()
+            except Exception as exc:  # noqa: BLE001
+                self._fall_back(exc)
+        return distances()
 
 
 def raycaster_backend() -> str:

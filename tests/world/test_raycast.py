@@ -91,3 +91,18 @@ def test_a_degenerate_triangle_is_its_edges():
     rc = TorchRaycaster(corners, device="cpu")
     np.testing.assert_allclose(rc.compute_distance(np.array([[1.0, 0.5, 0.0], [3.0, 0.0, 0.0]])), [0.5, 1.0], atol=1e-6)
     assert np.isinf(rc.cast_rays(np.array([[1.0, 0.0, -1.0, 0.0, 0.0, 1.0]]))["t_hit"]).all()
+
+
+def test_a_failing_compile_falls_back_to_the_eager_kernels(room, caplog):
+    scene, rays = room
+    rc = TorchRaycaster(scene.corners, device="cpu", compile=False)
+    expected = rc.cast_rays(rays[:100])["t_hit"]
+
+    def broken(*args):
+        raise RuntimeError("no C++ compiler")
+
+    rc.compiled, rc._hit_fn, rc._dist_fn = True, broken, broken
+    np.testing.assert_array_equal(rc.cast_rays(rays[:100])["t_hit"], expected)
+    assert not rc.compiled and "torch.compile failed (no C++ compiler)" in caplog.text
+    rc.compiled, rc._dist_fn = True, broken
+    assert rc.compute_distance(rays[:5, :3]).shape == (5,) and not rc.compiled
