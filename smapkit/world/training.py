@@ -117,6 +117,12 @@ def _init_worker() -> None:
 
     cv2.setNumThreads(1)
     torch.set_num_threads(1)       # the torch ray caster's CPU work (smapkit.world.raycast)
+    try:                           # one compile process per render process, not one per core each
+        import torch._inductor.config as inductor
+
+        inductor.compile_threads = 1
+    except ImportError:
+        pass
 
 
 def _scene_job(job) -> Path:
