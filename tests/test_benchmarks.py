@@ -237,3 +237,21 @@ def test_ablation_of_a_folder_with_failed_jobs_reports_them(quick, tmp_path):
     assert "no metrics.json" in md and "no such weights file" in md
     empty = tables("ablation", "--sweep", str(tmp_path / "out"), "--out", str(tmp_path / "out2"), cwd=tmp_path)
     assert empty.returncode == 2 and "no job folders" in empty.stderr
+
+
+SHARED_HOLOLENS = ROOT.parent / "shared" / "data" / "hololens_office"
+
+
+@pytest.mark.skipif(not SHARED_HOLOLENS.is_dir(), reason="../shared/data is absent")
+def test_the_real_split_trains_on_early_frames_and_scores_later_ones(tmp_path):
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "real_split.py"), "--quick", "--work",
+                           str(tmp_path / "work"), "--out", str(tmp_path)], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    result = json.loads((tmp_path / "real_split_quick.json").read_text())
+    assert [r["status"] for r in result["rows"]] == ["ok"] * 5
+    for r in result["rows"]:
+        assert "dataset.start=90" in r["overrides"] and r["metrics"]["frames"] == 12
+    tuned = [r for r in result["rows"] if "fine-tuned" in r["row"]]
+    assert len(tuned) == 2 and all(any(o.startswith("mvs.weights=") for o in r["overrides"]) for r in tuned)
+    assert "frames 90-end" in (tmp_path / "real_split_quick.md").read_text()
