@@ -22,4 +22,4 @@ hydra:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra:job.num}_${hydra:job.override_dirname}
+    subdir: ${hydra:job.num}_${smapkit_dirname:${hydra:job.override_dirname}}

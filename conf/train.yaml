@@ -13,4 +13,4 @@ hydra:
     dir: outputs/train/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:
     dir: multirun/train/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra:job.num}_${hydra:job.override_dirname}
+    subdir: ${hydra:job.num}_${smapkit_dirname:${hydra:job.override_dirname}}

@@ -11,12 +11,13 @@ and ``python -m smapkit tracker=gtsam_vio`` are the same run.
 """
 from __future__ import annotations
 
+import hashlib
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
 
 from smapkit.errors import SmapkitError
 from smapkit.progress import ProgressOptions
@@ -38,6 +39,23 @@ def _find_conf_dir() -> Path:
 
 CONF_DIR = _find_conf_dir()
 PRIMARY_CONFIG = "smapkit"
+JOB_DIRNAME_BYTES = 120
+
+
+def job_dirname(override_dirname: str, limit: int = JOB_DIRNAME_BYTES) -> str:
+    """A sweep job's folder name from Hydra's ``override_dirname``: as it is up to ``limit``
+    bytes, else its first bytes and a hash of the whole (a long override list once made the
+    name pass the file system's 255 bytes: ``OSError: File name too long``)."""
+    raw = override_dirname.encode()
+    if len(raw) <= limit:
+        return override_dirname
+    digest = hashlib.sha1(raw).hexdigest()[:10]
+    return raw[:limit - 11].decode("utf-8", "ignore") + "-" + digest
+
+
+# ``${smapkit_dirname:...}`` in conf/smapkit.yaml and conf/train.yaml (sweep subdir); registered
+# on import, so a launcher's worker process that imports smapkit has it too
+OmegaConf.register_new_resolver("smapkit_dirname", job_dirname, replace=True)
 
 
 @dataclass

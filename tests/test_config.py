@@ -1,8 +1,12 @@
+from pathlib import Path
+
 import pytest
 
 from smapkit.config import compose_config, normalise_overrides, validate_overrides
 from smapkit.errors import SmapkitError
 from smapkit.registry import default_registry
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_plus_and_plain_group_choices_are_the_same():
@@ -44,3 +48,20 @@ def test_bad_key_or_value_is_one_line_naming_it():
     with pytest.raises(SmapkitError, match="could not be converted to Float"):
         check_composes(["dataset.duration_s=abc"])
     check_composes(["mvs.num_planes=8,16", "hydra.run.dir=/tmp/x"])  # sweeps and hydra keys pass
+
+
+def test_a_long_override_list_makes_a_short_unique_sweep_folder_name():
+    from omegaconf import OmegaConf
+
+    from smapkit.config import JOB_DIRNAME_BYTES, job_dirname
+
+    short = "mvs.num_planes=24,tracker=groundtruth"
+    assert job_dirname(short) == short
+    a = job_dirname("mvs=spa_dgcv_l002," + "x" * 300)
+    b = job_dirname("mvs=spa_dgcv_l002," + "x" * 299 + "y")
+    assert len(a.encode()) == len(b.encode()) == JOB_DIRNAME_BYTES and a != b
+    assert a.startswith("mvs=spa_dgcv_l002,x")
+    assert len(job_dirname("é" * 200).encode()) <= JOB_DIRNAME_BYTES     # never cut inside a character
+    for name in ("smapkit.yaml", "train.yaml"):                          # both apps' sweeps use it
+        subdir = OmegaConf.load(ROOT / "conf" / name).hydra.sweep._get_node("subdir")._value()
+        assert "smapkit_dirname" in subdir
