@@ -43,14 +43,16 @@ JOB_DIRNAME_BYTES = 120
 
 
 def job_dirname(override_dirname: str, limit: int = JOB_DIRNAME_BYTES) -> str:
-    """A sweep job's folder name from Hydra's ``override_dirname``: as it is up to ``limit``
-    bytes, else its first bytes and a hash of the whole (a long override list once made the
-    name pass the file system's 255 bytes: ``OSError: File name too long``)."""
+    """A sweep job's folder name from Hydra's ``override_dirname``: one folder, with each ``/``
+    of a value (``data.train=/root/data/train``) written ``_`` so that it nests no folders; as it
+    is up to ``limit`` bytes, else its first bytes and a hash of the whole (a long override list
+    once made the name pass the file system's 255 bytes: ``OSError: File name too long``)."""
     raw = override_dirname.encode()
+    name = override_dirname.replace("/", "_")
     if len(raw) <= limit:
-        return override_dirname
+        return name
     digest = hashlib.sha1(raw).hexdigest()[:10]
-    return raw[:limit - 11].decode("utf-8", "ignore") + "-" + digest
+    return name.encode()[:limit - 11].decode("utf-8", "ignore") + "-" + digest
 
 
 # ``${smapkit_dirname:...}`` in conf/smapkit.yaml and conf/train.yaml (sweep subdir); registered

@@ -62,6 +62,8 @@ def test_a_long_override_list_makes_a_short_unique_sweep_folder_name():
     assert len(a.encode()) == len(b.encode()) == JOB_DIRNAME_BYTES and a != b
     assert a.startswith("mvs=spa_dgcv_l002,x")
     assert len(job_dirname("é" * 200).encode()) <= JOB_DIRNAME_BYTES     # never cut inside a character
+    assert job_dirname("data.train=/root/data/train") == "data.train=_root_data_train"  # one folder
+    assert "/" not in job_dirname("data.train=/a/b," + "x" * 300)
     for name in ("smapkit.yaml", "train.yaml"):                          # both apps' sweeps use it
         subdir = OmegaConf.load(ROOT / "conf" / name).hydra.sweep._get_node("subdir")._value()
         assert "smapkit_dirname" in subdir
