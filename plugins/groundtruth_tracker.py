@@ -4,7 +4,11 @@ This is SimpleMapping's protocol for training and evaluating the MVS network alo
 "Training Dataset"): poses are the dataset's ground truth, and each keyframe carries sparse
 points that imitate those of a running VIO.
 
-**Poses.** ``frame.gt_world_T_cam``, unchanged. A frame without it is reported with
+**Poses.** ``frame.gt_world_T_cam``, unchanged by default. With ``pose_sigma_t`` or
+``pose_sigma_deg`` above 0 the reported pose is ``world_T_cam @ [Exp(r) | dt]``, ``r ~ N(0,
+pose_sigma_deg)`` and ``dt ~ N(0, pose_sigma_t)`` drawn per frame from their own generator: the
+error of a real tracker between keyframes, which the MVS and the fusion then see (the sparse
+points and the keyframes' ``gt_world_T_cam`` stay those of the exact pose). A frame without it is reported with
 ``ok=False`` and the last ground-truth pose (identity before the first), never becomes a
 keyframe, and is counted in ``counts["no_gt_pose"]``. If the first ``max_leading_without_gt``
 frames all lack it, or the stream ends without any, :class:`SmapkitError` is raised: the
@@ -66,7 +70,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smapkit.errors import SmapkitError
-from smapkit.geometry import invert_pose, pose_distance, project, transform_points
+from smapkit.geometry import invert_pose, make_pose, pose_distance, project, so3_exp, transform_points
 from smapkit.interfaces import KeyframeMap, PluginSpec, Tracker
 from smapkit.simulation import SparseNoise, detect_corners, simulate_vio_points  # noqa: F401 (re-exported)
 from smapkit.types import Frame, Keyframe, Observations, PinholeCamera, SensorRig, TrackingResult
@@ -102,6 +106,10 @@ class GroundTruthTrackerConfig:
     """Landmark association: relative depth agreement."""
     max_leading_without_gt: int = 200
     """Fail when this many first frames all lack a ground-truth pose."""
+    pose_sigma_t: float = 0.0
+    """Error of the reported pose, metres per axis (camera frame), per frame; 0: exact."""
+    pose_sigma_deg: float = 0.0
+    """Error of the reported pose, degrees per axis, per frame; 0: exact."""
     seed: int = 0
     """Seed of the noise generator."""
 
@@ -111,12 +119,15 @@ class GroundTruthTracker(Tracker):
 
     def __init__(self, config: GroundTruthTrackerConfig | None = None) -> None:
         self.config = config or GroundTruthTrackerConfig()
-        if self.config.num_points < 0 or self.config.keyframe_distance < 0:
-            raise SmapkitError("tracker=groundtruth: num_points and keyframe_distance must be >= 0")
+        cfg = self.config
+        if min(cfg.num_points, cfg.keyframe_distance, cfg.pose_sigma_t, cfg.pose_sigma_deg) < 0:
+            raise SmapkitError("tracker=groundtruth: num_points, keyframe_distance, pose_sigma_t and "
+                               "pose_sigma_deg must be >= 0")
         self._reset()
 
     def _reset(self) -> None:
         self.rng = np.random.default_rng(self.config.seed)
+        self.pose_rng = np.random.default_rng([self.config.seed, 1])   # apart: the points stay the same
         self.counts = {"no_gt_pose": 0, "no_gt_depth": 0, "dropped_points": 0}
         self.landmarks_world = np.zeros((0, 3))
         self._frames = 0
@@ -138,7 +149,7 @@ class GroundTruthTracker(Tracker):
                 raise SmapkitError(self._no_gt_message())
             pose = np.eye(4) if self._last_pose is None else self._last_pose.copy()
             return TrackingResult(frame.index, frame.timestamp_ns, pose, ok=False)
-        pose = np.array(frame.gt_world_T_cam, np.float64)
+        pose = self._reported(np.array(frame.gt_world_T_cam, np.float64))
         self._last_pose = pose
         keyframe = None
         if (self._last_keyframe_pose is None or pose_distance(
@@ -147,6 +158,14 @@ class GroundTruthTracker(Tracker):
             self.keyframe_map.add(keyframe)
             self._last_keyframe_pose = pose
         return TrackingResult(frame.index, frame.timestamp_ns, pose.copy(), ok=True, keyframe=keyframe)
+
+    def _reported(self, gt_pose: np.ndarray) -> np.ndarray:
+        """The pose this tracker reports for a ground-truth ``world_T_cam`` (4, 4)."""
+        cfg = self.config
+        if cfg.pose_sigma_t == 0 and cfg.pose_sigma_deg == 0:
+            return gt_pose
+        rot = np.deg2rad(self.pose_rng.normal(0.0, cfg.pose_sigma_deg, 3))
+        return gt_pose @ make_pose(so3_exp(rot), self.pose_rng.normal(0.0, cfg.pose_sigma_t, 3))
 
     def finish(self) -> None:
         if self._frames and self._last_pose is None:
@@ -167,7 +186,7 @@ class GroundTruthTracker(Tracker):
         if frame.gt_depth is None:
             self.counts["no_gt_depth"] += 1
         else:
-            observations = self._observe(frame, pose)
+            observations = self._observe(frame, np.array(frame.gt_world_T_cam, np.float64))
         keyframe = Keyframe(self._next_keyframe_id, frame.index, frame.timestamp_ns, frame.image,
                             frame.camera, pose.copy(), observations, frame.gt_depth,
                             np.array(frame.gt_world_T_cam, np.float64))

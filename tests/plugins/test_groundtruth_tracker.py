@@ -213,6 +213,23 @@ def test_same_seed_same_points_other_seed_other_points(room):
     assert not np.allclose(a.depth[:200], c.depth[:200])
 
 
+def test_reported_pose_noise_matches_its_sigmas_and_leaves_the_points_alone(room):
+    poses = line_poses(40, 0.01)
+    exact, kmap_exact, _ = run(room, poses, keyframe_distance=0.0)
+    noisy, kmap, results = run(room, poses, keyframe_distance=0.0, pose_sigma_t=0.02, pose_sigma_deg=0.5)
+    errors = [invert_pose(p) @ r.world_T_cam for p, r in zip(poses, results)]
+    dt = np.stack([e[:3, 3] for e in errors])
+    angle = np.rad2deg(np.stack([cv2.Rodrigues(e[:3, :3])[0][:, 0] for e in errors]))
+    assert dt.std() == pytest.approx(0.02, rel=0.3) and angle.std() == pytest.approx(0.5, rel=0.3)
+    first, first_exact = kmap.get(0), kmap_exact.get(0)
+    assert np.allclose(first.world_T_cam, results[0].world_T_cam)          # the MVS sees the error
+    assert np.allclose(first.gt_world_T_cam, poses[0])                      # the scoring does not
+    assert np.array_equal(first.observations.uv, first_exact.observations.uv)
+    assert np.array_equal(first.observations.depth, first_exact.observations.depth)
+    with pytest.raises(SmapkitError, match="pose_sigma_t"):
+        GroundTruthTracker(GroundTruthTrackerConfig(pose_sigma_t=-1.0))
+
+
 def test_frames_without_ground_truth_are_carried_and_counted(room):
     poses = line_poses(4, 0.05)
     tracker = GroundTruthTracker(GroundTruthTrackerConfig())
