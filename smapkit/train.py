@@ -123,6 +123,13 @@ class TrainData:
     sigma_t: float = 0.005
     sigma_d: float = 0.45
     sigma_uv: float = 3.0
+    pose_sigma_t: float = 0.0
+    """Error of the training sources' poses the network sees, metres per axis relative to the
+    reference (a real tracker's; the losses use the exact poses). 0: exact."""
+    pose_sigma_deg: float = 0.0
+    """The same in orientation, degrees per axis."""
+    val_pose_error: bool = False
+    """Validate with the same pose error (default: exact poses, comparable across runs)."""
 
 
 @dataclass

@@ -56,9 +56,11 @@ def make_datasets(cfg, single_view: bool):
     spec = TupleSpec(num_sources=d.num_sources, keyframe_distance=d.keyframe_distance)
     noise = SparseNoise(num_points=d.num_points, sigma_f=d.sigma_f, sigma_c=d.sigma_c, sigma_R=d.sigma_R,
                         sigma_t=d.sigma_t, sigma_d=d.sigma_d, sigma_uv=d.sigma_uv)
+    pose_error = dict(pose_sigma_t=d.pose_sigma_t, pose_sigma_deg=d.pose_sigma_deg)
     train_opts = SampleOptions(height=d.height, width=d.width, noise=noise, augment=d.augment,
-                               max_sources=d.train_sources)
-    val_opts = SampleOptions(height=d.height, width=d.width, noise=noise, augment=False)
+                               max_sources=d.train_sources, **pose_error)
+    val_opts = SampleOptions(height=d.height, width=d.width, noise=noise, augment=False,
+                             **(pose_error if d.val_pose_error else {}))
     train = TupleDataset(d.dataset, load_tuples(d.dataset, d.train, spec, d.max_scenes, dict(d.train_loader)),
                          train_opts, single_view)
     val = None

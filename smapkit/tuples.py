@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from smapkit.errors import SmapkitError
-from smapkit.geometry import resize_sparse_depth
+from smapkit.geometry import make_pose, resize_sparse_depth, so3_exp
 from smapkit.simulation import SparseNoise, simulate_sparse_depth
 from smapkit.types import PinholeCamera
 
@@ -124,6 +124,10 @@ class SampleOptions:
     sparse_max_residual: float = 2.0
     max_sources: int = 0
     """Use only the first (lowest-penalty) N sources of each tuple (0: all)."""
+    pose_sigma_t: float = 0.0
+    """Error of each source pose the network sees, metres per axis (relative to the reference)."""
+    pose_sigma_deg: float = 0.0
+    """The same in orientation, degrees per axis."""
 
 
 class TupleDataset(torch.utils.data.Dataset):
@@ -131,7 +135,9 @@ class TupleDataset(torch.utils.data.Dataset):
 
     An item is a dict of tensors: ``images`` (V, 3, H, W) RGB in [0, 1] (view 0 = reference),
     ``depth`` (V, 1, H, W) metres (0 = invalid), ``K`` (4, 4) at (H, W), ``world_T_cam``
-    (V, 4, 4) relative to the reference, ``sparse`` (1, H, W) metres.
+    (V, 4, 4) relative to the reference as the network sees it (each source ``@ [Exp(r) | dt]``
+    with the options' pose error, a tracker's), ``gt_world_T_cam`` (V, 4, 4) the exact one (for
+    losses), ``sparse`` (1, H, W) metres.
     """
 
     def __init__(self, dataset: str, scenes: list[SceneTuples], options: SampleOptions,
@@ -182,11 +188,17 @@ class TupleDataset(torch.utils.data.Dataset):
         if o.augment:
             images = augment_views(images, rng)
         rel = np.linalg.inv(poses[0]) @ np.stack(poses)
+        seen = rel.copy()
+        if o.pose_sigma_t > 0 or o.pose_sigma_deg > 0:
+            for j in range(1, len(seen)):
+                rot = np.deg2rad(rng.normal(0.0, o.pose_sigma_deg, 3))
+                seen[j] = rel[j] @ make_pose(so3_exp(rot), rng.normal(0.0, o.pose_sigma_t, 3))
         K = np.eye(4, dtype=np.float32)
         K[:3, :3] = cam_w.K
         return {"images": torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255.0,
                 "depth": torch.from_numpy(np.stack(depths).astype(np.float32))[:, None],
-                "K": torch.from_numpy(K), "world_T_cam": torch.from_numpy(rel.astype(np.float32)),
+                "K": torch.from_numpy(K), "world_T_cam": torch.from_numpy(seen.astype(np.float32)),
+                "gt_world_T_cam": torch.from_numpy(rel.astype(np.float32)),
                 "sparse": torch.from_numpy(sparse)[None]}
 
 

@@ -158,7 +158,8 @@ class SimpleReconTask(_NetworkTask):
 
     def _mvs_loss(self, depths, batch) -> dict:
         c = self.cfg
-        return mvs_loss(depths, batch["depth"][:, 0], batch["K"], batch["depth"][:, 1:], batch["world_T_cam"],
+        exact = batch.get("gt_world_T_cam", batch["world_T_cam"])     # the network may see a tracker's error
+        return mvs_loss(depths, batch["depth"][:, 0], batch["K"], batch["depth"][:, 1:], exact,
                         c.w_grad, c.w_normals, c.w_multiview)
 
     def loss(self, batch) -> dict:
