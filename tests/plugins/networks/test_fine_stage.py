@@ -88,7 +88,9 @@ def test_the_stage_learns_the_depth_of_a_real_tuple_better_than_the_coarse_guess
     src_T_ref = cam_T_world[:, 1:] @ batch["world_T_cam"][:, :1]
     decoded = torch.zeros(b, 8, h, w)
     stage = net.fine
+    steps = 80
     opt = torch.optim.Adam(stage.parameters(), lr=3e-3)
+    decay = torch.optim.lr_scheduler.LinearLR(opt, 1.0, 0.0, total_iters=steps)   # no end-of-run bounce
     valid = gt > 0
 
     def err() -> float:
@@ -98,12 +100,13 @@ def test_the_stage_learns_the_depth_of_a_real_tuple_better_than_the_coarse_guess
         return float(((d - gt).abs() / gt.clamp(min=1e-3))[valid].mean())
 
     before = err()
-    for _ in range(60):
+    for _ in range(steps):
         stage.train()
         opt.zero_grad()
         d = stage(stem, coarse, decoded, K2, src_T_ref)
         (torch.log(d) - torch.log(gt.clamp(min=1e-3)))[valid].abs().mean().backward()
         opt.step()
+        decay.step()
     assert before == pytest.approx(0.06, abs=0.003)
     assert err() < 0.5 * before
 
