@@ -6,7 +6,9 @@ training or tuning; each world variant below) and on the real frames in ``../sha
 that have depth (the HoloLens walk), and reports the per-keyframe error distribution side by
 side (median and quartiles of AbsRel and AbsDiff, share of GT pixels predicted). The world's
 variants are the realism switches a sequence offers (``dataset.motion_blur``,
-``dataset.difficulty``); a variant closes the gap when its AbsRel moves into the real range.
+``dataset.difficulty``) and the pose error of a real tracker (``tracker.pose_sigma_t``,
+``tracker.pose_sigma_deg``: the matcher sees a noisy pose, the scoring stays exact); a variant
+closes the gap when its AbsRel moves into the real range.
 Target (the realism issue): synthetic AbsRel at least the real frames' (measured side by side;
 the issue's figure for the whole shared HoloLens walk is a mean of 0.078).
 
@@ -28,7 +30,9 @@ from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table,
 
 SYNTHETIC_SEEDS = (1101, 1102)          # held out: scene and trajectory seed
 VARIANTS = {"default": [], "motion blur": ["dataset.motion_blur=true"],
-            "medium motion": ["dataset.difficulty=medium"]}
+            "medium motion": ["dataset.difficulty=medium"],
+            # a real tracker's pose error (sigmas chosen on tuning seed 500, not on SYNTHETIC_SEEDS)
+            "pose error 5 mm, 0.1 deg": ["tracker.pose_sigma_t=0.005", "tracker.pose_sigma_deg=0.1"]}
 REAL = {"hololens_office": ROOT.parent / "shared" / "data" / "hololens_office"}
 COMMON = ["tracker=groundtruth", "completer=none", "mvs=planesweep", "pipeline.parallel=false",
           "progress.enabled=false", "evaluation.enabled=false"]
