@@ -70,7 +70,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smapkit.errors import SmapkitError
-from smapkit.geometry import invert_pose, make_pose, pose_distance, project, so3_exp, transform_points
+from smapkit.geometry import invert_pose, perturb_pose, pose_distance, project, transform_points
 from smapkit.interfaces import KeyframeMap, PluginSpec, Tracker
 from smapkit.simulation import SparseNoise, detect_corners, simulate_vio_points  # noqa: F401 (re-exported)
 from smapkit.types import Frame, Keyframe, Observations, PinholeCamera, SensorRig, TrackingResult
@@ -164,8 +164,7 @@ class GroundTruthTracker(Tracker):
         cfg = self.config
         if cfg.pose_sigma_t == 0 and cfg.pose_sigma_deg == 0:
             return gt_pose
-        rot = np.deg2rad(self.pose_rng.normal(0.0, cfg.pose_sigma_deg, 3))
-        return gt_pose @ make_pose(so3_exp(rot), self.pose_rng.normal(0.0, cfg.pose_sigma_t, 3))
+        return perturb_pose(gt_pose, self.pose_rng, cfg.pose_sigma_t, cfg.pose_sigma_deg)
 
     def finish(self) -> None:
         if self._frames and self._last_pose is None:

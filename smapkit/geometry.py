@@ -69,6 +69,13 @@ def rotation_to_quat(R: np.ndarray) -> np.ndarray:
     return out.reshape(R.shape[:-2] + (4,))
 
 
+def perturb_pose(pose: np.ndarray, rng: np.random.Generator, sigma_t: float, sigma_deg: float) -> np.ndarray:
+    """``pose @ [Exp(r) | dt]``, r ~ N(0, sigma_deg) degrees and dt ~ N(0, sigma_t) metres per axis
+    (a tracker's pose error; draws the rotation first). pose: (4, 4)."""
+    rot = np.deg2rad(rng.normal(0.0, sigma_deg, 3))
+    return pose @ make_pose(so3_exp(rot), rng.normal(0.0, sigma_t, 3))
+
+
 def so3_exp(omega: np.ndarray) -> np.ndarray:
     """Rodrigues: rotation vector (3,) -> 3x3 rotation."""
     omega = np.asarray(omega, dtype=np.float64)

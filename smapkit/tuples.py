@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from smapkit.errors import SmapkitError
-from smapkit.geometry import make_pose, resize_sparse_depth, so3_exp
+from smapkit.geometry import perturb_pose, resize_sparse_depth
 from smapkit.simulation import SparseNoise, simulate_sparse_depth
 from smapkit.types import PinholeCamera
 
@@ -191,8 +191,7 @@ class TupleDataset(torch.utils.data.Dataset):
         seen = rel.copy()
         if o.pose_sigma_t > 0 or o.pose_sigma_deg > 0:
             for j in range(1, len(seen)):
-                rot = np.deg2rad(rng.normal(0.0, o.pose_sigma_deg, 3))
-                seen[j] = rel[j] @ make_pose(so3_exp(rot), rng.normal(0.0, o.pose_sigma_t, 3))
+                seen[j] = perturb_pose(rel[j], rng, o.pose_sigma_t, o.pose_sigma_deg)
         K = np.eye(4, dtype=np.float32)
         K[:3, :3] = cam_w.K
         return {"images": torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255.0,
