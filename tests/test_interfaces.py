@@ -5,7 +5,7 @@ from smapkit.testing import SUITES
 #: plugins whose own test module runs the suite with a documented setting instead of the
 #: default config: gtsam_vio initialises after the suite's 40 frames with its default
 #: parallax (tests/plugins/gtsam_vio/test_tracker.py::TestGtsamVio, with its known shortfall);
-#: gtsam_vo runs it there too, with its known initialisation regression marked (TestGtsamVo)
+#: gtsam_vo runs it there too (TestGtsamVo), once
 OWN_SUITE = {("tracker", "gtsam_vio"), ("tracker", "gtsam_vo")}
 
 for _group, _suite in SUITES.items():

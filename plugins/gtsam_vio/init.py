@@ -225,6 +225,11 @@ def structure_from_motion(kfs: list[KeyframeTracks], K: np.ndarray, cam_rotation
     return SfmResult(poses, points, (0, ref), err)
 
 
+#: a point of the structure from motion closer to one of its cameras than this share of the
+#: median depth is dropped (see bundle_adjust)
+MIN_DEPTH_RATIO = 0.05
+
+
 def bundle_adjust(kfs, c0_T_c: np.ndarray, points: dict, K: np.ndarray, ref: int, iterations: int = 30):
     """GTSAM bundle adjustment of the structure from motion: camera 0 fixed, the distance of
     camera ``ref`` fixed. Returns ``(poses, points, median reprojection px)`` (outliers dropped)."""
@@ -267,7 +272,16 @@ def bundle_adjust(kfs, c0_T_c: np.ndarray, points: dict, K: np.ndarray, ref: int
         p = T[:3, :3] @ pts[tid] + T[:3, 3]
         e = np.inf if p[2] <= 0 else float(np.linalg.norm(K[:2, :2] @ (p[:2] / p[2]) + K[:2, 2] - uv))
         errs[tid] = max(errs.get(tid, 0.0), e)
-    keep = {tid: X for tid, X in pts.items() if errs.get(tid, np.inf) < 3.0}
+    # a point that bundle adjustment slid along its ray onto a camera (near the epipole its
+    # depth is barely observed) reprojects well but is degenerate: its projection Jacobians
+    # blow up and the sliding window's linear system turns indeterminate
+    depth: dict[int, float] = {}
+    for i, tid, _ in obs:
+        z = float(np.linalg.inv(poses[i])[2] @ np.append(pts[tid], 1.0))
+        depth[tid] = min(depth.get(tid, np.inf), z)
+    median_depth = float(np.median(list(depth.values()))) if depth else 0.0
+    keep = {tid: X for tid, X in pts.items()
+            if errs.get(tid, np.inf) < 3.0 and depth.get(tid, 0.0) >= MIN_DEPTH_RATIO * median_depth}
     med = float(np.median([e for e in errs.values() if np.isfinite(e)])) if errs else np.inf
     return poses, keep, med
 

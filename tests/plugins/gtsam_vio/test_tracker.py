@@ -25,24 +25,8 @@ class TestGtsamVio(TrackerSuite):
         return GtsamVioTracker(SHORT_INIT)
 
 
-#: a known regression, not fixed yet: on the 2026-12-20 machine (gtsam 4.3.0, numpy 2.4.6,
-#: opencv 5.1 and 4.14 alike) the vision-only moving initialisation of the suite's short sequence
-#: ends in GTSAM's IndeterminateSystemException at frame 21 (a landmark, l56) and never
-#: initialises; earlier installs passed. Reported, not hidden: xfail, not skip, so a fix shows as XPASS.
-VO_INIT_REGRESSION = pytest.mark.xfail(reason="gtsam_vo moving init: IndeterminateSystemException "
-                                              "on the suite's sequence (known regression)", strict=False)
-
-
 class TestGtsamVo(TrackerSuite):
     plugin = "gtsam_vo"
-
-    @VO_INIT_REGRESSION
-    def test_one_pose_per_frame_and_keyframes_in_map(self, instance):
-        super().test_one_pose_per_frame_and_keyframes_in_map(instance)
-
-    @VO_INIT_REGRESSION
-    def test_poses_lie_near_the_ground_truth(self, instance):
-        super().test_poses_lie_near_the_ground_truth(instance)
 
 
 def _run(tracker, frames, rig=None):
