@@ -14,6 +14,8 @@ weight 64, blocks of 8^3):
   bad frames are skipped and counted in :attr:`Open3DFuser.skipped`; ``edge_threshold`` and
   ``min_confidence`` drop depth-edge and low-confidence pixels (Open3D has no per-pixel
   weights, so the confidence cannot weight them). ``save``/``load`` keep the grid in ``map.npz``.
+  A depth map so sparse that no valid pixel falls on Open3D's block-allocation grid (every
+  4th pixel) is skipped as ``frames_too_sparse`` (Open3D would abort on it).
 - ``sdf_trunc = 0.15`` m, the paper's truncation in metres (7.5 voxels at 0.02 m). A wide
   band averages the centimetre-level noise of network depth; it fattens thin structures.
 - ``max_weight = 64``: after each integration the weights of the touched blocks are clamped,
@@ -36,6 +38,10 @@ from smapkit.geometry import invert_pose, raycast_depth
 from smapkit.interfaces import Fuser, PluginSpec
 from smapkit.types import Mesh, PinholeCamera
 from smapkit_plugins.fusion_input import FrameChecker, TSDFOptions, camera_for_depth, depth_edges, rgb_float
+
+#: Open3D allocates voxel blocks from every 4th pixel of each row and column (its block
+#: "touch" step) and raises when none of those is valid: such frames are skipped and counted
+OPEN3D_TOUCH_STRIDE = 4
 
 
 @dataclass
@@ -112,6 +118,11 @@ class Open3DFuser(Fuser):
             valid &= ~depth_edges(depth, valid, cfg.edge_threshold)
         if not valid.any():
             self.checker._skip("frames_no_valid_depth", "no pixel left after the outlier filters")
+            return
+        if not valid[::OPEN3D_TOUCH_STRIDE, ::OPEN3D_TOUCH_STRIDE].any():
+            # Open3D allocates blocks from every 4th pixel and aborts when none is valid
+            self.checker._skip("frames_too_sparse", f"no valid pixel on Open3D's {OPEN3D_TOUCH_STRIDE}-pixel "
+                                                    "block-allocation grid (depth too sparse)")
             return
         depth = np.where(valid, depth, 0.0).astype(np.float32)
         color = rgb_float(image, w, h, "fuser=open3d")

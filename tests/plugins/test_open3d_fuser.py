@@ -104,6 +104,19 @@ def test_empty_map():
     assert len(fuser.extract_mesh()) == 0
 
 
+def test_depth_too_sparse_for_open3d_block_allocation_is_a_counted_skip(scene):
+    pose = scene.views()[2]
+    image, depth = scene.render(pose)
+    sparse = np.zeros_like(depth)
+    sparse[61, 81] = depth[61, 81]             # off Open3D's 4-pixel grid: it would abort
+    fuser = Open3DFuser(Open3DFuserConfig(voxel_size=VOXEL, block_count=64))
+    fuser.integrate(sparse, image, CAMERA, pose)
+    assert fuser.skipped["frames_too_sparse"] == 1 and fuser.integrated == 0
+    sparse[60, 80] = depth[60, 80]             # on the grid: fused
+    fuser.integrate(sparse, image, CAMERA, pose)
+    assert fuser.integrated == 1 and fuser.skipped["frames_too_sparse"] == 1
+
+
 def test_bad_config():
     with pytest.raises(SmapkitError, match="device"):
         Open3DFuser(Open3DFuserConfig(device="TPU:7"))
