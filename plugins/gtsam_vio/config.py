@@ -46,7 +46,11 @@ class GtsamVioConfig:
     """Keyframes of the moving-start window."""
     init_fallback_keyframes: int = 10
     """When structure from motion fails over the whole window, it is tried on this many of the
-    newest keyframes (the scale checks below still apply)."""
+    newest keyframes (half the window when that is not fewer), then on half as many while at
+    least ``init_min_keyframes`` (the scale checks below still apply)."""
+    init_min_keyframes: int = 4
+    """The shortest window tried: fast real footage (the shared HoloLens walk, 50-100 px of
+    image motion a frame) keeps few tracks across 10 keyframes."""
     init_min_span_s: float = 4.0
     """... spanning at least this long (tuning seeds 0-2, 20 s, all difficulties: mean ATE
     4.7 cm with a 1 s / 10 keyframe window, 2.0 cm with 4 s / 15; 25 keyframes were a little

@@ -22,6 +22,18 @@ from .poses import make_T, yaw_anchor
 log = logging.getLogger("smapkit_plugins.gtsam_vio.tracker")
 
 
+def fallback_window_sizes(n: int, fallback: int, minimum: int) -> list[int]:
+    """Window lengths structure from motion is tried on, longest first: the whole window of
+    ``n`` keyframes, then ``fallback`` of the newest (half of ``n`` when that is not fewer),
+    halving while at least ``minimum``: 15, 10, 5 (gtsam_vio) and 10, 5 (gtsam_vo)."""
+    sizes = [n]
+    size = fallback if fallback < n else n // 2
+    while size >= max(3, minimum):
+        sizes.append(size)
+        size //= 2
+    return sizes
+
+
 class StartMixin:
     """The start methods of :class:`.tracker.GtsamVioTracker` (its state lives there)."""
 
@@ -112,18 +124,24 @@ class StartMixin:
 
         cfg = self.config
         f = self.K[0, 0]
+        self.counts["init_attempts"] += 1
         everything = [k for k, _ in self.init_kfs]
         # the whole window, or its newest keyframes when too few tracks span it (real footage)
-        for kfs in (everything, everything[-cfg.init_fallback_keyframes:]):
+        sfm = None
+        for size in fallback_window_sizes(len(everything), cfg.init_fallback_keyframes, cfg.init_min_keyframes):
+            kfs = everything[-size:]
             cam_R = None
             if self.inertial:
                 cam_R = [self._cam_rotation(kfs[i].t_ns, kfs[i + 1].t_ns) for i in range(len(kfs) - 1)]
             sfm = structure_from_motion(kfs, self.K, cam_R, min_parallax_px=f * np.radians(cfg.init_ref_parallax_deg),
                                         max_reproj_px=cfg.max_triangulation_px)
-            if sfm is not None or len(everything) <= cfg.init_fallback_keyframes:
+            if sfm is not None:
                 break
         if sfm is None:
-            log.debug("init: structure from motion failed over %d keyframes", len(everything))
+            self.counts["init_sfm_failures"] += 1
+            log.debug("init: structure from motion failed over the newest %s of %d keyframes",
+                      fallback_window_sizes(len(everything), cfg.init_fallback_keyframes, cfg.init_min_keyframes),
+                      len(everything))
             return None
         c0_T_c = sfm.c0_T_c
         times = [k.t_ns for k in kfs]

@@ -79,7 +79,8 @@ class GtsamVioTracker(StartMixin, Tracker):
                        "visual_loss_frames": 0, "backend_failures": 0, "diverged": 0,
                        "timestamp_gaps": 0, "timestamp_backwards": 0, "imu_gaps": 0,
                        "bad_imu_samples": 0, "frames_without_imu": 0, "bad_images": 0,
-                       "bad_calibration": 0, "static_initialisations": 0, "moving_initialisations": 0}
+                       "bad_calibration": 0, "static_initialisations": 0, "moving_initialisations": 0,
+                       "init_attempts": 0, "init_sfm_failures": 0}
         self.timing_ms = {"backend": [], "frontend": [], "initialisation": []}
         self.disabled = False
         self.initialised = False
@@ -216,6 +217,11 @@ class GtsamVioTracker(StartMixin, Tracker):
                  "%d keyframes (%d in the map)", self.name, c.get("frames", 0), c.get("initialised_at_frame", -1),
                  c.get("reinitialisations", 0), c.get("frames_not_ok", 0), c.get("keyframes", 0),
                  c.get("map_keyframes", 0))
+        if c.get("initialisations", 0) == 0 and c.get("frames", 0) and not self.disabled:
+            log.warning("tracker=%s: never initialised in %d frames: %d moving-start windows tried, %d without a "
+                        "structure from motion (too few tracks span the window: fast motion, blur or little "
+                        "texture; a shorter window may start it: tracker.init_keyframes, tracker.init_min_span_s)",
+                        self.name, c["frames"], c.get("init_attempts", 0), c.get("init_sfm_failures", 0))
         events = {k: v for k, v in c.items() if v and k in ("timestamp_gaps", "timestamp_backwards", "imu_gaps",
                                                              "bad_imu_samples", "frames_without_imu", "bad_images",
                                                              "bad_calibration", "backend_failures", "diverged")}

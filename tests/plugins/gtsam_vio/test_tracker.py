@@ -8,6 +8,7 @@ from smapkit.errors import SmapkitError
 from smapkit.interfaces import KeyframeMap
 from smapkit.testing import TrackerSuite, small_sequence
 from smapkit.types import ImuSample
+from smapkit_plugins.gtsam_vio.config import GtsamVoConfig
 from smapkit_plugins.gtsam_vio.tracker import GtsamVioConfig, GtsamVioTracker
 
 
@@ -114,3 +115,22 @@ def test_a_creeping_camera_is_not_at_rest_a_vibrating_one_is():
     cfg = GtsamVioConfig()
     assert still_for_s(0.0, 0.3) >= cfg.static_window_s     # vibration: at rest once the window is full
     assert still_for_s(0.8, 0.05) < cfg.static_window_s     # 0.8 px a frame: never a full window
+
+
+def test_structure_from_motion_windows_shrink_from_the_whole_window():
+    from smapkit_plugins.gtsam_vio.start import fallback_window_sizes
+
+    assert fallback_window_sizes(15, 10, 4) == [15, 10, 5]   # gtsam_vio's window
+    assert fallback_window_sizes(10, 10, 4) == [10, 5]       # gtsam_vo's
+    assert fallback_window_sizes(10, 10, 6) == [10]
+    assert fallback_window_sizes(4, 10, 4) == [4]
+
+
+def test_a_tracker_that_never_starts_says_so_at_the_end(caplog):
+    frames, _ = small_sequence()
+    still = [dataclasses.replace(f, image=frames[0].image) for f in frames[:30]]   # no parallax, ever
+    tracker = GtsamVioTracker(GtsamVoConfig())
+    with caplog.at_level("WARNING"):
+        results, kmap = _run(tracker, still)
+    assert not any(r.ok for r in results) and len(kmap) == 0
+    assert "never initialised in 30 frames" in caplog.text
