@@ -407,7 +407,8 @@ class GtsamVioTracker(StartMixin, Tracker):
         self.counts["keyframes"] += 1
         pose = state.world_T_body @ self.imu_T_cam
         self._refine_map_poses()
-        keyframe = self._maybe_map_keyframe(frame, kf, pose)
+        # a keyframe posed without enough landmarks (IMU or motion prior alone) stays out of the map
+        keyframe = self._maybe_map_keyframe(frame, kf, pose) if visual_ok else None
         if not self.inertial:
             self._vo_remember(pose)
         return self._ok(frame, pose, keyframe, ok=visual_ok)

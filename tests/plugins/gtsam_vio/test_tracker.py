@@ -134,3 +134,16 @@ def test_a_tracker_that_never_starts_says_so_at_the_end(caplog):
         results, kmap = _run(tracker, still)
     assert not any(r.ok for r in results) and len(kmap) == 0
     assert "never initialised in 30 frames" in caplog.text
+
+
+def test_keyframes_posed_without_landmarks_stay_out_of_the_map():
+    frames, _ = small_sequence()
+    dark = [dataclasses.replace(f, image=np.zeros_like(f.image)) if f.index >= 45 else f for f in frames]
+    tracker = GtsamVioTracker(SHORT_INIT)
+    results, kmap = _run(tracker, dark)
+    first = next(r.frame_index for r in results if r.ok)
+    assert first < 40, "the suite's window should start it before the dark frames"
+    assert not any(r.ok for r in results[45:])
+    assert any(r.keyframe is not None for r in results[:45])
+    assert all(r.keyframe is None for r in results[45:])          # IMU-only keyframes are not mapped
+    assert max(kmap.get(i).frame_index for i in kmap.ids()) < 45
