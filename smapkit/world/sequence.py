@@ -345,6 +345,16 @@ def _render_frame(renderer, traj, camera: PinholeCamera, t: float, config: Seque
     return distort.image(rgb), distort.crop_depth(depth)
 
 
+def undistort_points_exactly(pts: np.ndarray, K: np.ndarray, distortion: np.ndarray) -> np.ndarray:
+    """Normalised undistorted coordinates (N, 1, 2) of pixels ``pts`` (N, 1, 2), iterated to
+    convergence (OpenCV's default 5 iterations leave pixels of error at strong distortion).
+    OpenCV 5 takes the criteria in ``undistortPoints``; 4.x has ``undistortPointsIter``."""
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    if hasattr(cv2, "undistortPointsIter"):
+        return cv2.undistortPointsIter(pts, K, distortion, None, None, criteria)
+    return cv2.undistortPoints(pts, K, distortion, criteria=criteria)
+
+
 class _Distorter:
     """Makes raw distorted images: renders a larger undistorted canvas (same focal length,
     integer-shifted principal point) and remaps it through the radial-tangential model."""
@@ -354,8 +364,7 @@ class _Distorter:
         w, h = camera.width, camera.height
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         pts = np.stack([u.ravel(), v.ravel()], 1).reshape(-1, 1, 2)
-        und = cv2.undistortPoints(pts, camera.K, np.asarray(camera.distortion, np.float64),
-                                  criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12))
+        und = undistort_points_exactly(pts, camera.K, np.asarray(camera.distortion, np.float64))
         x, y = und[:, 0, 0], und[:, 0, 1]
         uu = camera.fx * x + camera.cx
         vu = camera.fy * y + camera.cy

@@ -220,3 +220,14 @@ def test_a_damaged_cache_is_detected_and_rendered_again(damage, tmp_path, monkey
     assert len(renders) == 1 and seqmod.verify_sequence(path) is None
     assert victim.read_bytes() == good                            # rendered again, identically
     assert ensure_sequence(cfg, tmp_path) == path and len(renders) == 1
+
+
+def test_undistorted_points_distort_back_to_their_pixels():
+    """The raw-image model is inverted to convergence (on OpenCV 4.x and 5.x alike)."""
+    K = np.array([[458.6, 0, 367.2], [0, 457.3, 248.4], [0, 0, 1.0]])
+    u, v = np.meshgrid(np.arange(0, 752, 25.0), np.arange(0, 480, 25.0))
+    pts = np.stack([u.ravel(), v.ravel()], 1).reshape(-1, 1, 2)
+    und = seqmod.undistort_points_exactly(pts, K, np.asarray(EUROC_DIST))
+    rays = np.concatenate([und[:, 0], np.ones((len(und), 1))], 1)
+    back, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, np.asarray(EUROC_DIST))
+    assert np.abs(back[:, 0] - pts[:, 0]).max() < 1e-6
