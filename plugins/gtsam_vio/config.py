@@ -108,6 +108,12 @@ class GtsamVoConfig(GtsamVioConfig):
     """Monocular GTSAM visual odometry (up to scale; scored with Sim3)."""
 
     inertial: bool = False
+    frontend: FrontendConfig = field(default_factory=lambda: FrontendConfig(klt_levels=4))
+    """No gyro to predict the image motion from: KLT starts each track where it was, so it needs
+    a deeper pyramid (4 levels: ~100 px a frame). Chosen on synthetic 10 fps difficult sequences
+    of the tuning seeds 0-2 (ATE 0.043 / 0.103 / 0.132 m against 0.060 / 0.109 / 0.213 with 3) and
+    the real handheld recording (850 of 850 frames tracked after initialisation against 792 of
+    846). gtsam_vio keeps 3: there it delayed the handheld start from frame 254 to 372."""
     init_keyframes: int = 10
     init_min_span_s: float = 1.0
     """No scale to observe: a 1 s window of 10 keyframes starts it."""
