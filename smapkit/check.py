@@ -14,6 +14,10 @@ Checks, each reported as OK, WARN or FAIL with a fix:
   gyroscope units
 - scale: the depth range of an SfM model's sparse points (COLMAP), metres expected
 - ground truth: how many frames have a pose
+- motion: the ground truth's median speed and turn rate at the frame times; far beyond a
+  hand-held or MAV camera's, the timestamps are likely not the recording's (a folder without
+  ``timestamps.txt`` puts frame i at i / ``dataset.fps``), and the trackers' keyframe rules are
+  in seconds
 
 The exit status is 0 without failures, 1 with one, 2 for a bad command line.
 """
@@ -220,6 +224,36 @@ def check_scale(report: Report, depth_range: Optional[tuple[float, float]]) -> N
                                     "to the model's units")
 
 
+#: median speed (m/s) and turn rate (deg/s) beyond which a recording is fast for a hand-held
+#: or MAV camera (EuRoC V1_02 "medium", in ../shared: 0.92 m/s and 30 deg/s, 90th percentiles
+#: 1.53 and 58; the shared HoloLens walk at the folder's default 30 fps: 2.26 m/s, 117 deg/s)
+FAST_MOTION = (1.5, 90.0)
+
+
+def check_motion(report: Report, gt: Optional[tuple[np.ndarray, np.ndarray]]) -> None:
+    """Median speed and turn rate of the ground-truth poses ``gt = (ts (N,) ns, (N, 4, 4))``."""
+    if gt is None or len(gt[0]) < 3:
+        return
+    ts, poses = gt
+    dt = np.diff(np.asarray(ts, np.int64)) * 1e-9
+    moved = dt > 0
+    if not moved.any():
+        return
+    step = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    rel = np.einsum("nji,njk->nik", poses[:-1, :3, :3], poses[1:, :3, :3])
+    angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
+    speed = float(np.median(step[moved] / dt[moved]))
+    turn = float(np.median(angle[moved] / dt[moved]))
+    message = f"the ground truth moves {speed:.2f} m/s and turns {turn:.0f} deg/s (medians at the frame times)"
+    if speed > FAST_MOTION[0] or turn > FAST_MOTION[1]:
+        report.add("WARN", "motion", message + ": fast for a hand-held or MAV camera",
+                   "if the timestamps are not the recording's (a folder without timestamps.txt puts frame i "
+                   "at i / dataset.fps), give its real rate: dataset.fps=...; the trackers' keyframe rules "
+                   "are in seconds")
+    else:
+        report.add("OK", "motion", message)
+
+
 def check_dataset(dataset, frames_to_read: int = 40) -> Report:
     """Every check on a built dataset (see the module docs)."""
     report = Report()
@@ -244,6 +278,7 @@ def check_dataset(dataset, frames_to_read: int = 40) -> Report:
     count = 0 if gt is None else len(gt[0])
     report.add("OK", "groundtruth", f"{count}/{n} frames have a ground-truth pose" if count else
                "no ground-truth poses (tracking metrics will not be computed)")
+    check_motion(report, gt)
     for extra, value in dataset.skipped.items():
         if extra not in skipped:  # skips found while reading frames
             report.add("WARN", "frames", f"{value} skipped: {extra}")

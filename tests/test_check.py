@@ -87,6 +87,14 @@ def test_world_to_camera_poses_are_named_and_fixed(sequence, tmp_path, capsys):
     assert code == 0, text
 
 
+def test_a_frame_rate_far_above_the_recording_s_is_flagged(sequence, tmp_path, capsys):
+    write_folder(tmp_path / "f", list(sequence)[:24])
+    code, text = run_check(capsys, "dataset=folder", f"dataset.path={tmp_path / 'f'}", "dataset.fps=20")
+    assert code == 0 and re.search(r"OK\s+motion", text), text
+    code, text = run_check(capsys, "dataset=folder", f"dataset.path={tmp_path / 'f'}", "dataset.fps=400")
+    assert code == 0 and re.search(r"WARN\s+motion .* fast for a hand-held", text), text
+
+
 def test_missing_folder_and_bad_command_line(tmp_path):
     out = subprocess.run([sys.executable, "-m", "smapkit.check", "dataset=euroc", f"dataset.path={tmp_path / 'none'}"],
                          capture_output=True, text=True, timeout=300)
@@ -110,6 +118,10 @@ def test_real_recordings_pass(shared_data, capsys):
     code, text = run_check(capsys, "dataset=folder", f"dataset.path={shared_data / 'hololens_office'}")
     assert code == 0, text
     assert "camera-to-world: neighbouring depth maps agree" in text and "150/150 frames" in text
+    # its frames are ~10 Hz apart: at the folder's default 30 fps the walk is implausibly fast
+    assert re.search(r"WARN\s+motion .* 2\.26 m/s", text) and "dataset.fps=" in text
+    code, text = run_check(capsys, "dataset=folder", f"dataset.path={shared_data / 'hololens_office'}", "dataset.fps=10")
+    assert code == 0 and re.search(r"OK\s+motion .* 0\.75 m/s", text), text
     code, text = run_check(capsys, "dataset=euroc", f"dataset.path={shared_data / 'euroc_v101_micro'}",
                            "dataset.groundtruth_file=V101_cam0_groundtruth.txt")
     assert code == 0, text
