@@ -234,14 +234,15 @@ def check_motion(report: Report, gt: Optional[tuple[np.ndarray, np.ndarray]]) ->
     """Median speed and turn rate of the ground-truth poses ``gt = (ts (N,) ns, (N, 4, 4))``."""
     if gt is None or len(gt[0]) < 3:
         return
+    from smapkit.geometry import rotation_angle_deg
+
     ts, poses = gt
     dt = np.diff(np.asarray(ts, np.int64)) * 1e-9
     moved = dt > 0
     if not moved.any():
         return
     step = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
-    rel = np.einsum("nji,njk->nik", poses[:-1, :3, :3], poses[1:, :3, :3])
-    angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
+    angle = rotation_angle_deg(np.einsum("nji,njk->nik", poses[:-1, :3, :3], poses[1:, :3, :3]))
     speed = float(np.median(step[moved] / dt[moved]))
     turn = float(np.median(angle[moved] / dt[moved]))
     message = f"the ground truth moves {speed:.2f} m/s and turns {turn:.0f} deg/s (medians at the frame times)"

@@ -86,6 +86,16 @@ def so3_exp(omega: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(theta) / theta * Wx + (1 - np.cos(theta)) / theta**2 * (Wx @ Wx)
 
 
+def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
+    """Angle (deg) of rotation matrices ``R`` (..., 3, 3), from the trace and the skew part
+    (``arctan2``: accurate near 0 and 180 deg)."""
+    R = np.asarray(R, np.float64)
+    sin = 0.5 * np.linalg.norm(np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                                         R[..., 1, 0] - R[..., 0, 1]], axis=-1), axis=-1)
+    cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arctan2(sin, cos))
+
+
 def pose_distance(ref_T_src: np.ndarray) -> tuple[float, float, float]:
     """DeepVideoMVS pose distance of a relative pose: ``(combined, t_term, R_term)`` with
     ``R_term = sqrt(2 (1 - min(3, tr R) / 3))`` and ``combined = sqrt(t^2 + R^2)``."""

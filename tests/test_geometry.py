@@ -80,3 +80,13 @@ def test_raycast_depth_follows_the_pixel_centre_convention():
     back = raycast_depth(scene, CAM, make_pose(np.eye(3), [0, 0, -1.0]))
     pts = transform_points(make_pose(np.eye(3), [0, 0, -1.0]), backproject(back, CAM))
     np.testing.assert_allclose(pts[:, 2], 2 + 0.5 * pts[:, 0], atol=1e-4)
+
+
+def test_rotation_angle_of_batched_rotations():
+    from smapkit.geometry import rotation_angle_deg, so3_exp
+
+    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    degrees = np.array([0.0, 1e-4, 3.9, 90.0, 179.9])
+    R = np.stack([so3_exp(np.deg2rad(d) * axis) for d in degrees])
+    np.testing.assert_allclose(rotation_angle_deg(R), degrees, atol=1e-6)
+    assert rotation_angle_deg(R[3]).shape == ()

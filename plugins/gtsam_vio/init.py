@@ -266,19 +266,16 @@ def bundle_adjust(kfs, c0_T_c: np.ndarray, points: dict, K: np.ndarray, ref: int
         return None, None, np.inf
     poses = np.stack([est.atPose3(gtsam.symbol("c", i)).matrix() for i in range(n)])
     pts = {tid: np.asarray(est.atPoint3(gtsam.symbol("p", tid))) for tid in points}
-    errs = {}
+    c_T_c0 = np.linalg.inv(poses)
+    errs, depth = {}, {}   # per point: worst reprojection (px), nearest depth over its views
     for i, tid, uv in obs:
-        T = np.linalg.inv(poses[i])
-        p = T[:3, :3] @ pts[tid] + T[:3, 3]
+        p = c_T_c0[i, :3, :3] @ pts[tid] + c_T_c0[i, :3, 3]
         e = np.inf if p[2] <= 0 else float(np.linalg.norm(K[:2, :2] @ (p[:2] / p[2]) + K[:2, 2] - uv))
         errs[tid] = max(errs.get(tid, 0.0), e)
+        depth[tid] = min(depth.get(tid, np.inf), float(p[2]))
     # a point that bundle adjustment slid along its ray onto a camera (near the epipole its
     # depth is barely observed) reprojects well but is degenerate: its projection Jacobians
     # blow up and the sliding window's linear system turns indeterminate
-    depth: dict[int, float] = {}
-    for i, tid, _ in obs:
-        z = float(np.linalg.inv(poses[i])[2] @ np.append(pts[tid], 1.0))
-        depth[tid] = min(depth.get(tid, np.inf), z)
     median_depth = float(np.median(list(depth.values()))) if depth else 0.0
     keep = {tid: X for tid, X in pts.items()
             if errs.get(tid, np.inf) < 3.0 and depth.get(tid, 0.0) >= MIN_DEPTH_RATIO * median_depth}

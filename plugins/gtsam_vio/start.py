@@ -128,7 +128,8 @@ class StartMixin:
         everything = [k for k, _ in self.init_kfs]
         # the whole window, or its newest keyframes when too few tracks span it (real footage)
         sfm = None
-        for size in fallback_window_sizes(len(everything), cfg.init_fallback_keyframes, cfg.init_min_keyframes):
+        sizes = fallback_window_sizes(len(everything), cfg.init_fallback_keyframes, cfg.init_min_keyframes)
+        for size in sizes:
             kfs = everything[-size:]
             cam_R = None
             if self.inertial:
@@ -139,9 +140,7 @@ class StartMixin:
                 break
         if sfm is None:
             self.counts["init_sfm_failures"] += 1
-            log.debug("init: structure from motion failed over the newest %s of %d keyframes",
-                      fallback_window_sizes(len(everything), cfg.init_fallback_keyframes, cfg.init_min_keyframes),
-                      len(everything))
+            log.debug("init: structure from motion failed over the newest %s of %d keyframes", sizes, len(everything))
             return None
         c0_T_c = sfm.c0_T_c
         times = [k.t_ns for k in kfs]

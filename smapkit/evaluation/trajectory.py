@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smapkit.errors import SmapkitError
-from smapkit.geometry import invert_pose
+from smapkit.geometry import invert_pose, rotation_angle_deg
 
 ALIGN_MODES = ("se3", "sim3", "none")
 
@@ -201,11 +201,7 @@ def rpe_from_alignment(al: TrajectoryAlignment, est_world_T_cam, gt_poses, delta
     est_rel = invert_pose(est[i]) @ est[j]
     E = invert_pose(gt_rel) @ est_rel
     trans = np.linalg.norm(E[:, :3, 3], axis=1)
-    Re = E[:, :3, :3]
-    sin = 0.5 * np.linalg.norm(np.stack([Re[:, 2, 1] - Re[:, 1, 2], Re[:, 0, 2] - Re[:, 2, 0],
-                                         Re[:, 1, 0] - Re[:, 0, 1]], axis=1), axis=1)
-    cos = (np.trace(Re, axis1=1, axis2=2) - 1.0) / 2.0
-    rot_deg = np.degrees(np.arctan2(sin, cos))
+    rot_deg = rotation_angle_deg(E[:, :3, :3])
     return {"rpe_trans_rmse_m": float(np.sqrt(np.mean(trans ** 2))),
             "rpe_rot_rmse_deg": float(np.sqrt(np.mean(rot_deg ** 2))),
             "rpe_delta": delta, "rpe_pairs": int(len(i))}
