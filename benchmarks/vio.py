@@ -32,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 HELD_OUT = [(101, 101), (102, 102), (103, 103)]          # (scene_seed, trajectory_seed)
 DISTORTION = "-0.2834 0.0740 0.0002 0.00002"            # EuRoC cam0's radial-tangential
+DEFAULT_TRACKERS = "gtsam_vio,gtsam_vo,groundtruth"
 
 
 def run_tracker(name: str, frames, rig, gt) -> dict:
@@ -227,7 +228,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--duration", type=float, default=None, help="seconds per sequence (default 60, quick 20)")
-    ap.add_argument("--trackers", default="gtsam_vio,gtsam_vo,groundtruth")
+    ap.add_argument("--trackers", default=DEFAULT_TRACKERS)
     ap.add_argument("--scenes", default=None,
                     help=f"comma-separated held-out scene seeds (default: all of {', '.join(str(s) for s, _ in HELD_OUT)})")
     ap.add_argument("--append", action="store_true",
@@ -292,6 +293,7 @@ def merged(kept: list[dict], new: list[dict]) -> list[dict]:
 def command_line(args) -> str:
     """The command that reproduces this run of the table."""
     return ("python benchmarks/vio.py" + (" --quick" if args.quick else "")
+            + (f" --trackers {args.trackers}" if args.trackers != DEFAULT_TRACKERS else "")
             + (f" --variants {args.variants}" if args.variants else "")
             + (f" --scenes {args.scenes}" if args.scenes else "") + (" --append" if args.append else ""))
 
