@@ -24,10 +24,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from bench_common import ROOT, RESULTS, header, header_markdown, markdown_table, write_results
+from smapkit.evaluation.depth import resize_nearest
+from smapkit.geometry import backproject, invert_pose, project, transform_points
+from smapkit.types import PinholeCamera
 
 NEIGHBOURS = 5
 ORACLE = (0.02, 0.05)
@@ -35,48 +37,43 @@ CONSISTENT = ((0.01, 3), (0.02, 2), (0.03, 2))
 HOLOLENS = ROOT.parent / "shared" / "data" / "hololens_office"
 
 
-def consistent_views(depths: list[np.ndarray], world_T_cams: list[np.ndarray], K: np.ndarray, i: int,
-                     rel: float, neighbours: int = NEIGHBOURS) -> np.ndarray:
-    """(H, W) int: in how many keyframes within ``neighbours`` of ``i`` keyframe ``i``'s
-    back-projected pixel lands in front of the camera, inside the image, at a depth within
-    ``rel`` (relative) of that keyframe's own depth there. ``depths`` HxW metres (0 = none),
-    ``world_T_cams`` 4x4 camera-to-world, ``K`` 3x3 at the depth maps' size."""
+def neighbour_disagreement(depths: list[np.ndarray], world_T_cams: list[np.ndarray], camera: PinholeCamera,
+                           i: int, neighbours: int = NEIGHBOURS) -> np.ndarray:
+    """(M, H, W) for the M keyframes within ``neighbours`` of ``i``: how far (relative) keyframe
+    ``i``'s back-projected pixel lands from that keyframe's own depth there; inf where it falls
+    behind the camera, outside the image or on no depth. ``depths`` HxW metres (0 = none),
+    ``world_T_cams`` 4x4 camera-to-world, ``camera`` at the depth maps' size."""
     h, w = depths[i].shape
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    rays = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(h * w)])
     d = depths[i].ravel()
-    points = world_T_cams[i][:3, :3] @ (rays * d) + world_T_cams[i][:3, 3:]
-    count = np.zeros(h * w, np.int32)
+    points = transform_points(world_T_cams[i], backproject(depths[i], camera))
+    out = []
     for j in range(max(0, i - neighbours), min(len(depths), i + neighbours + 1)):
         if j == i:
             continue
-        cam_T_world = np.linalg.inv(world_T_cams[j])
-        p = cam_T_world[:3, :3] @ points + cam_T_world[:3, 3:]
-        z = p[2]
-        ok = (d > 0) & (z > 1e-3)
-        uv = (K @ p)[:2] / np.where(ok, z, 1.0)
-        ui, vi = np.round(uv[0]).astype(int), np.round(uv[1]).astype(int)
-        ok &= (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        uv, z = project(transform_points(invert_pose(world_T_cams[j]), points), camera)
+        ui, vi = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        ok = (d > 0) & (z > 1e-3) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
         seen = np.zeros(h * w)
         seen[ok] = depths[j][vi[ok], ui[ok]]
-        count += ok & (seen > 0) & (np.abs(seen - z) < rel * z)
-    return count.reshape(h, w)
+        ok &= seen > 0
+        out.append(np.where(ok, np.abs(seen - z) / np.where(ok, z, 1.0), np.inf).reshape(h, w))
+    return np.stack(out)
 
 
-def masks_of(depths, gts, world_T_cams, K) -> dict[str, list[np.ndarray]]:
-    """Mask name -> one HxW bool mask per keyframe (see the module docstring)."""
+def masks_of(depths, rel_errors, world_T_cams, camera) -> dict[str, list[np.ndarray]]:
+    """Mask name -> one HxW bool mask per keyframe (see the module docstring); ``rel_errors``
+    HxW relative errors against the ground truth (inf where it has none)."""
     valid = [d > 0 for d in depths]
-    rel_err = [np.where(g > 0, np.abs(d - g) / np.maximum(g, 1e-6), np.inf) for d, g in zip(depths, gts)]
     out = {"all": valid}
     for t in ORACLE:
-        out[f"oracle rel < {t:g}"] = [m & (e < t) for m, e in zip(valid, rel_err)]
+        out[f"oracle rel < {t:g}"] = [m & (e < t) for m, e in zip(valid, rel_errors)]
+    disagreement = [neighbour_disagreement(depths, world_T_cams, camera, i) for i in range(len(depths))]
     for r, k in CONSISTENT:
-        out[f"consistent rel {r:g}, n >= {k}"] = [
-            m & (consistent_views(depths, world_T_cams, K, i, r) >= k) for i, m in enumerate(valid)]
+        out[f"consistent rel {r:g}, n >= {k}"] = [m & ((dis < r).sum(0) >= k) for m, dis in zip(valid, disagreement)]
     return out
 
 
-def score_masks(run_dir: Path) -> list[dict]:
+def score_masks(run_dir: Path, label: str) -> list[dict]:
     """Re-fuse ``run_dir``'s keyframes under every mask; one row per mask."""
     from omegaconf import OmegaConf
 
@@ -92,20 +89,20 @@ def score_masks(run_dir: Path) -> list[dict]:
         raise SystemExit(f"{run_dir}: fewer than 2 keyframes with ground-truth depth; nothing to measure")
     recs = [records[f.timestamp_ns] for f in frames]
     h, w = recs[0].depth.shape
-    K = recs[0].camera.scaled(w, h).K
     depths = [r.depth.astype(np.float32) for r in recs]
-    gts = [cv2.resize(f.gt_depth, (w, h), interpolation=cv2.INTER_NEAREST) for f in frames]
-    poses = [r.world_T_cam for r in recs]
+    gts = [resize_nearest(f.gt_depth, h, w) for f in frames]
+    rel_errors = [np.where(g > 0, np.abs(d - g) / np.maximum(g, 1e-6), np.inf) for d, g in zip(depths, gts)]
     views = [(f.timestamp_ns, r.camera, f.gt_world_T_cam, f.gt_depth) for f, r in zip(frames, recs)]
     rows = []
-    for name, masks in masks_of(depths, gts, poses, K).items():
+    masks_by_name = masks_of(depths, rel_errors, [r.world_T_cam for r in recs], recs[0].camera.scaled(w, h))
+    for name, masks in masks_by_name.items():
         _, fuser = build_stage(cfg, "fuser")
         for f, r, d, m in zip(frames, recs, depths, masks):
             fuser.integrate(np.where(m, d, 0).astype(np.float32), f.image, r.camera, r.world_T_cam)
         mesh = score(cfg, dataset, views, None, [], fuser.extract_mesh())["mesh"]
         kept = np.concatenate([m.ravel() for m in masks])
-        err = np.concatenate([(np.abs(d - g) / np.maximum(g, 1e-6))[m & (g > 0)] for d, g, m in zip(depths, gts, masks)])
-        rows.append({"run": str(run_dir), "mask": name, "kept": float(kept.mean()),
+        err = np.concatenate([e[m & np.isfinite(e)] for e, m in zip(rel_errors, masks)])
+        rows.append({"run": label, "mask": name, "kept": float(kept.mean()),
                      "median_rel_error": float(np.median(err)) if err.size else None,
                      "precision": mesh["precision"], "recall": mesh["recall"], "fscore": mesh["fscore"]})
         print(rows[-1], flush=True)
@@ -135,7 +132,7 @@ def main() -> None:
     labelled = [(str(p), p) for p in args.runs] if args.runs else make_runs(args.work)
     rows = []
     for label, run_dir in labelled:
-        rows += [dict(r, run=label) for r in score_masks(run_dir)]
+        rows += score_masks(run_dir, label)
     md = ["# Mesh headroom: depth precision against mesh F-score", "", *header_markdown(meta), "",
           "\n\n".join(__doc__.split("\n\n")[2:4]).strip(), "",
           "Mesh at the run's threshold (5 cm) against the run's reference surface; `kept` is the share of "

@@ -1,4 +1,4 @@
-"""benchmarks/mesh_headroom.py's masks: the multi-view consistency count on a rendered wall
+"""benchmarks/mesh_headroom.py's masks: the multi-view disagreement on a rendered wall
 (exact depth agrees in every neighbour that sees it; a pixel pushed 10 % back agrees in none) and
 the oracle masks against ground truth."""
 from __future__ import annotations
@@ -8,8 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+from smapkit.types import PinholeCamera
+
 ROOT = Path(__file__).resolve().parents[2]
-K = np.array([[40.0, 0, 31.5], [0, 40.0, 23.5], [0, 0, 1]])
+CAMERA = PinholeCamera(64, 48, 40.0, 40.0, 31.5, 23.5)
 
 
 def _load(monkeypatch):
@@ -34,12 +36,12 @@ def test_exact_depth_agrees_with_every_neighbour_and_a_shifted_pixel_with_none(m
     bench = _load(monkeypatch)
     depths, poses = _wall_views()
     depths[2][20, 30] *= 1.10
-    count = bench.consistent_views(depths, poses, K, 2, rel=0.02, neighbours=5)
+    count = (bench.neighbour_disagreement(depths, poses, CAMERA, 2, neighbours=5) < 0.02).sum(0)
     assert count[20, 30] == 0
     assert count[24, 32] == 4          # seen by all four other views
     assert count[:, 0].max() == 2      # the left edge leaves the two views shifted right of it
     depths[3][:] = 0                   # a view without depth agrees with nothing
-    assert bench.consistent_views(depths, poses, K, 2, rel=0.02, neighbours=5)[24, 32] == 3
+    assert (bench.neighbour_disagreement(depths, poses, CAMERA, 2, neighbours=5) < 0.02).sum(0)[24, 32] == 3
 
 
 def test_oracle_masks_keep_only_pixels_within_the_threshold(monkeypatch):
@@ -48,7 +50,8 @@ def test_oracle_masks_keep_only_pixels_within_the_threshold(monkeypatch):
     gts = [d.copy() for d in depths]
     depths[0][0, :10] *= 1.03
     depths[0][1, :10] = 0
-    masks = bench.masks_of(depths, gts, poses, K)
+    rel_errors = [np.where(g > 0, np.abs(d - g) / g, np.inf) for d, g in zip(depths, gts)]
+    masks = bench.masks_of(depths, rel_errors, poses, CAMERA)
     assert set(masks) >= {"all", "oracle rel < 0.02", "oracle rel < 0.05"}
     assert not masks["all"][0][1, :10].any() and masks["all"][0][0, :10].all()
     assert not masks["oracle rel < 0.02"][0][0, :10].any()
