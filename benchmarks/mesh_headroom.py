@@ -136,7 +136,9 @@ def main() -> None:
     md = ["# Mesh headroom: depth precision against mesh F-score", "", *header_markdown(meta), "",
           "\n\n".join(__doc__.split("\n\n")[2:4]).strip(), "",
           "Mesh at the run's threshold (5 cm) against the run's reference surface; `kept` is the share of "
-          "the keyframes' pixels fused, `median rel error` that of the kept pixels against the ground truth.", ""]
+          "the keyframes' pixels fused, `median rel error` that of the kept pixels against the ground truth. "
+          "Fusing the same depth again moves the mesh metrics by up to about 0.002 (three runs of the "
+          "script: Open3D's integration is not bit-reproducible); the masks themselves are.", ""]
     for label, _ in labelled:
         md += [f"**{label}**", ""]
         md += markdown_table(["mask", "kept", "median rel error", "Prec", "Recall", "F-score"],
