@@ -77,11 +77,13 @@ def _fingerprint(dataset: Dataset, params: ReferenceParams, stride: int) -> tupl
 
 def fuse_reference_mesh(dataset: Dataset, params: ReferenceParams = ReferenceParams(), stride: int = 1) -> Mesh:
     """The TSDF mesh of ``dataset``'s sensor depth at its ground-truth poses."""
+    from smapkit.progress import track
     from smapkit_plugins.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
 
     fuser = TorchTSDFFuser(TorchTSDFConfig(voxel_size=params.voxel_size, sdf_trunc=params.sdf_trunc,
                                            depth_min=params.depth_min, depth_max=params.depth_max))
-    for frame in _frames_with_depth(dataset, stride):
+    frames = math.ceil(len(dataset) / stride)  # at most: frames without depth are left out
+    for frame in track(_frames_with_depth(dataset, stride), frames, "reference fusion", "frame"):
         fuser.integrate(frame.gt_depth, frame.image, frame.camera, frame.gt_world_T_cam)
     if fuser.skipped:
         log.info("reference fusion skipped: %s", fuser.skipped)
