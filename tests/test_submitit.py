@@ -5,10 +5,7 @@ import os
 import subprocess
 import sys
 
-import pytest
-
-pytest.importorskip("hydra_plugins.hydra_submitit_launcher",
-                    reason="the [cluster] extra (hydra-submitit-launcher) is not installed")
+import hydra_plugins.hydra_submitit_launcher  # noqa: F401  the [test] extra installs it: missing is an error, not a skip
 
 QUICK = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.width=64", "mvs.height=48",
          "mvs.max_sources=3", "evaluation.mesh_samples=5000", "pipeline.max_frames=20"]

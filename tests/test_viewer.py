@@ -27,7 +27,7 @@ def test_without_the_viewer_extra_one_clear_error(monkeypatch, tmp_path):
 
 @pytest.fixture(scope="module")
 def rerun_run(tmp_path_factory):
-    pytest.importorskip("rerun", reason="the [viewer] extra (rerun-sdk) is not installed")
+    import rerun  # noqa: F401  the [test] extra installs rerun-sdk: missing is an error, not a skip
     cache = tmp_path_factory.getbasetemp() / "cache"
     cfg = compose_config([*QUICK, f"dataset.cache_dir={cache}", "viewer=rerun", "viewer.image_every=2"])
     out = tmp_path_factory.mktemp("rerun_run")

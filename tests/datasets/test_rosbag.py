@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("rosbags", reason="rosbags is not installed (pip install rosbags)")
+import rosbags  # noqa: F401  the [test] extra installs it: missing is an error, not a skip
 
 from smapkit.datasets.rosbag import RosbagConfig, RosbagDataset  # noqa: E402
 from smapkit.datasets.rosbag_write import write_bag  # noqa: E402

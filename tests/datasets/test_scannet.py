@@ -85,15 +85,10 @@ def test_corrupt_depth_keeps_the_frame(tmp_path):
 
 
 def test_reads_the_synthetic_training_export(tmp_path):
-    try:
-        from smapkit.world.training import TrainingConfig, write_scene
-    except ImportError as exc:
-        pytest.skip(f"smapkit.world.training is not available yet: {exc}")
+    from smapkit.world.training import TrainingConfig, write_scene   # base dependencies only: no skip
+
     config = TrainingConfig(scenes=1, frames_per_scene=4, width=64, height=48)
-    try:
-        scene = write_scene(tmp_path, config, 0)
-    except ImportError as exc:
-        pytest.skip(f"the synthetic world cannot render yet: {exc}")
+    scene = write_scene(tmp_path, config, 0)
     ds = ScannetDataset(ScannetConfig(path=str(scene), fps=config.fps))
     frames = list(ds)
     assert len(frames) == 4 and ds.skipped == {}

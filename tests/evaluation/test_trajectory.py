@@ -163,8 +163,7 @@ def _evo_read(path):
 
 @pytest.mark.parametrize("where,est_name,gt_name", PAIRS)
 def test_agrees_with_evo(where, est_name, gt_name, request, caplog):
-    pytest.importorskip("evo")
-    from evo.core import metrics, sync
+    from evo.core import metrics, sync   # the [test] extra installs evo: missing is an error, not a skip
 
     folder = (request.getfixturevalue("generated_trajectories") if where == "generated"
               else request.getfixturevalue("shared_data") / "trajectories")

@@ -78,7 +78,7 @@ def test_matches_analytic_rates(scene):
 
 def _preintegration_errors(tr, duration: float, starts_s) -> np.ndarray:
     """Max position (m) and rotation (deg) error of GTSAM 1 s predictions from GT states."""
-    gtsam = pytest.importorskip("gtsam")
+    import gtsam   # a base dependency: missing is an error, not a skip
     ts, gyro, accel, _, _ = simulate_imu(tr, 0, duration, None)
     t = (ts - ts[0]) * 1e-9
     params = gtsam.PreintegrationParams.MakeSharedU(9.81)
