@@ -1,5 +1,7 @@
 """What every benchmark report starts with, written once: the command, date, commit and
-machine header, and the JSON + Markdown writing into ``benchmarks/results/``.
+machine header, the JSON + Markdown writing into ``benchmarks/results/``, and the progress
+of a benchmark's outer loop (:mod:`smapkit.progress`: a bar on a terminal, else a log line
+with the count and ETA every 10 s).
 
 Benchmarks run as scripts (``python benchmarks/<name>.py``), so Python puts this folder on
 the path and they import this module as ``bench_common``.
@@ -8,6 +10,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import logging
 import os
 import platform
 import subprocess
@@ -87,3 +90,28 @@ def markdown_table(columns: list[str], rows: list[list]) -> list[str]:
         return str(v).replace("|", "\\|")
     return (["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
             + ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows])
+
+
+def show_progress() -> None:
+    """Let ``smapkit.progress``'s lines through in a script that logs only warnings, or nothing."""
+    logger = logging.getLogger("smapkit.progress")
+    if logger.level == logging.NOTSET:          # a script that silenced it keeps it silent
+        logger.setLevel(logging.INFO)
+    if not logging.getLogger().handlers:
+        logging.basicConfig(format="%(asctime)s %(message)s")
+
+
+def progress(total: int | None, desc: str, unit: str = "run"):
+    """The :class:`smapkit.progress.Progress` of a benchmark loop: ``update()`` after each run."""
+    from smapkit.progress import Progress
+
+    show_progress()
+    return Progress(total, desc, unit)
+
+
+def track(items, desc: str, unit: str = "run", total: int | None = None):
+    """``for item in track(runs, "vio"):``: :func:`smapkit.progress.track` with its lines shown."""
+    from smapkit.progress import track as progress_track
+
+    show_progress()
+    return progress_track(items, total, desc, unit)

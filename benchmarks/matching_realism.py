@@ -26,7 +26,7 @@ from pathlib import Path
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
-from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table, write_results
+from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table, track, write_results
 
 SYNTHETIC_SEEDS = (1101, 1102)          # held out: scene and trajectory seed
 VARIANTS = {"default": [], "motion blur": ["dataset.motion_blur=true"],
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = header(command)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        for i, (data, variant, overrides) in enumerate(cases(args.quick)):
+        for i, (data, variant, overrides) in enumerate(track(cases(args.quick), "matching realism", "case")):
             print(f"[matching_realism] {data} / {variant}", flush=True)
             scores = run_case(overrides, Path(tmp) / str(i))
             results.append({"data": data, "variant": variant, "overrides": overrides, "scores": scores})

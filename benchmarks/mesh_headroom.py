@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_common import ROOT, RESULTS, header, header_markdown, markdown_table, write_results
+from bench_common import ROOT, RESULTS, header, header_markdown, markdown_table, track, write_results
 from smapkit.evaluation.depth import resize_nearest
 from smapkit.geometry import backproject, invert_pose, project, transform_points
 from smapkit.types import PinholeCamera
@@ -95,7 +95,7 @@ def score_masks(run_dir: Path, label: str) -> list[dict]:
     views = [(f.timestamp_ns, r.camera, f.gt_world_T_cam, f.gt_depth) for f, r in zip(frames, recs)]
     rows = []
     masks_by_name = masks_of(depths, rel_errors, [r.world_T_cam for r in recs], recs[0].camera.scaled(w, h))
-    for name, masks in masks_by_name.items():
+    for name, masks in track(masks_by_name.items(), f"re-fusing {label}", "mask"):
         _, fuser = build_stage(cfg, "fuser")
         for f, r, d, m in zip(frames, recs, depths, masks):
             fuser.integrate(np.where(m, d, 0).astype(np.float32), f.image, r.camera, r.world_T_cam)
@@ -115,7 +115,7 @@ def make_runs(work: Path) -> list[tuple[str, Path]]:
     if HOLOLENS.is_dir():
         runs.append(("real HoloLens walk (recorded poses), mvs=spa", work / "hololens_spa",
                      ["mvs=spa", "dataset=folder", f"dataset.path={HOLOLENS}", "tracker=groundtruth"]))
-    for _, out, overrides in runs:
+    for _, out, overrides in track(runs, "mesh headroom runs"):
         if not (out / "metrics.json").is_file():
             subprocess.run([sys.executable, "-m", "smapkit", *overrides, "progress.enabled=false",
                             f"hydra.run.dir={out}"], cwd=ROOT, check=True)

@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table, write_results
+from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table, track, write_results
 from table_runs import run_row
 
 DATA = ROOT.parent / "shared" / "data" / "hololens_office"
@@ -73,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
                  ("spa + photometric check (shipped, mvs=spa_checked)", ["mvs=spa_checked"])]
     rows_spec += [(f"spa fine-tuned on frames 0-{a.train_frames - 1}, {name}",
                    ["mvs=spa", f"mvs.weights={path}", f"completer.weights={path}"]) for name, path in files.items()]
-    rows = [run_row(label, a.data.name, base + extra, a.work / f"row{i}") for i, (label, extra) in enumerate(rows_spec)]
+    rows = [run_row(label, a.data.name, base + extra, a.work / f"row{i}")
+            for i, (label, extra) in enumerate(track(rows_spec, "real split rows"))]
     result = {**meta, "quick": a.quick, "train_frames": a.train_frames, "steps": steps,
               "scored_frames": f"{a.train_frames}..end", "rows": rows,
               "wall_s": round(time.perf_counter() - t0, 1)}

@@ -16,7 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from bench_common import markdown_table
+from bench_common import markdown_table, progress
 from table_runs import DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, order_like, run_row, short, slug
 
 MAPPING_SEEDS = (1001, 1002)       # held out (scene and trajectory seed); trackers were tuned on seeds 0 and 1
@@ -65,11 +65,12 @@ def run_mapping(specs: list[RowSpec], size: dict, depth_cap: float | None, quick
     cap = [f"evaluation.depth_max={depth_cap:g}"] if depth_cap else ["evaluation.depth_max=null"]
     quick_eval = ["evaluation.mesh_samples=20000"] if quick else []
     runs = []
+    counts = [1 if (quick and spec.network) else int(size["runs"]) for spec in specs]   # quick: the network rows once
+    shown = progress(len(size["difficulties"]) * len(size["seeds"]) * sum(counts), "mapping table")
     for difficulty in size["difficulties"]:
         for seed in size["seeds"]:
             dataset = f"{difficulty} seed {seed}"
-            for spec in specs:
-                count = 1 if (quick and spec.network) else int(size["runs"])   # quick: the network rows once
+            for spec, count in zip(specs, counts):
                 for r in range(count):
                     overrides = [*sequence_overrides(difficulty, seed, size), "progress.enabled=false",
                                  f"seed={r}", *cap, *quick_eval, *spec.overrides]
@@ -77,10 +78,13 @@ def run_mapping(specs: list[RowSpec], size: dict, depth_cap: float | None, quick
                     row = run_row(spec.label, dataset, overrides, run_dir, key=spec.key, difficulty=difficulty,
                                   seed=seed, run=r)
                     runs.append(row)
+                    shown.update()
                     if row["status"] == "unavailable":   # the same plugin/weights error on every run
                         runs += [row | {"run": k, "run_dir": str(work / slug(dataset) / spec.key / f"run{k}")}
                                  for k in range(r + 1, count)]
+                        shown.update(count - r - 1)
                         break
+    shown.close()
     return runs
 
 

@@ -46,7 +46,7 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: spinning idle threads slow a busy CPU
 
-from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table, write_results
+from bench_common import RESULTS, ROOT, header, header_markdown, markdown_table, progress, track, write_results
 import table_runs
 from table_ablation import ablation_blocks, ablation_report, collect_sweep, run_sweep
 from table_mapping import FULL, QUICK, mapping_report, mapping_rows, run_mapping
@@ -108,11 +108,13 @@ def common_overrides(quick: bool) -> list[str]:
 
 
 def run_mvs(specs: list[RowSpec], quick: bool, work: Path, duration_s: float | None = None) -> list[dict]:
-    rows = []
-    for ds_label, ds_over in datasets(quick, duration_s):
-        for spec in specs:
-            rows.append(run_row(spec.label, ds_label, [*ds_over, *common_overrides(quick), *spec.overrides],
-                                work / slug(ds_label) / spec.key, key=spec.key))
+    rows, sets = [], datasets(quick, duration_s)
+    with progress(len(sets) * len(specs), "MVS table") as shown:
+        for ds_label, ds_over in sets:
+            for spec in specs:
+                rows.append(run_row(spec.label, ds_label, [*ds_over, *common_overrides(quick), *spec.overrides],
+                                    work / slug(ds_label) / spec.key, key=spec.key))
+                shown.update()
     return rows
 
 
@@ -182,7 +184,7 @@ def run_runtime(specs: list[RowSpec], quick: bool, work: Path) -> list[dict]:
     seed = SYNTHETIC_SEEDS[0]
     base = [f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}", "progress.enabled=false", *size]
     return [run_row(s.label, f"synthetic seed {seed}", [*base, *s.overrides], work / "runtime" / s.key, key=s.key)
-            for s in specs]
+            for s in track(specs, "runtime table")]
 
 
 def runtime_report(rows: list[dict]) -> tuple[dict, list[str]]:
@@ -350,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
                 blocks = [(str(d), d.resolve(), collect_sweep(d.resolve())) for d in a.sweep]
             else:
                 blocks = []
-                for i, (title, swept) in enumerate(ablation_blocks(a.quick)):
+                for i, (title, swept) in enumerate(track(ablation_blocks(a.quick), "ablation table", "sweep")):
                     sweep = run_sweep(work / "ablation" / f"sweep{i}", swept, a.quick, a.duration)
                     blocks.append((title, sweep, collect_sweep(sweep)))
             result, body = ablation_report(blocks)

@@ -28,6 +28,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+from bench_common import progress, track
 
 ROOT = Path(__file__).resolve().parents[1]
 HELD_OUT = [(101, 101), (102, 102), (103, 103)]          # (scene_seed, trajectory_seed)
@@ -111,7 +112,7 @@ def memory_run(duration: float, width: int, height: int, every_s: float = 30.0) 
     kmap = KeyframeMap()
     tracker.start(ds.rig, kmap)
     samples, start_ns, next_s, ok, base = [], None, 0.0, 0, None
-    for frame in ds:
+    for frame in track(ds, "memory run", "frame"):
         if start_ns is None:           # the sequence is rendered (or read from the cache) by now
             start_ns, base = frame.timestamp_ns, current_rss_mb()
         r = tracker.track(frame)
@@ -262,7 +263,9 @@ def main() -> None:
         ap.error(f"--variants: unknown {', '.join(sorted(unknown))}; choose from {', '.join(VARIANTS)}")
     started = report_meta(command_line(args))
     made_by = f"{started['command']} ({started['date']}, commit {started['commit']})"   # each row says its run
-    for difficulty, scene, traj, label, blur, dist in sequences(args.quick, variants, scenes):
+    runs, trackers = list(sequences(args.quick, variants, scenes)), args.trackers.split(",")
+    shown = progress(len(runs) * len(trackers), "vio")
+    for difficulty, scene, traj, label, blur, dist in runs:
         t0 = time.perf_counter()
         ds = SyntheticDataset(SyntheticConfig(scene_seed=scene, trajectory_seed=traj, difficulty=difficulty,
                                               duration_s=duration, width=752, height=480, gray=True,
@@ -271,14 +274,16 @@ def main() -> None:
         gt = ds.groundtruth_trajectory()
         print(f"{difficulty} s{scene} {label}: {len(frames)} frames ready in {time.perf_counter() - t0:.0f} s",
               flush=True)
-        for name in args.trackers.split(","):
+        for name in trackers:
             r = run_tracker(name, frames, ds.rig, gt)
             r.update({"difficulty": difficulty, "scene_seed": scene, "trajectory_seed": traj, "variant": label,
                       "made_by": made_by})
             rows.append(r)
             print(json.dumps(r), flush=True)
             write(merged(kept, rows), args, duration)   # partial tables survive an interrupted benchmark
+            shown.update()
         del frames
+    shown.close()
     write(merged(kept, rows), args, duration)
 
 

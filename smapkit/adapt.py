@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from smapkit.errors import SmapkitError
+from smapkit.progress import Progress
 
 log = logging.getLogger("smapkit.adapt")
 
@@ -56,8 +57,24 @@ def collect_windows(cfg, registry=None) -> list:
     dataset = build_dataset(cfg, registry)
     _, tracker = build_stage(cfg, "tracker", registry)
     _, selector = build_stage(cfg, "keyframes", registry)
-    return [dataclasses.replace(w, reference=_blind(w.reference), sources=tuple(_blind(k) for k in w.sources))
-            for w in keyframe_windows(dataset, tracker, selector, cfg.pipeline.get("max_frames")) if w.sources]
+    limit = cfg.pipeline.get("max_frames")
+    total = len(dataset) if limit is None else min(len(dataset), int(limit))
+    with Progress(total, "collecting windows", "frame", cfg.progress.interval_s, enabled=cfg.progress.enabled) as shown:
+        windows = keyframe_windows(_Counting(dataset, shown), tracker, selector, limit)
+        return [dataclasses.replace(w, reference=_blind(w.reference), sources=tuple(_blind(k) for k in w.sources))
+                for w in windows if w.sources]
+
+
+class _Counting:
+    """``dataset`` (its rig and frames), counting into ``progress`` each frame the tracker took."""
+
+    def __init__(self, dataset, progress: Progress) -> None:
+        self.rig, self._dataset, self._progress = dataset.rig, dataset, progress
+
+    def __iter__(self):
+        for frame in self._dataset:
+            yield frame
+            self._progress.update()
 
 
 def _blind(keyframe):

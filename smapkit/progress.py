@@ -54,14 +54,15 @@ class Progress:
         interval_s: off a terminal, the least time between two log lines.
         stream: where the bar goes (stderr); ``terminal`` overrides the isatty() test.
         enabled: False reports nothing.
+        initial: steps done before (a resumed run): counted, but not in the rate and ETA.
     """
 
     def __init__(self, total: Optional[int] = None, desc: str = "progress", unit: str = "step",
                  interval_s: float = 10.0, stream: Optional[TextIO] = None,
-                 terminal: Optional[bool] = None, enabled: bool = True) -> None:
+                 terminal: Optional[bool] = None, enabled: bool = True, initial: int = 0) -> None:
         self.total, self.desc, self.unit = total, desc, unit
         self.interval_s = float(interval_s)
-        self.count = 0
+        self.initial = self.count = int(initial)
         self.stats: dict[str, object] = {}
         self.enabled = enabled
         self._lock = threading.Lock()
@@ -78,7 +79,7 @@ class Progress:
                 tqdm = None
             if tqdm is not None:
                 self._bar = tqdm(total=total, desc=desc, unit=unit, file=stream, dynamic_ncols=True,
-                                 leave=True)
+                                 leave=True, initial=self.initial)
         self.lines: list[str] = []  # the log lines written (off a terminal)
 
     @property
@@ -107,14 +108,14 @@ class Progress:
         """The one-line report: count, share, rate, stats and ETA."""
         now = time.perf_counter() if now is None else now
         elapsed = now - self._t0
-        rate = self.count / elapsed if elapsed > 0 else 0.0
+        rate = (self.count - self.initial) / elapsed if elapsed > 0 else 0.0
         parts = [f"{self.count}/{self.total} {self.unit}s ({100 * self.count / self.total:.0f}%)"
                  if self.total else f"{self.count} {self.unit}s"]
         parts += [f"{_short(v)} {k}" for k, v in self.stats.items()]
         parts.append(f"{rate:.3g} {self.unit}s/s")
         if self.total and rate > 0 and self.count < self.total:
             parts.append(f"ETA {_duration((self.total - self.count) / rate)}")
-        elif self.count:
+        elif self.count > self.initial:
             parts.append(f"elapsed {_duration(elapsed)}")
         return f"{self.desc}: " + ", ".join(parts)
 
@@ -130,7 +131,7 @@ class Progress:
         with self._lock:
             if self._bar is not None:
                 self._bar.close()
-            elif self.count:
+            elif self.count > self.initial:
                 self._emit(time.perf_counter())
             self.enabled = False
 

@@ -38,6 +38,7 @@ import torch
 from omegaconf import MISSING
 
 from smapkit.errors import SmapkitError
+from smapkit.progress import Progress, ProgressOptions
 from smapkit.training_loop import (BatchKeys, atomic_save, batchnorm_layers, collate, lr_factor, make_datasets,
                                     recalibrate_batchnorm, rng_state, set_rng_state, to_device, validate,
                                     write_history)
@@ -179,6 +180,8 @@ class TrainConfig:
     model: Any = MISSING
     data: TrainData = field(default_factory=TrainData)
     train: TrainOptions = field(default_factory=TrainOptions)
+    progress: ProgressOptions = field(default_factory=ProgressOptions)
+    """Steps, loss and ETA: a bar on a terminal, else a log line every ``interval_s`` (rank 0)."""
 
 
 def train(cfg, out_dir: Path) -> dict:
@@ -296,6 +299,9 @@ def train(cfg, out_dir: Path) -> dict:
     bad = 0
     window_t0, window_start, sums = time.perf_counter(), step, {}
     task.set_training(True)
+    shown = cfg.get("progress") or ProgressOptions()
+    progress = Progress(opts.steps, f"training {model_name}", "step", shown.interval_s,
+                        enabled=shown.enabled and rank == 0, initial=step)
     tick = time.perf_counter()
     for batch in loader:
         batch = to_device(batch, device)
@@ -310,6 +316,7 @@ def train(cfg, out_dir: Path) -> dict:
                                    "(lower train.lr, or check the data)")
             scheduler.step()
             step += 1
+            progress.update()
             continue
         bad = 0
         loss.backward()
@@ -325,6 +332,7 @@ def train(cfg, out_dir: Path) -> dict:
         step += 1
         for k, v in losses.items():
             sums[k] = sums.get(k, 0.0) + float(v.detach() if torch.is_tensor(v) else v)
+        progress.update(loss=sums["loss"] / (step - window_start))  # the mean since the last log line
         clock["trained_s"] += time.perf_counter() - tick
         out_of_time = opts.max_minutes > 0 and _all_ranks_max(clock["trained_s"], world, device) >= 60.0 * opts.max_minutes
         if step % opts.log_every == 0 or step == opts.steps or out_of_time:
@@ -351,6 +359,7 @@ def train(cfg, out_dir: Path) -> dict:
                      step, opts.max_minutes)
             break
         tick = time.perf_counter()
+    progress.close()
     if rank == 0:
         save_checkpoint()
         if not history["val"] or history["val"][-1]["step"] != step:

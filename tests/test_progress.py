@@ -1,12 +1,17 @@
 """Progress: a tqdm bar on a terminal, sparse log lines elsewhere; the run observer's numbers."""
 import io
 import logging
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from smapkit.progress import Progress, ProgressOptions, RunProgress, track
 from smapkit.types import Keyframe, Observations, PinholeCamera, TrackingResult
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class FakeTerminal(io.StringIO):
@@ -63,3 +68,39 @@ def test_run_progress_counts_frames_keyframes_and_real_time_factor():
     assert rp.progress.count == 50 and rp.keyframes == 10 and rp.mapped == 8
     line = rp.progress.lines[-1]
     assert line.startswith("mapping: 50/50 frames (100%), 10 keyframes, 8 mapped") and "x real time" in line
+
+
+def test_a_resumed_count_is_left_out_of_the_rate_and_the_eta():
+    p = Progress(total=10, desc="training", unit="step", initial=6, interval_s=1e9, stream=io.StringIO())
+    p.update(2)
+    line = p.line(now=p._t0 + 1.0)  # 2 steps in this run's first second, not 8
+    assert line.startswith("training: 8/10 steps (80%)") and "2 steps/s" in line and "ETA 1s" in line
+    p.close()
+    assert p.lines[-1].startswith("training: 8/10 steps (80%)") and "elapsed" not in p.lines[-1]
+
+
+def test_a_benchmark_loop_shows_its_lines_in_a_script_that_logs_only_warnings():
+    script = ("import logging, sys; sys.path.insert(0, 'benchmarks'); logging.basicConfig(level=logging.WARNING)\n"
+              "import bench_common\n"
+              "for _ in bench_common.track(range(3), 'tables'): pass\n")
+    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "tables: 3/3 runs (100%)" in out.stderr
+
+
+def test_the_training_export_and_the_training_loop_report_progress(tmp_path, caplog):
+    from smapkit.train import compose_train_config, train
+    from smapkit.world.training import TrainingConfig, write_training_set
+
+    with caplog.at_level(logging.INFO, logger="smapkit.progress"):
+        write_training_set(tmp_path / "set", TrainingConfig(scenes=1, frames_per_scene=12, width=64, height=48, seed=3),
+                           progress=ProgressOptions(interval_s=0))
+        train(compose_train_config([
+            "+model=completion", f"data.train={tmp_path / 'set'}", "data.val=", "data.height=48", "data.width=64",
+            "data.num_sources=2", "data.workers=0", "train.steps=2", "train.batch_size=1", "train.threads=1",
+            "train.warmup_steps=1", "progress.interval_s=0", f"train.out_dir={tmp_path / 'out'}"]), tmp_path / "out")
+    lines = [r.getMessage() for r in caplog.records if r.name == "smapkit.progress"]
+    assert any(line.startswith("training set: 1/1 scenes (100%)") and "frames/s" in line for line in lines)
+    steps = [line for line in lines if line.startswith("training completion: ")]
+    assert steps[0].startswith("training completion: 1/2 steps (50%)") and "loss" in steps[0] and "ETA" in steps[0]
+    assert steps[-1].startswith("training completion: 2/2 steps (100%)")

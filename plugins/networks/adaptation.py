@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from smapkit.geometry import backproject_torch, project_torch, resize_sparse_depth, sparse_depth_map
+from smapkit.progress import Progress, track
 from smapkit.types import KeyframeWindow
 from smapkit_plugins.networks.inputs import K_tensor, image_tensor, working_size
 from smapkit_plugins.networks.mvs import scale_intrinsics
@@ -46,6 +47,8 @@ class AdaptOptions:
     finetune_completion: bool = False
     seed: int = 0
     log_every: int = 20
+    progress_interval_s: float = 10.0
+    """Off a terminal, seconds between two progress lines (steps, loss, ETA)."""
 
 
 def ssim_error(x_b3hw: torch.Tensor, y_b3hw: torch.Tensor) -> torch.Tensor:
@@ -159,7 +162,7 @@ def mean_loss(completion, mvs, samples: list[_Sample], options: AdaptOptions, de
     mvs.eval()
     totals: dict[str, float] = {}
     with torch.no_grad():
-        for sample in samples:
+        for sample in track(samples, desc="adaptation loss", unit="window", interval_s=options.progress_interval_s):
             for k, v in _sample_loss(completion, mvs, sample, options, device).items():
                 totals[k] = totals.get(k, 0.0) + float(v) / len(samples)
     return {k: round(v, 5) for k, v in totals.items()}
@@ -180,6 +183,7 @@ def adapt_networks(completion: torch.nn.Module, mvs: torch.nn.Module, windows: l
     priors: dict[int, tuple] = {}
     rng = np.random.default_rng(options.seed)
     history, t0 = [], time.perf_counter()
+    progress = Progress(options.steps, "adapting", "step", options.progress_interval_s)
     for step in range(1, options.steps + 1):
         i = int(rng.integers(len(samples)))
         prior = None
@@ -193,12 +197,14 @@ def adapt_networks(completion: torch.nn.Module, mvs: torch.nn.Module, windows: l
         terms["loss"].backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
+        progress.update(loss=float(terms["loss"].detach()))
         if step == 1 or step % options.log_every == 0 or step == options.steps:
             entry = {"step": step, "seconds": round(time.perf_counter() - t0, 1),
                      **{k: round(float(v.detach()), 5) for k, v in terms.items()}}
             history.append(entry)
             log.info("adapt step %d/%d: loss %.4f (photometric %.4f, sparse %.4f)", step, options.steps,
                      entry["loss"], entry["photometric"], entry["sparse"])
+    progress.close()
     after = mean_loss(completion, mvs, samples, options, device)
     log.info("adaptation on %d windows: loss %.4f -> %.4f (photometric %.4f -> %.4f)", len(samples),
              before["loss"], after["loss"], before["photometric"], after["photometric"])

@@ -33,6 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from smapkit.progress import Progress, ProgressOptions
 from smapkit.types import PinholeCamera
 from smapkit.world.scene import SceneConfig
 
@@ -81,8 +82,10 @@ def scene_seeds(config: TrainingConfig, index: int) -> tuple[int, int, int, str]
     return a, b, c, config.difficulties[d % len(config.difficulties)]
 
 
-def write_training_set(out: Path, config: TrainingConfig = TrainingConfig(), workers: int = 1) -> list[Path]:
-    """Write (or complete) the training set under ``out``; returns the scene folders."""
+def write_training_set(out: Path, config: TrainingConfig = TrainingConfig(), workers: int = 1,
+                       progress: ProgressOptions = ProgressOptions()) -> list[Path]:
+    """Write (or complete) the training set under ``out``; returns the scene folders.
+    ``progress``: the scenes written, as the mapping run reports its frames."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     from smapkit.world.sequence import remove_stale_temps
@@ -92,24 +95,23 @@ def write_training_set(out: Path, config: TrainingConfig = TrainingConfig(), wor
         remove_stale_temps(out, f"scene_{i:04d}")
     log.info("training set %s: %d scenes to write, %d done", out, len(todo), config.scenes - len(todo))
     t0 = time.perf_counter()
-    done = 0
     jobs = [(out, config, i) for i in todo]
-    if workers > 1 and len(todo) > 1:
-        with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_init_worker) as pool:
-            for path in pool.imap_unordered(_scene_job, jobs):
-                done += 1
-                _progress(path, done, len(todo), t0, config)
-    else:
-        for job in jobs:
-            path = _scene_job(job)
-            done += 1
-            _progress(path, done, len(todo), t0, config)
+    with Progress(len(todo), "training set", "scene", progress.interval_s, enabled=progress.enabled) as shown:
+        if workers > 1 and len(todo) > 1:
+            with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_init_worker) as pool:
+                for _ in pool.imap_unordered(_scene_job, jobs):
+                    _scene_done(shown, t0, config)
+        else:
+            for job in jobs:
+                _scene_job(job)
+                _scene_done(shown, t0, config)
     return [out / f"scene_{i:04d}" for i in range(config.scenes)]
 
 
-def _progress(path: Path, done: int, total: int, t0: float, config: TrainingConfig) -> None:
-    fps = done * config.frames_per_scene / max(time.perf_counter() - t0, 1e-9)
-    log.info("scene %s done (%d / %d), %.1f frames/s", path.name, done, total, fps)
+def _scene_done(shown: Progress, t0: float, config: TrainingConfig) -> None:
+    """Count one more scene, with the frames rendered per second so far."""
+    fps = (shown.count + 1) * config.frames_per_scene / max(time.perf_counter() - t0, 1e-9)
+    shown.update(1, **{"frames/s": round(fps, 1)})
 
 
 def _init_worker() -> None:
@@ -195,12 +197,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--height", type=int, default=192)
     p.add_argument("--fps", type=float, default=10.0, help="frame rate along the trajectory")
     p.add_argument("--format", choices=("jpg", "png"), default="jpg", help="colour image format")
+    p.add_argument("--progress-interval", type=float, default=10.0,
+                   help="seconds between two progress lines off a terminal")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     cfg = TrainingConfig(scenes=a.scenes, frames_per_scene=a.frames_per_scene, seed=a.seed,
                          width=a.width, height=a.height, fps=a.fps, image_format=a.format)
     t0 = time.perf_counter()
-    write_training_set(a.out, cfg, workers=a.workers)
+    write_training_set(a.out, cfg, workers=a.workers, progress=ProgressOptions(interval_s=a.progress_interval))
     log.info("wrote %d scenes to %s in %.1f s", a.scenes, a.out, time.perf_counter() - t0)
     return 0
 
