@@ -117,6 +117,9 @@ class GroundTruthTrackerConfig:
 class GroundTruthTracker(Tracker):
     """Ground-truth poses, DeepVideoMVS keyframes, simulated VIO points; see the module."""
 
+    #: declared to smapkit.testing: the oracle, it needs each frame's ground-truth pose and depth
+    reads_ground_truth = True
+
     def __init__(self, config: GroundTruthTrackerConfig | None = None) -> None:
         self.config = config or GroundTruthTrackerConfig()
         cfg = self.config

@@ -27,6 +27,8 @@ class PriorMVSConfig:
 class PriorMVS(MVSNet):
     """Returns ``prior.depth`` (HxW float32) of the reference keyframe unchanged."""
 
+    claims_accuracy = False  # declared to smapkit.testing: the prior itself, not better than it
+
     def __init__(self, config: PriorMVSConfig | None = None) -> None:
         self.config = config or PriorMVSConfig()
         if self.config.max_depth < 0:

@@ -15,17 +15,33 @@ and depth from real geometry), cached per test session.
 Besides the shapes and types of the interface, the suites check behaviour a stub cannot
 fake: a tracker's poses must lie near the ground truth after alignment (at most
 ``TrackerSuite.max_ate_m``; Sim3 alignment when the tracker sets
-``scale_observable = False`` or ``trajectory_align = "sim3"``, as an up-to-scale tracker does), a completer must beat an all-zero prior against the
-ground-truth depth, an MVS network must match it roughly, a fuser must reproduce it.
+``scale_observable = False`` or ``trajectory_align = "sim3"``, as an up-to-scale tracker does),
+a completer must beat a constant prior (the median of the sparse points everywhere), an MVS
+network must beat the prior it is given, a fuser's mesh of the ground-truth depth must lie on
+the scene's surface and cover it. Each limit is a share of the baseline's error, written with
+the margins measured on the real plugins beside it.
+
+Plugins never see the ground truth: the suites hand them frames and keyframes whose
+``gt_depth`` and ``gt_world_T_cam`` are None (:func:`without_ground_truth`) and score them
+against their own copy, so a plugin that reads those fields fails (it crashes, or falls back
+and is not accurate).
+
 A plugin that does not claim this declares it with a class attribute, and the suite then
 checks what it declares instead: ``claims_accuracy = False`` on a tracker (poses are not
 scored), ``gives_prior = False`` on a completer (the prior must then be all zeros, i.e.
-"no prior", as ``completer=none`` returns).
+"no prior", as ``completer=none`` returns), ``claims_accuracy = False`` on an MVS network
+(a baseline made from its prior, as ``mvs=prior`` which returns the prior: its depth must
+then be no less accurate than that prior, and need not be more). ``reads_ground_truth = True`` on a
+tracker says it is an oracle that needs the ground truth (``tracker=groundtruth`` reports the
+dataset's poses and simulates VIO points from the ground-truth depth): it alone gets the
+frames with their ground truth, so passing its pose check shows that it hands the poses on,
+not that it can track.
 """
 from __future__ import annotations
 
 import functools
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +50,7 @@ import pytest
 from smapkit.errors import SmapkitError
 from smapkit.interfaces import Dataset, DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet, Tracker
 from smapkit.registry import default_registry
-from smapkit.types import Frame, KeyframeWindow
+from smapkit.types import DepthPrediction, DepthPrior, Frame, Keyframe, KeyframeWindow
 
 
 @functools.lru_cache(maxsize=None)
@@ -69,11 +85,68 @@ def tracked_map(num_frames: int = 60) -> tuple[KeyframeMap, list[int]]:
     return kmap, ids
 
 
-def window_with_sources(num_sources: int = 4) -> KeyframeWindow:
-    """A reference keyframe with its nearest earlier keyframes as sources."""
+def window_with_sources(num_sources: int = 4, reference: int = -1) -> KeyframeWindow:
+    """A reference keyframe (``reference``: its place among the keyframes, the last by
+    default) with its nearest earlier keyframes as sources."""
     kmap, ids = tracked_map()
-    ref = kmap.get(ids[-1])
-    return KeyframeWindow(ref, tuple(kmap.get(i) for i in ids[-1 - num_sources:-1]))
+    k = reference % len(ids)
+    return KeyframeWindow(kmap.get(ids[k]), tuple(kmap.get(i) for i in ids[max(0, k - num_sources):k]))
+
+
+def without_ground_truth(item: Frame | Keyframe | KeyframeWindow):
+    """``item`` with ``gt_depth`` and ``gt_world_T_cam`` set to None (for a window: of every
+    keyframe): what the suites hand a plugin."""
+    if isinstance(item, KeyframeWindow):
+        return KeyframeWindow(without_ground_truth(item.reference),
+                              tuple(without_ground_truth(s) for s in item.sources))
+    return replace(item, gt_depth=None, gt_world_T_cam=None)
+
+
+def abs_rel(depth: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
+    """Mean absolute relative error of ``depth`` against ``gt`` over ``mask``."""
+    return float(np.mean(np.abs(depth[mask] - gt[mask]) / gt[mask]))
+
+
+def sparse_depth(ref: Keyframe) -> np.ndarray:
+    """The sparse depth map of ``ref``'s landmark observations (the completer's input)."""
+    from smapkit.geometry import sparse_depth_map
+
+    return sparse_depth_map(ref.observations, ref.camera)
+
+
+def completer_scores(instance: DepthCompleter, ref: Keyframe) -> tuple[DepthPrior, float, float]:
+    """``instance``'s prior for ``ref``, its mean absolute error (m) against the ground truth,
+    and that of the constant prior: the median of the sparse points everywhere."""
+    sparse = sparse_depth(ref)
+    assert (sparse > 0).sum() >= 10  # there are points to complete
+    prior = instance.complete(ref.image, sparse, ref.camera)
+    valid = ref.gt_depth > 0
+    err = float(np.abs(prior.depth[valid] - ref.gt_depth[valid]).mean())
+    constant = float(np.abs(np.median(sparse[sparse > 0]) - ref.gt_depth[valid]).mean())
+    return prior, err, constant
+
+
+def mvs_scores(instance: MVSNet, window: KeyframeWindow,
+               completer: DepthCompleter | None = None) -> tuple[DepthPrediction, DepthPrior, dict]:
+    """``instance``'s prediction for ``window`` (handed over without ground truth) given the
+    prior of ``completer`` (default: the one the network ``requires_completer``, else
+    ``completer=interp``), the prior, and the scores against the reference's ground truth on
+    the pixels both predicted and true: ``abs_rel``, ``median_rel``, ``prior_abs_rel`` (the
+    prior on the same pixels) and ``coverage`` (their share of the image)."""
+    ref = window.reference
+    if completer is None:
+        completer = build("completer", getattr(instance, "requires_completer", None) or "interp")
+    prior = completer.complete(ref.image, sparse_depth(ref), ref.camera)
+    pred = instance.predict(without_ground_truth(window), prior)
+    assert pred.depth.shape == (ref.camera.height, ref.camera.width) and pred.depth.dtype == np.float32
+    assert np.isfinite(pred.depth).all() and (pred.depth >= 0).all()
+    gt = ref.gt_depth
+    valid = (pred.depth > 0) & (gt > 0)
+    scores = {"coverage": float(valid.mean())}
+    if valid.any():
+        scores.update(abs_rel=abs_rel(pred.depth, gt, valid), prior_abs_rel=abs_rel(prior.depth, gt, valid),
+                      median_rel=float(np.median(np.abs(pred.depth[valid] - gt[valid]) / gt[valid])))
+    return pred, prior, scores
 
 
 def _names(group: str) -> list[str]:
@@ -92,11 +165,19 @@ class _Suite:
 class TrackerSuite(_Suite):
     group = "tracker"
 
+    @staticmethod
+    def handed(instance: Tracker, frames) -> list[Frame]:
+        """The frames as the suite hands them to ``instance``: without ground truth, unless it
+        declares ``reads_ground_truth = True`` (an oracle such as ``tracker=groundtruth``)."""
+        if getattr(instance, "reads_ground_truth", False):
+            return list(frames)
+        return [without_ground_truth(f) for f in frames]
+
     def test_one_pose_per_frame_and_keyframes_in_map(self, instance: Tracker):
         frames, ds = small_sequence()
         kmap = KeyframeMap()
         instance.start(ds.rig, kmap)
-        results = [instance.track(f) for f in frames[:40]]
+        results = [instance.track(f) for f in self.handed(instance, frames[:40])]
         instance.finish()
         assert [r.frame_index for r in results] == [f.index for f in frames[:40]]
         poses = np.stack([r.world_T_cam for r in results])
@@ -115,7 +196,7 @@ class TrackerSuite(_Suite):
         frames, ds = small_sequence()
         kmap = KeyframeMap()
         instance.start(ds.rig, kmap)
-        results = [instance.track(f) for f in frames]
+        results = [instance.track(f) for f in self.handed(instance, frames)]
         instance.finish()
         ok = [r for r in results if r.ok]
         assert len(ok) >= 10, f"only {len(ok)} of {len(results)} frames tracked (ok=True)"
@@ -152,60 +233,67 @@ class KeyframeSelectorSuite(_Suite):
 
 class DepthCompleterSuite(_Suite):
     group = "completer"
+    #: a prior's mean absolute error must stay below this share of the constant prior's (the
+    #: median of the sparse points everywhere: 0.637 m on the suite's keyframe). Measured there:
+    #: completer=interp 0.379 m (0.60), completer=spa 0.236 m (0.37); the zero prior 3.04 m (4.8)
+    max_error_vs_constant = 0.8
 
     def test_prior_is_dense_float_depth_of_the_image_size(self, instance: DepthCompleter):
-        from smapkit.geometry import sparse_depth_map
-
         ref = window_with_sources().reference
-        sparse = sparse_depth_map(ref.observations, ref.camera)
+        sparse = sparse_depth(ref)
         prior = instance.complete(ref.image, sparse, ref.camera)
         assert prior.depth.shape == sparse.shape and prior.depth.dtype == np.float32
         assert np.isfinite(prior.depth).all() and (prior.depth >= 0).all()
 
-    def test_prior_beats_zero_depth(self, instance: DepthCompleter):
-        """Mean absolute error against the ground truth below half of a zero prior's (which
-        is the mean true depth); a completer declaring ``gives_prior = False`` must return
-        zeros instead."""
-        from smapkit.geometry import sparse_depth_map
-
-        ref = window_with_sources().reference
-        sparse = sparse_depth_map(ref.observations, ref.camera)
-        assert (sparse > 0).sum() >= 10  # there are points to complete
-        prior = instance.complete(ref.image, sparse, ref.camera)
+    def test_prior_beats_a_constant_prior(self, instance: DepthCompleter):
+        """Mean absolute error against the ground truth below ``max_error_vs_constant`` of the
+        constant prior's; a completer declaring ``gives_prior = False`` must return zeros instead."""
+        prior, err, constant = completer_scores(instance, window_with_sources().reference)
         if not getattr(instance, "gives_prior", True):
             assert not prior.depth.any(), f"completer={self.plugin} declares gives_prior = False"
             return
-        valid = ref.gt_depth > 0
-        err = np.abs(prior.depth[valid] - ref.gt_depth[valid]).mean()
-        zero_err = ref.gt_depth[valid].mean()
-        assert err < 0.5 * zero_err, f"mean error {err:.3f} m, a zero prior's {zero_err:.3f} m"
+        assert err < self.max_error_vs_constant * constant, \
+            f"mean error {err:.3f} m, the constant median prior's {constant:.3f} m"
 
 
 class MVSNetSuite(_Suite):
     group = "mvs"
     max_median_rel_error = 0.25
+    #: AbsRel must stay below this share of the prior's on the same pixels. Measured on the suite's
+    #: keyframe: planesweep 0.064 vs its interp prior 0.126 (0.50), spa 0.061 vs its spa prior 0.084
+    #: (0.73), simplerecon 0.089 vs the interp prior 0.127 (0.70); on the three keyframes before it
+    #: 0.43-0.59, 0.63-0.67 and 0.60-0.82. The prior itself scores 1.0, median(prior) everywhere 1.6
+    max_error_vs_prior = 0.85
+    #: with ``claims_accuracy = False`` (a baseline made from the prior): at most this share
+    max_error_vs_prior_declared = 1.02
 
-    def test_depth_matches_ground_truth_roughly(self, instance: MVSNet):
-        from smapkit.geometry import sparse_depth_map
-
-        window = window_with_sources()
-        ref = window.reference
-        completer = getattr(instance, "requires_completer", None) or "interp"  # e.g. mvs=spa: completer=spa
-        prior = build("completer", completer).complete(ref.image, sparse_depth_map(ref.observations, ref.camera),
-                                                       ref.camera)
-        pred = instance.predict(window, prior)
-        assert pred.depth.shape == (ref.camera.height, ref.camera.width) and pred.depth.dtype == np.float32
-        assert np.isfinite(pred.depth).all() and (pred.depth >= 0).all()
-        valid = (pred.depth > 0) & (ref.gt_depth > 0)
-        assert valid.mean() > 0.2
-        rel = np.abs(pred.depth[valid] - ref.gt_depth[valid]) / ref.gt_depth[valid]
-        assert np.median(rel) < self.max_median_rel_error
+    def test_depth_beats_the_prior_it_is_given(self, instance: MVSNet):
+        """Valid on over 20 % of the image, median relative error below ``max_median_rel_error``
+        and AbsRel below ``max_error_vs_prior`` of the prior's (``claims_accuracy = False``:
+        below ``max_error_vs_prior_declared``, i.e. no worse than the prior)."""
+        _, _, scores = mvs_scores(instance, window_with_sources())
+        assert scores["coverage"] > 0.2, f"depth on {scores['coverage']:.0%} of the image"
+        assert scores["median_rel"] < self.max_median_rel_error
+        claims = getattr(instance, "claims_accuracy", True)
+        limit = self.max_error_vs_prior if claims else self.max_error_vs_prior_declared
+        assert scores["abs_rel"] < limit * scores["prior_abs_rel"], \
+            (f"AbsRel {scores['abs_rel']:.4f}, the prior's {scores['prior_abs_rel']:.4f} (limit {limit} x)"
+             + ("" if claims else f"; mvs={self.plugin} declares claims_accuracy = False"))
 
 
 class FuserSuite(_Suite):
     group = "fuser"
+    #: the mesh against the back-projected ground-truth depth of the fused views (20 000 points
+    #: sampled on it, 5 cm threshold). Measured: open3d F 0.947, accuracy 0.018 m, completeness
+    #: 0.024 m; torch_tsdf 0.945, 0.019 m, 0.024 m; the open3d mesh moved by 0.3 m: F 0.55
+    min_fscore = 0.85
+    max_accuracy_m = 0.04
+    max_completeness_m = 0.05
 
     def test_fused_ground_truth_depth_gives_a_coloured_surface(self, instance: Fuser):
+        from smapkit.evaluation.mesh import evaluate_mesh
+        from smapkit.geometry import backproject, transform_points
+
         frames, _ = small_sequence()
         views = frames[::8][:5]
         for f in views:
@@ -213,6 +301,12 @@ class FuserSuite(_Suite):
         mesh = instance.extract_mesh()
         assert len(mesh.triangles) > 100
         assert mesh.vertex_colors is not None and mesh.vertex_colors.min() >= 0 and mesh.vertex_colors.max() <= 1
+        surface = np.concatenate([transform_points(f.gt_world_T_cam, backproject(f.gt_depth, f.camera)[f.gt_depth.ravel() > 0])
+                                  for f in views])
+        m = evaluate_mesh(mesh, surface, n_samples=20_000, rng=0)
+        assert m["fscore"] > self.min_fscore and m["accuracy_m"] < self.max_accuracy_m and \
+            m["completeness_m"] < self.max_completeness_m, \
+            f"mesh F {m['fscore']:.3f}, accuracy {m['accuracy_m']:.3f} m, completeness {m['completeness_m']:.3f} m"
         f = views[len(views) // 2]
         rendered = instance.render_depth(f.camera, f.gt_world_T_cam)
         both = (rendered > 0) & (f.gt_depth > 0)

@@ -2,15 +2,20 @@ import numpy as np
 import pytest
 
 from smapkit.errors import SmapkitError
-from smapkit.testing import MVSNetSuite, window_with_sources
+from smapkit.testing import MVSNetSuite, mvs_scores, window_with_sources
 from smapkit.types import DepthPrior
 from smapkit_plugins.prior_mvs import PriorMVS, PriorMVSConfig
 
 
 class TestPriorMVS(MVSNetSuite):
-    """With the interpolation prior of the suite, the passed-through prior must match the GT roughly."""
+    """mvs=prior declares ``claims_accuracy = False``: the suite checks that its depth is no worse
+    than the interpolation prior it is given, and here that it is that prior exactly."""
 
     plugin = "prior"
+
+    def test_returns_the_suites_prior_exactly(self, instance):
+        pred, prior, _ = mvs_scores(instance, window_with_sources())
+        np.testing.assert_array_equal(pred.depth, prior.depth)
 
 
 def test_prior_passes_through_and_invalid_pixels_become_zero():

@@ -30,6 +30,10 @@ class PriorSmoothConfig:
 class PriorSmooth(MVSNet):
     """The prior, bilateral-filtered; confidence from the landmark distance."""
 
+    # declared to smapkit.testing: a baseline made from the prior, not more accurate than it
+    # (the suite checks it is no worse); delete this line once predict() does stereo
+    claims_accuracy = False
+
     def __init__(self, config: PriorSmoothConfig) -> None:
         self.config = config
 

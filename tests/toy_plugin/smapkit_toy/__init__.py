@@ -11,6 +11,8 @@ class ToyConfig:
 
 
 class ToyTracker(Tracker):
+    reads_ground_truth = True  # declared to smapkit.testing: it reports the ground-truth poses
+
     def __init__(self, config: ToyConfig):
         self.config = config
         self.count = 0
@@ -36,8 +38,11 @@ class FlakyConfig:
 
 
 class FlakyMVS(MVSNet):
-    """A third-party MVS returning the reference's ground-truth depth, that raises on the
-    keyframes named in ``fail_on`` (tests of the fault policy through the command line)."""
+    """A third-party MVS returning the completer's prior (it reads no ground truth), that
+    raises on the keyframes named in ``fail_on`` (tests of the fault policy through the
+    command line)."""
+
+    claims_accuracy = False  # declared to smapkit.testing: the prior passed through
 
     def __init__(self, config: FlakyConfig):
         self.fail_on = {s.strip() for s in str(config.fail_on).split(",") if s.strip()}
@@ -54,8 +59,8 @@ class FlakyMVS(MVSNet):
         ref = window.reference
         if "all" in self.fail_on or str(ref.keyframe_id) in self.fail_on:
             raise RuntimeError(f"toy_flaky cannot see keyframe {ref.keyframe_id}")
-        return DepthPrediction(ref.gt_depth.astype(np.float32))
+        return DepthPrediction(np.asarray(prior.depth, np.float32))
 
 
-FLAKY_SPEC = PluginSpec(name="toy_flaky", config=FlakyConfig, description="ground-truth depth MVS that fails on "
+FLAKY_SPEC = PluginSpec(name="toy_flaky", config=FlakyConfig, description="prior pass-through MVS that fails on "
                         "chosen keyframes (tests)", target=FlakyMVS)
