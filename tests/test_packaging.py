@@ -1,8 +1,10 @@
 """smapkit as a package: the wheel carries its configs and runs from any folder."""
 import json
 import os
+import site
 import subprocess
 import sys
+import sysconfig
 import tomllib
 import venv
 import zipfile
@@ -59,16 +61,31 @@ def test_wheel_ships_every_config(wheel):
         assert f"smapkit_conf/{rel.as_posix()}" in names, f"conf/{rel} is not in the wheel"
 
 
+def _site_folders() -> list[str]:
+    """Where the running interpreter's packages are: its site-packages (a venv's, a conda env's
+    or the system's) and the user site when it is on (``pip install --user``)."""
+    paths = sysconfig.get_paths()
+    folders = [*site.getsitepackages(), paths["purelib"], paths["platlib"],
+               *([site.getusersitepackages()] if site.ENABLE_USER_SITE else [])]
+    return [f for f in dict.fromkeys(folders) if Path(f).is_dir()]
+
+
 @pytest.fixture(scope="module")
 def wheel_env(wheel, tmp_path_factory) -> Path:
-    """A fresh virtual environment with the wheel installed (its dependencies come from the
-    running interpreter's site-packages, so nothing is downloaded)."""
+    """A fresh virtual environment with the wheel installed; its dependencies are the running
+    interpreter's, so nothing is downloaded. Not ``system_site_packages``: that is the base
+    interpreter's, which inside a venv lacks them. A .pth file puts the running interpreter's
+    site folders after the venv's own, so the wheel's smapkit comes first; the .pth files in
+    those folders are not run, the editable install's finder among them."""
     env_dir = tmp_path_factory.mktemp("venv")
-    venv.EnvBuilder(system_site_packages=True, with_pip=False).create(env_dir)
+    venv.EnvBuilder(system_site_packages=False, with_pip=False).create(env_dir)
     python = env_dir / "bin" / "python"
     install = subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "-q",
                               "--no-deps", "--ignore-installed", str(wheel)], capture_output=True, text=True, timeout=600)
     assert install.returncode == 0, install.stderr[-3000:]
+    purelib = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                             capture_output=True, text=True, timeout=60, check=True).stdout.strip()
+    (Path(purelib) / "running_interpreter_packages.pth").write_text("\n".join(_site_folders()) + "\n")
     return python
 
 
