@@ -81,6 +81,7 @@ class Progress:
                 self._bar = tqdm(total=total, desc=desc, unit=unit, file=stream, dynamic_ncols=True,
                                  leave=True, initial=self.initial)
         self.lines: list[str] = []  # the log lines written (off a terminal)
+        self._emitted: tuple = ()   # (count, stats) of the last line
 
     @property
     def on_terminal(self) -> bool:
@@ -122,6 +123,7 @@ class Progress:
     def _emit(self, now: float) -> None:
         text = self.line(now)
         self.lines.append(text)
+        self._emitted = (self.count, dict(self.stats))
         log.info("%s", text)
 
     def close(self) -> None:
@@ -131,7 +133,7 @@ class Progress:
         with self._lock:
             if self._bar is not None:
                 self._bar.close()
-            elif self.count > self.initial:
+            elif self.count > self.initial and self._emitted != (self.count, self.stats):  # not twice
                 self._emit(time.perf_counter())
             self.enabled = False
 

@@ -104,3 +104,11 @@ def test_the_training_export_and_the_training_loop_report_progress(tmp_path, cap
     steps = [line for line in lines if line.startswith("training completion: ")]
     assert steps[0].startswith("training completion: 1/2 steps (50%)") and "loss" in steps[0] and "ETA" in steps[0]
     assert steps[-1].startswith("training completion: 2/2 steps (100%)")
+
+
+def test_the_final_line_is_not_written_twice():
+    p = Progress(total=2, desc="tables", unit="run", interval_s=0, stream=io.StringIO())
+    p.update()
+    p.update()  # its line is the final one already
+    p.close()
+    assert [line.split(", ")[0] for line in p.lines] == ["tables: 1/2 runs (50%)", "tables: 2/2 runs (100%)"]
