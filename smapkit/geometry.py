@@ -45,6 +45,24 @@ def quat_to_rotation(q_xyzw: np.ndarray) -> np.ndarray:
     return R.reshape(q.shape[:-1] + (3, 3))
 
 
+def orthonormality_error(M: np.ndarray) -> np.ndarray:
+    """``max |MᵀM - I|`` of 3x3 matrices ``M`` (..., 3, 3): 0 for a rotation (or a reflection)."""
+    M = np.asarray(M, dtype=np.float64)
+    return np.abs(np.swapaxes(M, -1, -2) @ M - np.eye(3)).max(axis=(-2, -1))
+
+
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation nearest ``M`` (..., 3, 3) in the Frobenius norm: ``U diag(1, 1, d) Vᵀ`` from
+    the SVD ``M = U S Vᵀ``, ``d = det(U Vᵀ)`` (so det +1). ``R (I + S)`` with ``S`` small and
+    symmetric gives back ``R`` exactly."""
+    M = np.asarray(M, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U = U.copy()
+    U[..., :, 2] *= np.where(d == 0, 1.0, d)[..., None]
+    return U @ Vt
+
+
 def rotation_to_quat(R: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotations -> (..., 4) unit quaternions ``x y z w`` with w >= 0."""
     R = np.asarray(R, dtype=np.float64)

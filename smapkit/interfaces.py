@@ -38,6 +38,16 @@ class Dataset(ABC):
     def rig(self) -> SensorRig:
         """Calibration of the camera (undistorted) and the IMU."""
 
+    @property
+    def depth_camera(self) -> PinholeCamera:
+        """The camera the sensor's depth maps were taken with (default: ``rig.camera``).
+
+        Informational: ``Frame.gt_depth`` always lies on ``Frame.camera``'s grid. A loader
+        whose depth comes from another camera at the same pose (7-Scenes' Kinect,
+        ``dataset=folder`` with ``K_depth.txt``) resamples it into the colour camera.
+        """
+        return self.rig.camera
+
     @abstractmethod
     def __len__(self) -> int:
         """Number of frames the stream yields."""

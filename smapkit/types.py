@@ -87,7 +87,8 @@ class Frame:
         image: HxWx3 uint8 RGB or HxW uint8 gray, undistorted to ``camera``.
         imu: samples with ``prev_frame_ts < t <= timestamp_ns``.
         gt_world_T_cam: 4x4 ground-truth pose when the dataset has one.
-        gt_depth: HxW float32 metres when the dataset has it.
+        gt_depth: HxW float32 metres when the dataset has it, on ``camera``'s pixel grid (a
+            separate depth camera's maps are resampled into it; see ``Dataset.depth_camera``).
     """
 
     index: int

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from smapkit.geometry import (backproject, backproject_torch, invert_pose, make_pose, pose_distance, project,
-                              project_torch, quat_to_rotation, raycast_depth, rotation_to_quat, so3_exp,
-                              sparse_depth_map, transform_points)
+from smapkit.geometry import (backproject, backproject_torch, invert_pose, make_pose, nearest_rotation,
+                              orthonormality_error, pose_distance, project, project_torch, quat_to_rotation,
+                              raycast_depth, rotation_to_quat, so3_exp, sparse_depth_map, transform_points)
 from smapkit.types import Observations, PinholeCamera
 
 CAM = PinholeCamera(64, 48, 30.0, 32.0, 31.5, 23.5)
@@ -90,3 +90,18 @@ def test_rotation_angle_of_batched_rotations():
     R = np.stack([so3_exp(np.deg2rad(d) * axis) for d in degrees])
     np.testing.assert_allclose(rotation_angle_deg(R), degrees, atol=1e-6)
     assert rotation_angle_deg(R[3]).shape == ()
+
+
+def test_nearest_rotation_projects_onto_rotations():
+    rng = np.random.default_rng(3)
+    R = np.stack([so3_exp(rng.normal(size=3)) for _ in range(5)])
+    S = rng.normal(scale=2e-4, size=(5, 3, 3))
+    S = 0.5 * (S + np.swapaxes(S, 1, 2))                         # symmetric: R (I + S) is R's polar form
+    M = R @ (np.eye(3) + S)
+    assert (orthonormality_error(M) > 1e-4).all() and orthonormality_error(R).max() < 1e-12
+    fixed = nearest_rotation(M)
+    np.testing.assert_allclose(fixed, R, atol=1e-12)
+    assert orthonormality_error(fixed).max() < 1e-12 and np.allclose(np.linalg.det(fixed), 1.0)
+    # any matrix maps to a proper rotation (det +1), even a reflection
+    Q = nearest_rotation(np.diag([1.0, 1.0, -1.0]) + rng.normal(scale=0.01, size=(3, 3)))
+    assert orthonormality_error(Q) < 1e-12 and np.linalg.det(Q) == pytest.approx(1.0)

@@ -46,8 +46,15 @@ depth map in plainly wrong units                                DataError (first
 per-frame pose file missing or holding inf / NaN (ScanNet,      skip the frame, count
 7-Scenes)
 poses.txt with a non-rigid pose, or not one pose per image      DataError (file:line)
+rotation (pose file, calibration, quaternion) off orthonormal   repaired to the nearest rotation,
+by at most 1e-2                                                 reported once (:class:`RotationCheck`)
+... by more, or a reflection                                    DataError (file[:line])
 poses that look world-to-camera (folder loader)                 DataError (see folder.py)
 ==============================================================  =================================
+
+Depth from another camera than the colour one (7-Scenes, a folder with ``K_depth.txt``) is
+resampled into the colour camera (:class:`DepthToColour`), so ``Frame.gt_depth`` always lies
+on ``Frame.camera``'s grid; ``dataset.depth_camera`` names the sensor's own camera.
 
 The selection ``start``/``stride``/``max_frames`` applies to the frames as listed, before
 frames with missing files are dropped, so ``start`` always means the same frame.
@@ -270,6 +277,120 @@ def poses_from_tq(t_n3: np.ndarray, q_xyzw_n4: np.ndarray) -> np.ndarray:
     return poses
 
 
+#: how far from a rotation a rotation read from a file may be (max |RᵀR - I|, or |q·q - 1| of
+#: a quaternion) and still be repaired; see :class:`RotationCheck`
+ROTATION_TOLERANCE = 1e-2
+#: rotations within this of orthonormal are left as read and not counted: the rounding of a
+#: text file with 6 significant digits (the real HoloLens excerpt: 8e-6), 10x inside is_rigid's 1e-4
+ROUNDING_ERROR = 1e-5
+
+
+class RotationCheck:
+    """Rotations read from files (pose matrices, extrinsics, quaternions): repaired or refused.
+
+    Real pose files are rarely orthonormal to 1e-4: the public 7-Scenes redkitchen seq-01 files
+    reach max |RᵀR - I| = 3.8e-4 and |det - 1| = 5.4e-4, and ScanNet, COLMAP exports or a user's
+    poses.txt written with few digits are alike. What a tracker returns must be rigid to 1e-4
+    (:func:`smapkit.pipeline_policy.is_rigid`), so every loader passes what it reads through here:
+
+    - a matrix with ``max |RᵀR - I| <= ROTATION_TOLERANCE`` and ``det > 0`` is replaced by the
+      nearest rotation (SVD, det +1: :func:`smapkit.geometry.nearest_rotation`), unless it is
+      within ``ROUNDING_ERROR`` (1e-5) already: such a file is used exactly as written;
+    - a quaternion with ``|q·q - 1| <= ROTATION_TOLERANCE`` is normalised (the same measure:
+      ``q`` acts as ``|q|²`` times a rotation);
+    - anything else, or a reflection (det < 0), is a one-line :class:`DataError` naming the file
+      (and line).
+
+    Why 1e-2: 25 times the worst real file seen, so the rounding and drift of real exports
+    pass, while broken input lies far beyond (a matrix scaled by 1.1: 0.21; a 5 % shear: 0.05;
+    a mistyped entry or a translation in a quaternion column: order 1). A repair changes the
+    matrix entries by about half its error (5e-3 at the tolerance; 2e-4 for 7-Scenes).
+    :meth:`report` logs once (per file or per dataset, as the loader calls it) how many
+    rotations were repaired and the largest error.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.checked = 0       # rotations seen
+        self.repaired = 0      # ... off orthonormal by more than ROUNDING_ERROR
+        self.largest = 0.0     # largest error seen
+        self.largest_at = ""
+
+    def _note(self, errors: np.ndarray, path: str | Path, lines: Optional[Sequence[int]]) -> None:
+        self.checked += len(errors)
+        self.repaired += int((errors > ROUNDING_ERROR).sum())
+        if len(errors) and errors.max() > self.largest:
+            i = int(np.argmax(errors))
+            self.largest = float(errors[i])
+            self.largest_at = f"{path}:{lines[i]}" if lines is not None else str(path)
+
+    def poses(self, T: np.ndarray, path: str | Path, lines: Optional[Sequence[int]] = None,
+              what: str = "pose", hint: str = "") -> np.ndarray:
+        """(N, 4, 4) (or one (4, 4)) transforms with their rotations repaired; DataError naming
+        ``path`` (and ``lines[i]``) for one that is not within the tolerance of rigid."""
+        from smapkit.geometry import nearest_rotation, orthonormality_error   # (imports torch)
+
+        T = np.array(T, dtype=np.float64)
+        single = T.ndim == 2
+        T = T.reshape(-1, 4, 4)
+
+        def fail(i: int, problem: str):
+            raise DataError(path, f"not a rigid {what}: {problem}{hint}",
+                            line=None if lines is None else lines[i])
+
+        finite = np.isfinite(T).all(axis=(1, 2))
+        if not finite.all():
+            fail(int(np.argmin(finite)), "it holds inf / NaN")
+        last = np.abs(T[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) <= 1e-6
+        if not last.all():
+            i = int(np.argmin(last))
+            fail(i, f"its last row must be 0 0 0 1, not {' '.join(f'{v:g}' for v in T[i, 3])}")
+        errors = orthonormality_error(T[:, :3, :3])
+        bad = np.flatnonzero(errors > ROTATION_TOLERANCE)
+        if len(bad):
+            fail(int(bad[0]), f"its rotation is {errors[bad[0]]:.2g} off orthonormal (max |R^T R - I|; "
+                              f"up to {ROTATION_TOLERANCE:g} is re-orthonormalised)")
+        dets = np.linalg.det(T[:, :3, :3])
+        if (dets <= 0).any():
+            i = int(np.flatnonzero(dets <= 0)[0])
+            fail(i, f"its rotation is a reflection (det {dets[i]:.3g}); a right-handed rotation has det +1")
+        self._note(errors, path, lines)
+        off = errors > ROUNDING_ERROR
+        T[off, :3, :3] = nearest_rotation(T[off, :3, :3])
+        T[:, 3] = [0.0, 0.0, 0.0, 1.0]
+        return T[0] if single else T
+
+    def pose(self, T: np.ndarray, path: str | Path, line: Optional[int] = None, what: str = "pose",
+             hint: str = "") -> np.ndarray:
+        """One 4x4 transform, as :meth:`poses`."""
+        return self.poses(np.asarray(T).reshape(4, 4), path, None if line is None else [line], what, hint)
+
+    def quaternions(self, q: np.ndarray, path: str | Path, lines: Optional[Sequence[int]] = None,
+                    hint: str = "") -> np.ndarray:
+        """(N, 4) quaternions (any component order) normalised (those off by more than
+        ``ROUNDING_ERROR`` counted as repairs); DataError naming ``path`` (and ``lines[i]``) for
+        one whose squared norm is not within the tolerance of 1."""
+        q = np.array(q, dtype=np.float64).reshape(-1, 4)
+        norm2 = (q * q).sum(axis=1)
+        errors = np.abs(norm2 - 1.0)
+        bad = np.flatnonzero(~(errors <= ROTATION_TOLERANCE))      # NaN too
+        if len(bad):
+            i = int(bad[0])
+            raise DataError(path, f"not a rotation: the quaternion {' '.join(f'{v:g}' for v in q[i])} has "
+                                  f"|q|^2 = {norm2[i]:.4g} (within {ROTATION_TOLERANCE:g} of 1 it is "
+                                  f"normalised; are the columns in the right order?){hint}",
+                            line=None if lines is None else lines[i])
+        self._note(errors, path, lines)
+        return q / np.sqrt(norm2)[:, None]
+
+    def report(self) -> None:
+        """Log (once) how many rotations were repaired beyond text rounding."""
+        if self.repaired:
+            log.info("%s: re-orthonormalised %d of %d rotations read (largest error %.1e, max |R^T R - I| "
+                     "or |q^2 - 1|, at %s); errors up to %g are repaired", self.name, self.repaired,
+                     self.checked, self.largest, self.largest_at, ROTATION_TOLERANCE)
+
+
 def interpolate_poses(query_ns: np.ndarray, times_ns: np.ndarray, poses_n44: np.ndarray,
                       max_gap_ns: int) -> list[Optional[np.ndarray]]:
     """Poses at ``query_ns`` from a time series (sorted ``times_ns``): linear position and slerp.
@@ -325,8 +446,11 @@ def read_pose_table(path: Path, skips: SkipCounter, unit: str, quat_columns: lis
     keep = finite_rows(values, table, skips)
     table, times, values = table.subset(keep), times[keep], values[keep]
     keep = increasing(times, table, skips)
-    times, values = times[keep], values[keep]
-    return times, poses_from_tq(values[:, :3], values[:, quat_columns])
+    times, values, lines = times[keep], values[keep], [table.lines[i] for i in np.flatnonzero(keep)]
+    check = RotationCheck(str(path))
+    quaternions = check.quaternions(values[:, quat_columns], path, lines)
+    check.report()
+    return times, poses_from_tq(values[:, :3], quaternions)
 
 
 def read_tum_trajectory(path: Path, skips: SkipCounter) -> tuple[np.ndarray, np.ndarray]:
@@ -546,6 +670,32 @@ class Undistorter:
         return cv2.remap(depth, self.map_x, self.map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
 
 
+class DepthToColour:
+    """Resamples depth maps of a separate depth camera into the colour camera at the same pose.
+
+    For sensors whose depth comes from a second camera to which the dataset gives the colour
+    camera's pose (7-Scenes' Kinect, a folder with ``K_depth.txt``): the two differ only in
+    intrinsics and size, so the depth on a colour pixel's ray is that of the depth pixel
+    ``u_d = fx_d (u - cx) / fx + cx_d`` (``v`` alike), and z is the same in both cameras (one
+    centre, one optical axis). Nearest neighbour, so no depth is blended across edges; colour
+    pixels outside the depth camera's view get 0. Both cameras must be undistorted.
+    """
+
+    def __init__(self, depth_camera: PinholeCamera, colour_camera: PinholeCamera) -> None:
+        d, c = depth_camera, colour_camera
+        u = np.floor((np.arange(c.width) - c.cx) * d.fx / c.fx + d.cx + 0.5).astype(np.int64)
+        v = np.floor((np.arange(c.height) - c.cy) * d.fy / c.fy + d.cy + 0.5).astype(np.int64)
+        self._u_out, self._v_out = (u < 0) | (u >= d.width), (v < 0) | (v >= d.height)
+        self._u, self._v = np.clip(u, 0, d.width - 1), np.clip(v, 0, d.height - 1)
+        self.depth_camera, self.colour_camera = depth_camera, colour_camera
+
+    def __call__(self, depth: np.ndarray) -> np.ndarray:
+        out = depth[np.ix_(self._v, self._u)]
+        out[self._v_out] = 0
+        out[:, self._u_out] = 0
+        return out
+
+
 # ----------------------------------------------------------------------------- the stream
 
 @dataclass
@@ -564,7 +714,9 @@ class RecordDataset(Dataset):
     Attributes a subclass sets: ``_rig``, ``_records`` (already selected by start/stride/
     max_frames), ``skips``, and optionally ``imu`` (:class:`ImuStream`), ``undistorter``,
     ``depth_scale`` (metres per unit), ``depth_invalid``, ``depth_max_m``, ``undistort_depth``
-    (False when the depth maps already lie on the undistorted image grid).
+    (False when the depth maps already lie on the undistorted image grid), ``depth_camera``
+    (the undistorted camera the depth maps were taken with when it is not the colour one:
+    they are resampled into it with :class:`DepthToColour`).
     Override :meth:`_load` for anything unusual (resizing, registration).
     """
 
@@ -573,8 +725,12 @@ class RecordDataset(Dataset):
     def _init_stream(self, rig: SensorRig, records: list[FrameRecord], skips: SkipCounter, *,
                      imu: Optional[ImuStream] = None, undistorter: Optional[Undistorter] = None,
                      depth_scale: float = 1e-3, depth_invalid: Optional[int] = None,
-                     depth_max_m: Optional[float] = None, undistort_depth: bool = True) -> None:
+                     depth_max_m: Optional[float] = None, undistort_depth: bool = True,
+                     depth_camera: Optional[PinholeCamera] = None) -> None:
         self._rig = rig
+        self._depth_camera = depth_camera if depth_camera is not None else rig.camera
+        self._to_colour = (DepthToColour(self._depth_camera, rig.camera)
+                           if self._depth_camera != rig.camera else None)
         self._records = records
         self.skips = skips
         self.imu = imu
@@ -588,6 +744,12 @@ class RecordDataset(Dataset):
     @property
     def rig(self) -> SensorRig:
         return self._rig
+
+    @property
+    def depth_camera(self) -> PinholeCamera:
+        """The camera the depth maps were taken with (``rig.camera`` unless the loader says
+        otherwise); frames carry their depth resampled into ``rig.camera``."""
+        return getattr(self, "_depth_camera", self._rig.camera)
 
     @property
     def records(self) -> list[FrameRecord]:
@@ -608,8 +770,9 @@ class RecordDataset(Dataset):
         return (np.array([r.timestamp_ns for r in have], np.int64),
                 np.stack([r.gt_world_T_cam for r in have]))
 
-    def _check_size(self, array: np.ndarray, path: Path, what: str) -> None:
-        cam = self._rig.camera
+    def _check_size(self, array: np.ndarray, path: Path, what: str,
+                    camera: Optional[PinholeCamera] = None) -> None:
+        cam = camera if camera is not None else self._rig.camera
         if array.shape[:2] != (cam.height, cam.width):
             raise DataError(path, f"{what} is {array.shape[1]}x{array.shape[0]} but the calibration "
                                   f"says {cam.width}x{cam.height}")
@@ -627,11 +790,14 @@ class RecordDataset(Dataset):
                 self._unreadable.add(record.depth_path)
                 self.skips.add("unreadable depth map (frame kept without depth)", record.depth_path)
             elif depth is not None:
-                self._check_size(depth, record.depth_path, "depth map")
+                self._check_size(depth, record.depth_path, "depth map", self.depth_camera)
+        to_colour = getattr(self, "_to_colour", None)
         if self.undistorter is not None:
             image = self.undistorter.image(image)
-            if depth is not None and self.undistort_depth:
+            if depth is not None and self.undistort_depth and to_colour is None:
                 depth = self.undistorter.depth(depth)
+        if depth is not None and to_colour is not None:
+            depth = to_colour(depth)
         return image, depth
 
     def load_record(self, record: FrameRecord) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:

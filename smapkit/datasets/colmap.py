@@ -31,9 +31,9 @@ from typing import Optional
 
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter, Undistorter,
-                                   as_config, dataset_root, drop_missing_depth, existing_images,
-                                   first_depth_check, log, select_frames)
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, RotationCheck, SkipCounter,
+                                   Undistorter, as_config, dataset_root, drop_missing_depth,
+                                   existing_images, first_depth_check, log, select_frames)
 from smapkit.errors import DataError
 from smapkit.geometry import quat_to_rotation
 from smapkit.interfaces import PluginSpec
@@ -130,7 +130,7 @@ def read_images_text(path: Path) -> dict[int, ColmapImage]:
     lines = _data_lines(path)
     while lines and not lines[-1][1]:
         lines.pop()
-    images = {}
+    images, image_lines = {}, []
     i = 0
     while i < len(lines):
         line, text = lines[i]
@@ -149,7 +149,21 @@ def read_images_text(path: Path) -> dict[int, ColmapImage]:
         ids = np.array(_numbers(points[2::3], path, lines[i + 1][0], int), np.int64) if points else np.zeros(0, np.int64)
         images[image_id] = ColmapImage(image_id, np.array(values[:4]), np.array(values[4:7]), camera_id,
                                        " ".join(tokens[9:]), ids)
+        image_lines.append(line)
         i += 2
+    return _unit_quaternions(images, path, image_lines)
+
+
+def _unit_quaternions(images: dict[int, ColmapImage], path: Path,
+                      lines: Optional[list[int]] = None) -> dict[int, ColmapImage]:
+    """``images`` with their quaternions normalised; DataError for one far from unit norm
+    (:class:`RotationCheck`)."""
+    if images:
+        check = RotationCheck(str(path))
+        unit = check.quaternions(np.stack([im.q_wxyz for im in images.values()]), path, lines)
+        for im, q in zip(images.values(), unit):
+            im.q_wxyz = q
+        check.report()
     return images
 
 
@@ -213,7 +227,7 @@ def read_images_binary(path: Path) -> dict[int, ColmapImage]:
         r.pos += 24 * n
         ids = rows["id"].astype(np.int64)
         images[image_id] = ColmapImage(image_id, np.array(values[:4]), np.array(values[4:7]), camera_id, name, ids)
-    return images
+    return _unit_quaternions(images, path)
 
 
 def read_points_binary(path: Path) -> dict[int, np.ndarray]:

@@ -27,9 +27,9 @@ from typing import Optional
 
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, ImuStream, RecordDataset, SkipCounter, as_config,
-                                   dataset_root, image_size, imu_from_table, log, read_matrix, read_table,
-                                   require_file)
+from smapkit.datasets.base import (DatasetConfig, ImuStream, RecordDataset, RotationCheck, SkipCounter,
+                                   as_config, dataset_root, image_size, imu_from_table, log, read_matrix,
+                                   read_table, require_file)
 from smapkit.datasets.tum import TUM_DEPTH_FACTOR, read_rgbd_folder
 from smapkit.errors import DataError
 from smapkit.interfaces import PluginSpec
@@ -118,7 +118,10 @@ class Eth3dDataset(RecordDataset):
             imu = read_eth3d_imu(imu_path, cfg.imu_columns, skips)
             if cfg.imu_T_cam_file:
                 path = Path(cfg.imu_T_cam_file).expanduser()
-                imu_T_cam = read_matrix(path if path.is_absolute() else root / path, (4, 4), "4x4 imu_T_cam")
+                path = path if path.is_absolute() else root / path
+                check = RotationCheck(str(path))
+                imu_T_cam = check.pose(read_matrix(path, (4, 4), "4x4 imu_T_cam"), path, what="imu_T_cam")
+                check.report()
             else:
                 log.warning("eth3d %s: no imu_T_cam_file given; using the identity camera-IMU "
                             "extrinsic", root)

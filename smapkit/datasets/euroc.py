@@ -31,7 +31,7 @@ from typing import Optional
 import numpy as np
 
 from smapkit.datasets.base import (DatasetConfig, FrameRecord, ImuStream, RecordDataset,
-                                   SkipCounter, Undistorter, as_config, dataset_root,
+                                   RotationCheck, SkipCounter, Undistorter, as_config, dataset_root,
                                    drop_missing_depth, existing_images, first_depth_check,
                                    imu_from_table, increasing, interpolate_poses, log,
                                    read_points_ply, read_pose_table, read_table, require_file,
@@ -89,10 +89,12 @@ def _field(data: dict, key: str, path: Path, length: int | None = None):
 
 
 def _T_BS(data: dict, path: Path) -> np.ndarray:
+    """``T_BS`` as a rigid transform (rotation re-orthonormalised within the tolerance of
+    :class:`RotationCheck`, DataError beyond)."""
     T = np.array(_field(data, "T_BS", path, 16), np.float64).reshape(4, 4)
-    if not np.allclose(T[3], [0, 0, 0, 1]) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-4):
-        raise DataError(path, "T_BS is not a rigid transform (rotation not orthonormal or last row "
-                              "not 0 0 0 1)")
+    check = RotationCheck(str(path))
+    T = check.pose(T, path, what="T_BS")
+    check.report()
     return T
 
 

@@ -3,10 +3,14 @@
 Layout under ``path`` (that of ``../shared/data/hololens_office``)::
 
     images/<name>.png (or .jpg)   undistorted 8-bit RGB or gray frames, in sorted-name order
-    depth/<name>.png              optional: uint16 millimetres, 0 = invalid, same size and name
+    depth/<name>.png              optional: uint16 millimetres, 0 = invalid, same name (and size,
+                                  unless K_depth.txt)
     poses.txt                     optional: one flattened 4x4 camera-to-world pose per line,
                                   in the images' sorted-name order
     K.txt                         3x3 intrinsics of the images (required)
+    K_depth.txt                   optional: 3x3 intrinsics of the depth maps when they come from
+                                  another camera at the same pose (a Kinect's IR camera); the
+                                  depth maps may then have another size
     timestamps.txt                optional: one timestamp per line (ns integers, or seconds with
                                   a decimal point); otherwise frame i is at i / fps
 
@@ -17,7 +21,13 @@ Laying out your own data:
   ``t = -R c``): invert it. ARKit's ``ARCamera.transform`` is camera-to-world but in a camera
   frame with y up and z backwards: right-multiply it by ``diag(1, -1, -1, 1)`` to get
   smapkit's (OpenCV) camera, x right, y down, z forward.
-- Metric depth is optional; without it no depth metrics can be computed.
+- Metric depth is optional; without it no depth metrics can be computed. Depth from a
+  separate depth camera that shares the images' poses (``K_depth.txt``) is resampled into the
+  colour camera (pure intrinsics remap, nearest neighbour), so frames' ``gt_depth`` lies on the
+  image grid; ``dataset.depth_camera`` is the depth camera. Depth registered to the colour
+  images by the sensor needs no ``K_depth.txt``.
+- Rotations off orthonormal by up to 1e-2 (max |RᵀR - I|) are re-orthonormalised and
+  reported once; a pose beyond that is a DataError naming its line.
 
 The loader checks the pose convention when it can. With depth, it back-projects a frame's depth
 into a neighbour under the given poses and under their inverses; if only the inverses make the
@@ -33,15 +43,16 @@ from typing import Optional
 
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter,
-                                   as_config, dataset_root, drop_missing_depth, first_depth_check,
-                                   image_size, log, read_depth, read_matrix, read_points_ply,
-                                   read_table, select_frames)
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, RotationCheck,
+                                   SkipCounter, as_config, dataset_root, drop_missing_depth,
+                                   first_depth_check, image_size, log, read_depth, read_matrix,
+                                   read_points_ply, read_table, select_frames)
 from smapkit.errors import DataError
 from smapkit.interfaces import PluginSpec
 from smapkit.types import PinholeCamera, SensorRig
 
-LAYOUT = ("<path>/images/*.png, K.txt (3x3); optional depth/*.png (uint16 mm, same names), "
+LAYOUT = ("<path>/images/*.png, K.txt (3x3); optional depth/*.png (uint16 mm, same names; "
+          "K_depth.txt when taken with another camera), "
           "poses.txt (one flattened 4x4 camera-to-world per line, sorted-name order), timestamps.txt")
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -60,17 +71,22 @@ class FolderConfig(DatasetConfig):
 
 
 def read_poses_txt(path: Path, skips: SkipCounter) -> np.ndarray:
-    """``poses.txt``: (N, 4, 4) from one flattened 4x4 per line; DataError names a bad line."""
+    """``poses.txt``: (N, 4, 4) rigid poses from one flattened 4x4 per line (rotations
+    re-orthonormalised, :class:`RotationCheck`); DataError names a bad line."""
     table = read_table(path, 16, skips)
     values = table.floats(range(16)).reshape(-1, 4, 4)
-    for pose, line in zip(values, table.lines):
-        if not np.isfinite(pose).all():
-            raise DataError(path, "pose holds inf / NaN", line=line)
-        R = pose[:3, :3]
-        if not np.allclose(pose[3], [0, 0, 0, 1], atol=1e-6) or not np.allclose(R @ R.T, np.eye(3), atol=1e-3):
-            raise DataError(path, "not a rigid 4x4 pose (rotation not orthonormal or last row not "
-                                  "0 0 0 1); write the 16 numbers row by row", line=line)
-    return values
+    check = RotationCheck(str(path))
+    poses = check.poses(values, path, table.lines, hint="; write the 16 numbers row by row")
+    check.report()
+    return poses
+
+
+def read_intrinsics(path: Path, what: str) -> np.ndarray:
+    """A 3x3 pinhole matrix file (fx, fy > 0, last row 0 0 1)."""
+    K = read_matrix(path, (3, 3), what)
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise DataError(path, "not a 3x3 intrinsic matrix (fx, fy > 0, last row 0 0 1)")
+    return K
 
 
 def depth_agreement(depth_a: np.ndarray, depth_b: np.ndarray, camera: PinholeCamera,
@@ -131,9 +147,7 @@ class FolderDataset(RecordDataset):
         images = sorted(p for p in (root / "images").iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not images:
             raise DataError(root / "images", f"no .png/.jpg images; expected layout: {LAYOUT}")
-        K = read_matrix(root / "K.txt", (3, 3), f"3x3 intrinsics K; expected layout: {LAYOUT}")
-        if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
-            raise DataError(root / "K.txt", "not a 3x3 intrinsic matrix (fx, fy > 0, last row 0 0 1)")
+        K = read_intrinsics(root / "K.txt", f"3x3 intrinsics K; expected layout: {LAYOUT}")
 
         stamps_path = root / "timestamps.txt"
         times = (read_timestamps(stamps_path, len(images), skips) if stamps_path.is_file()
@@ -158,11 +172,16 @@ class FolderDataset(RecordDataset):
         if cfg.check_depth_units:
             first_depth_check([r.depth_path for r in records], 1e-3, "millimetres")
         height, width = image_size([r.image_path for r in records])
-        camera = PinholeCamera.from_K(K, width, height)
+        camera = depth_camera = PinholeCamera.from_K(K, width, height)
+        depth_paths = [r.depth_path for r in records if r.depth_path is not None]
+        if (root / "K_depth.txt").is_file() and depth_paths:
+            depth_h, depth_w = image_size(depth_paths)
+            depth_camera = PinholeCamera.from_K(read_intrinsics(root / "K_depth.txt", "3x3 depth intrinsics"),
+                                                depth_w, depth_h)
         if cfg.check_poses and poses_path.is_file():
-            check_pose_convention(records, camera, poses_path)
+            check_pose_convention(records, depth_camera, poses_path)
         self._init_stream(SensorRig(camera=camera), records, skips, depth_scale=1e-3,
-                          depth_max_m=cfg.depth_max_m)
+                          depth_max_m=cfg.depth_max_m, depth_camera=depth_camera)
 
     def groundtruth_points(self) -> Optional[np.ndarray]:
         if not self.config.points_file:
@@ -174,7 +193,8 @@ class FolderDataset(RecordDataset):
 
 
 def check_pose_convention(records: list[FrameRecord], camera: PinholeCamera, poses_path: Path) -> None:
-    """DataError (depth) or warning (no depth) when the poses look inverted; see the module docs."""
+    """DataError (depth) or warning (no depth) when the poses look inverted; see the module docs.
+    ``camera``: that of the depth maps (the depth camera)."""
     posed = [r for r in records if r.gt_world_T_cam is not None]
     if len(posed) < 2:
         return

@@ -33,8 +33,8 @@ from typing import Iterator, Optional
 import cv2
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, ImuStream, SkipCounter, Undistorter, as_config,
-                                   interpolate_poses, log, poses_from_tq, select_frames)
+from smapkit.datasets.base import (DatasetConfig, ImuStream, RotationCheck, SkipCounter, Undistorter,
+                                   as_config, interpolate_poses, log, poses_from_tq, select_frames)
 from smapkit.errors import DataError, SmapkitError
 from smapkit.interfaces import Dataset, PluginSpec
 from smapkit.types import Frame, ImuNoise, PinholeCamera, SensorRig
@@ -171,6 +171,9 @@ def read_camera_calibration(path: Path, camera: str = "cam0") -> tuple[PinholeCa
     if model not in ("radtan", "radial-tangential", "equidistant", "none"):
         raise DataError(path, f"distortion_model '{model}' is not supported (radtan or equidistant)")
     raw = PinholeCamera(width, height, fx, fy, cx, cy, coeffs if model != "none" else ())
+    check = RotationCheck(str(path))
+    T_cam_imu = check.pose(T_cam_imu, path, what="T_cam_imu", hint=f" (entry '{camera}')")
+    check.report()
     return raw, np.linalg.inv(T_cam_imu), "equidistant" if model == "equidistant" else "radial-tangential"
 
 
@@ -314,7 +317,11 @@ class RosbagDataset(Dataset):
         times = np.array([r[0] for r in rows], np.int64)
         keep = np.ones(len(times), bool)
         keep[1:] = np.diff(times) > 0
-        poses = poses_from_tq(np.array([r[1] for r in rows])[keep], np.array([r[2] for r in rows])[keep])
+        where = f"{self.path}:{cfg.groundtruth_topic}"
+        check = RotationCheck(where)
+        quaternions = check.quaternions(np.array([r[2] for r in rows])[keep], where)
+        check.report()
+        poses = poses_from_tq(np.array([r[1] for r in rows])[keep], quaternions)
         if not cfg.groundtruth_is_camera:
             poses = poses @ body_T_cam
         return times[keep], poses

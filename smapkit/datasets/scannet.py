@@ -17,7 +17,9 @@ K. Either way colour and depth are treated as registered, which ScanNet's export
 approximates.
 
 A frame whose pose has inf / NaN (tracking lost) or whose pose file is missing is skipped and
-counted. ScanNet has no timestamps: frame N gets ``N / fps`` seconds (``fps`` 30).
+counted. Rotations slightly off orthonormal are re-orthonormalised, reported once
+(:class:`smapkit.datasets.base.RotationCheck`); a pose far from rigid is a DataError. ScanNet
+has no timestamps: frame N gets ``N / fps`` seconds (``fps`` 30).
 """
 from __future__ import annotations
 
@@ -28,10 +30,11 @@ from typing import Optional
 import cv2
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter,
-                                   as_config, dataset_root, drop_missing_depth, existing_images,
-                                   first_depth_check, image_size, read_depth, read_image,
-                                   read_matrix, read_points_ply, require_file, select_frames)
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, RotationCheck,
+                                   SkipCounter, as_config, dataset_root, drop_missing_depth,
+                                   existing_images, first_depth_check, image_size, read_depth,
+                                   read_image, read_matrix, read_points_ply, require_file,
+                                   select_frames)
 from smapkit.errors import DataError
 from smapkit.interfaces import PluginSpec
 from smapkit.types import PinholeCamera, SensorRig
@@ -61,13 +64,20 @@ def read_intrinsics(path: Path) -> np.ndarray:
     return K
 
 
-def read_pose_file(path: Path) -> Optional[np.ndarray]:
-    """4x4 pose of a pose file; None when it holds inf / NaN (ScanNet's "no pose")."""
+def read_pose_file(path: Path, check: Optional[RotationCheck] = None) -> Optional[np.ndarray]:
+    """4x4 rigid pose of a pose file; None when it holds inf / NaN (ScanNet's "no pose").
+
+    Its rotation goes through ``check`` (:class:`RotationCheck`: re-orthonormalised within the
+    tolerance, DataError beyond); without one, a check of its own reports this file.
+    """
     pose = read_matrix(path, (4, 4), "4x4 pose")
     if not np.isfinite(pose).all():
         return None
-    if not np.allclose(pose[3], [0, 0, 0, 1], atol=1e-6):
-        raise DataError(path, "the pose's last row must be 0 0 0 1")
+    own = check is None
+    check = RotationCheck(str(path)) if own else check
+    pose = check.pose(pose, path)
+    if own:
+        check.report()
     return pose
 
 
@@ -103,7 +113,9 @@ class ScannetDataset(RecordDataset):
                    for p in colors]
         records = existing_images(select_frames(records, cfg), skips)
         if has_pose:
-            records = self._attach_poses(records, root, skips)
+            check = RotationCheck(f"scannet {root}")
+            records = self._attach_poses(records, root, skips, check)
+            check.report()
         drop_missing_depth(records, skips)
         if not records:
             raise DataError(root, "no frames to read (missing images or poses, or an empty "
@@ -125,14 +137,15 @@ class ScannetDataset(RecordDataset):
                           depth_max_m=cfg.depth_max_m)
 
     @staticmethod
-    def _attach_poses(records: list[FrameRecord], root: Path, skips: SkipCounter) -> list[FrameRecord]:
+    def _attach_poses(records: list[FrameRecord], root: Path, skips: SkipCounter,
+                      check: RotationCheck) -> list[FrameRecord]:
         kept = []
         for r in records:
             path = root / "pose" / f"{r.image_path.stem}.txt"
             if not path.is_file():
                 skips.add("pose file missing (frame skipped)", path)
                 continue
-            pose = read_pose_file(path)
+            pose = read_pose_file(path, check)
             if pose is None:
                 skips.add("invalid pose, inf/nan (frame skipped)", path)
                 continue

@@ -7,9 +7,16 @@ their ground-truth poses: 1 cm voxels, 4 cm truncation (TANDEM's CUDA TSDF), dep
 5 m (the culling range of the mesh protocol), every frame or evenly spaced frames up to
 ``max_frames``. Its mesh vertices are the ground-truth points.
 
+Depth from a separate depth camera (7-Scenes' Kinect, a folder with ``K_depth.txt``) reaches
+the fusion already resampled into the colour camera by the loader (``Frame.gt_depth`` lies on
+``Frame.camera``'s grid), so back-projecting it with ``Frame.camera`` is back-projecting the raw
+maps with the depth camera.
+
 The fusion runs once per sequence and is cached as ``<cache>/reference/<name>-<hash>.npz``
 (``$SMAPKIT_CACHE`` or ``~/.cache/smapkit``, beside the synthetic sequences); the hash covers
-the fused frames' timestamps, poses and depth and the fusion parameters.
+everything the fusion reads: the fused frames' timestamps, poses, depth maps (their bytes) and
+cameras (size and intrinsics), the dataset's depth camera, the frame stride and the fusion
+parameters (voxel size, truncation, depth range, frame budget).
 """
 from __future__ import annotations
 
@@ -24,10 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from smapkit.interfaces import Dataset
-from smapkit.types import Mesh
+from smapkit.types import Mesh, PinholeCamera
 
 log = logging.getLogger(__name__)
-FORMAT = "smapkit-reference-1"
+FORMAT = "smapkit-reference-2"
 
 
 @dataclass(frozen=True)
@@ -62,15 +69,27 @@ def _frames_with_depth(dataset: Dataset, stride: int):
             yield frame
 
 
+def _camera_key(camera: PinholeCamera | None) -> list | None:
+    if camera is None:
+        return None
+    return [int(camera.width), int(camera.height), *(round(float(v), 9) for v in
+                                                     (camera.fx, camera.fy, camera.cx, camera.cy)),
+            [round(float(d), 12) for d in camera.distortion]]
+
+
 def _fingerprint(dataset: Dataset, params: ReferenceParams, stride: int) -> tuple[str, int]:
-    digest = hashlib.sha1(json.dumps({"format": FORMAT, **asdict(params), "stride": stride}).encode())
+    """(cache key, frames fused): a hash of everything :func:`fuse_reference_mesh` reads."""
+    depth_camera = getattr(dataset, "depth_camera", None)     # None: a Dataset-like object without it
+    digest = hashlib.sha1(json.dumps({"format": FORMAT, **asdict(params), "stride": stride,
+                                      "depth_camera": _camera_key(depth_camera)}).encode())
     count = 0
     for frame in _frames_with_depth(dataset, stride):
-        depth = np.asarray(frame.gt_depth, np.float32)
+        depth = np.ascontiguousarray(frame.gt_depth, np.float32)
         digest.update(np.int64(frame.timestamp_ns).tobytes())
         digest.update(np.round(np.asarray(frame.gt_world_T_cam, np.float64), 6).tobytes())
-        digest.update(np.array([depth.shape[0], depth.shape[1], float(np.nansum(depth)),
-                                float(np.count_nonzero(depth))], np.float64).tobytes())
+        digest.update(json.dumps(_camera_key(frame.camera)).encode())
+        digest.update(np.array(depth.shape, np.int64).tobytes())
+        digest.update(depth.tobytes())
         count += 1
     return digest.hexdigest()[:16], count
 

@@ -8,9 +8,10 @@ from omegaconf import OmegaConf
 from scipy.spatial.transform import Rotation
 
 from smapkit.datasets import base
-from smapkit.datasets.base import (DatasetConfig, ImuStream, SkipCounter, Table, as_config,
-                                   check_depth_units, dataset_root, increasing, interpolate_poses,
-                                   nearest_within, read_table, select_frames)
+from smapkit.datasets.base import (ROTATION_TOLERANCE, DatasetConfig, DepthToColour, ImuStream,
+                                   RotationCheck, SkipCounter, Table, as_config, check_depth_units,
+                                   dataset_root, increasing, interpolate_poses, nearest_within,
+                                   read_table, select_frames)
 from smapkit.errors import DataError, SmapkitError
 
 LOADERS = ["euroc", "tum", "scannet", "sevenscenes", "eth3d", "folder", "synthetic"]
@@ -163,3 +164,77 @@ def test_undistorter_keeps_K_and_maps_inside_for_barrel_distortion():
     assert (und.map_y >= 0).all() and (und.map_y <= 479).all()
     assert abs(und.map_x[240, 376] - 376) < 1.0            # centre barely moves
     assert abs(und.map_x[240, 0] - 0) > 20                  # edges move inwards
+
+
+def _off_by(error: float) -> np.ndarray:
+    """A pose whose rotation is ``error`` off orthonormal (max |R^T R - I|), det > 1."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.2, -0.4, 1.0]).as_matrix() @ np.diag([np.sqrt(1 + error), 1.0, 1.0])
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    return T
+
+
+def test_rotation_check_repairs_within_the_tolerance_and_reports_once(tmp_path, caplog):
+    from smapkit.pipeline_policy import is_rigid
+
+    check = RotationCheck("my dataset")
+    near = _off_by(3.8e-4)                                          # 7-Scenes redkitchen's worst
+    fixed = check.poses(np.stack([near, _off_by(0.0), _off_by(0.9 * ROTATION_TOLERANCE)]), tmp_path / "p.txt",
+                        lines=[3, 4, 5])
+    assert all(is_rigid(T, atol=1e-9) for T in fixed)
+    np.testing.assert_allclose(fixed[0], near, atol=2e-4)           # moved by about half the error
+    np.testing.assert_array_equal(fixed[1], _off_by(0.0))           # a rigid pose is kept as read
+    with caplog.at_level(logging.INFO, logger="smapkit.datasets"):
+        check.report()
+    notes = [r.getMessage() for r in caplog.records]
+    assert len(notes) == 1 and "my dataset: re-orthonormalised 2 of 3 rotations" in notes[0]
+    assert "9.0e-03" in notes[0] and "p.txt:5" in notes[0]
+    caplog.clear()
+    RotationCheck("nothing to say").report()
+    assert caplog.records == []
+
+
+@pytest.mark.parametrize("how, problem", [("scaled", "off orthonormal"), ("beyond", "off orthonormal"),
+                                          ("reflection", "reflection"), ("last row", "last row"),
+                                          ("nan", "inf / NaN")])
+def test_rotation_check_refuses_what_is_far_from_rigid(tmp_path, how, problem):
+    T = _off_by(0.0)
+    if how == "scaled":
+        T[:3, :3] *= 1.1
+    elif how == "beyond":
+        T = _off_by(1.1 * ROTATION_TOLERANCE)
+    elif how == "reflection":
+        T[:3, :3] = -T[:3, :3]
+    elif how == "last row":
+        T[3, 0] = 0.1
+    else:
+        T[0, 0] = np.nan
+    with pytest.raises(DataError, match=rf"p.txt:7: not a rigid T_BS: .*{problem}") as err:
+        RotationCheck("x").poses(np.stack([_off_by(0.0), T]), tmp_path / "p.txt", lines=[6, 7], what="T_BS")
+    assert "\n" not in str(err.value)
+
+
+def test_rotation_check_quaternions(tmp_path):
+    check = RotationCheck("q")
+    q = np.array([[0.0, 0.0, 0.0, 1.0002], [0.1, 0.2, 0.3, 0.927]])
+    unit = check.quaternions(q, tmp_path / "gt.txt", [2, 3])
+    np.testing.assert_allclose(np.linalg.norm(unit, axis=1), 1.0)
+    np.testing.assert_allclose(unit[0], [0, 0, 0, 1])
+    for bad in ([0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 2.0], [0.0, 0.0, np.nan, 1.0]):
+        with pytest.raises(DataError, match=r"gt.txt:3: not a rotation: the quaternion"):
+            check.quaternions(np.array([[0.0, 0.0, 0.0, 1.0], bad]), tmp_path / "gt.txt", [2, 3])
+
+
+def test_depth_to_colour_is_an_intrinsics_remap():
+    from smapkit.types import PinholeCamera
+
+    colour = PinholeCamera(64, 48, 50.0, 50.0, 31.5, 23.5)
+    same = DepthToColour(colour, colour)
+    depth = np.random.default_rng(0).random((48, 64)).astype(np.float32)
+    np.testing.assert_array_equal(same(depth), depth)               # identical cameras: unchanged
+    half = PinholeCamera(32, 24, 25.0, 25.0, 15.5, 11.5)            # the same view at half the size
+    up = DepthToColour(half, colour)(depth[::2, ::2].copy())
+    assert up.shape == (48, 64) and (up > 0).all()
+    narrow = PinholeCamera(64, 48, 60.0, 60.0, 31.5, 23.5)          # narrower view: colour border empty
+    out = DepthToColour(narrow, colour)(np.ones((48, 64), np.float32))
+    assert (out[:, 0] == 0).all() and (out[24, 10:54] == 1).all()

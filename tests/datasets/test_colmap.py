@@ -158,3 +158,17 @@ def test_check_reports_the_model_scale(sequence, tmp_path, capsys):
     assert main(["dataset=colmap", f"dataset.path={tmp_path}", "dataset.scale=0.01"]) == 0
     text = capsys.readouterr().out
     assert "WARN  scale" in text and "dataset.scale=" in text
+
+
+def test_a_quaternion_far_from_unit_is_refused(sequence, tmp_path):
+    frames, camera = sequence
+    write_images(tmp_path, frames)
+    write_text_model(tmp_path, frames, camera)
+    images = tmp_path / "sparse" / "0" / "images.txt"
+    lines = images.read_text().splitlines()
+    tokens = lines[5].split()                                   # image 3 (line 6)
+    tokens[1:5] = [repr(2 * float(v)) for v in tokens[1:5]]     # |q| = 2
+    lines[5] = " ".join(tokens)
+    images.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"images.txt:6: .*quaternion"):
+        ColmapDataset(ColmapConfig(path=str(tmp_path)))

@@ -83,3 +83,28 @@ def test_bad_imu_rows(tmp_path):
     (root / "imu.txt").write_text("\n".join(lines) + "\n")
     with pytest.raises(DataError, match="imu.txt:8"):
         Eth3dDataset(Eth3dConfig(path=str(root)))
+
+
+#: a rotation error as in real calibration / pose files (7-Scenes redkitchen: max |R^T R - I| 3.8e-4)
+NEAR = np.eye(3) + np.array([[1.9e-4, 1e-4, 0.0], [1e-4, 1.5e-4, 0.0], [0.0, 0.0, 1.5e-4]])
+
+
+def test_imu_T_cam_file_slightly_off_is_repaired_far_off_refused(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    from smapkit.pipeline_policy import is_rigid
+
+    root = make_eth3d(tmp_path / "s", frames=2)
+    truth = np.eye(4)
+    truth[:3, :3] = Rotation.from_rotvec([0.0, 0.1, -1.5]).as_matrix()
+    truth[:3, 3] = [0.02, -0.01, 0.005]
+    off = truth.copy()
+    off[:3, :3] = truth[:3, :3] @ NEAR
+    np.savetxt(root / "imu_T_cam.txt", off)
+    ds = Eth3dDataset(Eth3dConfig(path=str(root), imu_T_cam_file="imu_T_cam.txt"))
+    assert is_rigid(ds.rig.imu_T_cam, atol=1e-9)
+    np.testing.assert_allclose(ds.rig.imu_T_cam, truth, atol=1e-9)
+    off[:3, :3] = truth[:3, :3] @ np.array([[1, 0.05, 0], [0, 1, 0], [0, 0, 1]])   # sheared
+    np.savetxt(root / "imu_T_cam.txt", off)
+    with pytest.raises(DataError, match=r"imu_T_cam.txt: not a rigid imu_T_cam"):
+        Eth3dDataset(Eth3dConfig(path=str(root), imu_T_cam_file="imu_T_cam.txt"))

@@ -308,3 +308,40 @@ def test_depth_in_wrong_units_is_refused(tmp_path):
         EurocDataset(EurocConfig(path=str(root)))
     ds = EurocDataset(EurocConfig(path=str(root), check_depth_units=False))
     assert next(iter(ds)).gt_depth.max() == pytest.approx(30.0)
+
+
+#: a rotation error as in real calibration / pose files (7-Scenes redkitchen: max |R^T R - I| 3.8e-4)
+NEAR = np.eye(3) + np.array([[1.9e-4, 1e-4, 0.0], [1e-4, 1.5e-4, 0.0], [0.0, 0.0, 1.5e-4]])
+
+
+def _cam_yaml_with_T_BS(T: np.ndarray) -> str:
+    rows = ",\n         ".join(", ".join(repr(float(v)) for v in row) for row in T)
+    start = CAM_YAML.index("  data: [")
+    end = CAM_YAML.index("]", start) + 1
+    return CAM_YAML[:start] + f"  data: [{rows}]" + CAM_YAML[end:]
+
+
+def test_T_BS_slightly_off_orthonormal_is_repaired_far_off_refused(tmp_path):
+    from smapkit.pipeline_policy import is_rigid
+
+    root = make_euroc(tmp_path)
+    yaml_path = root / "mav0" / "cam0" / "sensor.yaml"
+    truth = np.array([[0.0, -1.0, 0.0, 0.1], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    off = truth.copy()
+    off[:3, :3] = truth[:3, :3] @ NEAR
+    yaml_path.write_text(_cam_yaml_with_T_BS(off))
+    ds = EurocDataset(EurocConfig(path=str(root)))
+    assert is_rigid(ds.rig.imu_T_cam, atol=1e-9)
+    np.testing.assert_allclose(ds.rig.imu_T_cam, truth, atol=1e-9)
+    off[:3, :3] = truth[:3, :3] * 1.1
+    yaml_path.write_text(_cam_yaml_with_T_BS(off))
+    with pytest.raises(DataError, match=r"cam0/sensor.yaml: not a rigid T_BS"):
+        EurocDataset(EurocConfig(path=str(root)))
+
+
+def test_groundtruth_quaternion_far_from_unit_is_refused(tmp_path):
+    rows = [f"{T0 + i * FRAME_NS},{i * 0.1},0,0,1,0,0,0" for i in range(6)]
+    rows[3] = f"{T0 + 3 * FRAME_NS},0.3,0,0,0.5,0,0,0"            # |q| = 0.5: a wrong column?
+    root = make_euroc(tmp_path, gt_rows=rows)
+    with pytest.raises(DataError, match=r"state_groundtruth_estimate0/data.csv:5: .*quaternion"):
+        EurocDataset(EurocConfig(path=str(root)))

@@ -153,3 +153,61 @@ def test_depth_not_in_millimetres(tmp_path):
     cv2.imwrite(str(root / "depth" / "000.png"), np.full((48, 64, 3), 20, np.uint8))
     with pytest.raises(DataError, match="16-bit"):
         FolderDataset(FolderConfig(path=str(root)))
+
+
+#: a rotation error as in real pose files (7-Scenes redkitchen: max |R^T R - I| 3.8e-4)
+NEAR = np.eye(3) + np.array([[1.9e-4, 1e-4, 0.0], [1e-4, 1.5e-4, 0.0], [0.0, 0.0, 1.5e-4]])
+
+
+def test_poses_slightly_off_orthonormal_load_as_rigid_poses(source, tmp_path):
+    from smapkit.pipeline_policy import is_rigid
+
+    root = _copy_layout(source, tmp_path / "mine")
+    truth = np.loadtxt(root / "poses.txt").reshape(-1, 4, 4)
+    off = truth.copy()
+    off[:, :3, :3] = truth[:, :3, :3] @ NEAR
+    assert not any(is_rigid(p) for p in off)
+    np.savetxt(root / "poses.txt", off.reshape(-1, 16))
+    ds = FolderDataset(FolderConfig(path=str(root)))
+    for r, t in zip(ds.records, truth):
+        assert is_rigid(r.gt_world_T_cam, atol=1e-9)
+        np.testing.assert_allclose(r.gt_world_T_cam, t, atol=1e-4)   # the source's own error is ~1e-5
+    sheared = truth.copy()
+    sheared[5, :3, :3] = truth[5, :3, :3] @ np.array([[1, 0.05, 0], [0, 1, 0], [0, 0, 1]])
+    np.savetxt(root / "poses.txt", sheared.reshape(-1, 16))
+    with pytest.raises(DataError, match=r"poses.txt:6: not a rigid pose"):
+        FolderDataset(FolderConfig(path=str(root)))
+
+
+def test_k_depth_gives_a_depth_camera_and_depth_in_the_colour_camera(tmp_path):
+    """Depth from another camera (K_depth.txt, another size) at the colour camera's pose is
+    resampled onto the colour image along the same rays."""
+    root = tmp_path / "f"
+    (root / "images").mkdir(parents=True)
+    (root / "depth").mkdir()
+    K = np.array([[50, 0, 31.7], [0, 52, 23.9], [0, 0, 1]])
+    K_depth = np.array([[40, 0, 19.3], [0, 41, 14.2], [0, 0, 1]])
+    np.savetxt(root / "K.txt", K)
+    np.savetxt(root / "K_depth.txt", K_depth)
+    v_d, u_d = np.mgrid[0:30, 0:40]
+    depth = (1000 + 10 * u_d + v_d).astype(np.uint16)               # each depth pixel its own value
+    for i in range(2):
+        cv2.imwrite(str(root / "images" / f"{i:03d}.png"), np.zeros((48, 64, 3), np.uint8))
+        cv2.imwrite(str(root / "depth" / f"{i:03d}.png"), depth)
+    ds = FolderDataset(FolderConfig(path=str(root)))
+    cam, dcam = ds.rig.camera, ds.depth_camera
+    assert (cam.width, cam.height, cam.fx, cam.cx) == (64, 48, 50, 31.7)
+    assert (dcam.width, dcam.height, dcam.fx, dcam.fy, dcam.cx, dcam.cy) == (40, 30, 40, 41, 19.3, 14.2)
+    got = next(iter(ds)).gt_depth
+    assert got.shape == (48, 64)
+    v, u = np.mgrid[0:48, 0:64]
+    ud = np.floor((u - 31.7) * 40 / 50 + 19.3 + 0.5).astype(int)
+    vd = np.floor((v - 23.9) * 41 / 52 + 14.2 + 0.5).astype(int)
+    inside = (ud >= 0) & (ud < 40) & (vd >= 0) & (vd < 30)
+    expected = np.where(inside, (1000 + 10 * ud + vd) / 1000, 0)
+    np.testing.assert_allclose(got, expected, atol=1e-6)
+    assert 0.5 < inside.mean() < 1
+    # without K_depth.txt the depth maps must be on the colour grid
+    (root / "K_depth.txt").unlink()
+    with pytest.raises(DataError, match=r"depth map is 40x30 but the calibration says 64x48"):
+        list(FolderDataset(FolderConfig(path=str(root))))

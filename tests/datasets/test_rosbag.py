@@ -110,3 +110,32 @@ def test_kalibr_camchain_and_check(sequence, tmp_path, capsys):
     text = capsys.readouterr().out
     assert code == 0, text
     assert "12 frames over" in text and "(gravity)" in text and "12/12 frames have a ground-truth pose" in text
+
+
+#: a rotation error as in real calibration / pose files (7-Scenes redkitchen: max |R^T R - I| 3.8e-4)
+NEAR = np.eye(3) + np.array([[1.9e-4, 1e-4, 0.0], [1e-4, 1.5e-4, 0.0], [0.0, 0.0, 1.5e-4]])
+
+
+def _camchain(cam, T_cam_imu) -> str:
+    rows = ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in T_cam_imu)
+    return ("cam0:\n  camera_model: pinhole\n  distortion_model: radtan\n  distortion_coeffs: [0.0, 0.0, 0.0, 0.0]\n"
+            f"  intrinsics: [{cam.fx!r}, {cam.fy!r}, {cam.cx!r}, {cam.cy!r}]\n  resolution: [{cam.width}, {cam.height}]\n"
+            f"  T_cam_imu: [{rows}]\n  rostopic: /cam0/image_raw\n")
+
+
+def test_camchain_T_cam_imu_slightly_off_is_repaired_far_off_refused(sequence, tmp_path):
+    from smapkit.pipeline_policy import is_rigid
+
+    frames, ds = sequence
+    write_bag(tmp_path / "s.bag", frames[:3])
+    truth = np.linalg.inv(ds.rig.imu_T_cam)
+    off = truth.copy()
+    off[:3, :3] = truth[:3, :3] @ NEAR
+    (tmp_path / "camchain.yaml").write_text(_camchain(ds.rig.camera, off))
+    bag = RosbagDataset(RosbagConfig(path=str(tmp_path / "s.bag"), calibration=str(tmp_path / "camchain.yaml")))
+    assert is_rigid(bag.rig.imu_T_cam, atol=1e-9)
+    np.testing.assert_allclose(bag.rig.imu_T_cam, ds.rig.imu_T_cam, atol=1e-6)
+    off[:3, :3] = truth[:3, :3] * 1.1
+    (tmp_path / "camchain.yaml").write_text(_camchain(ds.rig.camera, off))
+    with pytest.raises(DataError, match=r"camchain.yaml: not a rigid T_cam_imu"):
+        RosbagDataset(RosbagConfig(path=str(tmp_path / "s.bag"), calibration=str(tmp_path / "camchain.yaml")))

@@ -95,3 +95,34 @@ def test_reads_the_synthetic_training_export(tmp_path):
     assert frames[0].image.shape == (48, 64, 3) and frames[0].gt_depth.shape == (48, 64)
     assert ds.rig.camera.fx == pytest.approx(0.6099 * 64, rel=1e-4)
     assert all(f.gt_world_T_cam is not None for f in frames)
+
+
+#: a rotation error as in real exported pose files (7-Scenes redkitchen: max |R^T R - I| 3.8e-4)
+NEAR = np.eye(3) + np.array([[1.9e-4, 1e-4, 0.0], [1e-4, 1.5e-4, 0.0], [0.0, 0.0, 1.5e-4]])
+
+
+def test_pose_files_slightly_off_orthonormal_load_as_rigid_poses(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    from smapkit.pipeline_policy import is_rigid
+
+    root = make_scannet(tmp_path / "s", frames=3)
+    truth = np.eye(4)
+    truth[:3, :3] = Rotation.from_rotvec([0.3, -0.1, 0.2]).as_matrix()
+    truth[:3, 3] = [1.0, 2.0, 0.5]
+    off = truth.copy()
+    off[:3, :3] = truth[:3, :3] @ NEAR
+    assert not is_rigid(off)
+    np.savetxt(root / "pose" / "1.txt", off)
+    ds = ScannetDataset(ScannetConfig(path=str(root)))
+    pose = ds.records[1].gt_world_T_cam
+    assert is_rigid(pose, atol=1e-9)
+    np.testing.assert_allclose(pose, truth, atol=1e-9)
+
+
+def test_a_pose_file_far_from_rigid_is_one_clear_error(tmp_path):
+    root = make_scannet(tmp_path / "s", frames=3)
+    scaled = np.diag([1.1, 1.1, 1.1, 1.0])
+    np.savetxt(root / "pose" / "2.txt", scaled)
+    with pytest.raises(DataError, match=r"pose/2.txt: not a rigid pose.*R\^T R"):
+        ScannetDataset(ScannetConfig(path=str(root)))

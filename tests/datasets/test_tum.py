@@ -110,3 +110,19 @@ def test_bad_groundtruth_rows(tmp_path):
     (root / "groundtruth.txt").write_text("\n".join(lines) + "\n")
     with pytest.raises(DataError, match="groundtruth.txt:5: timestamp .* is earlier"):
         TumDataset(TumConfig(path=str(root)))
+
+
+def test_groundtruth_quaternions_are_normalised_or_refused(tmp_path):
+    from smapkit.pipeline_policy import is_rigid
+
+    root = make_tum(tmp_path / "rgbd_dataset_freiburg1_xyz")
+    lines = (root / "groundtruth.txt").read_text().splitlines()
+    lines = [line.replace(" 0 0 0 1", " 0.0002 0 0 1.0002") if not line.startswith("#") else line
+             for line in lines]                              # 4 decimals: |q| off 1 by 2e-4
+    (root / "groundtruth.txt").write_text("\n".join(lines) + "\n")
+    ds = TumDataset(TumConfig(path=str(root)))
+    assert all(is_rigid(r.gt_world_T_cam, atol=1e-9) for r in ds.records)
+    lines[4] = lines[4].replace(" 0.0002 0 0 1.0002", " 0 0 0 2")      # not a unit quaternion
+    (root / "groundtruth.txt").write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"groundtruth.txt:5: .*quaternion"):
+        TumDataset(TumConfig(path=str(root)))

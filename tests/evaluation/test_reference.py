@@ -73,3 +73,52 @@ def test_runner_scores_real_data_against_the_reference(recording, tmp_path, monk
     assert "sensor depth" in out["mesh"]["reference"] and out["mesh"]["fscore"] > 0.5
     cfg.evaluation.reference_mesh = False
     assert "mesh" not in runner.score(cfg, dataset, views, None, [], mesh)
+
+
+def test_the_cache_key_covers_the_intrinsics(recording, tmp_path):
+    """The same depth and poses with other intrinsics fuse another reference, not the cached one."""
+    import shutil
+
+    dataset, _ = recording
+    ref = sensor_depth_reference(dataset, tmp_path, PARAMS)
+    other_root = tmp_path / "room_other_K"
+    shutil.copytree(dataset.root, other_root)
+    K = np.loadtxt(other_root / "K.txt")
+    K[0, 0] *= 1.1
+    K[1, 1] *= 1.1
+    np.savetxt(other_root / "K.txt", K)
+    other = sensor_depth_reference(FolderDataset(FolderConfig(path=str(other_root))), tmp_path, PARAMS)
+    assert other.path != ref.path
+    assert len(other.points) != len(ref.points) or not np.allclose(other.points, ref.points)
+
+
+def test_the_reference_back_projects_with_the_depth_camera(tmp_path):
+    """Depth rendered with intrinsics A (``K_depth.txt``), images with B (``K.txt``), both at the
+    same pose (7-Scenes' Kinect setup): the frames' depth is B's and the reference lies on the
+    true surface, which it does only if the depth is back-projected with A."""
+    from scipy.spatial import cKDTree
+
+    from smapkit._o3d import open3d
+    from smapkit.geometry import raycast_depth
+    from smapkit.types import PinholeCamera
+
+    o3d = open3d()
+    frames, synthetic = small_sequence()
+    frames = frames[::4]
+    B = frames[0].camera
+    A = PinholeCamera(B.width, B.height, B.fx * 1.15, B.fy * 1.15, B.cx + 2.0, B.cy - 1.5)  # cf. 585 vs 525
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(
+        o3d.io.read_triangle_mesh(str(synthetic.mav0 / "mesh0" / "data.ply"))))
+    root = write_folder(tmp_path / "kinect", frames)
+    for i, f in enumerate(frames):
+        depth_a = raycast_depth(scene, A, f.gt_world_T_cam)
+        cv2.imwrite(str(root / "depth" / f"{i:05d}.png"), np.round(depth_a * 1000).astype(np.uint16))
+    np.savetxt(root / "K_depth.txt", A.K)
+    dataset = FolderDataset(FolderConfig(path=str(root)))
+    for f, g in zip(frames, dataset):                       # the depth is on the colour camera's grid
+        both = (f.gt_depth > 0) & (g.gt_depth > 0)
+        assert both.mean() > 0.7 and np.median(np.abs(g.gt_depth[both] - f.gt_depth[both])) < 0.01
+    ref = sensor_depth_reference(dataset, tmp_path, PARAMS)
+    dist, _ = cKDTree(synthetic.groundtruth_points()).query(ref.points)
+    assert len(ref.points) > 1000 and np.median(dist) < 0.02
