@@ -6,6 +6,7 @@ report, and the Markdown of a metrics table.
 """
 from __future__ import annotations
 
+import re
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -59,9 +60,23 @@ def select_rows(specs: list[RowSpec], wanted: str | None) -> list[RowSpec]:
 DEADLINE: list[float] = []   # time.monotonic() after which rows are not started (``--budget-s``)
 
 
+# resolve_weights' message for a weights file that does not exist (an untrained ablation preset, say)
+_MISSING_WEIGHTS = re.compile(r"weights file (?P<path>.+?) not found")
+NOT_TRAINED = "weights not trained"
+
+
+def missing_weights(exc: Exception) -> str | None:
+    """The path of the weights file whose absence ``exc`` reports, or None: only that error
+    makes a row "unavailable"; a file that exists but is broken is a failure."""
+    found = _MISSING_WEIGHTS.search(str(exc))
+    return found["path"] if found and not Path(found["path"]).is_file() else None
+
+
 def run_row(label: str, dataset: str, overrides: list[str], run_dir: Path, **extra) -> dict:
-    """Run one configuration into ``run_dir``; a row with ``status`` ok, unavailable (the
-    plugin, its weights or the data are missing: the SmapkitError's message) or failed.
+    """Run one configuration into ``run_dir``; a row with ``status`` ok, unavailable (only
+    when a weights file does not exist: reason ``weights not trained: <the SmapkitError>``)
+    or failed (any other error, a SmapkitError included: an unreadable or mismatched weights
+    file, a bad override, a missing plugin; traceback in ``run_dir/error.txt``).
     ``extra`` (key, difficulty, seed, run, ...) is copied into the row."""
     from smapkit.config import compose_config
     from smapkit.errors import SmapkitError
@@ -82,14 +97,21 @@ def run_row(label: str, dataset: str, overrides: list[str], run_dir: Path, **ext
         _write_hydra_files(run_dir, cfg, run_overrides)
         metrics = adapt(run_overrides, adapt_options, run_dir) if adapt_options else run(cfg, run_dir)
     except SmapkitError as exc:
+        if missing_weights(exc) is None:
+            return _failed(row, run_dir, exc)
         print(f"[tables]   unavailable: {exc}", flush=True)
-        return row | {"status": "unavailable", "reason": str(exc)}
+        return row | {"status": "unavailable", "reason": f"{NOT_TRAINED}: {exc}"}
     except Exception as exc:  # reported as a row, with the traceback in the run folder
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "error.txt").write_text(traceback.format_exc())
-        print(f"[tables]   failed: {type(exc).__name__}: {exc}", flush=True)
-        return row | {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
+        return _failed(row, run_dir, exc)
     return row | {"status": "ok", "metrics": kept(metrics)}
+
+
+def _failed(row: dict, run_dir: Path, exc: Exception) -> dict:
+    """A "failed" row for ``exc``, its traceback in ``run_dir/error.txt``."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "error.txt").write_text("".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
+    print(f"[tables]   failed: {type(exc).__name__}: {exc}", flush=True)
+    return row | {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
 
 
 def _write_hydra_files(run_dir: Path, cfg, overrides: list[str]) -> None:

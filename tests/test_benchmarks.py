@@ -19,7 +19,22 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLES = ROOT / "benchmarks" / "tables.py"
-STATUSES = {"ok", "unavailable"}  # "failed" would be a bug in a plugin or the harness
+SHIPPED = ("spa.pt", "simplerecon.pt")   # weights/ ships these; weights/ablations/*.pt are not trained yet
+
+
+def assert_ran(row: dict) -> None:
+    """A row is "ok"; "unavailable" only for the documented reason, a weights file that is not
+    trained yet (an ablation preset under weights/ablations/). Anything else (a broken weights
+    file, a plugin or harness error, a row of shipped weights that did not run) fails."""
+    if row["status"] == "ok":
+        return
+    assert row["status"] == "unavailable" and row["reason"].startswith("weights not trained: "), row
+    missing = Path(re.search(r"weights file (.+?) not found", row["reason"])[1])
+    assert missing.parent.name == "ablations" and not missing.is_file(), row
+
+
+def test_the_network_rows_weights_ship():
+    assert all((ROOT / "weights" / name).is_file() for name in SHIPPED)
 
 
 def tables(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -54,11 +69,11 @@ def test_mvs_tables_have_every_row_on_every_dataset(quick):
     assert datasets[0] == "synthetic seed 1001"
     assert [r["row"] for r in depth["rows"]] == labels * len(datasets)
     for row in depth["rows"] + mesh["rows"]:
-        assert row["status"] in STATUSES, row
+        assert_ran(row)   # every quick row uses shipped weights: all are "ok"
         assert "tracker=groundtruth" in row["overrides"]
         if row["status"] == "ok":
             assert set(row["values"]) and all(v is None or isinstance(v, float) for v in row["values"].values())
-        else:  # a missing plugin or weights file is a row saying so
+        else:  # an untrained weights file is a row saying so
             assert row["values"] is None and row["reason"]
     by_label = {r["row"]: r for r in depth["rows"] if r["dataset"] == datasets[0]}
     assert by_label["planesweep"]["status"] == "ok" and by_label["prior alone (completer=interp)"]["status"] == "ok"
@@ -93,25 +108,32 @@ def test_mapping_table_scores_vio_and_monocular_runs(quick):
     assert list(agg) == keys and all(e["difficulty"] == "medium" for e in agg.values())
     assert [agg[k]["total"] for k in keys] == [2, 2, 1, 1, 1, 1]   # quick: the network rows run once
     runs = result["runs"]
-    assert len(runs) == 8 and all(r["status"] in STATUSES for r in runs)
+    assert len(runs) == 8
+    for r in runs:
+        assert_ran(r)
     assert {"tracker=gtsam_vio", "completer=spa", "mvs=spa"} <= set({r["key"]: r["overrides"] for r in runs}["ours"])
     for r in runs:
         assert "evaluation.depth_max=3" in r["overrides"] and f"seed={r['run']}" in r["overrides"]
-    for key, align in (("vio_planesweep", "se3"), ("vo_planesweep", "sim3")):
+    # (alignment, ATE limit m, AbsRel limit) on the quick medium seed-1001 sequence, 3 m cap:
+    # vio_planesweep measured ATE 0.097 m, AbsRel 0.239 / 0.242 (runs 0 / 1); limits 0.15 m, 0.30
+    # vo_planesweep measured ATE 0.012 m (Sim3), AbsRel 0.078 / 0.081; limits 0.03 m, 0.12
+    limits = {"vio_planesweep": ("se3", 0.15, 0.30), "vo_planesweep": ("sim3", 0.03, 0.12)}
+    for key, (align, max_ate, max_abs_rel) in limits.items():
         mine = [r for r in runs if r["key"] == key and r["status"] == "ok"]
         assert mine, (key, [r.get("reason") for r in runs if r["key"] == key])
         for r in mine:
             m = r["metrics"]
-            assert m["trajectory"]["align"] == align and 0 < m["trajectory"]["ate_rmse_m"] < 0.5
+            assert m["trajectory"]["align"] == align and 0 < m["trajectory"]["ate_rmse_m"] < max_ate, m["trajectory"]
             assert {"depth", "depth_fused", "mesh"} <= set(m)
-            assert 0 < m["depth"]["abs_rel"] < 1 and 0 <= m["mesh"]["fscore"] <= 1
+            assert 0 < m["depth"]["abs_rel"] < max_abs_rel and 0 <= m["mesh"]["fscore"] <= 1, m["depth"]
         values = agg[key]["values"]
         ate = [r["metrics"]["trajectory"]["ate_rmse_m"] for r in mine]
         assert values["trajectory"]["ate_rmse_m"] == pytest.approx(sum(ate) / len(ate))
         assert agg[key]["ok"] == len(mine) and set(values) == {"depth", "depth_fused", "mesh", "trajectory"}
     for e in agg.values():
-        if e["values"] is None:   # a row whose plugin or weights are missing says so
-            assert e["status"] == "unavailable" and e["reason"] and f"{e['row']} | 0/1 | unavailable" in md
+        assert_ran(e)
+        if e["values"] is None:   # a row whose weights are not trained says so
+            assert e["reason"] and f"{e['row']} | 0/1 | unavailable" in md
     for title in ("## Mapping system", "(fused)", "ATE (m)", "within 3 m", "### Against the paper's pattern"):
         assert title in md
     links = _linked_pictures(quick / "results", md, "mapping")
@@ -174,6 +196,26 @@ def test_rows_choice_and_merge(monkeypatch):
     assert [(r["row"], r["status"], r["difficulty"], r["run"]) for r in missing] == [("N", "not run", "easy", 0),
                                                                                     ("M", "not run", "easy", 0)]
     assert missing[1]["reason"] == "make it with `python benchmarks/tables.py mapping --rows m`"
+
+
+def test_a_broken_weights_file_is_a_failed_row_and_a_missing_one_not_trained(monkeypatch, tmp_path):
+    """Only a weights file that does not exist makes a row "unavailable"; a corrupt one (here
+    the spa weights pointed at garbage) is "failed", which the quick tables' check rejects."""
+    runs_mod = _module(monkeypatch, "table_runs")
+    monkeypatch.setenv("SMAPKIT_CACHE", str(tmp_path / "cache"))
+    tiny = ["dataset.width=64", "dataset.height=48", "dataset.duration_s=0.5", "tracker=groundtruth",
+            "completer=interp", "pipeline.parallel=false", "progress.enabled=false"]
+    corrupt = tmp_path / "spa.pt"
+    corrupt.write_bytes(b"not a torch file")
+    broken = runs_mod.run_row("spa", "tiny", [*tiny, "mvs=spa", f"mvs.weights={corrupt}"], tmp_path / "broken")
+    assert broken["status"] == "failed" and "not a readable weights file" in broken["reason"], broken
+    assert "SmapkitError" in (tmp_path / "broken" / "error.txt").read_text()
+    with pytest.raises(AssertionError):
+        assert_ran(broken)
+    untrained = runs_mod.run_row("abl", "tiny", [*tiny, "mvs=spa", "mvs.weights=ablations/never_trained.pt"],
+                                 tmp_path / "untrained")
+    assert untrained["status"] == "unavailable" and "not trained yet" in untrained["reason"], untrained
+    assert_ran(untrained)
 
 
 def test_rows_rerun_merges_into_the_committed_report(quick, tmp_path):
