@@ -145,6 +145,7 @@ def _module(monkeypatch, name: str):
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, module)   # a dataclass looks its module up there
     spec.loader.exec_module(module)
     return module
 
