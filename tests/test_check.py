@@ -42,7 +42,8 @@ def test_a_checked_euroc_folder_maps(sequence, tmp_path):
                           "pipeline.max_frames=20"])
     metrics = run(cfg, tmp_path / "run")
     assert metrics["dataset"] == "euroc" and metrics["frames"] == 20 and metrics["mapped_keyframes"] > 0
-    assert (tmp_path / "run" / "mesh.glb").is_file() and metrics["mesh"]["fscore"] > 0
+    # measured F 0.185 on this sequence (20 frames, 16 planes at 64 x 48); limit 0.14
+    assert (tmp_path / "run" / "mesh.glb").is_file() and metrics["mesh"]["fscore"] > 0.14, metrics["mesh"]
 
 
 def test_imu_in_g_is_a_failure_with_its_fix(sequence, tmp_path, capsys):

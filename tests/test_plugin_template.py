@@ -46,7 +46,7 @@ def test_selected_with_plus_mvs(template_env, tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["plugins"]["mvs"] == "prior_smooth" and metrics["mapped_keyframes"] > 0
-    assert 0 < metrics["depth"]["abs_rel"] < 0.5
+    assert 0 < metrics["depth"]["abs_rel"] < 0.13, metrics["depth"]   # measured 0.098 on this sequence; limit 0.13
 
 
 def test_the_template_passes_its_shared_suite(template_env):

@@ -70,7 +70,8 @@ def test_runner_scores_real_data_against_the_reference(recording, tmp_path, monk
     cfg = OmegaConf.create({"evaluation": {"depth_max": None, "mesh_samples": 20000, "mesh_threshold": 0.05,
                                            "trajectory_align": "se3", "reference_mesh": True}, "seed": 0})
     out = runner.score(cfg, dataset, views, None, [], mesh)
-    assert "sensor depth" in out["mesh"]["reference"] and out["mesh"]["fscore"] > 0.5
+    # measured F 0.972 on this sequence (a reference 2 % too deep gives 0.60); limit 0.9
+    assert "sensor depth" in out["mesh"]["reference"] and out["mesh"]["fscore"] > 0.9, out["mesh"]
     cfg.evaluation.reference_mesh = False
     assert "mesh" not in runner.score(cfg, dataset, views, None, [], mesh)
 
