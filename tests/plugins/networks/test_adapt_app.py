@@ -9,6 +9,7 @@ import torch
 from smapkit import adapt
 from smapkit.config import compose_config
 from smapkit.errors import SmapkitError
+from smapkit.runner import run
 from smapkit_plugins.networks.checkpoint import read_weights, save_weights
 from smapkit_plugins.networks.completion import CompletionNet
 from smapkit_plugins.networks.mvs import MVSNet
@@ -51,12 +52,14 @@ def test_windows_carry_no_ground_truth():
 
 
 def test_adapt_writes_weights_report_and_a_mapping_run(small_weights, tmp_path):
+    """Adapted on the first 30 frames (1.5 s) of the 3 s sequence and mapped there; then the
+    last 30 frames, which adaptation never saw, are mapped with the weights before and after."""
     out = tmp_path / "run"
-    rc = adapt.main([*_run_args(small_weights), "adapt.steps=6", "adapt.lr=1e-3", "adapt.log_every=3",
-                     f"adapt.out={out}"])
+    rc = adapt.main([*_run_args(small_weights), "dataset.max_frames=30", "adapt.steps=12", "adapt.lr=1e-3",
+                     "adapt.log_every=4", f"adapt.out={out}"])
     assert rc == 0
     report = json.loads((out / "adapt.json").read_text())
-    assert report["windows"] > 0 and [h["step"] for h in report["history"]] == [1, 3, 6]
+    assert report["windows"] > 0 and [h["step"] for h in report["history"]] == [1, 4, 8, 12]
     assert report["after"]["loss"] < report["before"]["loss"]
     adapted = read_weights(out / "adapted.pt")
     assert set(adapted["modules"]) == {"completion", "mvs"} and "adapted" in adapted["meta"]
@@ -64,8 +67,14 @@ def test_adapt_writes_weights_report_and_a_mapping_run(small_weights, tmp_path):
                if not torch.equal(v, read_weights(small_weights)["modules"]["mvs"]["state_dict"][k])]
     assert changed, "adaptation left the MVS weights unchanged"
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["plugins"]["mvs"] == "spa" and metrics["mapped_keyframes"] > 0
+    assert metrics["plugins"]["mvs"] == "spa" and metrics["mapped_keyframes"] > 0 and metrics["frames"] == 30
     assert "abs_rel" in metrics["depth"]
+    held_out = {name: run(compose_config([*_run_args(weights), "dataset.start=30"]), tmp_path / name)
+                for name, weights in (("before", small_weights), ("after", out / "adapted.pt"))}
+    assert all(m["frames"] == 30 and m["mapped_keyframes"] > 0 for m in held_out.values())
+    before, after = (held_out[k]["depth"]["abs_rel"] for k in ("before", "after"))
+    # measured held-out AbsRel 0.695 -> 0.251 (x0.36) on this sequence; limit x0.7
+    assert after < 0.7 * before, (before, after)
 
 
 def test_adapt_needs_an_adaptable_mvs(capsys, tmp_path):

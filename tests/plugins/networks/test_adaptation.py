@@ -1,11 +1,16 @@
-"""The self-supervised loss prefers the true depth, and adaptation lowers it."""
+"""The self-supervised loss prefers the true depth, and adaptation lowers it and the depth
+error on later frames it did not see."""
 from __future__ import annotations
 
+import numpy as np
+import pytest
 import torch
 import torch.nn.functional as F
 
+from smapkit.interfaces import keyframe_windows
+from smapkit.testing import build, small_sequence, without_ground_truth
 from smapkit_plugins.networks.adaptation import (AdaptOptions, adapt_networks, photometric_error,
-                                                 self_supervised_loss, warp_into_reference)
+                                                 self_supervised_loss, warp_into_reference, window_sample)
 from smapkit_plugins.networks.completion import CompletionNet
 from smapkit_plugins.networks.mvs import MVSNet
 
@@ -38,12 +43,47 @@ def test_sparse_term_is_zero_where_depth_matches_the_points(batch):
                                 AdaptOptions())["sparse"] > 0.15
 
 
-def test_adaptation_lowers_the_loss_on_its_windows(window):
+@pytest.fixture(scope="module")
+def windows():
+    """The small sequence's keyframe windows in time order (as a mapping run makes them)."""
+    _, dataset = small_sequence()
+    return [w for w in keyframe_windows(dataset, build("tracker", "groundtruth"), build("keyframes", "penalty"))
+            if w.sources]
+
+
+def abs_rel(completion, mvs, windows) -> float:
+    """Mean AbsRel of the networks' depth against each reference keyframe's ground truth."""
+    completion.eval()
+    mvs.eval()
+    errors = []
+    with torch.no_grad():
+        for w in windows:
+            s = window_sample(w, 64, 96, max_sources=3)
+            prior = completion(s.images[:, 0], s.sparse)
+            depth = mvs(s.images, s.K, s.poses, prior.depth_b1hw, list(prior.features)).depth_b1hw
+            gt = F.interpolate(torch.from_numpy(np.ascontiguousarray(w.reference.gt_depth))[None, None],
+                               size=depth.shape[-2:], mode="nearest")
+            valid = gt > 0
+            errors.append(float(((depth - gt).abs()[valid] / gt[valid]).mean()))
+    return float(np.mean(errors))
+
+
+def test_adaptation_improves_depth_on_later_frames_it_did_not_see(windows):
+    """Adapted on the first five windows (no ground truth), scored on the later ones: every
+    keyframe of the adaptation windows precedes every held-out reference."""
+    adapt_on, held_out = windows[:5], windows[5:]
+    assert len(held_out) >= 3
+    first_held = min(w.reference.keyframe_id for w in held_out)
+    assert all(k.keyframe_id < first_held for w in adapt_on for k in (w.reference, *w.sources))
     torch.manual_seed(0)
     completion = CompletionNet(SMALL_COMPLETION)
     mvs = MVSNet(small_mvs(volume="prior", fuse="decoder", prior_residual=True,
                            prior_feature_channels=completion.feature_channels))
-    result = adapt_networks(completion, mvs, [window], 64, 96, AdaptOptions(steps=15, lr=1e-3, log_every=5),
-                            torch.device("cpu"))
+    before = abs_rel(completion, mvs, held_out)
+    result = adapt_networks(completion, mvs, [without_ground_truth(w) for w in adapt_on], 64, 96,
+                            AdaptOptions(steps=15, lr=1e-3, log_every=5), torch.device("cpu"))
+    after = abs_rel(completion, mvs, held_out)
     assert result["after"]["loss"] < result["before"]["loss"]
     assert [h["step"] for h in result["history"]] == [1, 5, 10, 15]
+    # measured held-out AbsRel 0.696 -> 0.224 (x0.32; 0.620 -> 0.184 with init seed 1); limit x0.6
+    assert after < 0.6 * before, (before, after)
