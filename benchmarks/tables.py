@@ -15,8 +15,9 @@ Rows: ``mvs=planesweep``; the prior alone (``mvs=prior``: the completer's depth 
 through, scored and fused like any MVS depth) of ``completer=interp`` and ``completer=spa``;
 ``mvs=simplerecon``; ``completer=spa mvs=spa``; and ``spa`` adapted to each sequence by
 ``python -m smapkit.adapt`` (self-supervised, the sequence's images, poses and sparse points
-only; then mapped with the adapted weights). A row whose plugin or weights are missing is a
-row saying so (its SmapkitError), never dropped.
+only; then mapped with the adapted weights). A row whose weights file does not exist is
+"unavailable" (``weights not trained: ...``); any other error, a broken weights file included,
+is a "failed" row with its reason; no row is dropped.
 
 Data: held-out synthetic scenes (``SYNTHETIC_SEEDS``, fixed here, never used for training or
 tuning: the training sets use seeds 0 and 500 of ``smapkit.world.training``) and the shared
