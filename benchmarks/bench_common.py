@@ -1,6 +1,6 @@
 """What every benchmark report starts with, written once: the command, date, commit and
 machine header, the JSON + Markdown writing into ``benchmarks/results/``, and the progress
-of a benchmark's outer loop (:mod:`smapkit.progress`: a bar on a terminal, else a log line
+of a benchmark's outer loop (:mod:`smapkit.core.progress`: a bar on a terminal, else a log line
 with the count and ETA every 10 s).
 
 Benchmarks run as scripts (``python benchmarks/<name>.py``), so Python puts this folder on
@@ -93,8 +93,8 @@ def markdown_table(columns: list[str], rows: list[list]) -> list[str]:
 
 
 def show_progress() -> None:
-    """Let ``smapkit.progress``'s lines through in a script that logs only warnings, or nothing."""
-    logger = logging.getLogger("smapkit.progress")
+    """Let ``smapkit.core.progress``'s lines through in a script that logs only warnings, or nothing."""
+    logger = logging.getLogger("smapkit.core.progress")
     if logger.level == logging.NOTSET:          # a script that silenced it keeps it silent
         logger.setLevel(logging.INFO)
     if not logging.getLogger().handlers:
@@ -102,16 +102,16 @@ def show_progress() -> None:
 
 
 def progress(total: int | None, desc: str, unit: str = "run"):
-    """The :class:`smapkit.progress.Progress` of a benchmark loop: ``update()`` after each run."""
-    from smapkit.progress import Progress
+    """The :class:`smapkit.core.progress.Progress` of a benchmark loop: ``update()`` after each run."""
+    from smapkit.core.progress import Progress
 
     show_progress()
     return Progress(total, desc, unit)
 
 
 def track(items, desc: str, unit: str = "run", total: int | None = None):
-    """``for item in track(runs, "vio"):``: :func:`smapkit.progress.track` with its lines shown."""
-    from smapkit.progress import track as progress_track
+    """``for item in track(runs, "vio"):``: :func:`smapkit.core.progress.track` with its lines shown."""
+    from smapkit.core.progress import track as progress_track
 
     show_progress()
     return progress_track(items, total, desc, unit)

@@ -42,7 +42,7 @@ def _timed(fn, *args, **kwargs):
 
 
 def bench_exports(frames, fuser, work: Path) -> dict:
-    from smapkit import export
+    from smapkit.mapping import export
 
     for f in frames[::4]:
         fuser.integrate(f.gt_depth, f.image, f.camera, f.gt_world_T_cam)
@@ -62,8 +62,8 @@ def bench_exports(frames, fuser, work: Path) -> dict:
 
 
 def bench_viewer(frames, dataset, mesh, work: Path) -> dict:
-    from smapkit.types import TrackingResult
-    from smapkit.viewer import RerunViewer, ViewerOptions
+    from smapkit.core.types import TrackingResult
+    from smapkit.mapping.viewer import RerunViewer, ViewerOptions
 
     viewer = RerunViewer(ViewerOptions(name="rerun", image_every=1), work, dataset)
     t0 = time.perf_counter()
@@ -83,7 +83,7 @@ def bench_rosbag(frames, calibration: Path, work: Path) -> dict:
 
     from smapkit.datasets.rosbag import RosbagConfig, RosbagDataset
     from smapkit.datasets.rosbag_write import write_bag
-    from smapkit.types import Frame
+    from smapkit.core.types import Frame
 
     gray = [Frame(f.index, f.timestamp_ns, cv2.cvtColor(f.image, cv2.COLOR_RGB2GRAY), f.camera, f.imu,
                   f.gt_world_T_cam) for f in frames]
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
-    from smapkit.registry import default_registry
+    from smapkit.core.registry import default_registry
 
     width, height = (128, 96) if a.quick else (512, 384)
     dataset = SyntheticDataset(SyntheticConfig(width=width, height=height, duration_s=a.seconds))

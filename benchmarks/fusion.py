@@ -39,7 +39,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: see tests/c
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from smapkit.types import Mesh  # noqa: E402
+from smapkit.core.types import Mesh  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 HOLOLENS = ROOT.parent / "shared" / "data" / "hololens_office"
@@ -47,8 +47,8 @@ log = logging.getLogger("fusion-benchmark")
 
 
 def fusers(voxel: float = 0.02, **torch_options):
-    from smapkit_plugins.open3d_fuser import Open3DFuser, Open3DFuserConfig
-    from smapkit_plugins.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
+    from smapkit_plugins.fusers.open3d_tsdf import Open3DFuser, Open3DFuserConfig
+    from smapkit_plugins.fusers.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
 
     return {"open3d": Open3DFuser(Open3DFuserConfig(voxel_size=voxel)),
             "torch_tsdf": TorchTSDFFuser(TorchTSDFConfig(voxel_size=voxel, **torch_options))}
@@ -107,8 +107,8 @@ def bench_speed(frames, label: str) -> list[dict]:
 # --- long sequence -----------------------------------------------------------------------
 def long_sequence_inputs(seconds: float, keyframe_hz: float = 1.0, width: int = 256, height: int = 192):
     """Depth of a long synthetic camera path, ray-cast from the world's mesh."""
-    from smapkit._o3d import open3d
-    from smapkit.geometry import raycast_depth
+    from smapkit.core.o3d import open3d
+    from smapkit.core.geometry import raycast_depth
     from smapkit.world.scene import generate_scene
     from smapkit.world.sequence import SequenceConfig, sequence_camera
     from smapkit.world.trajectory import TrajectoryConfig, make_trajectory
@@ -130,8 +130,8 @@ def long_sequence_inputs(seconds: float, keyframe_hz: float = 1.0, width: int = 
 def bench_long(seconds: float, full_every: int, tolerance: float = 0.005) -> dict:
     """Both fusers on one long path; torch_tsdf twice: exact incremental meshing and with
     ``mesh_tolerance``."""
-    from smapkit_plugins.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
-    from smapkit_plugins.torch_tsdf.meshing import IncrementalMesher
+    from smapkit_plugins.fusers.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
+    from smapkit_plugins.fusers.torch_tsdf.meshing import IncrementalMesher
 
     fs = fusers()
     fs["torch_tsdf tol"] = TorchTSDFFuser(TorchTSDFConfig(mesh_tolerance=tolerance))
@@ -230,9 +230,9 @@ class Recorder:
 
 def record_pipeline(overrides: list[str]):
     """Run tracking + MVS once; the keyframes with their MVS depth and what was fused."""
-    from smapkit.config import compose_config
-    from smapkit.pipeline import Pipeline
-    from smapkit.runner import build_stage
+    from smapkit.mapping.config import compose_config
+    from smapkit.mapping.pipeline import Pipeline
+    from smapkit.mapping.runner import build_stage
 
     cfg = compose_config(overrides)
     stages = {g: build_stage(cfg, g)[1] for g in ("dataset", "tracker", "keyframes", "completer", "mvs")}
@@ -262,8 +262,8 @@ FUSED_VARIANTS = {
 def bench_fused(label: str, overrides: list[str], reference_points) -> dict:
     from smapkit.evaluation.depth import DepthAccumulator
     from smapkit.evaluation.mesh import evaluate_mesh
-    from smapkit_plugins.open3d_fuser import Open3DFuser, Open3DFuserConfig
-    from smapkit_plugins.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
+    from smapkit_plugins.fusers.open3d_tsdf import Open3DFuser, Open3DFuserConfig
+    from smapkit_plugins.fusers.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
 
     result, recorder, dataset = record_pipeline(overrides)
     kfs = [m.keyframe for m in result.mapped]
@@ -316,14 +316,14 @@ def bench_replay(run_dir: Path) -> dict:
     every variant; depth scored on all pixels and on the pixels the MVS depth covers."""
     from omegaconf import OmegaConf
 
-    from smapkit.config import compose_config
+    from smapkit.mapping.config import compose_config
     from smapkit.evaluation import io as run_io
     from smapkit.evaluation.depth import DepthAccumulator
     from smapkit.evaluation.mesh import evaluate_mesh
     from smapkit.evaluation.reference import sensor_depth_reference
-    from smapkit.runner import build_dataset
-    from smapkit_plugins.open3d_fuser import Open3DFuser, Open3DFuserConfig
-    from smapkit_plugins.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
+    from smapkit.mapping.runner import build_dataset
+    from smapkit_plugins.fusers.open3d_tsdf import Open3DFuser, Open3DFuserConfig
+    from smapkit_plugins.fusers.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
 
     overrides = list(OmegaConf.load(run_dir / ".hydra" / "overrides.yaml"))
     dataset = build_dataset(compose_config(overrides))
@@ -471,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown(merged))
         return 0
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    for noisy in ("smapkit.datasets", "smapkit.progress", "smapkit.world"):
+    for noisy in ("smapkit.datasets", "smapkit.core.progress", "smapkit.world"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
     sections = set(a.sections.split(","))
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,

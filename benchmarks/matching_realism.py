@@ -60,8 +60,8 @@ class KeyframeScores:
 
 def run_case(overrides: list[str], work: Path) -> dict:
     """Per-keyframe scores of one configuration, summarised."""
-    from smapkit.config import compose_config
-    from smapkit.runner import run
+    from smapkit.mapping.config import compose_config
+    from smapkit.mapping.runner import run
 
     scores = KeyframeScores()
     run(compose_config([*COMMON, *overrides]), work, observers=[scores])

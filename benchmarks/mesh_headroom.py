@@ -28,8 +28,8 @@ import numpy as np
 
 from bench_common import ROOT, RESULTS, header, header_markdown, markdown_table, track, write_results
 from smapkit.evaluation.depth import resize_nearest
-from smapkit.geometry import backproject, invert_pose, project, transform_points
-from smapkit.types import PinholeCamera
+from smapkit.core.geometry import backproject, invert_pose, project, transform_points
+from smapkit.core.types import PinholeCamera
 
 NEIGHBOURS = 5
 ORACLE = (0.02, 0.05)
@@ -77,9 +77,9 @@ def score_masks(run_dir: Path, label: str) -> list[dict]:
     """Re-fuse ``run_dir``'s keyframes under every mask; one row per mask."""
     from omegaconf import OmegaConf
 
-    from smapkit.config import compose_config
+    from smapkit.mapping.config import compose_config
     from smapkit.evaluation import io as run_io
-    from smapkit.runner import build_dataset, build_stage, score
+    from smapkit.mapping.runner import build_dataset, build_stage, score
 
     cfg = compose_config(list(OmegaConf.load(run_dir / ".hydra" / "overrides.yaml")))
     dataset = build_dataset(cfg)

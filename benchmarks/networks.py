@@ -44,8 +44,8 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     from smapkit_plugins.networks.completion import CompletionNet
     from smapkit_plugins.networks.losses import completion_loss, mvs_loss
     from smapkit_plugins.networks.mvs import MVSNet, MVSNetConfig
-    from smapkit_plugins.planesweep import PlaneSweep, PlaneSweepConfig
-    from smapkit.types import DepthPrior, Keyframe, KeyframeWindow, Observations, PinholeCamera
+    from smapkit_plugins.mvs.planesweep import PlaneSweep, PlaneSweepConfig
+    from smapkit.core.types import DepthPrior, Keyframe, KeyframeWindow, Observations, PinholeCamera
     from smapkit_plugins.networks.plugins import SpaMVSConfig, refining_sweep
 
     dev = torch.device(device)

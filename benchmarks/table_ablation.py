@@ -62,7 +62,7 @@ def run_sweep(sweep_dir: Path, swept: list[str], quick: bool, duration_s: float 
     sweep_dir.mkdir(parents=True, exist_ok=True)
     (sweep_dir / "console.txt").write_text(done.stdout + done.stderr)
     if not any(sweep_dir.glob("*/.hydra/overrides.yaml")):
-        from smapkit.errors import SmapkitError
+        from smapkit.core.errors import SmapkitError
         raise SmapkitError(f"the sweep {' '.join(swept)} made no job (status {done.returncode}): "
                            f"{(done.stderr.strip().splitlines() or ['?'])[-1]} (console: {sweep_dir / 'console.txt'})")
     return sweep_dir
@@ -77,7 +77,7 @@ def collect_sweep(sweep_dir: Path) -> list[dict]:
     jobs = sorted((p for p in sweep_dir.iterdir() if (p / ".hydra" / "overrides.yaml").is_file()),
                   key=lambda p: (int(p.name.split("_")[0]) if p.name.split("_")[0].isdigit() else 1 << 30, p.name))
     if not jobs:
-        from smapkit.errors import SmapkitError
+        from smapkit.core.errors import SmapkitError
         raise SmapkitError(f"{sweep_dir}: no job folders with .hydra/overrides.yaml (is it a Hydra multirun folder?)")
     overrides = {p: list(yaml.safe_load((p / ".hydra" / "overrides.yaml").read_text()) or []) for p in jobs}
     common = set.intersection(*(set(o) for o in overrides.values()))

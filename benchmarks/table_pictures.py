@@ -5,9 +5,9 @@
   the caption);
 - meshes from one fixed viewpoint per dataset: every row's fused mesh, moved into the
   ground-truth frame by its trajectory alignment, and the ground-truth mesh when the dataset
-  has one, ray-cast with ``smapkit.export.render_mesh_image`` (the run folders' ``mesh.png``
+  has one, ray-cast with ``smapkit.mapping.export.render_mesh_image`` (the run folders' ``mesh.png``
   renderer);
-- trajectories against the ground truth: ``smapkit.export.plot_trajectory_png`` with the
+- trajectories against the ground truth: ``smapkit.mapping.export.plot_trajectory_png`` with the
   row's alignment (Sim3 for monocular rows).
 """
 from __future__ import annotations
@@ -111,7 +111,7 @@ def depth_panel(run_dir: Path, frames: dict, out_png: Path, count: int = 3, dept
 
 def _keyframes(run_dir: Path) -> list:
     """The run's keyframe records sorted by time ([] when it wrote none)."""
-    from smapkit.errors import SmapkitError
+    from smapkit.core.errors import SmapkitError
     from smapkit.evaluation.io import read_keyframes
 
     try:
@@ -140,7 +140,7 @@ def alignment_of(run_dir: Path, align: str):
     """The similarity that moves the run's map into the ground-truth frame: its keyframe poses
     (those the map was fused with) aligned to the GT poses (``align``: se3 or sim3); None
     without ground truth or with fewer than 3 keyframes."""
-    from smapkit.errors import SmapkitError
+    from smapkit.core.errors import SmapkitError
     from smapkit.evaluation.trajectory import align_trajectories
 
     _, gt = _trajectory(run_dir)
@@ -157,8 +157,8 @@ def alignment_of(run_dir: Path, align: str):
 
 def trajectory_plot(run_dir: Path, out_png: Path, align: str, up) -> bool:
     """Write the run's trajectory (from its first keyframe on) against its ground truth
-    (``align``: se3 or sim3) with ``smapkit.export.plot_trajectory_png``."""
-    from smapkit.export import plot_trajectory_png
+    (``align``: se3 or sim3) with ``smapkit.mapping.export.plot_trajectory_png``."""
+    from smapkit.mapping.export import plot_trajectory_png
 
     est, gt = _trajectory(run_dir)
     if est is None or not len(est[0]):
@@ -171,7 +171,7 @@ def trajectory_plot(run_dir: Path, out_png: Path, align: str, up) -> bool:
 def fixed_view(world_T_cam: np.ndarray, width: int = 320, height: int = 240, fov_deg: float = 100.0):
     """``(camera, world_T_cam)``: a wide-angle camera at a ground-truth pose (the middle of the
     dataset's ground-truth trajectory), one viewpoint for every row of a dataset."""
-    from smapkit.types import PinholeCamera
+    from smapkit.core.types import PinholeCamera
 
     f = 0.5 * width / np.tan(np.radians(fov_deg) / 2)
     return PinholeCamera(width, height, f, f, (width - 1) / 2, (height - 1) / 2), np.asarray(world_T_cam, np.float64)
@@ -183,8 +183,8 @@ def mesh_tile(label: str, mesh_path: Path, alignment, view, out_png: Path) -> bo
     import cv2
 
     from smapkit.evaluation.io import read_mesh_ply
-    from smapkit.export import render_mesh_image
-    from smapkit.types import Mesh
+    from smapkit.mapping.export import render_mesh_image
+    from smapkit.core.types import Mesh
 
     if view is None or not Path(mesh_path).is_file():
         return False
@@ -202,8 +202,8 @@ def add_pictures(rows: list[dict], out_dir: Path, folder: str, trajectories: boo
     ``out_dir/folder``: per row a depth panel, its mesh from the dataset's fixed viewpoint and
     (``trajectories``) its trajectory; their paths relative to ``out_dir`` go into
     ``row["pictures"]``. Returns ``{dataset: {"gt_mesh": path}}`` for datasets with a GT mesh."""
-    from smapkit.config import compose_config
-    from smapkit.runner import build_dataset
+    from smapkit.mapping.config import compose_config
+    from smapkit.mapping.runner import build_dataset
 
     per_dataset: dict = {}
     for ds in dict.fromkeys(r["dataset"] for r in rows):

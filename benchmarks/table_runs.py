@@ -1,6 +1,6 @@
 """Running and collecting the rows of ``benchmarks/tables.py``: one row is one configuration
-of the framework, run through ``smapkit.runner.run`` with a config composed by
-``smapkit.config.compose_config`` (the CLI's path); its ``metrics.json`` groups become the
+of the framework, run through ``smapkit.mapping.runner.run`` with a config composed by
+``smapkit.mapping.config.compose_config`` (the CLI's path); its ``metrics.json`` groups become the
 row's values. Also: choosing rows (``--rows``), merging a partial re-run into a committed
 report, and the Markdown of a metrics table.
 """
@@ -49,7 +49,7 @@ def select_rows(specs: list[RowSpec], wanted: str | None) -> list[RowSpec]:
         elif name in keys:
             chosen.add(name)
         else:
-            from smapkit.errors import SmapkitError
+            from smapkit.core.errors import SmapkitError
             raise SmapkitError(f"--rows: unknown row '{name}' (rows of this table: {', '.join(sorted(keys))}, "
                                "or networks / classical)")
     return [s for s in specs if s.key in chosen]
@@ -78,9 +78,9 @@ def run_row(label: str, dataset: str, overrides: list[str], run_dir: Path, **ext
     or failed (any other error, a SmapkitError included: an unreadable or mismatched weights
     file, a bad override, a missing plugin; traceback in ``run_dir/error.txt``).
     ``extra`` (key, difficulty, seed, run, ...) is copied into the row."""
-    from smapkit.config import compose_config
-    from smapkit.errors import SmapkitError
-    from smapkit.runner import run
+    from smapkit.mapping.config import compose_config
+    from smapkit.core.errors import SmapkitError
+    from smapkit.mapping.runner import run
 
     row = {"row": label, "dataset": dataset, **extra, "overrides": overrides, "run_dir": str(run_dir)}
     if DEADLINE and time.monotonic() > DEADLINE[0]:

@@ -1,5 +1,5 @@
 """The paper's tables from smapkit itself: every row is a configuration of the framework, run
-through ``smapkit.runner.run`` with a config composed by ``smapkit.config.compose_config``
+through ``smapkit.mapping.runner.run`` with a config composed by ``smapkit.mapping.config.compose_config``
 (the CLI's path), and each run's ``metrics.json`` is collected into the table.
 
     python benchmarks/tables.py mvs [--quick]        # "MVS depth" (Table 1) and "MVS mesh" (Table 2)
@@ -238,7 +238,7 @@ def _report(name: str, title: str, meta: dict, result: dict, body: list[str], ou
 def _settings_check(previous: dict, settings: dict, stem: str) -> None:
     old = previous.get("settings")
     if old is not None and {k: old.get(k) for k in settings} != json.loads(json.dumps(settings)):
-        from smapkit.errors import SmapkitError
+        from smapkit.core.errors import SmapkitError
         raise SmapkitError(f"--rows merges into {stem}.json, made with settings {old}; these are {settings}: "
                            "use the same --seeds/--runs/--duration/--depth-cap, or run every row (no --rows)")
 
@@ -318,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     temporary = a.work is None
     work = Path(tempfile.mkdtemp(prefix="smapkit-tables-")) if temporary else a.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
-    from smapkit.errors import SmapkitError
+    from smapkit.core.errors import SmapkitError
     try:
         size = dict(QUICK if a.quick else FULL)
         if a.seeds:

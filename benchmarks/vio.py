@@ -38,8 +38,8 @@ DEFAULT_TRACKERS = "gtsam_vio,gtsam_vo,groundtruth"
 
 def run_tracker(name: str, frames, rig, gt) -> dict:
     from smapkit.evaluation.trajectory import align_trajectories, ate_from_alignment
-    from smapkit.interfaces import KeyframeMap
-    from smapkit.registry import default_registry
+    from smapkit.core.interfaces import KeyframeMap
+    from smapkit.core.registry import default_registry
 
     reg = default_registry()
     spec = reg.get("tracker", name)
@@ -100,8 +100,8 @@ def memory_run(duration: float, width: int, height: int, every_s: float = 30.0) 
     released as the pipeline releases them. Samples the process's resident memory, the map's
     keyframe count and the bytes of arrays it still holds every ``every_s`` seconds of sensor time."""
     from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
-    from smapkit.interfaces import KeyframeMap
-    from smapkit.registry import default_registry
+    from smapkit.core.interfaces import KeyframeMap
+    from smapkit.core.registry import default_registry
 
     scene, traj = HELD_OUT[0]
     ds = SyntheticDataset(SyntheticConfig(scene_seed=scene, trajectory_seed=traj, difficulty="medium",

@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smapkit.types import PinholeCamera
+from smapkit.core.types import PinholeCamera
 from smapkit.world import image_stats
 from smapkit.world.render import Renderer
 from smapkit.world.render import PhotometricConfig, PhotometricDrift

@@ -1,1 +1,1 @@
-"""smapkit's Hydra configs, installed as the package ``smapkit_conf`` (see smapkit.config.CONF_DIR)."""
+"""smapkit's Hydra configs, installed as the package ``smapkit_conf`` (see smapkit.mapping.config.CONF_DIR)."""

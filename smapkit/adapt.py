@@ -25,8 +25,8 @@ import sys
 import time
 from pathlib import Path
 
-from smapkit.errors import SmapkitError
-from smapkit.progress import Progress
+from smapkit.core.errors import SmapkitError
+from smapkit.core.progress import Progress
 
 log = logging.getLogger("smapkit.adapt")
 
@@ -51,8 +51,8 @@ def split_arguments(argv: list[str]) -> tuple[list[str], dict[str, str], dict[st
 def collect_windows(cfg, registry=None) -> list:
     """Every keyframe window the configured tracker and selector make on the dataset, with
     the keyframes' ground truth removed (``gt_depth`` and ``gt_world_T_cam`` are None)."""
-    from smapkit.interfaces import keyframe_windows
-    from smapkit.runner import build_dataset, build_stage
+    from smapkit.core.interfaces import keyframe_windows
+    from smapkit.mapping.runner import build_dataset, build_stage
 
     dataset = build_dataset(cfg, registry)
     _, tracker = build_stage(cfg, "tracker", registry)
@@ -83,8 +83,8 @@ def _blind(keyframe):
 
 def adapt(run_overrides: list[str], options: dict[str, str], out_dir: Path) -> dict:
     """Collect, adapt, map; returns the mapping run's metrics."""
-    from smapkit.config import compose_config
-    from smapkit.runner import build_stage, run
+    from smapkit.mapping.config import compose_config
+    from smapkit.mapping.runner import build_stage, run
 
     cfg = compose_config(run_overrides)
     mvs_name, mvs = build_stage(cfg, "mvs")

@@ -30,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-from smapkit.errors import SmapkitError
+from smapkit.core.errors import SmapkitError
 
 GRAVITY = 9.81
 
@@ -234,7 +234,7 @@ def check_motion(report: Report, gt: Optional[tuple[np.ndarray, np.ndarray]]) ->
     """Median speed and turn rate of the ground-truth poses ``gt = (ts (N,) ns, (N, 4, 4))``."""
     if gt is None or len(gt[0]) < 3:
         return
-    from smapkit.geometry import rotation_angle_deg
+    from smapkit.core.geometry import rotation_angle_deg
 
     ts, poses = gt
     dt = np.diff(np.asarray(ts, np.int64)) * 1e-9
@@ -287,8 +287,8 @@ def check_dataset(dataset, frames_to_read: int = 40) -> Report:
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-    from smapkit.config import compose_config
-    from smapkit.runner import build_dataset
+    from smapkit.mapping.config import compose_config
+    from smapkit.mapping.runner import build_dataset
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or any(a in ("-h", "--help") for a in argv):
@@ -325,7 +325,7 @@ def main(argv: Optional[list[str]] = None) -> int:
 
 def hint_for(exc: Exception, overrides: list[str]) -> str:
     """The pointer a loader's one-line DataError gets on the command line."""
-    from smapkit.errors import DataError
+    from smapkit.core.errors import DataError
 
     dataset = [o for o in overrides if o.lstrip("+").split("=", 1)[0].split(".")[0] == "dataset"]
     if not isinstance(exc, DataError) or not dataset:

@@ -21,11 +21,11 @@ import threading
 from contextlib import contextmanager
 from pathlib import Path
 
-from smapkit.config import (CONF_DIR, PRIMARY_CONFIG, check_composes, normalise_overrides, register_schema,
+from smapkit.mapping.config import (CONF_DIR, PRIMARY_CONFIG, check_composes, normalise_overrides, register_schema,
                             validate_overrides)
 from smapkit.check import hint_for
-from smapkit.errors import SmapkitError
-from smapkit.registry import default_registry
+from smapkit.core.errors import SmapkitError
+from smapkit.core.registry import default_registry
 
 log = logging.getLogger("smapkit")
 
@@ -62,8 +62,8 @@ def main(argv: list[str] | None = None) -> int:
 
     @hydra.main(config_path=str(CONF_DIR), config_name=PRIMARY_CONFIG, version_base=None)
     def app(cfg) -> None:
-        from smapkit.pipeline import StageError, StopRequest
-        from smapkit.runner import run
+        from smapkit.mapping.pipeline import StageError, StopRequest
+        from smapkit.mapping.runner import run
 
         output_dir = Path(HydraConfig.get().runtime.output_dir)
         stop = StopRequest()

@@ -20,7 +20,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from smapkit.errors import DataError, SmapkitError
+from smapkit.core.errors import DataError, SmapkitError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         if args.run_dir is not None:
-            from smapkit.runner import evaluate_run_dir
+            from smapkit.mapping.runner import evaluate_run_dir
 
             metrics = evaluate_run_dir(args.run_dir)
         else:

@@ -47,10 +47,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smapkit.errors import SmapkitError
-from smapkit.interfaces import Dataset, DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet, Tracker
-from smapkit.registry import default_registry
-from smapkit.types import DepthPrediction, DepthPrior, Frame, Keyframe, KeyframeWindow
+from smapkit.core.errors import SmapkitError
+from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet, Tracker
+from smapkit.core.registry import default_registry
+from smapkit.core.types import DepthPrediction, DepthPrior, Frame, Keyframe, KeyframeWindow
 
 
 @functools.lru_cache(maxsize=None)
@@ -109,7 +109,7 @@ def abs_rel(depth: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
 
 def sparse_depth(ref: Keyframe) -> np.ndarray:
     """The sparse depth map of ``ref``'s landmark observations (the completer's input)."""
-    from smapkit.geometry import sparse_depth_map
+    from smapkit.core.geometry import sparse_depth_map
 
     return sparse_depth_map(ref.observations, ref.camera)
 
@@ -292,7 +292,7 @@ class FuserSuite(_Suite):
 
     def test_fused_ground_truth_depth_gives_a_coloured_surface(self, instance: Fuser):
         from smapkit.evaluation.mesh import evaluate_mesh
-        from smapkit.geometry import backproject, transform_points
+        from smapkit.core.geometry import backproject, transform_points
 
         frames, _ = small_sequence()
         views = frames[::8][:5]

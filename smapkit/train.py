@@ -5,7 +5,7 @@ installed ``smapkit.models`` entry point whose target builds a :class:`TrainingT
 network plugin supplies its modules and loss; this app supplies data, optimisation,
 checkpoints, validation and multi-process training), so a third-party network trains with
 the same app. Data are tuples chosen by the run-time keyframe rules from any dataset whose
-loader has random access (:mod:`smapkit.tuples`): the synthetic world's training export
+loader has random access (:mod:`smapkit.training.tuples`): the synthetic world's training export
 (``python -m smapkit.world.training``), ScanNet exports, a user's posed RGB-D folder.
 
 Outputs in ``train.out_dir`` (default: the Hydra run folder): ``checkpoint.pt`` (modules,
@@ -37,9 +37,9 @@ import numpy as np
 import torch
 from omegaconf import MISSING
 
-from smapkit.errors import SmapkitError
-from smapkit.progress import Progress, ProgressOptions
-from smapkit.training_loop import (BatchKeys, atomic_save, batchnorm_layers, collate, lr_factor, make_datasets,
+from smapkit.core.errors import SmapkitError
+from smapkit.core.progress import Progress, ProgressOptions
+from smapkit.training.loop import (BatchKeys, atomic_save, batchnorm_layers, collate, lr_factor, make_datasets,
                                     recalibrate_batchnorm, rng_state, set_rng_state, to_device, validate,
                                     write_history)
 
@@ -163,7 +163,7 @@ class TrainOptions:
     """A time budget (0 = none): stop with a validation, a checkpoint and the exports once this
     many minutes of training steps (validations not counted) have run, and let the cosine
     schedule end there (or at ``steps``, whichever comes first). For a lent machine of unknown
-    speed (``python -m smapkit.device_training``); a resumed run goes on from the time already
+    speed (``python -m smapkit.training.device``); a resumed run goes on from the time already
     spent, so a time-limited run is not bit-reproducible."""
     max_bad_steps: int = 20
     """Consecutive non-finite losses that stop the run."""
@@ -188,8 +188,8 @@ def train(cfg, out_dir: Path) -> dict:
     """Run (or resume) training; returns the last validation metrics (or {})."""
     import torch.distributed as dist
 
-    from smapkit.devices import resolve_device
-    from smapkit.registry import default_registry
+    from smapkit.core.devices import resolve_device
+    from smapkit.core.registry import default_registry
 
     opts: TrainOptions = cfg.train
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -387,7 +387,7 @@ def register_train_schema() -> list[str]:
     returns the model names."""
     from hydra.core.config_store import ConfigStore
 
-    from smapkit.registry import default_registry
+    from smapkit.core.registry import default_registry
 
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
@@ -409,7 +409,7 @@ def compose_train_config(overrides: list[str] = ()):
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from smapkit.config import CONF_DIR
+    from smapkit.mapping.config import CONF_DIR
 
     names = register_train_schema()
     overrides = [o[1:] if o.startswith("+model=") else o for o in overrides]
@@ -423,7 +423,7 @@ def compose_train_config(overrides: list[str] = ()):
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     argv = [a[1:] if a.startswith("+model=") else a for a in argv]
-    from smapkit.config import CONF_DIR
+    from smapkit.mapping.config import CONF_DIR
 
     names = register_train_schema()
     choice = _model_choice(argv)
@@ -466,7 +466,7 @@ def _base_model(choice: str, names: list[str]) -> str:
         return choice
     from omegaconf import OmegaConf
 
-    from smapkit.config import CONF_DIR
+    from smapkit.mapping.config import CONF_DIR
 
     preset = OmegaConf.load(Path(CONF_DIR) / "model" / f"{choice}.yaml")
     base = preset.get("defaults", [None])[0]

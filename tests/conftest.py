@@ -27,9 +27,9 @@ def shared_data() -> Path:
 # ../shared (not strict by default) still gets the skips.
 
 ALLOWED_SKIPS = [   # full-match regular expressions of skip reasons, each with where and why
-    # tests/plugins/torch_tsdf/test_fuser.py::test_cuda_matches_cpu: the machine has no GPU
+    # tests/plugins/fusers/torch_tsdf/test_fuser.py::test_cuda_matches_cpu: the machine has no GPU
     r"no CUDA device",
-    # tests/test_device_training.py::test_without_cuda_it_says_so_in_one_line: the machine has a GPU
+    # tests/training/test_device.py::test_without_cuda_it_says_so_in_one_line: the machine has a GPU
     r"this machine has CUDA",
 ]
 

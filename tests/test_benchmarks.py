@@ -1,5 +1,5 @@
 """benchmarks/tables.py: the quick mode of every table runs end to end (real runs through
-smapkit.runner.run and a real two-job Hydra multirun sweep), the JSON / Markdown reports have
+smapkit.mapping.runner.run and a real two-job Hydra multirun sweep), the JSON / Markdown reports have
 the structure the README promises and link pictures that exist; values are checked where tiny
 inputs still bound them (fractions, the ATE of a tracked sequence, Sim3 for monocular rows).
 The mapping table's averaging, row choice and ``--rows`` merging are checked on their own."""
@@ -186,7 +186,7 @@ def test_rows_choice_and_merge(monkeypatch):
     assert [s.key for s in runs_mod.select_rows(specs, "networks")] == ["n", "m"]
     assert [s.key for s in runs_mod.select_rows(specs, "classical,m")] == ["p", "m"]
     assert [s.key for s in runs_mod.select_rows(specs, None)] == ["p", "n", "m"]
-    from smapkit.errors import SmapkitError
+    from smapkit.core.errors import SmapkitError
     with pytest.raises(SmapkitError, match="unknown row 'spa'.*m, n, p"):
         runs_mod.select_rows(specs, "spa")
     old = [{"dataset": "d", "row": "P", "v": 1}, {"dataset": "d", "row": "N", "v": 1}]

@@ -34,8 +34,8 @@ def test_a_good_euroc_sequence_passes(sequence, capsys):
 
 
 def test_a_checked_euroc_folder_maps(sequence, tmp_path):
-    from smapkit.config import compose_config
-    from smapkit.runner import run
+    from smapkit.mapping.config import compose_config
+    from smapkit.mapping.runner import run
 
     cfg = compose_config(["dataset=euroc", f"dataset.path={sequence.mav0.parent}", "mvs=planesweep", "mvs.width=64",
                           "mvs.height=48", "mvs.num_planes=16", "mvs.max_sources=3", "evaluation.mesh_samples=5000",

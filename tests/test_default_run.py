@@ -3,8 +3,8 @@ mvs=spa_checked with the shipped weights, fuser=open3d) end to end on a short sm
 held to accuracy bounds."""
 import json
 
-from smapkit.config import compose_config
-from smapkit.runner import run
+from smapkit.mapping.config import compose_config
+from smapkit.mapping.runner import run
 
 # the sequence of tests/test_cli.py's runs (same size, length and cache): rendered once
 SMALL = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=4", "evaluation.mesh_samples=20000"]

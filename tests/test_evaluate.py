@@ -9,8 +9,8 @@ from smapkit.evaluate import main
 from smapkit.evaluation import GroundTruth, score_run
 from smapkit.evaluation import io
 from smapkit.evaluation.io import KeyframeRecord
-from smapkit.geometry import make_pose, so3_exp
-from smapkit.types import Mesh, PinholeCamera
+from smapkit.core.geometry import make_pose, so3_exp
+from smapkit.core.types import Mesh, PinholeCamera
 
 DEPTH_KEYS = {"abs_diff", "abs_rel", "sq_rel", "rmse", "rmse_log", "delta_1.05", "delta_1.10",
               "delta_1.25"}

@@ -92,7 +92,7 @@ def wheel_env(wheel, tmp_path_factory) -> Path:
 def test_wheel_install_runs_from_another_folder(wheel_env, tmp_path, tmp_path_factory):
     env = dict(os.environ, SMAPKIT_CACHE=str(tmp_path_factory.getbasetemp() / "cache"))
     env.pop("PYTHONPATH", None)
-    where = subprocess.run([str(wheel_env), "-c", "import smapkit, smapkit.config as c; print(smapkit.__file__); "
+    where = subprocess.run([str(wheel_env), "-c", "import smapkit, smapkit.mapping.config as c; print(smapkit.__file__); "
                             "print(c.CONF_DIR)"], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
     assert where.returncode == 0, where.stderr[-3000:]
     module_file, conf_dir = where.stdout.split()
@@ -117,7 +117,7 @@ def test_user_config_folder_through_hydra_searchpath(tmp_path, tmp_path_factory)
     user = tmp_path / "my_conf" / "mvs"
     user.mkdir(parents=True)
     (user / "coarse.yaml").write_text("defaults:\n  - planesweep\n  - _self_\nnum_planes: 12\n")
-    from smapkit.config import compose_config
+    from smapkit.mapping.config import compose_config
 
     search = f"hydra.searchpath=[file://{tmp_path / 'my_conf'}]"
     cfg = compose_config(["mvs=coarse", search])

@@ -7,14 +7,14 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from smapkit.datasets.base import SkipCounter, read_table
-from smapkit.errors import DataError
+from smapkit.core.errors import DataError
 from smapkit.evaluation import io as run_io
 from smapkit.evaluation.depth import depth_metrics
 from smapkit.evaluation.mesh import mesh_metrics
 from smapkit.evaluation.trajectory import ate
-from smapkit.geometry import (backproject, invert_pose, make_pose, project, quat_to_rotation, rotation_to_quat,
+from smapkit.core.geometry import (backproject, invert_pose, make_pose, project, quat_to_rotation, rotation_to_quat,
                               so3_exp, transform_points)
-from smapkit.types import PinholeCamera
+from smapkit.core.types import PinholeCamera
 
 SETTINGS = settings(max_examples=60, deadline=None, database=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 FILE_SETTINGS = settings(SETTINGS, max_examples=25)  # each example writes a file

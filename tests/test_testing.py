@@ -3,9 +3,9 @@ them, while a plugin that declares what it does not claim is checked for that in
 import numpy as np
 import pytest
 
-from smapkit.interfaces import DepthCompleter, Fuser, MVSNet, Tracker
+from smapkit.core.interfaces import DepthCompleter, Fuser, MVSNet, Tracker
 from smapkit.testing import DepthCompleterSuite, FuserSuite, MVSNetSuite, TrackerSuite, build
-from smapkit.types import DepthPrediction, DepthPrior, Keyframe, Mesh, Observations, TrackingResult
+from smapkit.core.types import DepthPrediction, DepthPrior, Keyframe, Mesh, Observations, TrackingResult
 
 
 class IdentityTracker(Tracker):

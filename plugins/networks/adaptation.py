@@ -24,9 +24,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from smapkit.geometry import backproject_torch, project_torch, resize_sparse_depth, sparse_depth_map
-from smapkit.progress import Progress, track
-from smapkit.types import KeyframeWindow
+from smapkit.core.geometry import backproject_torch, project_torch, resize_sparse_depth, sparse_depth_map
+from smapkit.core.progress import Progress, track
+from smapkit.core.types import KeyframeWindow
 from smapkit_plugins.networks.inputs import K_tensor, image_tensor, working_size
 from smapkit_plugins.networks.mvs import scale_intrinsics
 

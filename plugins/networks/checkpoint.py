@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from smapkit.errors import SmapkitError
+from smapkit.core.errors import SmapkitError
 
 FORMAT = "smapkit-weights-1"
 

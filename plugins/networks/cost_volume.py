@@ -25,7 +25,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from smapkit.geometry import backproject_torch
+from smapkit.core.geometry import backproject_torch
 
 METADATA_CHANNELS = {"full": 9, "dot": 1}
 

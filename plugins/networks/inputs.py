@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import torch
 
-from smapkit.geometry import resize_sparse_depth  # noqa: F401 (the networks' input step)
-from smapkit.types import PinholeCamera
+from smapkit.core.geometry import resize_sparse_depth  # noqa: F401 (the networks' input step)
+from smapkit.core.types import PinholeCamera
 
 
 def working_size(camera: PinholeCamera, height: int, width: int = 0, multiple: int = 32) -> tuple[int, int]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from smapkit.geometry import backproject_torch, project_torch
+from smapkit.core.geometry import backproject_torch, project_torch
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

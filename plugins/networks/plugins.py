@@ -21,17 +21,17 @@ import torch.nn.functional as F
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from smapkit.devices import resolve_device
-from smapkit.errors import SmapkitError
-from smapkit.interfaces import DepthCompleter, MVSNet, PluginSpec
-from smapkit.types import DepthPrediction, DepthPrior, KeyframeWindow, PinholeCamera
+from smapkit.core.devices import resolve_device
+from smapkit.core.errors import SmapkitError
+from smapkit.core.interfaces import DepthCompleter, MVSNet, PluginSpec
+from smapkit.core.types import DepthPrediction, DepthPrior, KeyframeWindow, PinholeCamera
 from smapkit_plugins.networks.blocks import folded_for_inference
 from smapkit_plugins.networks.checkpoint import build_module, resolve_weights, save_weights
 from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConfig
 from smapkit_plugins.networks.inputs import K_tensor, image_tensor, resize_sparse_depth, upsample_depth, working_size
 from smapkit_plugins.networks.mvs import MVSNet as MVSNetwork
 from smapkit_plugins.networks.mvs import MVSNetConfig
-from smapkit_plugins.planesweep import PlaneSweep, PlaneSweepConfig
+from smapkit_plugins.mvs.planesweep import PlaneSweep, PlaneSweepConfig
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ class SimpleReconConfig:
     refine: str = "none"
     """"none": the network's dense depth as it is. "sweep": a photometric check of it (beyond
     the paper): a plane sweep in a narrow band around the network's depth (``sweep``, windowed
-    ZNCC over the sources, :mod:`smapkit_plugins.planesweep`) refines each pixel and keeps
+    ZNCC over the sources, :mod:`smapkit_plugins.mvs.planesweep`) refines each pixel and keeps
     only those its filters confirm; the rest get depth 0, or with ``refine_keep`` keep the
     network's depth at confidence 0 (for a fuser's ``min_confidence``)."""
     sweep: PlaneSweepConfig = field(default_factory=lambda: PlaneSweepConfig(

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import torch
 
-from smapkit.errors import SmapkitError
-from smapkit.interfaces import PluginSpec
+from smapkit.core.errors import SmapkitError
+from smapkit.core.interfaces import PluginSpec
 from smapkit.train import TrainingTask
 from smapkit_plugins.networks.checkpoint import build_module, read_weights, save_weights
 from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConfig

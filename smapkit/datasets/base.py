@@ -1,6 +1,6 @@
 """Shared helpers of the dataset loaders, and the bad-input policy they all follow.
 
-Every loader is a :class:`smapkit.interfaces.Dataset` built as ``Loader(config)``. It reads
+Every loader is a :class:`smapkit.core.interfaces.Dataset` built as ``Loader(config)``. It reads
 its index files and calibration when it is built (so a bad dataset fails at once) and loads
 images and depth maps lazily, one frame at a time, in ``__iter__``.
 
@@ -20,7 +20,7 @@ Stream conventions
 
 Bad-input policy
 ----------------
-Each problem either raises :class:`smapkit.errors.DataError` naming the file (and line), or
+Each problem either raises :class:`smapkit.core.errors.DataError` naming the file (and line), or
 is a documented skip: counted in ``dataset.skipped`` (reason -> count) and logged with
 ``logging.warning`` once per reason.
 
@@ -77,9 +77,9 @@ import cv2
 import numpy as np
 from omegaconf import MISSING
 
-from smapkit.errors import DataError, SmapkitError
-from smapkit.interfaces import Dataset
-from smapkit.types import Frame, ImuSample, PinholeCamera, SensorRig
+from smapkit.core.errors import DataError, SmapkitError
+from smapkit.core.interfaces import Dataset
+from smapkit.core.types import Frame, ImuSample, PinholeCamera, SensorRig
 
 log = logging.getLogger("smapkit.datasets")
 
@@ -291,10 +291,10 @@ class RotationCheck:
     Real pose files are rarely orthonormal to 1e-4: the public 7-Scenes redkitchen seq-01 files
     reach max |RᵀR - I| = 3.8e-4 and |det - 1| = 5.4e-4, and ScanNet, COLMAP exports or a user's
     poses.txt written with few digits are alike. What a tracker returns must be rigid to 1e-4
-    (:func:`smapkit.pipeline_policy.is_rigid`), so every loader passes what it reads through here:
+    (:func:`smapkit.mapping.policy.is_rigid`), so every loader passes what it reads through here:
 
     - a matrix with ``max |RᵀR - I| <= ROTATION_TOLERANCE`` and ``det > 0`` is replaced by the
-      nearest rotation (SVD, det +1: :func:`smapkit.geometry.nearest_rotation`), unless it is
+      nearest rotation (SVD, det +1: :func:`smapkit.core.geometry.nearest_rotation`), unless it is
       within ``ROUNDING_ERROR`` (1e-5) already: such a file is used exactly as written;
     - a quaternion with ``|q·q - 1| <= ROTATION_TOLERANCE`` is normalised (the same measure:
       ``q`` acts as ``|q|²`` times a rotation);
@@ -328,7 +328,7 @@ class RotationCheck:
               what: str = "pose", hint: str = "") -> np.ndarray:
         """(N, 4, 4) (or one (4, 4)) transforms with their rotations repaired; DataError naming
         ``path`` (and ``lines[i]``) for one that is not within the tolerance of rigid."""
-        from smapkit.geometry import nearest_rotation, orthonormality_error   # (imports torch)
+        from smapkit.core.geometry import nearest_rotation, orthonormality_error   # (imports torch)
 
         T = np.array(T, dtype=np.float64)
         single = T.ndim == 2
@@ -599,7 +599,7 @@ def read_points_ply(path: Path, sample_mesh: bool = True, spacing_m: float = 0.0
     surface (about one per ``spacing_m``^2, deterministic) when ``sample_mesh``, else its
     vertices (ScanNet's dense meshes, as the TransformerFusion protocol uses them).
     """
-    from smapkit._o3d import open3d
+    from smapkit.core.o3d import open3d
 
     o3d = open3d()
     require_file(path, "ground-truth PLY")

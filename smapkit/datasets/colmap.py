@@ -34,10 +34,10 @@ import numpy as np
 from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, RotationCheck, SkipCounter,
                                    Undistorter, as_config, dataset_root, drop_missing_depth,
                                    existing_images, first_depth_check, log, select_frames)
-from smapkit.errors import DataError
-from smapkit.geometry import quat_to_rotation
-from smapkit.interfaces import PluginSpec
-from smapkit.types import PinholeCamera, SensorRig
+from smapkit.core.errors import DataError
+from smapkit.core.geometry import quat_to_rotation
+from smapkit.core.interfaces import PluginSpec
+from smapkit.core.types import PinholeCamera, SensorRig
 
 LAYOUT = ("<path>/images/<name> and a COLMAP sparse model <path>/sparse/0/{cameras,images}.{txt,bin} "
           "(points3D optional); optional depth/<stem>.png (uint16 mm)")

@@ -31,9 +31,9 @@ from smapkit.datasets.base import (DatasetConfig, ImuStream, RecordDataset, Rota
                                    as_config, dataset_root, image_size, imu_from_table, log, read_matrix,
                                    read_table, require_file)
 from smapkit.datasets.tum import TUM_DEPTH_FACTOR, read_rgbd_folder
-from smapkit.errors import DataError
-from smapkit.interfaces import PluginSpec
-from smapkit.types import PinholeCamera, SensorRig
+from smapkit.core.errors import DataError
+from smapkit.core.interfaces import PluginSpec
+from smapkit.core.types import PinholeCamera, SensorRig
 
 LAYOUT = ("<path>/rgb.txt, depth.txt (timestamp[s] filename), calibration.txt (fx fy cx cy); "
           "optional groundtruth.txt (TUM format), imu.txt (t gx gy gz ax ay az)")

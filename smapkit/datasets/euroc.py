@@ -36,9 +36,9 @@ from smapkit.datasets.base import (DatasetConfig, FrameRecord, ImuStream, Record
                                    imu_from_table, increasing, interpolate_poses, log,
                                    read_points_ply, read_pose_table, read_table, require_file,
                                    select_frames)
-from smapkit.errors import DataError
-from smapkit.interfaces import PluginSpec
-from smapkit.types import ImuNoise, PinholeCamera, SensorRig
+from smapkit.core.errors import DataError
+from smapkit.core.interfaces import PluginSpec
+from smapkit.core.types import ImuNoise, PinholeCamera, SensorRig
 
 LAYOUT = ("<path>/mav0/cam0/data.csv, mav0/cam0/data/<t>.png and mav0/cam0/sensor.yaml; optional "
           "mav0/imu0/{data.csv,sensor.yaml}, mav0/state_groundtruth_estimate0/data.csv, "

@@ -47,9 +47,9 @@ from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, Ro
                                    SkipCounter, as_config, dataset_root, drop_missing_depth,
                                    first_depth_check, image_size, log, read_depth, read_matrix,
                                    read_points_ply, read_table, select_frames)
-from smapkit.errors import DataError
-from smapkit.interfaces import PluginSpec
-from smapkit.types import PinholeCamera, SensorRig
+from smapkit.core.errors import DataError
+from smapkit.core.interfaces import PluginSpec
+from smapkit.core.types import PinholeCamera, SensorRig
 
 LAYOUT = ("<path>/images/*.png, K.txt (3x3); optional depth/*.png (uint16 mm, same names; "
           "K_depth.txt when taken with another camera), "

@@ -35,9 +35,9 @@ import numpy as np
 
 from smapkit.datasets.base import (DatasetConfig, ImuStream, RotationCheck, SkipCounter, Undistorter,
                                    as_config, interpolate_poses, log, poses_from_tq, select_frames)
-from smapkit.errors import DataError, SmapkitError
-from smapkit.interfaces import Dataset, PluginSpec
-from smapkit.types import Frame, ImuNoise, PinholeCamera, SensorRig
+from smapkit.core.errors import DataError, SmapkitError
+from smapkit.core.interfaces import Dataset, PluginSpec
+from smapkit.core.types import Frame, ImuNoise, PinholeCamera, SensorRig
 
 LAYOUT = ("a ROS 1 .bag file or a ROS 2 bag folder (metadata.yaml + .db3/.mcap) with an image topic, "
           "optional IMU / camera-info / ground-truth topics")

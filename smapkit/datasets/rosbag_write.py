@@ -7,8 +7,8 @@ from typing import Iterable, Optional
 
 import numpy as np
 
-from smapkit.geometry import rotation_to_quat
-from smapkit.types import Frame
+from smapkit.core.geometry import rotation_to_quat
+from smapkit.core.types import Frame
 
 
 def write_bag(path: str | Path, frames: Iterable[Frame], *, encoding: str = "rgb8",

@@ -35,9 +35,9 @@ from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, Ro
                                    existing_images, first_depth_check, image_size, read_depth,
                                    read_image, read_matrix, read_points_ply, require_file,
                                    select_frames)
-from smapkit.errors import DataError
-from smapkit.interfaces import PluginSpec
-from smapkit.types import PinholeCamera, SensorRig
+from smapkit.core.errors import DataError
+from smapkit.core.interfaces import PluginSpec
+from smapkit.core.types import PinholeCamera, SensorRig
 
 LAYOUT = ("<path>/color/<N>.jpg, depth/<N>.png (mm), pose/<N>.txt (4x4 camera-to-world), "
           "intrinsic/intrinsic_color.txt and intrinsic_depth.txt")

@@ -35,9 +35,9 @@ from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, Ro
                                    SkipCounter, as_config, dataset_root, existing_images,
                                    first_depth_check, image_size, select_frames)
 from smapkit.datasets.scannet import read_pose_file
-from smapkit.errors import DataError
-from smapkit.interfaces import PluginSpec
-from smapkit.types import PinholeCamera, SensorRig
+from smapkit.core.errors import DataError
+from smapkit.core.interfaces import PluginSpec
+from smapkit.core.types import PinholeCamera, SensorRig
 
 LAYOUT = ("<scene>/seq-XX/frame-XXXXXX.color.png, .depth.png (mm, 65535 invalid), .pose.txt "
           "(4x4 camera-to-world); path = the seq-XX folder, or the scene folder with sequence=seq-XX")

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from typing import Optional
 
 from smapkit.datasets.euroc import EurocConfig, EurocDataset
-from smapkit.errors import SmapkitError
-from smapkit.interfaces import PluginSpec
+from smapkit.core.errors import SmapkitError
+from smapkit.core.interfaces import PluginSpec
 
 
 @dataclass

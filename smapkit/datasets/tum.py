@@ -36,9 +36,9 @@ from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, Sk
                                    increasing, interpolate_poses, log, nearest_within, read_table,
                                    read_timestamped_files, read_tum_trajectory, require_file,
                                    select_frames)
-from smapkit.errors import DataError
-from smapkit.interfaces import PluginSpec
-from smapkit.types import PinholeCamera, SensorRig
+from smapkit.core.errors import DataError
+from smapkit.core.interfaces import PluginSpec
+from smapkit.core.types import PinholeCamera, SensorRig
 
 LAYOUT = ("<path>/rgb.txt and depth.txt (timestamp[s] filename), rgb/ and depth/ PNGs; optional "
           "groundtruth.txt (t tx ty tz qx qy qz qw), accelerometer.txt")

@@ -21,7 +21,7 @@ Formats:
 
 Every writer goes through a temporary file and ``os.replace``, so an interrupted run never
 leaves a half-written file under the final name. Unreadable input raises
-:class:`smapkit.errors.DataError` naming the file (and line).
+:class:`smapkit.core.errors.DataError` naming the file (and line).
 """
 from __future__ import annotations
 
@@ -40,9 +40,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from smapkit.errors import DataError
-from smapkit.geometry import quat_to_rotation, rotation_to_quat
-from smapkit.types import Mesh, PinholeCamera
+from smapkit.core.errors import DataError
+from smapkit.core.geometry import quat_to_rotation, rotation_to_quat
+from smapkit.core.types import Mesh, PinholeCamera
 
 log = logging.getLogger(__name__)
 
@@ -433,7 +433,7 @@ def _capture_c_output():
 def _read_o3d(path: Path, what: str, reader):
     """Run an Open3D reader; any warning it prints (RPly errors, "Read PLY failed") means the
     file was not read completely, and Open3D may then hand back uninitialised values."""
-    from smapkit._o3d import open3d
+    from smapkit.core.o3d import open3d
 
     o3d = open3d()
     counts = _ply_element_counts(path, what)

@@ -17,8 +17,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from smapkit.geometry import invert_pose
-from smapkit.types import Mesh, PinholeCamera
+from smapkit.core.geometry import invert_pose
+from smapkit.core.types import Mesh, PinholeCamera
 
 
 def sample_mesh_points(mesh: Mesh, n: int, rng: np.random.Generator | int | None = None) -> np.ndarray:

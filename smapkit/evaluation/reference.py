@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smapkit.interfaces import Dataset
-from smapkit.types import Mesh, PinholeCamera
+from smapkit.core.interfaces import Dataset
+from smapkit.core.types import Mesh, PinholeCamera
 
 log = logging.getLogger(__name__)
 FORMAT = "smapkit-reference-2"
@@ -96,8 +96,8 @@ def _fingerprint(dataset: Dataset, params: ReferenceParams, stride: int) -> tupl
 
 def fuse_reference_mesh(dataset: Dataset, params: ReferenceParams = ReferenceParams(), stride: int = 1) -> Mesh:
     """The TSDF mesh of ``dataset``'s sensor depth at its ground-truth poses."""
-    from smapkit.progress import track
-    from smapkit_plugins.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
+    from smapkit.core.progress import track
+    from smapkit_plugins.fusers.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
 
     fuser = TorchTSDFFuser(TorchTSDFConfig(voxel_size=params.voxel_size, sdf_trunc=params.sdf_trunc,
                                            depth_min=params.depth_min, depth_max=params.depth_max))
@@ -147,7 +147,7 @@ def sensor_depth_reference(dataset: Dataset, cache_dir: str | Path | None = None
 def mesh_agreement(a: Mesh, b: Mesh, threshold: float = 0.01, samples: int = 200_000, seed: int = 0) -> dict:
     """Precision / recall / F-score of mesh ``a`` against mesh ``b``: points sampled on each
     are within ``threshold`` of the other's surface (point-to-triangle distance)."""
-    from smapkit._o3d import open3d
+    from smapkit.core.o3d import open3d
     from smapkit.evaluation.mesh import sample_mesh_points
 
     o3d = open3d()

@@ -16,7 +16,7 @@ from smapkit.evaluation.io import KeyframeRecord
 from smapkit.evaluation.mesh import evaluate_mesh
 from smapkit.evaluation.trajectory import (align_trajectories, ate_from_alignment,
                                            rpe_from_alignment)
-from smapkit.types import Mesh, PinholeCamera
+from smapkit.core.types import Mesh, PinholeCamera
 
 log = logging.getLogger(__name__)
 

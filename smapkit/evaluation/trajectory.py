@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smapkit.errors import SmapkitError
-from smapkit.geometry import invert_pose, rotation_angle_deg
+from smapkit.core.errors import SmapkitError
+from smapkit.core.geometry import invert_pose, rotation_angle_deg
 
 ALIGN_MODES = ("se3", "sim3", "none")
 

@@ -15,7 +15,7 @@ IMU preintegrated by GTSAM matches the ground truth to micrometres. Point sample
 analytic rates at ``t_k`` would leave a first-order error of several millimetres per second
 on fast paths.
 
-Noise follows EuRoC's continuous-time model (``smapkit.types.ImuNoise``): white noise with
+Noise follows EuRoC's continuous-time model (``smapkit.core.types.ImuNoise``): white noise with
 ``sigma_d = density * sqrt(rate)`` and biases doing a random walk with
 ``sigma = random_walk * sqrt(dt)`` per step. The initial biases are drawn from
 ``N(0, gyro_bias0_sigma)`` and ``N(0, accel_bias0_sigma)``.
@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from smapkit.types import ImuNoise
+from smapkit.core.types import ImuNoise
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
 

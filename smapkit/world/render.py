@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from smapkit.types import PinholeCamera
+from smapkit.core.types import PinholeCamera
 from smapkit.world.materials import GAMMA, sample_texture
 from smapkit.world.scene import Scene
 
@@ -279,7 +279,7 @@ class Renderer:
         else:
             v, omega = vel[:3], vel[3:6]
         h, w = depth.shape
-        from smapkit.geometry import backproject, so3_exp
+        from smapkit.core.geometry import backproject, so3_exp
 
         xc = backproject(depth, camera).astype(np.float32).reshape(-1, 1, 3)   # camera frame at tau = 0
         valid = (depth > 0).reshape(h, w)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from smapkit.types import Mesh
+from smapkit.core.types import Mesh
 from smapkit.world import materials as M
 
 

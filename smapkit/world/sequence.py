@@ -40,8 +40,8 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from smapkit.progress import Progress
-from smapkit.types import ImuNoise, PinholeCamera
+from smapkit.core.progress import Progress
+from smapkit.core.types import ImuNoise, PinholeCamera
 from smapkit.world.imu import simulate_imu
 from smapkit.world.render import PhotometricConfig, PhotometricDrift, Renderer
 from smapkit.world.scene import SceneConfig, generate_scene
@@ -452,7 +452,7 @@ def _write_csv(path: Path, header: str, stamps: np.ndarray, values: np.ndarray) 
 
 
 def _o3d_mesh(mesh):
-    from smapkit._o3d import open3d
+    from smapkit.core.o3d import open3d
     o3d = open3d()
     m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices, np.float64)),
                                   o3d.utility.Vector3iVector(np.asarray(mesh.triangles, np.int32)))
@@ -469,7 +469,7 @@ def _write_mesh(path: Path, mesh) -> None:
 
 
 def sample_surface(mesh, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray | None]:
-    """``n`` points uniform by area on a :class:`smapkit.types.Mesh`: (n, 3) points and
+    """``n`` points uniform by area on a :class:`smapkit.core.types.Mesh`: (n, 3) points and
     (n, 3) colours in [0, 1] (None when the mesh has none)."""
     v = np.asarray(mesh.vertices, np.float64)
     tri = np.asarray(mesh.triangles, np.int64)
@@ -494,7 +494,7 @@ def _write_pointcloud(path: Path, mesh, rng: np.random.Generator) -> None:
     area = 0.5 * np.linalg.norm(np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]]), axis=1).sum()
     n = int(min(POINTCLOUD_MAX, max(1000, area * POINTCLOUD_PER_M2)))
     pts, cols = sample_surface(mesh, n, rng)
-    from smapkit._o3d import open3d
+    from smapkit.core.o3d import open3d
     o3d = open3d()
     pc = o3d.t.geometry.PointCloud()                 # float32 xyz + uint8 rgb: 15 bytes a point
     pc.point.positions = o3d.core.Tensor(pts.astype(np.float32))

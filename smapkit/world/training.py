@@ -33,8 +33,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smapkit.progress import Progress, ProgressOptions
-from smapkit.types import PinholeCamera
+from smapkit.core.progress import Progress, ProgressOptions
+from smapkit.core.types import PinholeCamera
 from smapkit.world.scene import SceneConfig
 
 log = logging.getLogger(__name__)

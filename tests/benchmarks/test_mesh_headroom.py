@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smapkit.types import PinholeCamera
+from smapkit.core.types import PinholeCamera
 
 ROOT = Path(__file__).resolve().parents[2]
 CAMERA = PinholeCamera(64, 48, 40.0, 40.0, 31.5, 23.5)

@@ -12,7 +12,7 @@ from smapkit.datasets.base import (ROTATION_TOLERANCE, DatasetConfig, DepthToCol
                                    RotationCheck, SkipCounter, Table, as_config, check_depth_units,
                                    dataset_root, increasing, interpolate_poses, nearest_within,
                                    read_table, select_frames)
-from smapkit.errors import DataError, SmapkitError
+from smapkit.core.errors import DataError, SmapkitError
 
 LOADERS = ["euroc", "tum", "scannet", "sevenscenes", "eth3d", "folder", "synthetic"]
 
@@ -144,7 +144,7 @@ def test_every_loader_spec_is_a_structured_config(module):
 
 
 def test_entry_points_name_every_loader():
-    from smapkit.registry import Registry
+    from smapkit.core.registry import Registry
 
     specs = Registry().specs("dataset")
     assert {"synthetic", "euroc", "tum", "scannet", "7scenes", "eth3d", "folder"} <= set(specs)
@@ -154,7 +154,7 @@ def test_entry_points_name_every_loader():
 
 
 def test_undistorter_keeps_K_and_maps_inside_for_barrel_distortion():
-    from smapkit.types import PinholeCamera
+    from smapkit.core.types import PinholeCamera
 
     cam = PinholeCamera(752, 480, 458.654, 457.296, 367.215, 248.375,
                         (-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05))
@@ -175,7 +175,7 @@ def _off_by(error: float) -> np.ndarray:
 
 
 def test_rotation_check_repairs_within_the_tolerance_and_reports_once(tmp_path, caplog):
-    from smapkit.pipeline_policy import is_rigid
+    from smapkit.mapping.policy import is_rigid
 
     check = RotationCheck("my dataset")
     near = _off_by(3.8e-4)                                          # 7-Scenes redkitchen's worst
@@ -226,7 +226,7 @@ def test_rotation_check_quaternions(tmp_path):
 
 
 def test_depth_to_colour_is_an_intrinsics_remap():
-    from smapkit.types import PinholeCamera
+    from smapkit.core.types import PinholeCamera
 
     colour = PinholeCamera(64, 48, 50.0, 50.0, 31.5, 23.5)
     same = DepthToColour(colour, colour)

@@ -8,8 +8,8 @@ import pytest
 
 from smapkit.datasets.colmap import ColmapConfig, ColmapDataset, read_model
 from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
-from smapkit.errors import DataError
-from smapkit.geometry import rotation_to_quat
+from smapkit.core.errors import DataError
+from smapkit.core.geometry import rotation_to_quat
 
 
 @pytest.fixture(scope="module")
@@ -133,8 +133,8 @@ def test_bad_models_are_one_line_errors(sequence, tmp_path):
 
 
 def test_mapping_runs_on_a_colmap_model(sequence, tmp_path):
-    from smapkit.config import compose_config
-    from smapkit.runner import run
+    from smapkit.mapping.config import compose_config
+    from smapkit.mapping.runner import run
 
     frames, camera = sequence
     write_images(tmp_path / "scene", frames)

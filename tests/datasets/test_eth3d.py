@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from smapkit.datasets.eth3d import Eth3dConfig, Eth3dDataset
-from smapkit.errors import DataError
+from smapkit.core.errors import DataError
 
 T0 = 3476.321
 
@@ -92,7 +92,7 @@ NEAR = np.eye(3) + np.array([[1.9e-4, 1e-4, 0.0], [1e-4, 1.5e-4, 0.0], [0.0, 0.0
 def test_imu_T_cam_file_slightly_off_is_repaired_far_off_refused(tmp_path):
     from scipy.spatial.transform import Rotation
 
-    from smapkit.pipeline_policy import is_rigid
+    from smapkit.mapping.policy import is_rigid
 
     root = make_eth3d(tmp_path / "s", frames=2)
     truth = np.eye(4)

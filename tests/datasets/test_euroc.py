@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 from smapkit.datasets.base import SkipCounter
 from smapkit.datasets.euroc import (EurocConfig, EurocDataset, read_euroc_imu, read_euroc_poses,
                                     read_euroc_yaml)
-from smapkit.errors import DataError
+from smapkit.core.errors import DataError
 
 T0 = 1_403_715_273_262_142_976
 FRAME_NS = 50_000_000
@@ -322,7 +322,7 @@ def _cam_yaml_with_T_BS(T: np.ndarray) -> str:
 
 
 def test_T_BS_slightly_off_orthonormal_is_repaired_far_off_refused(tmp_path):
-    from smapkit.pipeline_policy import is_rigid
+    from smapkit.mapping.policy import is_rigid
 
     root = make_euroc(tmp_path)
     yaml_path = root / "mav0" / "cam0" / "sensor.yaml"

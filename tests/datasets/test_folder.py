@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from smapkit.datasets.folder import FolderConfig, FolderDataset, depth_agreement
-from smapkit.errors import DataError
+from smapkit.core.errors import DataError
 
 
 @pytest.fixture
@@ -160,7 +160,7 @@ NEAR = np.eye(3) + np.array([[1.9e-4, 1e-4, 0.0], [1e-4, 1.5e-4, 0.0], [0.0, 0.0
 
 
 def test_poses_slightly_off_orthonormal_load_as_rigid_poses(source, tmp_path):
-    from smapkit.pipeline_policy import is_rigid
+    from smapkit.mapping.policy import is_rigid
 
     root = _copy_layout(source, tmp_path / "mine")
     truth = np.loadtxt(root / "poses.txt").reshape(-1, 4, 4)

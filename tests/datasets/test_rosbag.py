@@ -7,7 +7,7 @@ import rosbags  # noqa: F401  the [test] extra installs it: missing is an error,
 from smapkit.datasets.rosbag import RosbagConfig, RosbagDataset  # noqa: E402
 from smapkit.datasets.rosbag_write import write_bag  # noqa: E402
 from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset  # noqa: E402
-from smapkit.errors import DataError  # noqa: E402
+from smapkit.core.errors import DataError  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +64,8 @@ def test_bad_bags_are_one_line_errors(sequence, tmp_path):
 
 
 def test_mapping_runs_on_a_bag(sequence, tmp_path):
-    from smapkit.config import compose_config
-    from smapkit.runner import run
+    from smapkit.mapping.config import compose_config
+    from smapkit.mapping.runner import run
 
     frames, ds = sequence
     write_bag(tmp_path / "seq.bag", frames)
@@ -124,7 +124,7 @@ def _camchain(cam, T_cam_imu) -> str:
 
 
 def test_camchain_T_cam_imu_slightly_off_is_repaired_far_off_refused(sequence, tmp_path):
-    from smapkit.pipeline_policy import is_rigid
+    from smapkit.mapping.policy import is_rigid
 
     frames, ds = sequence
     write_bag(tmp_path / "s.bag", frames[:3])

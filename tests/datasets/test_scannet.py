@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from smapkit.datasets.scannet import ScannetConfig, ScannetDataset
-from smapkit.errors import DataError
+from smapkit.core.errors import DataError
 
 K_COLOR = np.array([[116.96, 0, 64.63, 0], [0, 116.96, 48.99, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
 K_DEPTH = np.array([[57.76, 0, 31.89, 0], [0, 57.76, 23.84, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
@@ -104,7 +104,7 @@ NEAR = np.eye(3) + np.array([[1.9e-4, 1e-4, 0.0], [1e-4, 1.5e-4, 0.0], [0.0, 0.0
 def test_pose_files_slightly_off_orthonormal_load_as_rigid_poses(tmp_path):
     from scipy.spatial.transform import Rotation
 
-    from smapkit.pipeline_policy import is_rigid
+    from smapkit.mapping.policy import is_rigid
 
     root = make_scannet(tmp_path / "s", frames=3)
     truth = np.eye(4)

@@ -8,8 +8,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from smapkit.datasets.sevenscenes import SevenScenesConfig, SevenScenesDataset
-from smapkit.errors import DataError
-from smapkit.pipeline_policy import is_rigid
+from smapkit.core.errors import DataError
+from smapkit.mapping.policy import is_rigid
 
 #: a rotation error as in the public redkitchen seq-01 pose files (max |R^T R - I| 3.8e-4,
 #: det - 1 = 4.9e-4; the real files reach 3.8e-4 and 5.4e-4): a pose's rotation times this
@@ -141,8 +141,8 @@ def test_maps_with_the_groundtruth_tracker_on_real_looking_pose_files(tmp_path):
     """End to end: a 7-Scenes sequence whose pose files are off orthonormal by 3.8e-4 maps
     with tracker=groundtruth (before, every frame was a "non-rigid pose" fault and the run
     stopped after 10)."""
-    from smapkit.config import compose_config
-    from smapkit.runner import run
+    from smapkit.mapping.config import compose_config
+    from smapkit.mapping.runner import run
     from smapkit.testing import small_sequence
 
     frames, synthetic = small_sequence()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from smapkit.datasets.tum import TUM_INTRINSICS, TumConfig, TumDataset
-from smapkit.errors import DataError
+from smapkit.core.errors import DataError
 
 T0 = 1305031102.0
 
@@ -113,7 +113,7 @@ def test_bad_groundtruth_rows(tmp_path):
 
 
 def test_groundtruth_quaternions_are_normalised_or_refused(tmp_path):
-    from smapkit.pipeline_policy import is_rigid
+    from smapkit.mapping.policy import is_rigid
 
     root = make_tum(tmp_path / "rgbd_dataset_freiburg1_xyz")
     lines = (root / "groundtruth.txt").read_text().splitlines()

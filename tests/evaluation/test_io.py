@@ -4,10 +4,10 @@ import logging
 import numpy as np
 import pytest
 
-from smapkit.errors import DataError
+from smapkit.core.errors import DataError
 from smapkit.evaluation import io
-from smapkit.geometry import make_pose, so3_exp
-from smapkit.types import Mesh, PinholeCamera
+from smapkit.core.geometry import make_pose, so3_exp
+from smapkit.core.types import Mesh, PinholeCamera
 
 
 def poses(n, seed=0):
@@ -74,7 +74,7 @@ def test_euroc_csv(tmp_path):
                     "1403715524947140000.0000,1,2,3,1,0,0,0,9\n")
     ts, P = io.read_euroc_trajectory(path)
     assert ts.tolist() == [1403715524922140000, 1403715524947140000]
-    from smapkit.geometry import quat_to_rotation
+    from smapkit.core.geometry import quat_to_rotation
     assert np.allclose(P[0, :3, :3], quat_to_rotation(q_wxyz[[1, 2, 3, 0]]))
     assert np.allclose(P[0, :3, 3], [1, 2, 3]) and np.allclose(P[1, :3, :3], np.eye(3))
     assert np.array_equal(io.read_trajectory(path)[0], ts)  # sniffed by the commas
@@ -146,7 +146,7 @@ def test_keyframes_round_trip(tmp_path):
 
 
 def test_mesh_ply_round_trip_readable_by_open3d(tmp_path):
-    from smapkit._o3d import open3d
+    from smapkit.core.o3d import open3d
 
     o3d = open3d()
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.5]])

@@ -3,8 +3,8 @@ import pytest
 
 from smapkit.evaluation.mesh import (align_points, cull_to_frustums, evaluate_mesh, mesh_metrics,
                                      sample_mesh_points)
-from smapkit.geometry import make_pose
-from smapkit.types import Mesh, PinholeCamera
+from smapkit.core.geometry import make_pose
+from smapkit.core.types import Mesh, PinholeCamera
 
 
 def plane_grid(n, h, z=0.0, nx=None):

@@ -58,7 +58,7 @@ def test_no_depth_no_reference(tmp_path):
 def test_runner_scores_real_data_against_the_reference(recording, tmp_path, monkeypatch):
     from omegaconf import OmegaConf
 
-    from smapkit import runner
+    from smapkit.mapping import runner
     from smapkit.evaluation import reference
 
     dataset, _ = recording
@@ -99,9 +99,9 @@ def test_the_reference_back_projects_with_the_depth_camera(tmp_path):
     true surface, which it does only if the depth is back-projected with A."""
     from scipy.spatial import cKDTree
 
-    from smapkit._o3d import open3d
-    from smapkit.geometry import raycast_depth
-    from smapkit.types import PinholeCamera
+    from smapkit.core.o3d import open3d
+    from smapkit.core.geometry import raycast_depth
+    from smapkit.core.types import PinholeCamera
 
     o3d = open3d()
     frames, synthetic = small_sequence()

@@ -4,10 +4,10 @@ import logging
 import numpy as np
 import pytest
 
-from smapkit.errors import SmapkitError
+from smapkit.core.errors import SmapkitError
 from smapkit.evaluation.io import read_trajectory
 from smapkit.evaluation.trajectory import associate, ate, rpe, umeyama_alignment
-from smapkit.geometry import make_pose, so3_exp
+from smapkit.core.geometry import make_pose, so3_exp
 
 
 def random_rotation(rng):

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smapkit.geometry import invert_pose, make_pose, pinhole_rays, so3_exp
-from smapkit.types import PinholeCamera
+from smapkit.core.geometry import invert_pose, make_pose, pinhole_rays, so3_exp
+from smapkit.core.types import PinholeCamera
 
 
 class BoxRoom:
@@ -16,7 +16,7 @@ class BoxRoom:
     sphere_centre, sphere_radius = np.array([0.3, 0.1, 1.2]), 0.4
 
     def __init__(self) -> None:
-        from smapkit._o3d import open3d
+        from smapkit.core.o3d import open3d
 
         self.o3d = o3d = open3d()
         box = o3d.geometry.TriangleMesh.create_box(4.0, 3.0, 4.0)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from smapkit.types import ImuNoise
+from smapkit.core.types import ImuNoise
 from smapkit.world.imu import GRAVITY_WORLD, simulate_imu
 from smapkit.world.scene import SceneConfig, generate_scene
 from smapkit.world.trajectory import TrajectoryConfig, make_trajectory

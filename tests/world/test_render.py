@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from smapkit.types import PinholeCamera
+from smapkit.core.types import PinholeCamera
 from smapkit.world import image_stats
 from smapkit.world.render import PhotometricConfig, Renderer
 from smapkit.world.scene import SceneConfig, generate_scene, look_at, sample_view

@@ -83,7 +83,7 @@ def test_sensor_yaml(seq):
 
 def test_groundtruth_matches_camera_and_depth(seq):
     """Depth0 is aligned with the undistorted cam0: re-render it from the GT pose and T_BS."""
-    from smapkit.geometry import quat_to_rotation
+    from smapkit.core.geometry import quat_to_rotation
     from smapkit.world.render import Renderer
     from smapkit.world.scene import generate_scene
 
@@ -105,7 +105,7 @@ def test_groundtruth_matches_camera_and_depth(seq):
 
 
 def test_mesh_pointcloud_and_summary(seq):
-    from smapkit._o3d import open3d
+    from smapkit.core.o3d import open3d
     o3d = open3d()
     mesh = o3d.io.read_triangle_mesh(str(seq / "mav0" / "mesh0" / "data.ply"))
     assert len(mesh.triangles) > 10 and mesh.has_vertex_colors()

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from smapkit.types import PinholeCamera
+from smapkit.core.types import PinholeCamera
 from smapkit.world.render import Renderer
 from smapkit.world.scene import SceneConfig, generate_scene
 from smapkit.world.trajectory import BODY_T_CAM, LEVELS, TrajectoryConfig, make_trajectory

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from smapkit.interfaces import MVSNet, PluginSpec
-from smapkit.types import DepthPrediction, DepthPrior, KeyframeWindow
+from smapkit.core.interfaces import MVSNet, PluginSpec
+from smapkit.core.types import DepthPrediction, DepthPrior, KeyframeWindow
 
 
 @dataclass

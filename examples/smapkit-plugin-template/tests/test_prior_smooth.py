@@ -2,7 +2,7 @@
 import numpy as np
 
 from smapkit.testing import MVSNetSuite, build, window_with_sources
-from smapkit.types import DepthPrior
+from smapkit.core.types import DepthPrior
 
 
 class TestPriorSmooth(MVSNetSuite):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from smapkit.geometry import sparse_depth_map
+from smapkit.core.geometry import sparse_depth_map
 from smapkit.testing import window_with_sources
 from smapkit_plugins.networks.completion import CompletionNetConfig
 from smapkit_plugins.networks.inputs import K_tensor, image_tensor, resize_sparse_depth

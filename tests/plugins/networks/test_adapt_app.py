@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from smapkit import adapt
-from smapkit.config import compose_config
-from smapkit.errors import SmapkitError
-from smapkit.runner import run
+from smapkit.mapping.config import compose_config
+from smapkit.core.errors import SmapkitError
+from smapkit.mapping.runner import run
 from smapkit_plugins.networks.checkpoint import read_weights, save_weights
 from smapkit_plugins.networks.completion import CompletionNet
 from smapkit_plugins.networks.mvs import MVSNet

@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from smapkit.interfaces import keyframe_windows
+from smapkit.core.interfaces import keyframe_windows
 from smapkit.testing import build, small_sequence, without_ground_truth
 from smapkit_plugins.networks.adaptation import (AdaptOptions, adapt_networks, photometric_error,
                                                  self_supervised_loss, warp_into_reference, window_sample)

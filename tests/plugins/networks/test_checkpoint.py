@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from smapkit.errors import SmapkitError
+from smapkit.core.errors import SmapkitError
 from smapkit_plugins.networks.checkpoint import WEIGHTS_DIR, resolve_weights
 
 

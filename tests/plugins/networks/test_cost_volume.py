@@ -1,12 +1,12 @@
-"""Hypotheses and warping of the cost volume against smapkit.geometry."""
+"""Hypotheses and warping of the cost volume against smapkit.core.geometry."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
 
-from smapkit.geometry import invert_pose, make_pose, project, so3_exp, transform_points
-from smapkit.types import PinholeCamera
+from smapkit.core.geometry import invert_pose, make_pose, project, so3_exp, transform_points
+from smapkit.core.types import PinholeCamera
 from smapkit_plugins.networks.cost_volume import (CostVolume, fronto_parallel_hypotheses, pose_terms,
                                                   prior_guided_hypotheses, warp_source)
 

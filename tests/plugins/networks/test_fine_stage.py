@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from smapkit.geometry import invert_pose, make_pose, so3_exp
-from smapkit.types import PinholeCamera
+from smapkit.core.geometry import invert_pose, make_pose, so3_exp
+from smapkit.core.types import PinholeCamera
 from smapkit_plugins.networks.blocks import normalise_rgb
 from smapkit_plugins.networks.fine_stage import FineStage
 from smapkit_plugins.networks.mvs import MVSNet, scale_intrinsics

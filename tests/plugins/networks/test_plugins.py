@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smapkit.errors import SmapkitError
-from smapkit.geometry import sparse_depth_map
+from smapkit.core.errors import SmapkitError
+from smapkit.core.geometry import sparse_depth_map
 from smapkit_plugins.networks.plugins import SpaCompleter, SpaCompleterConfig, SpaMVS, SpaMVSConfig
-from smapkit_plugins.planesweep import PlaneSweepConfig
+from smapkit_plugins.mvs.planesweep import PlaneSweepConfig
 
 SIZE = dict(height=96)
 

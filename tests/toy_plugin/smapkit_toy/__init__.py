@@ -1,8 +1,8 @@
 """A minimal third-party tracker: ground-truth poses, a keyframe every ``every`` frames."""
 from dataclasses import dataclass
 
-from smapkit.interfaces import MVSNet, PluginSpec, Tracker
-from smapkit.types import Keyframe, Observations, TrackingResult
+from smapkit.core.interfaces import MVSNet, PluginSpec, Tracker
+from smapkit.core.types import Keyframe, Observations, TrackingResult
 
 
 @dataclass
@@ -51,7 +51,7 @@ class FlakyMVS(MVSNet):
     def predict(self, window, prior):
         import numpy as np
 
-        from smapkit.types import DepthPrediction
+        from smapkit.core.types import DepthPrediction
 
         import time
 

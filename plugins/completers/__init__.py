@@ -1,0 +1,1 @@
+"""Depth completers without learning (the learned one is in networks)."""

@@ -1,0 +1,1 @@
+"""TSDF fusers: Open3D's voxel-block grid and the torch voxel-hashing TSDF."""

@@ -1,0 +1,1 @@
+"""Keyframe selectors: the paper's penalty-based source selection."""

@@ -1,0 +1,1 @@
+"""Trackers: the ground-truth oracle and the GTSAM visual(-inertial) odometry."""

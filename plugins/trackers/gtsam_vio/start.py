@@ -1,0 +1,310 @@
+"""How the GTSAM trackers start: the initialisation half of :class:`.tracker.GtsamVioTracker`.
+
+A static start (IMU quiet and image still for ``static_window_s``) takes gravity and the gyro
+bias from the samples at rest. A moving start collects a window of keyframes by parallax, runs
+up-to-scale structure from motion on it, aligns it with the preintegrated IMU (scale,
+gravity, velocities, gyro bias; :mod:`.init`) and solves the whole window in batch from
+several scales, keeping the best; a window whose error is flat in scale slides on. Both hand
+over to tracking through :meth:`StartMixin._start_tracking`.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from smapkit.core.types import Frame, TrackingResult
+
+from .frontend import KeyframeTracks
+from .poses import make_T, yaw_anchor
+
+log = logging.getLogger("smapkit_plugins.trackers.gtsam_vio.tracker")
+
+
+def fallback_window_sizes(n: int, fallback: int, minimum: int) -> list[int]:
+    """Window lengths structure from motion is tried on, longest first: the whole window of
+    ``n`` keyframes, then ``fallback`` of the newest (half of ``n`` when that is not fewer),
+    halving while at least ``minimum``: 15, 10, 5 (gtsam_vio) and 10, 5 (gtsam_vo)."""
+    sizes = [n]
+    size = fallback if fallback < n else n // 2
+    while size >= max(3, minimum):
+        sizes.append(size)
+        size //= 2
+    return sizes
+
+
+class StartMixin:
+    """The start methods of :class:`.tracker.GtsamVioTracker` (its state lives there)."""
+
+    def _at_rest(self, t: int) -> bool:
+        cfg = self.config
+        if not self.inertial:
+            return False
+        from .init import detect_static
+        w = int(cfg.static_window_s * 1e9)
+        return (self.still_since is not None and t - self.still_since >= w
+                and detect_static(self.imu, t - w, t, cfg.static_gyro_std, cfg.static_accel_std,
+                                  min_samples=int(0.8 * cfg.static_window_s * self.imu_rate())))
+
+    def imu_rate(self) -> float:
+        return 1.0 / self.imu.dt_nominal
+
+    def _initialise(self, frame: Frame, t: int, prev_t: int | None, tracks) -> TrackingResult:
+        cfg = self.config
+        if self.inertial and self._at_rest(t):
+            return self._static_init(frame, t, tracks)
+        # moving start: collect keyframes by parallax
+        from .init import rotation_compensated_parallax
+        if len(tracks) < 30:
+            self.init_kfs = []
+            return self._not_ok(frame)
+        if not self.init_kfs:
+            self.init_kfs.append((KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
+            self.next_kf += 1
+            return self._not_ok(frame)
+        last, _ = self.init_kfs[-1]
+        ids, ia, ib = np.intersect1d(last.ids, tracks.ids, assume_unique=True, return_indices=True)
+        if len(ids) < 20:         # lost the window's tracks: start over
+            self.init_kfs = []
+            return self._not_ok(frame)
+        R = self._cam_rotation(last.t_ns, t)
+        par = rotation_compensated_parallax(last.uv[ia], tracks.uv[ib], R, self.K)
+        dt = (t - last.t_ns) * 1e-9
+        f = self.K[0, 0]
+        if (par < f * np.radians(cfg.init_kf_parallax_deg) and dt < cfg.kf_max_interval_s) or dt < cfg.kf_min_interval_s:
+            return self._not_ok(frame)
+        self.init_kfs.append((KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
+        self.next_kf += 1
+        span = (t - self.init_kfs[0][0].t_ns) * 1e-9
+        if len(self.init_kfs) < cfg.init_keyframes or span < cfg.init_min_span_s:
+            return self._not_ok(frame)
+        result = self._moving_init(frame, tracks)
+        if result is None:
+            # slide the window
+            self.init_kfs = self.init_kfs[max(1, len(self.init_kfs) - cfg.init_keyframes + 1):]
+            return self._not_ok(frame)
+        return result
+
+    def _static_init(self, frame: Frame, t: int, tracks) -> TrackingResult:
+        from .backend import State
+        from .imu import bias
+        from .init import static_state
+
+        cfg = self.config
+        w = int(cfg.static_window_s * 1e9)
+        R, bg, g_body = static_state(self.imu, t - w, t, self.gravity)
+        self._static_bg = bg
+        self.gravity_body_at_init = g_body
+        anchor = self.last_pose @ np.linalg.inv(self.imu_T_cam) if self.counts["initialisations"] else None
+        world_T_body = np.eye(4)
+        world_T_body[:3, :3] = R
+        if anchor is not None:             # keep the yaw and position of where we were
+            world_T_body = yaw_anchor(world_T_body, anchor)
+        state = State(world_T_body, np.zeros(3), bias(bg, np.zeros(3)))
+        kf = KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy())
+        self.next_kf += 1
+        t0 = time.perf_counter()
+        self.backend.add_keyframe(kf.kf_id, state, prior={"pose": np.array([0.02, 0.02, 0.02, 1e-3, 1e-3, 1e-3]),
+                                                          "velocity": 0.01, "bias": (0.2, 0.002)}, at_rest=True)
+        self.backend.update()
+        self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
+        self.counts["static_initialisations"] += 1
+        log.info("tracker=%s: static initialisation at frame %d (gyro bias %s rad/s)", self.name, frame.index,
+                 np.round(bg, 4).tolist())
+        return self._start_tracking(frame, t, kf, tracks)
+
+    def _moving_init(self, frame: Frame, tracks) -> TrackingResult | None:
+        import gtsam
+
+        from .backend import State
+        from .imu import bias
+        from .init import (align_visual_inertial, gyro_bias_from_rotations, refine_scale, structure_from_motion,
+                           world_from_c0)
+
+        cfg = self.config
+        f = self.K[0, 0]
+        self.counts["init_attempts"] += 1
+        everything = [k for k, _ in self.init_kfs]
+        # the whole window, or its newest keyframes when too few tracks span it (real footage)
+        sfm = None
+        sizes = fallback_window_sizes(len(everything), cfg.init_fallback_keyframes, cfg.init_min_keyframes)
+        for size in sizes:
+            kfs = everything[-size:]
+            cam_R = None
+            if self.inertial:
+                cam_R = [self._cam_rotation(kfs[i].t_ns, kfs[i + 1].t_ns) for i in range(len(kfs) - 1)]
+            sfm = structure_from_motion(kfs, self.K, cam_R, min_parallax_px=f * np.radians(cfg.init_ref_parallax_deg),
+                                        max_reproj_px=cfg.max_triangulation_px)
+            if sfm is not None:
+                break
+        if sfm is None:
+            self.counts["init_sfm_failures"] += 1
+            log.debug("init: structure from motion failed over the newest %s of %d keyframes", sizes, len(everything))
+            return None
+        c0_T_c = sfm.c0_T_c
+        times = [k.t_ns for k in kfs]
+        if self.inertial:
+            c0_R_b = np.stack([T[:3, :3] @ self.R_bc.T for T in c0_T_c])
+            bg = gyro_bias_from_rotations(self.imu, times, c0_R_b)
+            if not np.isfinite(bg).all() or np.linalg.norm(bg) > cfg.max_gyro_bias:
+                log.debug("init: implausible gyro bias %s", bg)
+                return None
+            b0 = bias(bg, np.zeros(3))
+            pims = []
+            for i in range(len(kfs) - 1):
+                pim = gtsam.PreintegratedCombinedMeasurements(self.pim_params, b0)
+                self.imu.integrate(pim, times[i], times[i + 1])
+                pims.append(pim)
+            dts = [(times[i + 1] - times[i]) * 1e-9 for i in range(len(kfs) - 1)]
+            g_norm = float(np.linalg.norm(self.gravity))
+            al = align_visual_inertial(pims, dts, c0_R_b, c0_T_c[:, :3, 3], self.imu_T_cam[:3, 3], g_norm)
+            if al is None or abs(al.gravity_norm_free / g_norm - 1) > cfg.gravity_tolerance:
+                log.debug("init: alignment rejected (%s)", None if al is None else
+                          f"scale {al.scale:.3f}, |g| {al.gravity_norm_free:.2f}")
+                return None
+            world_R_c0 = world_from_c0(al.gravity_c0, self.gravity)
+            s = al.scale if al.scale > 0 else 1.0
+            states = []
+            for i, T in enumerate(c0_T_c):
+                R_wb = world_R_c0 @ c0_R_b[i]
+                p_wb = world_R_c0 @ (s * T[:3, 3]) - R_wb @ self.imu_T_cam[:3, 3]
+                states.append(State(make_T(R_wb, p_wb), world_R_c0 @ al.velocities_c0[i], b0))
+            points = {tid: world_R_c0 @ (s * X) for tid, X in sfm.points.items()}
+        else:
+            pims = [None] * (len(kfs) - 1)
+            depths = []
+            T0inv = np.linalg.inv(c0_T_c[0])
+            for X in sfm.points.values():
+                depths.append((T0inv[:3, :3] @ X + T0inv[:3, 3])[2])
+            s = cfg.vo_scene_depth / max(float(np.median(depths)), 1e-9)
+            world_R_c0 = np.eye(3)
+            states = [State(make_T(T[:3, :3], s * T[:3, 3]), np.zeros(3), None) for T in c0_T_c]
+            points = {tid: s * X for tid, X in sfm.points.items()}
+        # anchor a re-initialisation at the last pose (yaw and position; VO: the whole pose)
+        if self.counts["initialisations"]:
+            anchor = self.last_pose @ np.linalg.inv(self.imu_T_cam)
+            A = yaw_anchor(states[-1].world_T_body, anchor, full=not self.inertial) @ np.linalg.inv(states[-1].world_T_body)
+            states = [State(A @ st.world_T_body, A[:3, :3] @ st.velocity, st.bias) for st in states]
+            points = {tid: A[:3, :3] @ X + A[:3, 3] for tid, X in points.items()}
+        # the window: every keyframe, landmark and factor, solved in batch from several
+        # scales (the linear scale of a short window can sit in the wrong basin), the best kept
+        t0 = time.perf_counter()
+        landmark_views: dict[int, dict[int, np.ndarray]] = {}
+        for k in kfs:
+            for tid, uv in zip(k.ids.tolist(), k.uv):
+                if tid in points:
+                    landmark_views.setdefault(tid, {})[k.kf_id] = uv
+
+        def build(scale: float) -> None:
+            self.backend.reset()
+            origin = states[-1].world_T_body[:3, 3]
+            scaled = [origin + scale * (st.world_T_body[:3, 3] - origin) for st in states]
+            for i, k in enumerate(kfs):
+                st = states[i]
+                T = st.world_T_body.copy()
+                T[:3, 3] = scaled[i]
+                a, b = max(i - 1, 0), min(i + 1, len(kfs) - 1)
+                vel = (scaled[b] - scaled[a]) / max((times[b] - times[a]) * 1e-9, 1e-3)
+                st = State(T, vel, st.bias)
+                new = {tid: (origin + scale * (points[tid] - origin), views) for tid, views in landmark_views.items()
+                       if max(views) == k.kf_id and len(views) >= 2}
+                prior = None
+                if i == 0:   # the gauge (VIO: yaw and position; VO: the whole pose)
+                    rot = 0.05 if self.inertial else 1e-3
+                    prior = {"pose": np.array([rot] * 3 + [1e-3] * 3), "velocity": 2.0, "bias": (0.1, 0.01)}
+                motion = None
+                if not self.inertial and i > 0:
+                    motion = (np.linalg.inv(states[i - 1].world_T_body) @ states[i].world_T_body, 0.2, 1.0)
+                self.backend.add_keyframe(k.kf_id, st, pim=pims[i - 1] if i > 0 else None, prior=prior,
+                                          new_landmarks=new, motion_prior=motion)
+
+        hypotheses = [1.0]
+        if self.inertial:   # multiples of the linear scale, and absolute ones (unit = the reference baseline)
+            hypotheses = ([h for h in cfg.init_scale_hypotheses] if al.scale > 0 else []) + \
+                [h / s for h in cfg.init_absolute_scales]
+        tried: dict[float, float] = {}
+
+        def window_error(scale: float) -> float:
+            if scale not in tried:
+                build(scale)
+                tried[scale] = self.backend.solve_queued(30)
+            return tried[scale]
+
+        def converged() -> dict[float, float]:   # a solve that failed ends far above the others
+            low = min(tried.values())
+            return {sc: e for sc, e in tried.items() if e <= cfg.init_failed_solve_ratio * low}
+
+        for scale in hypotheses:
+            window_error(scale)
+        for _ in range(cfg.init_scale_refinements if self.inertial else 0):   # LM barely moves the scale
+            scale = refine_scale(converged())
+            if scale is None:
+                break
+            window_error(scale)
+        best = min((e, sc) for sc, e in tried.items())
+        rise = np.inf
+        if self.inertial:
+            sides = (window_error(best[1] / 2), window_error(best[1] * 2))
+            ok = converged()
+            # a failed solve beside the minimum says nothing about the scale: not yet
+            rise = min(sides) - best[0] if best[1] / 2 in ok and best[1] * 2 in ok else -np.inf
+        log.debug("init: window error per scale (multiple of the linear scale): %s; rise at x0.5 / x2: %.2f",
+                  [(round(sc, 3), round(e, 1)) for sc, e in sorted(tried.items())], rise)
+        if rise < cfg.init_scale_min_rise:
+            if self.init_rejected_since is None:
+                self.init_rejected_since = times[-1]
+            waited = (times[-1] - self.init_rejected_since) * 1e-9
+            if waited < cfg.init_max_wait_s:
+                log.debug("init: the scale is not observable yet (window error flat in scale, or failed solves)")
+                self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
+                self.backend.reset()
+                return None
+            log.warning("tracker=%s: the scale was not observable for %.0f s of moving start (slow motion); "
+                        "initialising at the best window solve anyway", self.name, waited)
+        build(best[1])
+        self.backend.solve_queued(100)
+        self.backend.update()
+        for _ in range(2):
+            self.backend.smoother.update()
+        self.backend.estimate = self.backend.smoother.calculateEstimate()
+        self.backend.reject_outliers()
+        self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
+        last = kfs[-1]
+        state = self.backend.state(last.kf_id)
+        if not self._healthy(state):
+            self.counts["diverged"] += 1
+            log.debug("init: window optimisation diverged")
+            self.backend.reset()
+            return None
+        for k in kfs[:-1]:   # the window's keyframes, and its tracks that are not landmarks (candidates)
+            self.kfs[k.kf_id] = k
+            for tid, uv in zip(k.ids.tolist(), k.uv):
+                if not self.backend.has_landmark(tid):
+                    self.track_obs.setdefault(tid, {})[k.kf_id] = uv
+        self.counts["moving_initialisations"] += 1
+        kf = KeyframeTracks(last.kf_id, last.t_ns, tracks.ids.copy(), tracks.uv.copy())
+        log.info("tracker=%s: moving initialisation at frame %d over %d keyframes (%d landmarks%s)", self.name,
+                 frame.index, len(kfs), len(self.backend.landmarks),
+                 f", linear scale {al.scale:.3f}, kept x{best[1]:.2f}, |g| free {al.gravity_norm_free:.2f}"
+                 if self.inertial else "")
+        self.init_kfs = []
+        return self._start_tracking(frame, last.t_ns, kf, tracks)
+
+    def _start_tracking(self, frame: Frame, t: int, kf: KeyframeTracks, tracks) -> TrackingResult:
+        self.initialised = True
+        if self.counts["initialised_at_frame"] < 0:
+            self.counts["initialised_at_frame"] = int(frame.index)
+        self.counts["initialisations"] += 1
+        self.kfs[kf.kf_id] = kf
+        self.last_kf = kf
+        self.kf_state = self.backend.state(kf.kf_id)
+        self._new_pim()
+        self.counts["keyframes"] += 1
+        for tid, uv in zip(tracks.ids.tolist(), tracks.uv):
+            if not self.backend.has_landmark(tid):
+                self.track_obs.setdefault(tid, {})[kf.kf_id] = uv
+        pose = self.kf_state.world_T_body @ self.imu_T_cam
+        self.prev_pose = None
+        keyframe = self._maybe_map_keyframe(frame, kf, pose)
+        return self._ok(frame, pose, keyframe)

@@ -1,0 +1,2 @@
+"""The contract every stage and plugin shares: payload types, interfaces, the registry,
+errors, geometry, devices and progress reporting (docs/architecture.md)."""

@@ -1,0 +1,260 @@
+"""The stage interfaces every plugin implements, and the shared keyframe map.
+
+A plugin is a config dataclass plus the class it builds, tied together by a
+:class:`PluginSpec` that an entry point exposes (see :mod:`smapkit.core.registry`).
+"""
+from __future__ import annotations
+
+import threading
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from smapkit.core.types import (DepthPrediction, DepthPrior, Frame, Keyframe, KeyframeWindow, Mesh,
+                           PinholeCamera, SensorRig, TrackingResult)
+
+
+@dataclass(frozen=True)
+class PluginSpec:
+    """What an entry point exposes: ``name`` (the config choice), the ``config`` dataclass,
+    a one-line ``description``, and ``target``, a callable ``target(config) -> instance``
+    given as an object or a ``"module:attr"`` string so heavy imports wait for the call."""
+
+    name: str
+    config: type
+    description: str
+    target: Callable[..., Any] | str
+
+
+class Dataset(ABC):
+    """A time-ordered stream of frames with calibration and any ground truth."""
+
+    name: str = "dataset"
+
+    @property
+    @abstractmethod
+    def rig(self) -> SensorRig:
+        """Calibration of the camera (undistorted) and the IMU."""
+
+    @property
+    def depth_camera(self) -> PinholeCamera:
+        """The camera the sensor's depth maps were taken with (default: ``rig.camera``).
+
+        Informational: ``Frame.gt_depth`` always lies on ``Frame.camera``'s grid. A loader
+        whose depth comes from another camera at the same pose (7-Scenes' Kinect,
+        ``dataset=folder`` with ``K_depth.txt``) resamples it into the colour camera.
+        """
+        return self.rig.camera
+
+    @abstractmethod
+    def __len__(self) -> int:
+        """Number of frames the stream yields."""
+
+    @abstractmethod
+    def __iter__(self) -> Iterator[Frame]:
+        """Frames in time order, each carrying the IMU samples since the previous one."""
+
+    def groundtruth_trajectory(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(timestamps_ns (N,), world_T_cam (N, 4, 4))`` of the camera, or None."""
+        return None
+
+    def groundtruth_points(self) -> np.ndarray | None:
+        """(N, 3) float64 points on the true surface (for mesh evaluation), or None."""
+        return None
+
+    @property
+    def skipped(self) -> dict[str, int]:
+        """Counts of documented skips (bad rows, unreadable images) by reason."""
+        return {}
+
+
+class KeyframeMap:
+    """The one map shared by tracking and mapping, behind one lock.
+
+    The tracker adds keyframes and may refine their poses (bundle adjustment); the
+    selector reads consistent snapshots. Covisibility weights count shared landmarks.
+
+    Memory stays bounded on long runs: :meth:`release_before` drops the image and the
+    ground-truth depth of keyframes that can no longer be MVS sources (the pipeline calls it
+    with the selector's :attr:`KeyframeSelector.history`); their pose, observations and
+    covisibility stay, and a released keyframe's ``image`` and ``gt_depth`` are None.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._keyframes: dict[int, Keyframe] = {}
+        self._covisibility: dict[int, dict[int, int]] = {}
+        self._seen_by: dict[int, set[int]] = {}   # landmark id -> ids of the keyframes seeing it
+        self._position: dict[int, int] = {}       # keyframe id -> insertion position
+        self._order: list[int] = []               # insertion position -> keyframe id
+        self._released = 0                        # positions below this hold no image
+
+    def add(self, keyframe: Keyframe) -> None:
+        """Store ``keyframe`` and count landmarks it shares with every stored keyframe.
+
+        Costs O(its landmarks x keyframes per landmark) through a landmark index, not
+        O(stored keyframes), so a long run does not slow down as keyframes accumulate.
+        """
+        with self._lock:
+            kid = keyframe.keyframe_id
+            new_ids = set(keyframe.observations.landmark_ids.tolist())
+            counts: dict[int, int] = {}
+            for lid in new_ids:
+                for other in self._seen_by.get(lid, ()):
+                    counts[other] = counts.get(other, 0) + 1
+            weights = {other: counts[other] for other in sorted(counts, key=self._position.__getitem__)}
+            for other, shared in weights.items():
+                self._covisibility.setdefault(other, {})[kid] = shared
+            if kid in self._keyframes:  # replaced: index its new landmarks instead
+                for lid in self._keyframes[kid].observations.landmark_ids.tolist():
+                    self._seen_by.get(lid, set()).discard(kid)
+            for lid in new_ids:
+                self._seen_by.setdefault(lid, set()).add(kid)
+            if kid not in self._position:
+                self._position[kid] = len(self._order)
+                self._order.append(kid)
+            self._covisibility[kid] = weights
+            self._keyframes[kid] = _released(keyframe) if self._position[kid] < self._released else keyframe
+
+    def release_before(self, keyframe_id: int, history: int) -> int:
+        """Drop the image and ground-truth depth of every keyframe inserted more than
+        ``history`` keyframes before ``keyframe_id``; returns how many were released.
+
+        Call it when ``keyframe_id`` is the oldest keyframe that will still be a reference:
+        sources come from the ``history`` keyframes before a reference, so no later window
+        needs the released images. Costs O(newly released keyframes).
+        """
+        with self._lock:
+            end = self._position[keyframe_id] - max(0, int(history))
+            released = 0
+            while self._released < end:
+                kid = self._order[self._released]
+                kf = self._keyframes[kid]
+                if kf.image is not None or kf.gt_depth is not None:
+                    self._keyframes[kid] = _released(kf)
+                    released += 1
+                self._released += 1
+            return released
+
+    def images_held(self) -> int:
+        """Number of stored keyframes that still hold their image."""
+        with self._lock:
+            return sum(1 for kid in self._order[self._released:] if self._keyframes[kid].image is not None)
+
+    def set_covisibility(self, a: int, b: int, weight: int) -> None:
+        """Override the covisibility weight of keyframes ``a`` and ``b`` (symmetric)."""
+        with self._lock:
+            self._covisibility.setdefault(a, {})[b] = weight
+            self._covisibility.setdefault(b, {})[a] = weight
+
+    def update_pose(self, keyframe_id: int, world_T_cam: np.ndarray) -> None:
+        with self._lock:
+            kf = self._keyframes[keyframe_id]
+            self._keyframes[keyframe_id] = replace(kf, world_T_cam=np.array(world_T_cam, np.float64))
+
+    def get(self, keyframe_id: int) -> Keyframe:
+        with self._lock:
+            return self._keyframes[keyframe_id]
+
+    def ids(self) -> list[int]:
+        """Keyframe ids in insertion order (oldest first)."""
+        with self._lock:
+            return list(self._keyframes)
+
+    def covisibility(self, keyframe_id: int) -> dict[int, int]:
+        """``{other_id: shared landmark count}`` for ``keyframe_id``."""
+        with self._lock:
+            return dict(self._covisibility.get(keyframe_id, {}))
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._keyframes)
+
+
+def _released(keyframe: Keyframe) -> Keyframe:
+    return replace(keyframe, image=None, gt_depth=None)
+
+
+class Tracker(ABC):
+    """Estimates a metric pose per frame and decides which frames become keyframes."""
+
+    def start(self, rig: SensorRig, keyframe_map: KeyframeMap) -> None:
+        """Called once before the first frame; keyframes go into ``keyframe_map``."""
+        self.rig = rig
+        self.keyframe_map = keyframe_map
+
+    @abstractmethod
+    def track(self, frame: Frame) -> TrackingResult:
+        """Track one frame. A new keyframe is added to the map and returned in the result."""
+
+    def finish(self) -> None:
+        """Called after the last frame (flush a backend, join threads)."""
+
+
+class KeyframeSelector(ABC):
+    """Chooses the reference keyframe and its source keyframes for MVS."""
+
+    history: int | None = None
+    """How far back sources may come from: only the ``history`` keyframes inserted just
+    before the reference can be sources. The pipeline then drops the images of older
+    keyframes (bounded memory on long runs); None (the default) keeps every image."""
+
+    @abstractmethod
+    def select(self, keyframe_map: KeyframeMap, reference_id: int) -> KeyframeWindow | None:
+        """Window for the new keyframe ``reference_id``, or None when MVS should wait."""
+
+
+def keyframe_windows(dataset: Dataset, tracker: Tracker, selector: KeyframeSelector,
+                     max_frames: int | None = None) -> Iterator[KeyframeWindow]:
+    """The windows a mapping run would send to MVS: ``tracker`` over the first ``max_frames``
+    frames of ``dataset`` (all when None), ``selector`` on each new keyframe; windows the
+    selector declines (None) are skipped. The tracker is started and finished here."""
+    keyframe_map = KeyframeMap()
+    tracker.start(dataset.rig, keyframe_map)
+    for i, frame in enumerate(dataset):
+        if max_frames is not None and i >= max_frames:
+            break
+        result = tracker.track(frame)
+        if result.keyframe is not None:
+            window = selector.select(keyframe_map, result.keyframe.keyframe_id)
+            if window is not None:
+                yield window
+    tracker.finish()
+
+
+class DepthCompleter(ABC):
+    """Densifies the sparse depth of one image (single view)."""
+
+    @abstractmethod
+    def complete(self, image: np.ndarray, sparse_depth: np.ndarray,
+                 camera: PinholeCamera) -> DepthPrior:
+        """``image`` HxW(x3) uint8, ``sparse_depth`` HxW float32 (0 = none) -> dense prior."""
+
+
+class MVSNet(ABC):
+    """Predicts the dense depth of a reference keyframe from a window of keyframes."""
+
+    @abstractmethod
+    def predict(self, window: KeyframeWindow, prior: DepthPrior | None) -> DepthPrediction:
+        """Depth of ``window.reference`` at its camera's resolution."""
+
+
+class Fuser(ABC):
+    """Fuses posed depth maps into a map and extracts a mesh."""
+
+    @abstractmethod
+    def integrate(self, depth: np.ndarray, image: np.ndarray, camera: PinholeCamera,
+                  world_T_cam: np.ndarray, confidence: np.ndarray | None = None) -> None:
+        """Fuse HxW float32 ``depth`` (0 = skip) with colours from ``image``; ``confidence``
+        (HxW float32 in [0, 1], the MVS confidence, or None) may weight or filter pixels."""
+
+    @abstractmethod
+    def extract_mesh(self) -> Mesh:
+        """The current surface (marching cubes), vertex-coloured."""
+
+    def render_depth(self, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.ndarray:
+        """HxW float32 depth of the fused surface seen from ``world_T_cam`` (0 = no hit)."""
+        from smapkit.core.geometry import render_mesh_depth
+        return render_mesh_depth(self.extract_mesh(), camera, world_T_cam)

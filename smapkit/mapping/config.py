@@ -1,0 +1,217 @@
+"""The run configuration schema and the override handling shared by the CLI and tests.
+
+Stage groups (``dataset``, ``tracker``, ``keyframes``, ``completer``, ``mvs``, ``fuser``)
+hold the config dataclass of one installed plugin each. The primary config
+(``conf/smapkit.yaml``) picks the embedded defaults.
+
+Hydra refuses ``+group=x`` for a group that the defaults list already names, so smapkit
+treats ``+group=x`` and ``group=x`` alike for its stage groups: :func:`normalise_overrides`
+drops the ``+`` before Hydra parses the command line. ``python -m smapkit +tracker=gtsam_vio``
+and ``python -m smapkit tracker=gtsam_vio`` are the same run.
+"""
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from omegaconf import MISSING, OmegaConf
+
+from smapkit.core.errors import SmapkitError
+from smapkit.core.progress import ProgressOptions
+from smapkit.core.registry import GROUPS, Registry
+from smapkit.mapping.viewer import ViewerOptions
+
+
+def _find_conf_dir() -> Path:
+    """The installed config folder: the package ``smapkit_conf`` (the repository's ``conf/``,
+    shipped in the wheel and mapped there by editable installs); the source tree's ``conf/``
+    when smapkit runs uninstalled."""
+    from importlib.resources import files
+
+    try:
+        return Path(str(files("smapkit_conf")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[1] / "conf"
+
+
+CONF_DIR = _find_conf_dir()
+PRIMARY_CONFIG = "smapkit"
+JOB_DIRNAME_BYTES = 120
+
+
+def job_dirname(override_dirname: str, limit: int = JOB_DIRNAME_BYTES) -> str:
+    """A sweep job's folder name from Hydra's ``override_dirname``: one folder, with each ``/``
+    of a value (``data.train=/root/data/train``) written ``_`` so that it nests no folders; as it
+    is up to ``limit`` bytes, else its first bytes and a hash of the whole (a long override list
+    once made the name pass the file system's 255 bytes: ``OSError: File name too long``)."""
+    raw = override_dirname.encode()
+    name = override_dirname.replace("/", "_")
+    if len(raw) <= limit:
+        return name
+    digest = hashlib.sha1(raw).hexdigest()[:10]
+    return name.encode()[:limit - 11].decode("utf-8", "ignore") + "-" + digest
+
+
+# ``${smapkit_dirname:...}`` in conf/smapkit.yaml and conf/train.yaml (sweep subdir); registered
+# on import, so a launcher's worker process that imports smapkit has it too
+OmegaConf.register_new_resolver("smapkit_dirname", job_dirname, replace=True)
+
+
+@dataclass
+class PipelineOptions:
+    """How the stages run."""
+
+    parallel: bool = True          # tracking, MVS and fusion in their own threads
+    queue_size: int = 4            # bound of each inter-stage queue (tracking waits when full)
+    sparse_max_depth: float = 5.0  # landmarks deeper than this (m) are dropped from sparse depth
+    sparse_max_reproj_error: float = 2.0  # landmarks with larger reprojection error (px) dropped
+    mesh_every: int = 5            # extract the mesh every N fusions for observers (0: only at the end)
+    max_frames: Optional[int] = None  # stop after this many frames
+    on_stage_error: str = "skip"   # skip: log and skip a failing keyframe/frame; raise: stop the run
+    max_consecutive_failures: int = 10  # failures in a row of one stage that stop the run (0: never)
+    backlog: str = "wait"          # depth queue full: wait (tracking waits) or drop_oldest (live use)
+    grace_s: float = 20.0          # after SIGINT/SIGTERM/SIGHUP, seconds to map the queued keyframes
+    checkpoint_every: int = 0      # checkpoint map and trajectory every N fused keyframes (0: off)
+
+
+@dataclass
+class EvaluationOptions:
+    """How ``metrics.json`` is scored against the dataset's ground truth."""
+
+    enabled: bool = True
+    depth_max: Optional[float] = None   # cap GT depth (m); the EuRoC protocol uses 3.0
+    mesh_samples: int = 200_000         # points sampled on the predicted mesh (paper: 800K)
+    mesh_threshold: float = 0.05        # precision / recall distance (m)
+    trajectory_align: str = "se3"       # se3 for metric systems, sim3 for monocular ones
+    reference_mesh: bool = True         # no GT mesh but sensor depth: score against its 1 cm fusion
+
+
+@dataclass
+class SmapkitConfig:
+    """The whole run: one plugin config per stage group, plus run options."""
+
+    dataset: Any = MISSING
+    tracker: Any = MISSING
+    keyframes: Any = MISSING
+    completer: Any = MISSING
+    mvs: Any = MISSING
+    fuser: Any = MISSING
+    pipeline: PipelineOptions = field(default_factory=PipelineOptions)
+    evaluation: EvaluationOptions = field(default_factory=EvaluationOptions)
+    viewer: ViewerOptions = field(default_factory=ViewerOptions)        # viewer=rerun: live view
+    progress: ProgressOptions = field(default_factory=ProgressOptions)  # bar / log lines
+    seed: int = 0
+    resume: Optional[str] = None   # +resume=RUN_DIR: continue from RUN_DIR's last checkpoint
+
+
+_GROUP_OVERRIDE = re.compile(r"^\+{1,2}(?P<group>%s)=" % "|".join((*GROUPS, "resume")))
+
+
+def normalise_overrides(overrides: list[str]) -> list[str]:
+    """Drop the ``+`` / ``++`` of stage-group choices (``+mvs=spa`` -> ``mvs=spa``)."""
+    return [_GROUP_OVERRIDE.sub(lambda m: m.group("group") + "=", o) for o in overrides]
+
+
+def available_choices(group: str, registry: Registry, search_dirs: list[Path] = ()) -> list[str]:
+    """Plugin names plus the YAML presets in ``conf/<group>/`` and in the user's
+    ``hydra.searchpath`` folders (``search_dirs``)."""
+    names = set(registry.specs(group))
+    for folder in (CONF_DIR, *search_dirs):
+        if (folder / group).is_dir():
+            names.update(p.stem for p in (folder / group).glob("*.yaml"))
+    return sorted(names)
+
+
+def search_dirs(overrides: list[str]) -> list[Path]:
+    """The folders of a ``hydra.searchpath=[file://DIR, pkg://package]`` override."""
+    from importlib.resources import files
+
+    dirs = []
+    for text in overrides:
+        key, _, value = text.lstrip("+").partition("=")
+        if key != "hydra.searchpath":
+            continue
+        for item in value.strip("[]").split(","):
+            item = item.strip().strip("'\"")
+            if item.startswith("file://"):
+                dirs.append(Path(item[len("file://"):]).expanduser())
+            elif item.startswith("pkg://"):
+                try:
+                    dirs.append(Path(str(files(item[len("pkg://"):].replace("/", ".")))))
+                except (ModuleNotFoundError, TypeError):
+                    pass  # Hydra reports it
+    return dirs
+
+
+def validate_overrides(overrides: list[str], registry: Registry) -> None:
+    """Raise SmapkitError (one line) for a malformed override or an unknown stage choice."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.override_parser.types import ChoiceSweep
+    from hydra.errors import HydraException
+
+    parser = OverridesParser.create()
+    user_dirs = search_dirs(overrides)
+    for text in overrides:
+        try:
+            override = parser.parse_override(text)
+        except HydraException as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise SmapkitError(f"malformed override '{text}': {first} "
+                               f"(write key=value, e.g. mvs=planesweep or pipeline.parallel=false)") from None
+        group = override.key_or_group
+        if group not in GROUPS or override.is_delete():
+            continue
+        value = override.value()
+        values = value.list if isinstance(value, ChoiceSweep) else [value]
+        choices = available_choices(group, registry, user_dirs)
+        for v in values:
+            if isinstance(v, str) and v not in choices:
+                raise SmapkitError(f"unknown {group} '{v}'; available: {', '.join(choices)}")
+
+
+def check_composes(overrides: list[str]) -> None:
+    """Compose once with the non-sweep, non-Hydra overrides; a bad key or value becomes one
+    SmapkitError line (Hydra would print a multi-line report)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    plain = [o for o in overrides if (not o.lstrip("+~").startswith("hydra")
+                                      or o.lstrip("+~").startswith("hydra.searchpath="))  # user config folders
+             and not parser.parse_override(o).is_sweep_override()]
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+            compose(config_name=PRIMARY_CONFIG, overrides=plain)
+    except Exception as exc:  # Hydra and OmegaConf errors: their first lines, in one
+        parts = []
+        while exc is not None:
+            first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
+            if first and first not in parts:
+                parts.append(first.rstrip("."))
+            exc = exc.__cause__
+        raise SmapkitError(": ".join(parts) or "the overrides do not compose") from None
+
+
+def register_schema(registry: Registry) -> None:
+    """Put the run schema and every plugin config into Hydra's ConfigStore."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="smapkit_schema", node=SmapkitConfig)
+    registry.register_configs()
+
+
+def compose_config(overrides: list[str] = (), registry: Registry | None = None):
+    """Compose the run config outside the CLI (tests, notebooks), with the CLI's rules."""
+    from hydra import compose, initialize_config_dir
+
+    from smapkit.core.registry import default_registry
+
+    registry = registry or default_registry()
+    overrides = normalise_overrides(list(overrides))
+    validate_overrides(overrides, registry)
+    register_schema(registry)
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        return compose(config_name=PRIMARY_CONFIG, overrides=overrides)

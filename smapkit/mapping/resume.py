@@ -1,0 +1,175 @@
+"""Opt-in checkpoints of a long run (``pipeline.checkpoint_every=N``) and ``+resume=RUN_DIR``.
+
+Every N fused keyframes the fusion thread replaces ``RUN_DIR/checkpoint/`` (written as
+``checkpoint.tmp/`` and renamed, so a kill leaves the previous checkpoint whole)::
+
+    state.json      format, config fingerprint, frames tracked, timestamps of the fused keyframes
+    trajectory.txt  TUM rows of the frames tracked so far
+    map/            the fuser's map, when the fuser has ``save(folder)`` (and ``load(folder)``)
+
+The depth maps of the fused keyframes are the run's own ``keyframes/`` (each written
+atomically as it is fused).
+
+Resuming reads the dataset again from its first frame: the tracker runs over every frame,
+which rebuilds its state and the keyframe map (tracking is the cheap part of a run), but
+the keyframes fused before the checkpoint are not mapped again. Their depth is read from
+``RUN_DIR/keyframes/`` (millimetre PNGs) and the fuser loads the saved map; a fuser without
+``load`` fuses those depth maps again instead. The resumed run writes a complete new run
+directory. The trajectory of the checkpoint is compared with the replayed one: a tracker
+that does not give the same poses again is reported, since the map was built with the old ones.
+
+Optional fuser interface assumed here: ``save(folder: Path) -> None`` writes the whole map
+into the (existing, empty) ``folder``; ``load(folder: Path) -> None`` replaces the fuser's
+map with the one saved there.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from smapkit.core.errors import DataError, SmapkitError
+from smapkit.mapping.pipeline import RunResult
+from smapkit.core.types import DepthPrediction
+
+log = logging.getLogger(__name__)
+
+FORMAT = 1
+FOLDER = "checkpoint"
+# config keys that may change between a run and its resumption
+_FREE_KEYS = {"resume", "evaluation"}
+_FREE_PIPELINE_KEYS = {"checkpoint_every", "max_frames", "grace_s", "backlog", "on_stage_error",
+                       "max_consecutive_failures", "mesh_every", "parallel", "queue_size"}
+
+
+def fingerprint(cfg: DictConfig) -> dict:
+    """The parts of the config that decide what a run maps (stages, dataset, seed, filters)."""
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    plain = {k: v for k, v in plain.items() if k not in _FREE_KEYS and k != "hydra"}
+    plain["pipeline"] = {k: v for k, v in plain.get("pipeline", {}).items() if k not in _FREE_PIPELINE_KEYS}
+    return json.loads(json.dumps(plain, default=str))
+
+
+def fuser_can_save(fuser) -> bool:
+    return callable(getattr(fuser, "save", None))
+
+
+def fuser_can_load(fuser) -> bool:
+    return callable(getattr(fuser, "load", None))
+
+
+class Checkpointer:
+    """Writes ``output_dir/checkpoint/`` from the fusion thread (the pipeline's ``on_checkpoint``)."""
+
+    def __init__(self, cfg: DictConfig, output_dir: Path, fuser, fuser_name: str) -> None:
+        self.output_dir = Path(output_dir)
+        self.fingerprint = fingerprint(cfg)
+        self.fuser, self.fuser_name = fuser, fuser_name
+        self.count = 0
+        if not fuser_can_save(fuser):
+            log.warning("fuser=%s has no save(folder): checkpoints keep the trajectory and the "
+                        "keyframe depth maps, and a resumed run fuses those depth maps again",
+                        fuser_name)
+
+    def __call__(self, result: RunResult) -> None:
+        from smapkit.evaluation import io as run_io
+
+        n = len(result.timestamps_ns)  # the tracking thread appends; take a consistent prefix
+        ts, poses = list(result.timestamps_ns[:n]), list(result.world_T_cam[:n])
+        fused = [m.keyframe.timestamp_ns for m in result.mapped]
+        tmp = self.output_dir / f"{FOLDER}.tmp"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        run_io.write_tum_trajectory(tmp / "trajectory.txt", np.asarray(ts, np.int64),
+                                    np.asarray(poses).reshape(-1, 4, 4))
+        has_map = fuser_can_save(self.fuser)
+        if has_map:
+            (tmp / "map").mkdir()
+            self.fuser.save(tmp / "map")
+        state = {"format": FORMAT, "frames": n, "fused_keyframes_ns": fused, "map": has_map,
+                 "fuser": self.fuser_name, "config": self.fingerprint}
+        run_io.write_metrics_json(tmp / "state.json", state)
+        final, old = self.output_dir / FOLDER, self.output_dir / f"{FOLDER}.old"
+        if final.exists():
+            if old.exists():
+                shutil.rmtree(old)
+            os.rename(final, old)
+        os.rename(tmp, final)
+        if old.exists():
+            shutil.rmtree(old)
+        self.count += 1
+        log.info("checkpoint %d: %d frames, %d fused keyframes -> %s", self.count, n, len(fused), final)
+
+
+class Resume:
+    """What a resumed run takes from ``run_dir``: restored keyframe depths and the map."""
+
+    def __init__(self, cfg: DictConfig, run_dir: str | Path) -> None:
+        from smapkit.evaluation import io as run_io
+
+        self.run_dir = Path(run_dir).expanduser()
+        folder = self.run_dir / FOLDER
+        if not (folder / "state.json").is_file() and (self.run_dir / f"{FOLDER}.old" / "state.json").is_file():
+            folder = self.run_dir / f"{FOLDER}.old"  # killed between the two renames
+        self.folder = folder
+        if not (folder / "state.json").is_file():
+            raise SmapkitError(f"resume={self.run_dir}: no checkpoint there ({folder / 'state.json'} is "
+                               f"missing); a run writes checkpoints with pipeline.checkpoint_every=N")
+        state = run_io.read_metrics_json(folder / "state.json")
+        if state.get("format") != FORMAT:
+            raise DataError(folder / "state.json", f"checkpoint format {state.get('format')}, expected {FORMAT}")
+        now = fingerprint(cfg)
+        if state["config"] != now:
+            diff = sorted(_differences(state["config"], now))
+            raise SmapkitError(f"resume={self.run_dir}: the checkpoint was made with another config "
+                               f"(differs at {', '.join(diff[:5])}); resume with the original run's "
+                               f"options")
+        self.state = state
+        wanted = set(int(t) for t in state["fused_keyframes_ns"])
+        records = [r for r in run_io.read_keyframes(self.run_dir / "keyframes") if r.timestamp_ns in wanted]
+        missing = wanted - {r.timestamp_ns for r in records}
+        if missing:
+            raise DataError(self.run_dir / "keyframes", f"{len(missing)} keyframe(s) of the checkpoint "
+                                                        f"have no depth map (first: {min(missing)})")
+        self.restored = {r.timestamp_ns: DepthPrediction(r.depth) for r in records}
+        self.trajectory = run_io.read_tum_trajectory(folder / "trajectory.txt") if state["frames"] else None
+
+    def load_map(self, fuser, fuser_name: str) -> bool:
+        """Load the saved map into ``fuser``; False when there is none or the fuser cannot."""
+        if not self.state.get("map"):
+            return False
+        if not fuser_can_load(fuser):
+            log.warning("fuser=%s has no load(folder): fusing the %d restored depth maps again",
+                        fuser_name, len(self.restored))
+            return False
+        fuser.load(self.folder / "map")
+        return True
+
+    def check_trajectory(self, result: RunResult, tol_m: float = 1e-6) -> float | None:
+        """Largest position difference (m) between the checkpoint's and the replayed poses."""
+        if self.trajectory is None or not result.timestamps_ns:
+            return None
+        ts, poses = self.trajectory
+        replay = {int(t): p for t, p in zip(result.timestamps_ns, result.world_T_cam)}
+        diffs = [float(np.linalg.norm(replay[int(t)][:3, 3] - p[:3, 3])) for t, p in zip(ts, poses)
+                 if int(t) in replay]
+        worst = max(diffs) if diffs else None
+        if worst is not None and worst > tol_m:
+            log.warning("resume: the tracker gave other poses than before the checkpoint (up to %.4f m); "
+                        "the restored map was built with the old ones", worst)
+        return worst
+
+
+def _differences(a, b, prefix: str = "") -> set[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = set()
+        for k in set(a) | set(b):
+            out |= _differences(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return set() if a == b else {prefix.rstrip(".")}

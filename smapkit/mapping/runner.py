@@ -1,0 +1,280 @@
+"""Build the stages from a composed config, run the pipeline, write the run outputs.
+
+Outputs (a DESIGN.md contract), all in ``output_dir``: ``mesh.ply``, ``trajectory.txt``
+(TUM), ``keyframes/`` (16-bit mm depth PNGs with poses, written as each keyframe is fused,
+so an interrupted run keeps them) and ``metrics.json`` (written atomically, last).
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from smapkit.core.errors import SmapkitError
+from smapkit.core.interfaces import Dataset
+from smapkit.mapping.pipeline import MappedKeyframe, Observer, Pipeline, RunResult, StopRequest
+from smapkit.core.registry import GROUPS, Registry, _resolve, default_registry
+
+log = logging.getLogger(__name__)
+
+
+def build_stage(cfg: DictConfig, group: str, registry: Registry | None = None) -> tuple[str, Any]:
+    """``(plugin name, instance)`` of the plugin whose config dataclass ``cfg[group]`` holds."""
+    registry = registry or default_registry()
+    if OmegaConf.is_missing(cfg, group) or cfg[group] is None:
+        raise SmapkitError(f"no {group} chosen; pick one with {group}=<name> "
+                           f"(available: {', '.join(registry.specs(group))})")
+    node = cfg[group]
+    config_type = OmegaConf.get_type(node)
+    if config_type is None or config_type is dict:
+        raise SmapkitError(f"the {group} config is a plain mapping, not a plugin config; "
+                           f"choose a plugin with {group}=<name>")
+    spec = registry.spec_for_config(group, config_type)
+    missing = [k for k in node if OmegaConf.is_missing(node, k)]
+    if missing:
+        raise SmapkitError(f"{group}={spec.name} needs {', '.join(f'{group}.{k}' for k in missing)}; "
+                           f"add {group}.{missing[0]}=... to the command line")
+    return spec.name, _resolve(spec.target)(OmegaConf.to_object(node))
+
+
+def build_dataset(cfg: DictConfig, registry: Registry | None = None) -> Dataset:
+    return build_stage(cfg, "dataset", registry)[1]
+
+
+def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
+        observers: list[Observer] = (), stop: StopRequest | None = None) -> dict:
+    """Run the configured system on its dataset; returns the metrics written to disk.
+
+    Every output is written on every way out of the pipeline: a finished run, a stop request
+    (``stop``, the CLI's signal handlers) or a crash. A crash re-raises its error (a
+    :class:`smapkit.mapping.pipeline.StageError` names the plugin and keyframe) after writing.
+    """
+    from smapkit.mapping.resume import Checkpointer, Resume
+    from smapkit.evaluation import io as run_io
+    from smapkit.mapping.export import write_run_exports
+    from smapkit.mapping.viewer import run_observers
+
+    registry = registry or default_registry()
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    _seed_everything(int(cfg.seed))
+    built = {g: build_stage(cfg, g, registry) for g in GROUPS}
+    names = {g: name for g, (name, _) in built.items()}
+    stages = {g: instance for g, (_, instance) in built.items()}
+    log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
+    needed = getattr(stages["mvs"], "requires_completer", None)
+    if needed and names["completer"] != needed:
+        raise SmapkitError(f"mvs={names['mvs']} needs the prior of completer={needed} (depth and decoder "
+                           f"features), not completer={names['completer']}; add completer={needed}")
+
+    keyframes_dir = output_dir / "keyframes"
+
+    def write_keyframe(mapped: MappedKeyframe) -> None:
+        kf = mapped.keyframe
+        run_io.write_keyframe(keyframes_dir, kf.timestamp_ns, mapped.prediction.depth,
+                              kf.world_T_cam, kf.camera)
+
+    opts = cfg.pipeline
+    ui = run_observers(cfg, output_dir, stages["dataset"])  # progress report, viewer=rerun
+    resume = Resume(cfg, cfg.resume) if cfg.get("resume") else None
+    fuser_loaded = resume.load_map(stages["fuser"], names["fuser"]) if resume else False
+    checkpointer = (Checkpointer(cfg, output_dir, stages["fuser"], names["fuser"])
+                    if int(opts.checkpoint_every) > 0 else None)
+    pipeline = Pipeline(ui.dataset, stages["tracker"], stages["keyframes"], ui.completer(stages["completer"]),
+                        stages["mvs"], stages["fuser"], parallel=bool(opts.parallel),
+                        queue_size=int(opts.queue_size), sparse_max_depth=float(opts.sparse_max_depth),
+                        sparse_max_reproj_error=float(opts.sparse_max_reproj_error),
+                        mesh_every=int(opts.mesh_every) if observers or ui.wants_meshes else 0,
+                        max_frames=opts.max_frames,
+                        observers=list(observers) + ui.observers, on_keyframe=write_keyframe,
+                        on_stage_error=str(opts.on_stage_error),
+                        max_consecutive_failures=int(opts.max_consecutive_failures),
+                        backlog=str(opts.backlog), grace_s=float(opts.grace_s), stop=stop, names=names,
+                        checkpoint_every=int(opts.checkpoint_every), on_checkpoint=checkpointer,
+                        restored=resume.restored if resume else None, fuser_loaded=fuser_loaded)
+    if stop is not None:
+        stop.phase = "running"
+    crash: BaseException | None = None
+    try:
+        result = pipeline.run()
+    except BaseException as exc:  # written below, then raised again
+        crash, result = exc, pipeline.result
+    finally:
+        if stop is not None:
+            stop.phase = "writing"
+    ui.close(result)
+    log.info("tracked %d frames, %d keyframes, %d mapped, %.1f s wall", result.frames,
+             result.keyframes_total, len(result.mapped), result.wall_s)
+    if result.faults.get("total"):
+        log.warning("stage failures: %s", ", ".join(f"{g}: {n}" for g, n in result.faults["counts"].items()))
+
+    run_io.write_tum_trajectory(output_dir / "trajectory.txt", np.asarray(result.timestamps_ns),
+                                np.asarray(result.world_T_cam).reshape(-1, 4, 4))
+    if result.mesh is not None:
+        run_io.write_mesh_ply(output_dir / "mesh.ply", result.mesh)
+    extra = {"resumed_from": str(resume.run_dir), "restored_keyframes": len(resume.restored),
+             "resume_map_loaded": fuser_loaded,
+             "resume_max_pose_change_m": resume.check_trajectory(result)} if resume else {}
+    if checkpointer is not None:
+        extra["checkpoints"] = checkpointer.count
+    if crash is not None:
+        extra["error"] = f"{type(crash).__name__}: {crash}"
+    # counts and timing first (cheap), so a second kill during scoring still leaves a metrics.json
+    metrics = _metrics(cfg, stages["dataset"], result, {}, names, score_it=False, tracker=stages["tracker"]) | extra
+    run_io.write_metrics_json(output_dir / "metrics.json", metrics)
+    try:
+        write_run_exports(output_dir, result, stages["dataset"])  # OBJ/GLB, EuRoC csv, .npy, pictures
+    except Exception:
+        if crash is None:
+            raise
+        log.exception("exports of the crashed run failed")
+    if crash is None or result.mesh is not None:
+        try:
+            fused = _render_fused_depth(result, stages["fuser"], keyframes_dir)
+            metrics = _metrics(cfg, stages["dataset"], result, fused, names, tracker=stages["tracker"]) | extra
+            run_io.write_metrics_json(output_dir / "metrics.json", metrics)
+        except Exception:
+            if crash is None:
+                raise
+            log.exception("scoring the crashed run failed; metrics.json holds the counts only")
+    skipped = stages["dataset"].skipped
+    if skipped:
+        log.warning("dataset skips: %s", ", ".join(f"{k}: {v}" for k, v in skipped.items()))
+    if crash is not None:
+        raise crash
+    return metrics
+
+
+def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[int, np.ndarray]:
+    """Depth of the final fused map at every mapped keyframe ("fused" rows of the paper)."""
+    from smapkit.evaluation import io as run_io
+
+    fused = {}
+    for mapped in result.mapped:
+        kf = mapped.keyframe
+        fused[kf.timestamp_ns] = fuser.render_depth(kf.camera, kf.world_T_cam)
+        run_io.write_depth_png(keyframes_dir / "fused" / f"{kf.timestamp_ns}.png", fused[kf.timestamp_ns])
+    return fused
+
+
+def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[int, np.ndarray],
+             names: dict[str, str], score_it: bool = True, tracker=None) -> dict:
+    """The metrics of a run. A tracker may add ``stats()`` (its state counts, under
+    ``"tracker"``) and ``stage_timing_ms()`` (e.g. ``backend`` per keyframe, into
+    ``timing_ms``). The trajectory is scored on the frames tracked ``ok``; a tracker that
+    declares ``scale_observable = False`` is scored with Sim3 unless another alignment than
+    the default se3 is configured."""
+    from smapkit.evaluation.io import KeyframeRecord
+
+    metrics: dict[str, Any] = {"dataset": getattr(dataset, "name", names["dataset"]),
+                               "plugins": names, "frames": result.frames,
+                               "keyframes": result.keyframes_total, "mapped_keyframes": len(result.mapped)}
+    if result.interrupted:
+        metrics["interrupted"] = True
+        metrics["signal"] = result.stop_reason
+    metrics["faults"] = result.faults
+    metrics["backlog"] = result.backlog
+    metrics["memory"] = {"peak_rss_mb": result.peak_rss_mb}
+    if cfg.evaluation.enabled and score_it:
+        kfs = [m.keyframe for m in result.mapped]
+        views = [(k.timestamp_ns, k.camera, k.gt_world_T_cam, k.gt_depth) for k in kfs]
+        records = [KeyframeRecord(k.timestamp_ns, m.prediction.depth, k.world_T_cam, k.camera,
+                                  fused.get(k.timestamp_ns)) for k, m in zip(kfs, result.mapped)]
+        ok = np.asarray(result.tracking_ok, bool) if len(result.tracking_ok) == result.frames else \
+            np.ones(result.frames, bool)
+        trajectory = (np.asarray(result.timestamps_ns, np.int64)[ok],
+                      np.asarray(result.world_T_cam).reshape(-1, 4, 4)[ok]) if ok.any() else None
+        if tracker is not None and not getattr(tracker, "scale_observable", True) and \
+                str(cfg.evaluation.trajectory_align) == "se3":
+            cfg = OmegaConf.merge(cfg, {"evaluation": {"trajectory_align": "sim3"}})
+        metrics.update(score(cfg, dataset, views, trajectory, records, result.mesh))
+        if "trajectory" in metrics and not ok.all():
+            metrics["trajectory"]["frames_not_ok"] = int((~ok).sum())
+    timing = {k: round(v, 3) for k, v in result.timings_ms.items()}
+    if tracker is not None and callable(getattr(tracker, "stage_timing_ms", None)):
+        timing.update({k: round(v, 3) for k, v in tracker.stage_timing_ms().items() if k not in timing})
+    if tracker is not None and callable(getattr(tracker, "stats", None)):
+        metrics["tracker"] = tracker.stats()
+    if result.frames and result.wall_s > 0:
+        timing["per_frame"] = round(result.wall_s * 1e3 / result.frames, 3)
+        timing["fps"] = round(result.frames / result.wall_s, 3)
+        timing["realtime_factor"] = round(result.sensor_duration_s / result.wall_s, 4)
+    metrics["timing_ms"] = timing
+    metrics["wall_s"] = round(result.wall_s, 3)
+    return metrics
+
+
+def score(cfg: DictConfig, dataset: Dataset, views, trajectory, records, mesh) -> dict:
+    """The ``metrics.json`` groups of a run against ``dataset``'s ground truth.
+
+    Args:
+        views: per mapped keyframe ``(timestamp_ns, camera, gt_world_T_cam | None, gt_depth | None)``;
+            the views with ground truth also cull the GT points to what the cameras saw.
+        trajectory: ``(ts_ns (N,), world_T_cam (N, 4, 4))`` or None.
+        records: keyframe depth records (:class:`smapkit.evaluation.io.KeyframeRecord`).
+    """
+    from smapkit.evaluation import GroundTruth, score_run
+
+    ev = cfg.evaluation
+    seen = [v for v in views if v[2] is not None and v[3] is not None]
+    points, reference = dataset.groundtruth_points(), "dataset ground truth"
+    if points is None and seen and ev.get("reference_mesh", True):  # real data: fuse its sensor depth
+        from smapkit.evaluation.reference import sensor_depth_reference
+        found = sensor_depth_reference(dataset)
+        if found is not None:
+            points, reference = found.points, found.description
+    gt = GroundTruth(
+        trajectory=dataset.groundtruth_trajectory(),
+        depth_by_ts={ts: d for ts, _, _, d in views if d is not None} or None,
+        points=points,
+        cameras=[v[1] for v in seen] or None,
+        camera_poses=np.stack([v[2] for v in seen]) if seen else None,
+        cull_depth_maps=[v[3] for v in seen] or None,
+        max_depth=ev.depth_max, name=getattr(dataset, "name", ""))
+    out = score_run(trajectory, records, mesh, gt, align=str(ev.trajectory_align),
+                    mesh_samples=int(ev.mesh_samples), threshold=float(ev.mesh_threshold),
+                    seed=int(cfg.seed))
+    if "mesh" in out:
+        out["mesh"]["reference"] = reference
+    return out
+
+
+def evaluate_run_dir(run_dir: Path, registry: Registry | None = None) -> dict:
+    """Score a finished run directory again, rebuilding its dataset from ``.hydra/``."""
+    from smapkit.mapping.config import compose_config
+    from smapkit.evaluation import io as run_io
+
+    run_dir = Path(run_dir)
+    overrides_file = run_dir / ".hydra" / "overrides.yaml"
+    if not overrides_file.is_file():
+        raise SmapkitError(f"{run_dir} is not a smapkit run directory: {overrides_file} is missing")
+    cfg = compose_config(list(OmegaConf.load(overrides_file)), registry)
+    dataset = build_dataset(cfg, registry)
+    records = run_io.read_keyframes(run_dir / "keyframes")
+    by_ts = {r.timestamp_ns: r for r in records}
+    views = {}
+    for frame in dataset:
+        if frame.timestamp_ns in by_ts:
+            views[frame.timestamp_ns] = (frame.timestamp_ns, by_ts[frame.timestamp_ns].camera,
+                                         frame.gt_world_T_cam, frame.gt_depth)
+    if len(views) < len(records):
+        log.warning("%d keyframes of the run are not frames of the dataset", len(records) - len(views))
+    trajectory = run_io.read_tum_trajectory(run_dir / "trajectory.txt")
+    mesh = run_io.read_mesh_ply(run_dir / "mesh.ply")
+    metrics = {"dataset": getattr(dataset, "name", ""), "frames": int(len(trajectory[0])),
+               "keyframes": len(records)}
+    metrics.update(score(cfg, dataset, list(views.values()), trajectory, records, mesh))
+    return metrics
+
+
+def _seed_everything(seed: int) -> None:
+    import random
+
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)

@@ -1,0 +1,425 @@
+import dataclasses
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from smapkit.core.interfaces import MVSNet
+from smapkit.mapping.pipeline import Pipeline, StageError, StopRequest
+from smapkit.testing import build, small_sequence
+from smapkit.core.types import DepthPrediction, DepthPrior
+
+
+class _Replay:
+    """A dataset over the cached small sequence's frames."""
+
+    def __init__(self, limit=None):
+        self.frames, self.ds = small_sequence()
+        self.limit = limit
+
+    @property
+    def rig(self):
+        return self.ds.rig
+
+    def __len__(self):
+        return len(self.frames)
+
+    def __iter__(self):
+        return iter(self.frames[:self.limit])
+
+
+def _pipeline(parallel, mvs=None, **kw):
+    return Pipeline(_Replay(40), build("tracker", "groundtruth"), build("keyframes", "penalty"),
+                    build("completer", "interp"), mvs or build("mvs", "planesweep"),
+                    build("fuser", "open3d"), parallel=parallel, queue_size=2, **kw)
+
+
+def test_parallel_and_sequential_give_the_same_map():
+    seq = _pipeline(False).run()
+    par = _pipeline(True).run()
+    assert seq.frames == par.frames == 40
+    assert [m.keyframe.timestamp_ns for m in seq.mapped] == [m.keyframe.timestamp_ns for m in par.mapped]
+    assert len(seq.mapped) >= 2
+    for a, b in zip(seq.mapped, par.mapped):
+        np.testing.assert_array_equal(a.prediction.depth, b.prediction.depth)
+    assert len(seq.mesh.vertices) == len(par.mesh.vertices) > 0
+    for stage in ["tracking", "selection", "completion", "mvs", "fusion"]:
+        assert seq.timings_ms[stage] > 0 and par.timings_ms[stage] > 0
+
+
+class _Exploding(MVSNet):
+    def predict(self, window, prior):
+        raise RuntimeError("boom in mvs")
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_a_failing_stage_surfaces_its_error_under_the_raise_policy(parallel):
+    with pytest.raises(StageError, match="mvs=_Exploding failed on keyframe .*boom in mvs"):
+        _pipeline(parallel, mvs=_Exploding(), on_stage_error="raise").run()
+
+
+def test_observers_see_frames_depths_and_meshes():
+    seen = {"tracked": 0, "depth": 0, "mesh": 0}
+
+    class Counter:
+        def on_tracked(self, r): seen["tracked"] += 1
+        def on_depth(self, kf, pred): seen["depth"] += 1
+        def on_mesh(self, mesh): seen["mesh"] += 1
+
+    res = _pipeline(True, observers=[Counter()], mesh_every=1).run()
+    assert seen["tracked"] == res.frames
+    assert seen["depth"] == len(res.mapped) == seen["mesh"]
+
+
+class _CtrlCAt:
+    """Raises KeyboardInterrupt in the tracking thread after ``n`` frames, like a Ctrl-C."""
+
+    def __init__(self, n):
+        self.n, self.seen = n, 0
+
+    def on_tracked(self, result):
+        self.seen += 1
+        if self.seen == self.n:
+            raise KeyboardInterrupt
+
+    def on_depth(self, kf, pred):
+        pass
+
+    def on_mesh(self, mesh):
+        pass
+
+
+def test_ctrl_c_maps_the_queued_keyframes_and_keeps_everything():
+    res = _pipeline(True, observers=[_CtrlCAt(30)]).run()
+    assert res.interrupted and res.frames == 30
+    # the keyframe of frame 30 was made but not queued; all before it are mapped
+    ref = _pipeline(False, max_frames=29).run()
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in ref.mapped]
+    assert len(res.mapped) >= 2 and len(res.mesh.vertices) > 0
+
+
+# ------------------------------------------------------------------ reliability: faults, backlog, stops
+
+class _GroundTruthMVS(MVSNet):
+    """Returns the reference's ground-truth depth: fast, so the tests below exercise the
+    pipeline's plumbing rather than stereo."""
+
+    def predict(self, window, prior):
+        return DepthPrediction(window.reference.gt_depth.astype(np.float32))
+
+
+class _FailOn:
+    """Wraps a stage; on the listed keyframe ids (or frame indices, for a tracker) it raises
+    or returns a bad value instead."""
+
+    def __init__(self, inner, ids, how="raise"):
+        self.inner, self.ids, self.how = inner, set(ids), how
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def predict(self, window, prior):
+        if window.reference.keyframe_id in self.ids or "all" in self.ids:
+            if self.how == "raise":
+                raise RuntimeError(f"boom on keyframe {window.reference.keyframe_id}")
+            return DepthPrediction(np.full_like(window.reference.gt_depth, np.nan))
+        return self.inner.predict(window, prior)
+
+    def complete(self, image, sparse, camera):
+        prior = self.inner.complete(image, sparse, camera)
+        if self.how == "nan" and self._calls() in self.ids:
+            return DepthPrior(np.full_like(prior.depth, np.inf))
+        return prior
+
+    def _calls(self):
+        self.n = getattr(self, "n", -1) + 1
+        return self.n
+
+    def track(self, frame):
+        res = self.inner.track(frame)
+        if frame.index in self.ids:
+            if self.how == "raise":
+                raise RuntimeError(f"lost on frame {frame.index}")
+            return dataclasses.replace(res, world_T_cam=np.full((4, 4), 2.0), keyframe=None)
+        return res
+
+
+class _GatedFuser:
+    """An Open3D fuser whose ``integrate`` waits until ``gate`` opens: mapping falls behind."""
+
+    def __init__(self):
+        self.inner, self.gate = build("fuser", "open3d"), threading.Event()
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def integrate(self, *args, **kwargs):
+        assert self.gate.wait(120), "the gate never opened"
+        return self.inner.integrate(*args, **kwargs)
+
+
+class _SlowFuser(_GatedFuser):
+    """An Open3D fuser that takes 0.3 s per keyframe: fusion lags the depth stage."""
+
+    def integrate(self, *args, **kwargs):
+        time.sleep(0.3)
+        return self.inner.integrate(*args, **kwargs)
+
+
+def _fast(parallel=True, n=60, **stages_and_options):
+    stages = {"tracker": build("tracker", "groundtruth"), "keyframes": build("keyframes", "penalty"),
+              "completer": build("completer", "interp"), "mvs": _GroundTruthMVS(),
+              "fuser": build("fuser", "open3d")}
+    stages.update({k: stages_and_options.pop(k) for k in list(stages_and_options) if k in stages})
+    return Pipeline(_Replay(n), stages["tracker"], stages["keyframes"], stages["completer"], stages["mvs"],
+                    stages["fuser"], parallel=parallel, queue_size=2, **stages_and_options)
+
+
+@pytest.fixture(autouse=True)
+def no_thread_outlives_a_test():
+    before = set(threading.enumerate())
+    yield
+    left = [t.name for t in set(threading.enumerate()) - before if t.is_alive()]
+    assert not left, f"threads outlived the run: {left}"
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """The fast pipeline's full run, sequential."""
+    return _fast(False).run()
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_a_failing_keyframe_is_skipped_counted_and_named(parallel, reference):
+    ids = [m.keyframe.keyframe_id for m in reference.mapped]
+    bad = ids[1]
+    res = _fast(parallel, mvs=_FailOn(_GroundTruthMVS(), [bad])).run()
+    assert [m.keyframe.keyframe_id for m in res.mapped] == [i for i in ids if i != bad]
+    assert res.faults["counts"] == {"mvs": 1} and res.faults["policy"] == "skip"
+    fault = res.faults["first"][0]
+    assert fault["keyframe_id"] == bad and fault["plugin"] == "_FailOn" and "boom" in fault["what"]
+    assert len(res.mesh.vertices) > 0
+
+
+def test_nan_depth_and_inf_prior_are_faults(reference):
+    ids = [m.keyframe.keyframe_id for m in reference.mapped]
+    res = _fast(mvs=_FailOn(_GroundTruthMVS(), [ids[0]], how="nan"),
+                completer=_FailOn(build("completer", "interp"), [2], how="nan")).run()
+    assert res.faults["counts"] == {"mvs": 1, "completer": 1}
+    assert "NaN/inf" in " ".join(f["what"] for f in res.faults["first"])
+    assert len(res.mapped) == len(reference.mapped) - 2
+    assert all(np.isfinite(m.prediction.depth).all() for m in res.mapped)
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_raise_policy_stops_naming_plugin_and_keyframe_and_keeps_what_was_made(parallel, reference):
+    ids = [m.keyframe.keyframe_id for m in reference.mapped]
+    # a slow fuser leaves keyframes ids[:2] predicted but not yet fused when ids[2] fails
+    pipe = _fast(parallel, mvs=_FailOn(_GroundTruthMVS(), [ids[2]]), fuser=_SlowFuser(),
+                 on_stage_error="raise", names={"mvs": "mynet"})
+    with pytest.raises(StageError, match=rf"mvs=mynet failed on keyframe {ids[2]}.*boom") as info:
+        pipe.run()
+    assert isinstance(info.value.__cause__, RuntimeError)
+    assert [m.keyframe.keyframe_id for m in pipe.result.mapped] == ids[:2]
+    assert pipe.result.error is info.value and len(pipe.result.mesh.vertices) > 0
+
+
+def test_consecutive_failures_stop_the_run():
+    pipe = _fast(mvs=_FailOn(_GroundTruthMVS(), ["all"]), max_consecutive_failures=3)
+    with pytest.raises(StageError, match="failed 3 times in a row"):
+        pipe.run()
+    assert pipe.result.faults["counts"] == {"mvs": 3} and pipe.result.mapped == []
+
+
+@pytest.mark.parametrize("how", ["raise", "nonrigid"])
+def test_a_tracker_failure_marks_the_frame_and_goes_on(how):
+    res = _fast(tracker=_FailOn(build("tracker", "groundtruth"), [5, 6], how=how)).run()
+    assert res.frames == 58 and res.frames_read == 60 and res.faults["failed_frames"] == 2
+    frames, _ = small_sequence()
+    assert frames[5].timestamp_ns not in res.timestamps_ns
+    assert all(np.isfinite(T).all() for T in res.world_T_cam)
+
+
+def test_backlog_wait_loses_nothing_and_drop_oldest_counts_drops(reference):
+    fuser = _GatedFuser()
+
+    class OpenAtTheEnd:
+        def on_tracked(self, r):
+            if r.frame_index == 59:
+                fuser.gate.set()
+        on_depth = on_mesh = lambda *a: None
+
+    dropping = _fast(fuser=fuser, backlog="drop_oldest", observers=[OpenAtTheEnd()]).run()
+    assert dropping.backlog["policy"] == "drop_oldest" and dropping.backlog["dropped_keyframes"] > 0
+    assert len(dropping.mapped) < len(reference.mapped)
+    fuser = _GatedFuser()
+    waiting = _fast(fuser=fuser)
+    opener = _open_when(lambda: waiting._backlog["waits"] > 0, fuser.gate)
+    res = waiting.run()
+    opener.join()
+    assert res.backlog["waits"] > 0 and res.backlog["dropped_keyframes"] == 0
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in reference.mapped]
+
+
+def _open_when(condition, gate, deadline_s=120.0):
+    """Open ``gate`` once ``condition()`` holds (polled; generous deadline, no timing assumed)."""
+    def poll():
+        end = time.monotonic() + deadline_s
+        while not condition() and time.monotonic() < end:
+            time.sleep(0.05)
+        gate.set()
+    thread = threading.Thread(target=poll)
+    thread.start()
+    return thread
+
+
+class _RequestStopAt:
+    """Calls ``stop.request`` (what the CLI's signal handler does) at given frames."""
+
+    def __init__(self, stop, frames, then=None):
+        self.stop, self.frames, self.then = stop, list(frames), then
+
+    def on_tracked(self, result):
+        for f in self.frames:
+            if result.frame_index == f:
+                self.stop.request("SIGTERM")
+        if self.then is not None and result.frame_index == self.frames[-1]:
+            self.then()
+
+    def on_depth(self, kf, pred):
+        pass
+
+    def on_mesh(self, mesh):
+        pass
+
+
+def test_a_stop_request_maps_the_queue_and_names_the_signal(reference):
+    stop = StopRequest()
+    res = _fast(stop=stop, observers=[_RequestStopAt(stop, [30])]).run()
+    assert res.interrupted and res.stop_reason == "SIGTERM" and res.frames == 31
+    mapped = [m.keyframe.timestamp_ns for m in res.mapped]
+    assert mapped and mapped == [t for t in [m.keyframe.timestamp_ns for m in reference.mapped]
+                                 if t <= res.timestamps_ns[-1]]
+
+
+def test_a_second_stop_request_drops_the_queue():
+    stop, fuser = StopRequest(), _GatedFuser()
+    res = _fast(stop=stop, fuser=fuser, backlog="drop_oldest",
+                observers=[_RequestStopAt(stop, [40, 40], then=fuser.gate.set)]).run()
+    assert res.interrupted and res.frames == 41
+    assert res.backlog["dropped_on_stop"] > 0
+    assert len(res.mapped) + res.backlog["dropped_on_stop"] <= res.keyframes_total
+
+
+def test_the_grace_time_bounds_the_mapping_after_a_stop():
+    stop, fuser = StopRequest(), _GatedFuser()
+    res = _fast(stop=stop, fuser=fuser, grace_s=0.0, backlog="drop_oldest",
+                observers=[_RequestStopAt(stop, [40], then=fuser.gate.set)]).run()
+    assert res.interrupted and res.backlog["dropped_on_stop"] > 0
+    _join_stage_threads()   # a stage busy at the stop finishes its item after run() returns
+
+
+def _join_stage_threads() -> None:
+    """Wait for stage threads that a stop left finishing their current item; they must end."""
+    for t in threading.enumerate():
+        if t.name.startswith("smapkit-"):
+            t.join(60)
+    assert not [t for t in threading.enumerate() if t.name.startswith("smapkit-")]  # they end by themselves
+
+
+class _UserError:
+    def complete(self, image, sparse, camera):
+        from smapkit.core.errors import SmapkitError
+        raise SmapkitError("completer=x: weights file missing")
+
+
+def test_a_user_error_in_a_stage_is_not_skipped():
+    from smapkit.core.errors import SmapkitError
+
+    pipe = _fast(completer=_UserError())
+    with pytest.raises(SmapkitError, match="weights file missing"):
+        pipe.run()
+    assert pipe.result.faults["total"] == 0
+
+
+class _StuckMVS(MVSNet):
+    """Ground-truth depth, but its third call asks to stop (as a SIGTERM would) and hangs
+    until ``gate`` opens."""
+
+    def __init__(self, stop):
+        self.stop, self.gate, self.calls = stop, threading.Event(), 0
+
+    def predict(self, window, prior):
+        self.calls += 1
+        if self.calls >= 3:
+            self.stop.request("SIGTERM")
+            assert self.gate.wait(300)
+        return DepthPrediction(window.reference.gt_depth.astype(np.float32))
+
+
+def test_after_the_grace_time_a_keyframe_stuck_in_mvs_is_not_waited_for():
+    stop = StopRequest()
+    mvs = _StuckMVS(stop)
+    try:
+        res = _fast(stop=stop, mvs=mvs, grace_s=0.0, backlog="drop_oldest").run()
+        assert res.interrupted and res.backlog["abandoned_in_progress"] == 1
+        assert len(res.mapped) == 2 and len(res.mesh.vertices) > 0   # what was fused is kept
+        assert any(t.name == "smapkit-depth" for t in threading.enumerate())  # still in predict
+    finally:
+        mvs.gate.set()
+    _join_stage_threads()
+
+
+# ------------------------------------------------------------------ bounded memory: images held
+
+class _SourceMVS(MVSNet):
+    """Ground-truth depth nudged by the mean of the source images: the result depends on
+    every source image, so a missing one would show (it raises, a counted fault)."""
+
+    def predict(self, window, prior):
+        bright = float(np.mean([s.image.mean() for s in window.sources]))
+        return DepthPrediction((window.reference.gt_depth * (1.0 + 1e-4 * bright)).astype(np.float32))
+
+
+class _CountingSelector:
+    """The penalty selector with a small pool; records the images the map holds at each call."""
+
+    def __init__(self, pool, declare=True):
+        from smapkit_plugins.selectors.penalty import PenaltySelector, PenaltySelectorConfig
+
+        self.inner = PenaltySelector(PenaltySelectorConfig(candidate_pool=pool, num_sources=3))
+        self.history = self.inner.history if declare else None
+        self.held: list[int] = []
+
+    def select(self, keyframe_map, reference_id):
+        self.held.append(keyframe_map.images_held())
+        return self.inner.select(keyframe_map, reference_id)
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_images_held_stay_bounded_and_results_do_not_change(parallel):
+    keep_all, bounded = _CountingSelector(4, declare=False), _CountingSelector(4)
+    full = _fast(False, keyframes=keep_all, mvs=_SourceMVS()).run()
+    pipe = _fast(parallel, keyframes=bounded, mvs=_SourceMVS())
+    res = pipe.run()
+    total = res.keyframes_total
+    assert total > 2 * bounded.history and res.faults["total"] == full.faults["total"] == 0
+    assert keep_all.held[-1] == len(keep_all.held)          # without a history every image stays
+    # sequential: the reference and its history; parallel: plus what tracking queued meanwhile
+    bound = bounded.history + 1 + (0 if not parallel else pipe.queue_size + 2)
+    assert max(bounded.held) <= bound < total and pipe.keyframe_map.images_held() <= bound
+    assert all(m.keyframe.image is None and m.prediction.confidence is None for m in res.mapped)
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in full.mapped]
+    for a, b in zip(res.mapped, full.mapped):
+        np.testing.assert_array_equal(a.prediction.depth, b.prediction.depth)
+        np.testing.assert_array_equal(a.keyframe.gt_depth, b.keyframe.gt_depth)   # kept for scoring
+    np.testing.assert_array_equal(res.mesh.vertices, full.mesh.vertices)
+
+
+def test_a_selector_reaching_beyond_its_history_is_a_named_fault():
+    sel = _CountingSelector(4)
+    sel.history = 1   # claims less than the pool it uses
+    res = _fast(False, keyframes=sel, mvs=_SourceMVS(), max_consecutive_failures=0).run()
+    assert res.faults["counts"].get("keyframes", 0) > 0 and res.frames == 60
+    assert "beyond its history=1" in res.faults["first"][0]["what"]

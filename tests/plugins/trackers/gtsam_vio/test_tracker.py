@@ -1,0 +1,149 @@
+"""gtsam_vio / gtsam_vo on short rendered sequences: the shared suite and bad input."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from smapkit.core.errors import SmapkitError
+from smapkit.core.interfaces import KeyframeMap
+from smapkit.testing import TrackerSuite, small_sequence
+from smapkit.core.types import ImuSample
+from smapkit_plugins.trackers.gtsam_vio.config import GtsamVoConfig
+from smapkit_plugins.trackers.gtsam_vio.tracker import GtsamVioConfig, GtsamVioTracker
+
+
+SHORT_INIT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10)
+
+
+class TestGtsamVio(TrackerSuite):
+    """The suite's sequence (160x120, 3 s) is shorter than the default moving initialisation's
+    4 s window, so the suite runs with a 1 s window of 10 keyframes at 1.0 deg parallax."""
+
+    plugin = "gtsam_vio"
+
+    @pytest.fixture
+    def instance(self):
+        return GtsamVioTracker(SHORT_INIT)
+
+
+class TestGtsamVo(TrackerSuite):
+    plugin = "gtsam_vo"
+
+
+def _run(tracker, frames, rig=None):
+    _, ds = small_sequence()
+    kmap = KeyframeMap()
+    tracker.start(rig or ds.rig, kmap)
+    results = [tracker.track(f) for f in frames]
+    tracker.finish()
+    return results, kmap
+
+
+def _assert_rigid(results):
+    poses = np.stack([r.world_T_cam for r in results])
+    assert np.isfinite(poses).all()
+    R = poses[:, :3, :3]
+    assert np.allclose(np.einsum("nji,njk->nik", R, R), np.eye(3), atol=1e-6)
+    assert np.allclose(np.linalg.det(R), 1.0, atol=1e-6)
+
+
+def test_dataset_without_imu_is_one_line_suggesting_gtsam_vo():
+    _, ds = small_sequence()
+    rig = dataclasses.replace(ds.rig, imu_noise=None)
+    with pytest.raises(SmapkitError, match="gtsam_vo"):
+        GtsamVioTracker(GtsamVioConfig()).start(rig, KeyframeMap())
+
+
+def test_non_positive_focal_length_keeps_the_run_alive():
+    frames, ds = small_sequence()
+    rig = dataclasses.replace(ds.rig, camera=dataclasses.replace(ds.rig.camera, fx=-1.0))
+    tracker = GtsamVioTracker(GtsamVioConfig())
+    results, kmap = _run(tracker, frames[:10], rig)
+    assert len(results) == 10 and not any(r.ok for r in results) and len(kmap) == 0
+    assert tracker.stats()["bad_calibration"] == 1
+    _assert_rigid(results)
+
+
+def test_nan_imu_dropped_burst_textureless_frames_and_a_gap_are_survived():
+    frames, _ = small_sequence()
+    frames = list(frames)
+    bad = []
+    for f in frames:
+        imu = list(f.imu)
+        if 30 <= f.index < 33:                      # NaN samples
+            imu = [ImuSample(s.timestamp_ns, np.full(3, np.nan), s.accel) for s in imu]
+        if 40 <= f.index < 42:                      # a dropped IMU burst
+            imu = []
+        image = f.image
+        if 45 <= f.index < 48:                      # frames without texture
+            image = np.full_like(f.image, 128)
+        bad.append(dataclasses.replace(f, imu=tuple(imu), image=image))
+    # a timestamp gap of 2 s before the last 5 frames
+    gap = int(2e9)
+    bad = bad[:55] + [dataclasses.replace(f, timestamp_ns=f.timestamp_ns + gap) for f in bad[55:]]
+    tracker = GtsamVioTracker(SHORT_INIT)
+    results, _ = _run(tracker, bad)
+    assert len(results) == len(bad)
+    _assert_rigid(results)
+    stats = tracker.stats()
+    assert stats["bad_imu_samples"] >= 20 and stats["imu_gaps"] >= 1 and stats["timestamp_gaps"] == 1
+    assert stats["frames_not_ok"] == sum(not r.ok for r in results)
+
+
+def test_a_creeping_camera_is_not_at_rest_a_vibrating_one_is():
+    """Under ``static_flow_px`` a frame both, but only the vibrating image stays put over the
+    static window; a creeping camera given a zero-motion factor would lose every landmark."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    ids = np.arange(60)
+    base = rng.uniform(0, 700, (60, 2))
+    dt = int(0.05e9)
+
+    def still_for_s(motion_px_per_frame: float, jitter_px: float) -> float:
+        tracker = GtsamVioTracker(GtsamVioConfig())
+        tracker.still_since, tracker.still_tracks = None, []
+        prev_uv = base
+        for k in range(1, 30):
+            uv = base + [motion_px_per_frame * k, 0.0] + rng.normal(0, jitter_px, base.shape)
+            flow = float(np.median(np.linalg.norm(uv - prev_uv, axis=1)))
+            tracks = SimpleNamespace(ids=ids, uv=uv, flow_px=flow, tracked=len(ids))
+            tracker._update_still(tracks, k * dt, (k - 1) * dt)
+            prev_uv = uv
+        return (29 * dt - tracker.still_since) * 1e-9
+
+    cfg = GtsamVioConfig()
+    assert still_for_s(0.0, 0.3) >= cfg.static_window_s     # vibration: at rest once the window is full
+    assert still_for_s(0.8, 0.05) < cfg.static_window_s     # 0.8 px a frame: never a full window
+
+
+def test_structure_from_motion_windows_shrink_from_the_whole_window():
+    from smapkit_plugins.trackers.gtsam_vio.start import fallback_window_sizes
+
+    assert fallback_window_sizes(15, 10, 4) == [15, 10, 5]   # gtsam_vio's window
+    assert fallback_window_sizes(10, 10, 4) == [10, 5]       # gtsam_vo's
+    assert fallback_window_sizes(10, 10, 6) == [10]
+    assert fallback_window_sizes(4, 10, 4) == [4]
+
+
+def test_a_tracker_that_never_starts_says_so_at_the_end(caplog):
+    frames, _ = small_sequence()
+    still = [dataclasses.replace(f, image=frames[0].image) for f in frames[:30]]   # no parallax, ever
+    tracker = GtsamVioTracker(GtsamVoConfig())
+    with caplog.at_level("WARNING"):
+        results, kmap = _run(tracker, still)
+    assert not any(r.ok for r in results) and len(kmap) == 0
+    assert "never initialised in 30 frames" in caplog.text
+
+
+def test_keyframes_posed_without_landmarks_stay_out_of_the_map():
+    frames, _ = small_sequence()
+    dark = [dataclasses.replace(f, image=np.zeros_like(f.image)) if f.index >= 45 else f for f in frames]
+    tracker = GtsamVioTracker(SHORT_INIT)
+    results, kmap = _run(tracker, dark)
+    first = next(r.frame_index for r in results if r.ok)
+    assert first < 40, "the suite's window should start it before the dark frames"
+    assert not any(r.ok for r in results[45:])
+    assert any(r.keyframe is not None for r in results[:45])
+    assert all(r.keyframe is None for r in results[45:])          # IMU-only keyframes are not mapped
+    assert max(kmap.get(i).frame_index for i in kmap.ids()) < 45
