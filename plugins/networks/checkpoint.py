@@ -19,6 +19,7 @@ from typing import Any
 import torch
 
 from smapkit.core.errors import SmapkitError
+from smapkit.io.atomic import atomic_path
 
 FORMAT = "smapkit-weights-1"
 
@@ -60,15 +61,12 @@ def resolve_weights(weights: str, shipped_name: str, who: str) -> Path:
 
 def save_weights(path: Path, modules: dict[str, torch.nn.Module], meta: dict | None = None) -> None:
     """Write ``modules`` (each with a dataclass ``cfg`` attribute) to ``path`` atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     blob = {"format": FORMAT, "meta": meta or {},
             "modules": {name: {"class": type(m).__name__, "config": dataclasses.asdict(m.cfg),
                                "state_dict": {k: v.detach().cpu() for k, v in m.state_dict().items()}}
                         for name, m in modules.items()}}
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(blob, tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        torch.save(blob, tmp)
 
 
 def read_weights(path: Path) -> dict[str, Any]:
