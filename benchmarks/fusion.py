@@ -317,7 +317,7 @@ def bench_replay(run_dir: Path) -> dict:
     from omegaconf import OmegaConf
 
     from smapkit.mapping.config import compose_config
-    from smapkit.evaluation import io as run_io
+    from smapkit.io.depth import read_keyframes
     from smapkit.evaluation.depth import DepthAccumulator
     from smapkit.evaluation.mesh import evaluate_mesh
     from smapkit.evaluation.reference import sensor_depth_reference
@@ -327,7 +327,7 @@ def bench_replay(run_dir: Path) -> dict:
 
     overrides = list(OmegaConf.load(run_dir / ".hydra" / "overrides.yaml"))
     dataset = build_dataset(compose_config(overrides))
-    records = {r.timestamp_ns: r for r in run_io.read_keyframes(run_dir / "keyframes")}
+    records = {r.timestamp_ns: r for r in read_keyframes(run_dir / "keyframes")}
     frames = {f.timestamp_ns: f for f in dataset if f.timestamp_ns in records}
     kfs = [(records[ts], frames[ts]) for ts in sorted(frames)]
     points = dataset.groundtruth_points()

@@ -78,12 +78,12 @@ def score_masks(run_dir: Path, label: str) -> list[dict]:
     from omegaconf import OmegaConf
 
     from smapkit.mapping.config import compose_config
-    from smapkit.evaluation import io as run_io
+    from smapkit.io.depth import read_keyframes
     from smapkit.mapping.runner import build_dataset, build_stage, score
 
     cfg = compose_config(list(OmegaConf.load(run_dir / ".hydra" / "overrides.yaml")))
     dataset = build_dataset(cfg)
-    records = {r.timestamp_ns: r for r in run_io.read_keyframes(run_dir / "keyframes")}
+    records = {r.timestamp_ns: r for r in read_keyframes(run_dir / "keyframes")}
     frames = [f for f in dataset if f.timestamp_ns in records and f.gt_depth is not None]
     if len(frames) < 2:
         raise SystemExit(f"{run_dir}: fewer than 2 keyframes with ground-truth depth; nothing to measure")

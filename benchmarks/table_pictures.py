@@ -76,7 +76,7 @@ def depth_panel(run_dir: Path, frames: dict, out_png: Path, count: int = 3, dept
     Returns the keyframe timestamps drawn ([] when the run has no keyframe with GT depth)."""
     import cv2
 
-    from smapkit.evaluation.io import read_depth_png
+    from smapkit.io.depth import read_depth_png
 
     run_dir = Path(run_dir)
     stamps = sorted(int(p.stem) for p in (run_dir / "keyframes" / "depth").glob("*.npy"))
@@ -112,7 +112,7 @@ def depth_panel(run_dir: Path, frames: dict, out_png: Path, count: int = 3, dept
 def _keyframes(run_dir: Path) -> list:
     """The run's keyframe records sorted by time ([] when it wrote none)."""
     from smapkit.core.errors import SmapkitError
-    from smapkit.evaluation.io import read_keyframes
+    from smapkit.io.depth import read_keyframes
 
     try:
         return sorted(read_keyframes(Path(run_dir) / "keyframes"), key=lambda k: k.timestamp_ns)
@@ -124,7 +124,7 @@ def _trajectory(run_dir: Path):
     """``(estimate, ground truth)`` of a run folder, each ``(ts_ns (N,), world_T_cam (N, 4, 4))``
     or None; the estimate from the first keyframe on (before it the tracker initialises and
     its poses are placeholders)."""
-    from smapkit.evaluation.io import read_tum_trajectory
+    from smapkit.io.trajectory import read_tum_trajectory
 
     est_path, gt_path = Path(run_dir) / "trajectory.txt", Path(run_dir) / "groundtruth.txt"
     est = read_tum_trajectory(est_path) if est_path.is_file() else None
@@ -182,7 +182,7 @@ def mesh_tile(label: str, mesh_path: Path, alignment, view, out_png: Path) -> bo
     rendered from ``view`` with the run folders' ``mesh.png`` renderer, labelled."""
     import cv2
 
-    from smapkit.evaluation.io import read_mesh_ply
+    from smapkit.io.ply import read_mesh_ply
     from smapkit.mapping.export import render_mesh_image
     from smapkit.core.types import Mesh
 

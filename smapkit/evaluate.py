@@ -66,7 +66,7 @@ def _need(path: Path | None, flag: str) -> Path:
 
 
 def _read_gt_depth_dir(folder: Path, timestamps) -> dict:
-    from smapkit.evaluation.io import read_depth_png
+    from smapkit.io.depth import read_depth_png
 
     if not folder.is_dir():
         raise DataError(folder, "--gt-depth-dir: not a folder")
@@ -84,7 +84,9 @@ def evaluate_files(args: argparse.Namespace) -> dict:
     """Load the files named by ``args`` and score them with :func:`score_run`."""
     import numpy as np
 
-    from smapkit.evaluation.io import read_keyframes, read_mesh_ply, read_points_ply, read_trajectory
+    from smapkit.io.depth import read_keyframes
+    from smapkit.io.ply import read_mesh_ply, read_points_ply
+    from smapkit.io.trajectory import read_trajectory
     from smapkit.evaluation.mesh import sample_mesh_points
     from smapkit.evaluation.score import GroundTruth, score_run
 
@@ -154,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SmapkitError("no metric could be computed from the given files")
         print(format_table(metrics))
         if args.out is not None:
-            from smapkit.evaluation.io import write_metrics_json
+            from smapkit.io.metrics import write_metrics_json
 
             write_metrics_json(args.out, metrics)
     except (SmapkitError, OSError) as e:

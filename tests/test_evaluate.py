@@ -7,8 +7,9 @@ import pytest
 
 from smapkit.evaluate import main
 from smapkit.evaluation import GroundTruth, score_run
-from smapkit.evaluation import io
-from smapkit.evaluation.io import KeyframeRecord
+from smapkit.io.depth import KeyframeRecord, write_depth_png, write_keyframe
+from smapkit.io.ply import write_mesh_ply
+from smapkit.io.trajectory import write_tum_trajectory
 from smapkit.core.geometry import make_pose, so3_exp
 from smapkit.core.types import Mesh, PinholeCamera
 
@@ -117,8 +118,8 @@ def test_cli_trajectory_mode(tmp_path, capsys):
     ts, gt_poses = scene()
     est = to_estimate_frame(gt_poses, make_pose(so3_exp([0, 0, 0.5]), [1, 0, 0]))
     est[:, 0, 3] += np.linspace(0, 0.02, len(ts))  # a small drift
-    io.write_tum_trajectory(tmp_path / "est.txt", ts, est)
-    io.write_tum_trajectory(tmp_path / "gt.txt", ts, gt_poses)
+    write_tum_trajectory(tmp_path / "est.txt", ts, est)
+    write_tum_trajectory(tmp_path / "gt.txt", ts, gt_poses)
     out = tmp_path / "metrics.json"
     rc, stdout, err = run_cli(capsys, "--trajectory", tmp_path / "est.txt", "--gt-trajectory",
                               tmp_path / "gt.txt", "--align", "se3", "--out", out)
@@ -130,9 +131,9 @@ def test_cli_trajectory_mode(tmp_path, capsys):
 
 def test_cli_mesh_and_depth_modes(tmp_path, capsys):
     cube = unit_cube_mesh()
-    io.write_mesh_ply(tmp_path / "pred.ply", Mesh(cube.vertices + [0.1, 0, 0], cube.triangles))
-    io.write_mesh_ply(tmp_path / "gt_mesh.ply", cube)
-    io.write_mesh_ply(tmp_path / "gt_points.ply", Mesh(cube_grid(0.005), np.zeros((0, 3), int)))
+    write_mesh_ply(tmp_path / "pred.ply", Mesh(cube.vertices + [0.1, 0, 0], cube.triangles))
+    write_mesh_ply(tmp_path / "gt_mesh.ply", cube)
+    write_mesh_ply(tmp_path / "gt_points.ply", Mesh(cube_grid(0.005), np.zeros((0, 3), int)))
     rc, stdout, err = run_cli(capsys, "--mesh", tmp_path / "pred.ply", "--gt-points",
                               tmp_path / "gt_points.ply", "--samples", 50_000, "--out",
                               tmp_path / "m.json")
@@ -151,9 +152,9 @@ def test_cli_mesh_and_depth_modes(tmp_path, capsys):
     gt_dir = tmp_path / "gt_depth"
     for i, ts in enumerate([5_000, 6_000, 7_000]):
         d = np.full((6, 8), 1.0 + i, np.float32)
-        io.write_keyframe(tmp_path / "keyframes", ts, d * 1.02, np.eye(4), cam, fused_depth=d)
+        write_keyframe(tmp_path / "keyframes", ts, d * 1.02, np.eye(4), cam, fused_depth=d)
         if ts != 7_000:  # one keyframe without ground truth
-            io.write_depth_png(gt_dir / f"{ts}.png", d)
+            write_depth_png(gt_dir / f"{ts}.png", d)
     rc, stdout, err = run_cli(capsys, "--depth-dir", tmp_path / "keyframes", "--gt-depth-dir",
                               gt_dir, "--max-depth", 3, "--out", tmp_path / "d.json")
     assert rc == 0, err
@@ -188,7 +189,7 @@ def test_module_entry_point(tmp_path):
     ok = subprocess.run(cli + ["--help"], capture_output=True, text=True)
     assert ok.returncode == 0 and "--gt-trajectory" in ok.stdout
     # a cut-off PLY: Open3D's own complaints must not leak around the one error line
-    io.write_mesh_ply(tmp_path / "x.ply", unit_cube_mesh())
+    write_mesh_ply(tmp_path / "x.ply", unit_cube_mesh())
     data = (tmp_path / "x.ply").read_bytes()
     (tmp_path / "x.ply").write_bytes(data[:-20])
     bad = subprocess.run(cli + ["--mesh", str(tmp_path / "x.ply"), "--gt-points", str(tmp_path / "x.ply")],

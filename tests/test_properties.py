@@ -8,7 +8,7 @@ from hypothesis.extra.numpy import arrays
 
 from smapkit.datasets.base import SkipCounter, read_table
 from smapkit.core.errors import DataError
-from smapkit.evaluation import io as run_io
+from smapkit.io.trajectory import read_trajectory, read_tum_trajectory, timestamp_ns, write_tum_trajectory
 from smapkit.evaluation.depth import depth_metrics
 from smapkit.evaluation.mesh import mesh_metrics
 from smapkit.evaluation.trajectory import ate
@@ -90,8 +90,8 @@ timestamps_ns = st.lists(st.integers(0, 2**62), min_size=1, max_size=20, unique=
 def test_tum_rows_round_trip_exactly(tmp_path_factory, ts, data):
     T = np.stack([data.draw(poses()) for _ in ts])
     path = tmp_path_factory.mktemp("tum") / "t.txt"
-    run_io.write_tum_trajectory(path, ts, T)
-    ts2, T2 = run_io.read_tum_trajectory(path)
+    write_tum_trajectory(path, ts, T)
+    ts2, T2 = read_tum_trajectory(path)
     assert ts2.tolist() == ts                                   # integer ns survive the text
     np.testing.assert_allclose(T2, T, atol=1e-6)
 
@@ -104,7 +104,7 @@ def test_euroc_rows_parse_to_the_written_poses(tmp_path_factory, ts, data):
     rows = [f"{t}," + ",".join(repr(float(v)) for v in (*P[:3, 3], qq[3], *qq[:3])) for t, P, qq in zip(ts, T, q)]
     path = tmp_path_factory.mktemp("euroc") / "data.csv"
     path.write_text("#timestamp,x,y,z,qw,qx,qy,qz\n" + "\n".join(rows) + "\n")
-    ts2, T2 = run_io.read_trajectory(path)
+    ts2, T2 = read_trajectory(path)
     assert ts2.tolist() == ts
     np.testing.assert_allclose(T2, T, atol=1e-9)
 
@@ -137,10 +137,10 @@ def test_timestamp_parser_is_exact_or_refuses(text):
         ok = False
     if ok:
         assume(abs(expected) < 10**12)
-        assert run_io._timestamp_ns(text, "f", 1) == int((expected * 10**9).to_integral_value())
+        assert timestamp_ns(text, "f", 1) == int((expected * 10**9).to_integral_value())
     else:
         with pytest.raises(DataError, match="timestamp"):
-            run_io._timestamp_ns(text, "f", 1)
+            timestamp_ns(text, "f", 1)
 
 
 # ------------------------------------------------------------------ metric invariances

@@ -113,7 +113,7 @@ def sensor_depth_reference(dataset: Dataset, cache_dir: str | Path | None = None
                            params: ReferenceParams | None = None) -> Reference | None:
     """Reference points fused from ``dataset``'s sensor depth (cached), or None when the
     dataset has no frame with both depth and a ground-truth pose."""
-    from smapkit.evaluation.io import _atomic_write_bytes
+    from smapkit.io.atomic import atomic_write_bytes
     from smapkit.world.sequence import default_cache_dir
 
     params = params if params is not None else ReferenceParams()
@@ -140,7 +140,7 @@ def sensor_depth_reference(dataset: Dataset, cache_dir: str | Path | None = None
     buffer = io.BytesIO()
     np.savez_compressed(buffer, format=np.array(FORMAT), description=np.array(description),
                         points=mesh.vertices.astype(np.float32))
-    _atomic_write_bytes(path, buffer.getvalue())
+    atomic_write_bytes(path, buffer.getvalue())
     return Reference(mesh.vertices.astype(np.float32).astype(np.float64), description, path)
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smapkit.evaluation.depth import DepthAccumulator
-from smapkit.evaluation.io import KeyframeRecord
+from smapkit.io.depth import KeyframeRecord
 from smapkit.evaluation.mesh import evaluate_mesh
 from smapkit.evaluation.trajectory import (align_trajectories, ate_from_alignment,
                                            rpe_from_alignment)
@@ -57,7 +57,7 @@ def score_run(trajectory: tuple[np.ndarray, np.ndarray] | None,
 
     Args:
         trajectory: (ts_ns (N,), world_T_cam (N, 4, 4)) estimated per frame.
-        keyframes: records as returned by :func:`smapkit.evaluation.io.read_keyframes`.
+        keyframes: records as returned by :func:`smapkit.io.depth.read_keyframes`.
         mesh: the reconstructed mesh in the estimate's world frame.
         gt: the ground truth.
         align: trajectory alignment "se3" (metric systems), "sim3" (monocular) or "none".

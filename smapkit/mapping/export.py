@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smapkit.evaluation.io import _atomic_write_bytes, write_tum_trajectory
+from smapkit.io.atomic import atomic_write_bytes
+from smapkit.io.trajectory import write_tum_trajectory
 from smapkit.core.geometry import rotation_to_quat
 from smapkit.core.types import Mesh, PinholeCamera
 
@@ -43,7 +44,7 @@ def write_euroc_trajectory(path: str | Path, timestamps_ns, world_T_cam) -> None
     rows = [EUROC_HEADER]
     for t, T, (qx, qy, qz, qw) in zip(ts, poses, q):
         rows.append(f"{int(t)}," + ",".join(f"{v:.9f}" for v in (*T[:3, 3], qw, qx, qy, qz)))
-    _atomic_write_bytes(path, ("\n".join(rows) + "\n").encode())
+    atomic_write_bytes(path, ("\n".join(rows) + "\n").encode())
 
 
 def mesh_to_trimesh(mesh: Mesh):
@@ -66,10 +67,10 @@ def write_mesh(path: str | Path, mesh: Mesh) -> None:
     if suffix not in ("obj", "glb", "ply"):
         raise ValueError(f"unsupported mesh format {path.suffix!r} (obj, glb or ply)")
     if suffix == "obj":
-        _atomic_write_bytes(path, obj_bytes(mesh))
+        atomic_write_bytes(path, obj_bytes(mesh))
         return
     data = mesh_to_trimesh(mesh).export(file_type=suffix)
-    _atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())
+    atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())
 
 
 def obj_bytes(mesh: Mesh) -> bytes:
@@ -90,7 +91,7 @@ def write_depth_npy(path: str | Path, depth: np.ndarray) -> None:
     """HxW float32 metres as ``.npy``."""
     buf = io.BytesIO()
     np.save(buf, np.asarray(depth, np.float32))
-    _atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
 
 
 # --------------------------------------------------------------------------- pictures
@@ -174,7 +175,7 @@ def render_mesh_png(path: str | Path, mesh: Mesh, up: np.ndarray = (0.0, 0.0, 1.
     ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
     if not ok:
         raise OSError(f"PNG encoding failed for {path}")
-    _atomic_write_bytes(path, buf.tobytes())
+    atomic_write_bytes(path, buf.tobytes())
 
 
 def plot_trajectory_png(path: str | Path, estimate: tuple[np.ndarray, np.ndarray],
@@ -220,7 +221,7 @@ def plot_trajectory_png(path: str | Path, estimate: tuple[np.ndarray, np.ndarray
     ax.legend(loc="best", fontsize=8)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
-    _atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
 
 
 # --------------------------------------------------------------------------- the run

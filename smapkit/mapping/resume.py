@@ -77,7 +77,8 @@ class Checkpointer:
                         fuser_name)
 
     def __call__(self, result: RunResult) -> None:
-        from smapkit.evaluation import io as run_io
+        from smapkit.io.metrics import write_metrics_json
+        from smapkit.io.trajectory import write_tum_trajectory
 
         n = len(result.timestamps_ns)  # the tracking thread appends; take a consistent prefix
         ts, poses = list(result.timestamps_ns[:n]), list(result.world_T_cam[:n])
@@ -86,15 +87,15 @@ class Checkpointer:
         if tmp.exists():
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
-        run_io.write_tum_trajectory(tmp / "trajectory.txt", np.asarray(ts, np.int64),
-                                    np.asarray(poses).reshape(-1, 4, 4))
+        write_tum_trajectory(tmp / "trajectory.txt", np.asarray(ts, np.int64),
+                             np.asarray(poses).reshape(-1, 4, 4))
         has_map = fuser_can_save(self.fuser)
         if has_map:
             (tmp / "map").mkdir()
             self.fuser.save(tmp / "map")
         state = {"format": FORMAT, "frames": n, "fused_keyframes_ns": fused, "map": has_map,
                  "fuser": self.fuser_name, "config": self.fingerprint}
-        run_io.write_metrics_json(tmp / "state.json", state)
+        write_metrics_json(tmp / "state.json", state)
         final, old = self.output_dir / FOLDER, self.output_dir / f"{FOLDER}.old"
         if final.exists():
             if old.exists():
@@ -111,7 +112,9 @@ class Resume:
     """What a resumed run takes from ``run_dir``: restored keyframe depths and the map."""
 
     def __init__(self, cfg: DictConfig, run_dir: str | Path) -> None:
-        from smapkit.evaluation import io as run_io
+        from smapkit.io.depth import read_keyframes
+        from smapkit.io.metrics import read_metrics_json
+        from smapkit.io.trajectory import read_tum_trajectory
 
         self.run_dir = Path(run_dir).expanduser()
         folder = self.run_dir / FOLDER
@@ -121,7 +124,7 @@ class Resume:
         if not (folder / "state.json").is_file():
             raise SmapkitError(f"resume={self.run_dir}: no checkpoint there ({folder / 'state.json'} is "
                                f"missing); a run writes checkpoints with pipeline.checkpoint_every=N")
-        state = run_io.read_metrics_json(folder / "state.json")
+        state = read_metrics_json(folder / "state.json")
         if state.get("format") != FORMAT:
             raise DataError(folder / "state.json", f"checkpoint format {state.get('format')}, expected {FORMAT}")
         now = fingerprint(cfg)
@@ -132,13 +135,13 @@ class Resume:
                                f"options")
         self.state = state
         wanted = set(int(t) for t in state["fused_keyframes_ns"])
-        records = [r for r in run_io.read_keyframes(self.run_dir / "keyframes") if r.timestamp_ns in wanted]
+        records = [r for r in read_keyframes(self.run_dir / "keyframes") if r.timestamp_ns in wanted]
         missing = wanted - {r.timestamp_ns for r in records}
         if missing:
             raise DataError(self.run_dir / "keyframes", f"{len(missing)} keyframe(s) of the checkpoint "
                                                         f"have no depth map (first: {min(missing)})")
         self.restored = {r.timestamp_ns: DepthPrediction(r.depth) for r in records}
-        self.trajectory = run_io.read_tum_trajectory(folder / "trajectory.txt") if state["frames"] else None
+        self.trajectory = read_tum_trajectory(folder / "trajectory.txt") if state["frames"] else None
 
     def load_map(self, fuser, fuser_name: str) -> bool:
         """Load the saved map into ``fuser``; False when there is none or the fuser cannot."""

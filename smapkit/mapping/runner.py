@@ -53,7 +53,10 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     :class:`smapkit.mapping.pipeline.StageError` names the plugin and keyframe) after writing.
     """
     from smapkit.mapping.resume import Checkpointer, Resume
-    from smapkit.evaluation import io as run_io
+    from smapkit.io.metrics import write_metrics_json
+    from smapkit.io.ply import write_mesh_ply
+    from smapkit.io.trajectory import write_tum_trajectory
+    from smapkit.io import depth as depth_io
     from smapkit.mapping.export import write_run_exports
     from smapkit.mapping.viewer import run_observers
 
@@ -74,8 +77,8 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
 
     def write_keyframe(mapped: MappedKeyframe) -> None:
         kf = mapped.keyframe
-        run_io.write_keyframe(keyframes_dir, kf.timestamp_ns, mapped.prediction.depth,
-                              kf.world_T_cam, kf.camera)
+        depth_io.write_keyframe(keyframes_dir, kf.timestamp_ns, mapped.prediction.depth,
+                                kf.world_T_cam, kf.camera)
 
     opts = cfg.pipeline
     ui = run_observers(cfg, output_dir, stages["dataset"])  # progress report, viewer=rerun
@@ -111,10 +114,10 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     if result.faults.get("total"):
         log.warning("stage failures: %s", ", ".join(f"{g}: {n}" for g, n in result.faults["counts"].items()))
 
-    run_io.write_tum_trajectory(output_dir / "trajectory.txt", np.asarray(result.timestamps_ns),
-                                np.asarray(result.world_T_cam).reshape(-1, 4, 4))
+    write_tum_trajectory(output_dir / "trajectory.txt", np.asarray(result.timestamps_ns),
+                         np.asarray(result.world_T_cam).reshape(-1, 4, 4))
     if result.mesh is not None:
-        run_io.write_mesh_ply(output_dir / "mesh.ply", result.mesh)
+        write_mesh_ply(output_dir / "mesh.ply", result.mesh)
     extra = {"resumed_from": str(resume.run_dir), "restored_keyframes": len(resume.restored),
              "resume_map_loaded": fuser_loaded,
              "resume_max_pose_change_m": resume.check_trajectory(result)} if resume else {}
@@ -124,7 +127,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
         extra["error"] = f"{type(crash).__name__}: {crash}"
     # counts and timing first (cheap), so a second kill during scoring still leaves a metrics.json
     metrics = _metrics(cfg, stages["dataset"], result, {}, names, score_it=False, tracker=stages["tracker"]) | extra
-    run_io.write_metrics_json(output_dir / "metrics.json", metrics)
+    write_metrics_json(output_dir / "metrics.json", metrics)
     try:
         write_run_exports(output_dir, result, stages["dataset"])  # OBJ/GLB, EuRoC csv, .npy, pictures
     except Exception:
@@ -135,7 +138,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
         try:
             fused = _render_fused_depth(result, stages["fuser"], keyframes_dir)
             metrics = _metrics(cfg, stages["dataset"], result, fused, names, tracker=stages["tracker"]) | extra
-            run_io.write_metrics_json(output_dir / "metrics.json", metrics)
+            write_metrics_json(output_dir / "metrics.json", metrics)
         except Exception:
             if crash is None:
                 raise
@@ -150,13 +153,13 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
 
 def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[int, np.ndarray]:
     """Depth of the final fused map at every mapped keyframe ("fused" rows of the paper)."""
-    from smapkit.evaluation import io as run_io
+    from smapkit.io.depth import write_depth_png
 
     fused = {}
     for mapped in result.mapped:
         kf = mapped.keyframe
         fused[kf.timestamp_ns] = fuser.render_depth(kf.camera, kf.world_T_cam)
-        run_io.write_depth_png(keyframes_dir / "fused" / f"{kf.timestamp_ns}.png", fused[kf.timestamp_ns])
+        write_depth_png(keyframes_dir / "fused" / f"{kf.timestamp_ns}.png", fused[kf.timestamp_ns])
     return fused
 
 
@@ -167,7 +170,7 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
     ``timing_ms``). The trajectory is scored on the frames tracked ``ok``; a tracker that
     declares ``scale_observable = False`` is scored with Sim3 unless another alignment than
     the default se3 is configured."""
-    from smapkit.evaluation.io import KeyframeRecord
+    from smapkit.io.depth import KeyframeRecord
 
     metrics: dict[str, Any] = {"dataset": getattr(dataset, "name", names["dataset"]),
                                "plugins": names, "frames": result.frames,
@@ -214,7 +217,7 @@ def score(cfg: DictConfig, dataset: Dataset, views, trajectory, records, mesh) -
         views: per mapped keyframe ``(timestamp_ns, camera, gt_world_T_cam | None, gt_depth | None)``;
             the views with ground truth also cull the GT points to what the cameras saw.
         trajectory: ``(ts_ns (N,), world_T_cam (N, 4, 4))`` or None.
-        records: keyframe depth records (:class:`smapkit.evaluation.io.KeyframeRecord`).
+        records: keyframe depth records (:class:`smapkit.io.depth.KeyframeRecord`).
     """
     from smapkit.evaluation import GroundTruth, score_run
 
@@ -245,7 +248,9 @@ def score(cfg: DictConfig, dataset: Dataset, views, trajectory, records, mesh) -
 def evaluate_run_dir(run_dir: Path, registry: Registry | None = None) -> dict:
     """Score a finished run directory again, rebuilding its dataset from ``.hydra/``."""
     from smapkit.mapping.config import compose_config
-    from smapkit.evaluation import io as run_io
+    from smapkit.io.depth import read_keyframes
+    from smapkit.io.ply import read_mesh_ply
+    from smapkit.io.trajectory import read_tum_trajectory
 
     run_dir = Path(run_dir)
     overrides_file = run_dir / ".hydra" / "overrides.yaml"
@@ -253,7 +258,7 @@ def evaluate_run_dir(run_dir: Path, registry: Registry | None = None) -> dict:
         raise SmapkitError(f"{run_dir} is not a smapkit run directory: {overrides_file} is missing")
     cfg = compose_config(list(OmegaConf.load(overrides_file)), registry)
     dataset = build_dataset(cfg, registry)
-    records = run_io.read_keyframes(run_dir / "keyframes")
+    records = read_keyframes(run_dir / "keyframes")
     by_ts = {r.timestamp_ns: r for r in records}
     views = {}
     for frame in dataset:
@@ -262,8 +267,8 @@ def evaluate_run_dir(run_dir: Path, registry: Registry | None = None) -> dict:
                                          frame.gt_world_T_cam, frame.gt_depth)
     if len(views) < len(records):
         log.warning("%d keyframes of the run are not frames of the dataset", len(records) - len(views))
-    trajectory = run_io.read_tum_trajectory(run_dir / "trajectory.txt")
-    mesh = run_io.read_mesh_ply(run_dir / "mesh.ply")
+    trajectory = read_tum_trajectory(run_dir / "trajectory.txt")
+    mesh = read_mesh_ply(run_dir / "mesh.ply")
     metrics = {"dataset": getattr(dataset, "name", ""), "frames": int(len(trajectory[0])),
                "keyframes": len(records)}
     metrics.update(score(cfg, dataset, list(views.values()), trajectory, records, mesh))

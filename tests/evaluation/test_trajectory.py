@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from smapkit.core.errors import SmapkitError
-from smapkit.evaluation.io import read_trajectory
+from smapkit.io.trajectory import read_trajectory
 from smapkit.evaluation.trajectory import associate, ate, rpe, umeyama_alignment
 from smapkit.core.geometry import make_pose, so3_exp
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from smapkit.mapping import export
-from smapkit.evaluation.io import read_euroc_trajectory, read_tum_trajectory, write_tum_trajectory
+from smapkit.io.trajectory import read_euroc_trajectory, read_tum_trajectory, write_tum_trajectory
 from smapkit.core.types import Mesh
 
 

@@ -213,14 +213,14 @@ class TorchTSDFFuser(Fuser):
         that receives ``map.npz``. Returns the file written."""
         import io
 
-        from smapkit.evaluation.io import _atomic_write_bytes
+        from smapkit.io.atomic import atomic_write_bytes
 
         path = _map_file(target)
         state = {k: v.numpy() for k, v in self.grid.state().items()}
         buffer = io.BytesIO()
         np.savez_compressed(buffer, format=np.array(MAP_FORMAT), config=np.array(repr(asdict(self.config))),
                             **state)
-        _atomic_write_bytes(path, buffer.getvalue())
+        atomic_write_bytes(path, buffer.getvalue())
         return path
 
     def load(self, source: str | Path) -> None:
