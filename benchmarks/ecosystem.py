@@ -98,7 +98,7 @@ def bench_rosbag(frames, calibration: Path, work: Path) -> dict:
 
 
 def bench_check(dataset_root: Path) -> dict:
-    from smapkit.check import check_dataset
+    from smapkit.datasets.checks import check_dataset
     from smapkit.datasets.euroc import EurocConfig, EurocDataset
 
     ds, build_s = _timed(EurocDataset, EurocConfig(path=str(dataset_root)))

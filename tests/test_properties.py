@@ -6,7 +6,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from smapkit.datasets.base import SkipCounter, read_table
+from smapkit.datasets.base import SkipCounter
+from smapkit.datasets.tables import read_table
 from smapkit.core.errors import DataError
 from smapkit.io.trajectory import read_trajectory, read_tum_trajectory, timestamp_ns, write_tum_trajectory
 from smapkit.evaluation.depth import depth_metrics

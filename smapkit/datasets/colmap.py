@@ -31,9 +31,11 @@ from typing import Optional
 
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, RotationCheck, SkipCounter,
-                                   Undistorter, as_config, dataset_root, drop_missing_depth,
-                                   existing_images, first_depth_check, log, select_frames)
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter, as_config,
+                                   dataset_root, drop_missing_depth, existing_images, log, select_frames)
+from smapkit.datasets.depth import first_depth_check
+from smapkit.datasets.images import Undistorter
+from smapkit.datasets.poses import RotationCheck
 from smapkit.core.errors import DataError
 from smapkit.core.geometry import quat_to_rotation
 from smapkit.core.interfaces import PluginSpec

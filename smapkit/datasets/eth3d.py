@@ -27,9 +27,12 @@ from typing import Optional
 
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, ImuStream, RecordDataset, RotationCheck, SkipCounter,
-                                   as_config, dataset_root, image_size, imu_from_table, log, read_matrix,
-                                   read_table, require_file)
+from smapkit.datasets.base import (DatasetConfig, RecordDataset, SkipCounter, as_config, dataset_root, log,
+                                   require_file)
+from smapkit.datasets.images import image_size
+from smapkit.datasets.imu import ImuStream, imu_from_table
+from smapkit.datasets.poses import RotationCheck
+from smapkit.datasets.tables import read_matrix, read_table
 from smapkit.datasets.tum import TUM_DEPTH_FACTOR, read_rgbd_folder
 from smapkit.core.errors import DataError
 from smapkit.core.interfaces import PluginSpec

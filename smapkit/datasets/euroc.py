@@ -30,12 +30,15 @@ from typing import Optional
 
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, FrameRecord, ImuStream, RecordDataset,
-                                   RotationCheck, SkipCounter, Undistorter, as_config, dataset_root,
-                                   drop_missing_depth, existing_images, first_depth_check,
-                                   imu_from_table, increasing, interpolate_poses, log,
-                                   read_points_ply, read_pose_table, read_table, require_file,
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter, as_config,
+                                   dataset_root, drop_missing_depth, existing_images, log, require_file,
                                    select_frames)
+from smapkit.datasets.depth import first_depth_check
+from smapkit.datasets.images import Undistorter
+from smapkit.datasets.imu import ImuStream, imu_from_table
+from smapkit.datasets.points import read_points_ply
+from smapkit.datasets.poses import RotationCheck, interpolate_poses, read_pose_table
+from smapkit.datasets.tables import increasing, read_table
 from smapkit.core.errors import DataError
 from smapkit.core.interfaces import PluginSpec
 from smapkit.core.types import ImuNoise, PinholeCamera, SensorRig

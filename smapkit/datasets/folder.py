@@ -43,10 +43,13 @@ from typing import Optional
 
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, RotationCheck,
-                                   SkipCounter, as_config, dataset_root, drop_missing_depth,
-                                   first_depth_check, image_size, log, read_depth, read_matrix,
-                                   read_points_ply, read_table, select_frames)
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter, as_config,
+                                   dataset_root, drop_missing_depth, log, select_frames)
+from smapkit.datasets.depth import first_depth_check, read_depth
+from smapkit.datasets.images import image_size
+from smapkit.datasets.points import read_points_ply
+from smapkit.datasets.poses import RotationCheck
+from smapkit.datasets.tables import read_matrix, read_table
 from smapkit.core.errors import DataError
 from smapkit.core.interfaces import PluginSpec
 from smapkit.core.types import PinholeCamera, SensorRig

@@ -33,8 +33,10 @@ from typing import Iterator, Optional
 import cv2
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, ImuStream, RotationCheck, SkipCounter, Undistorter,
-                                   as_config, interpolate_poses, log, poses_from_tq, select_frames)
+from smapkit.datasets.base import DatasetConfig, SkipCounter, as_config, log, select_frames
+from smapkit.datasets.images import Undistorter
+from smapkit.datasets.imu import ImuStream
+from smapkit.datasets.poses import RotationCheck, interpolate_poses, poses_from_tq
 from smapkit.core.errors import DataError, SmapkitError
 from smapkit.core.interfaces import Dataset, PluginSpec
 from smapkit.core.types import Frame, ImuNoise, PinholeCamera, SensorRig

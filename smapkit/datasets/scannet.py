@@ -18,7 +18,7 @@ approximates.
 
 A frame whose pose has inf / NaN (tracking lost) or whose pose file is missing is skipped and
 counted. Rotations slightly off orthonormal are re-orthonormalised, reported once
-(:class:`smapkit.datasets.base.RotationCheck`); a pose far from rigid is a DataError. ScanNet
+(:class:`smapkit.datasets.poses.RotationCheck`); a pose far from rigid is a DataError. ScanNet
 has no timestamps: frame N gets ``N / fps`` seconds (``fps`` 30).
 """
 from __future__ import annotations
@@ -30,11 +30,14 @@ from typing import Optional
 import cv2
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, RotationCheck,
-                                   SkipCounter, as_config, dataset_root, drop_missing_depth,
-                                   existing_images, first_depth_check, image_size, read_depth,
-                                   read_image, read_matrix, read_points_ply, require_file,
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter, as_config,
+                                   dataset_root, drop_missing_depth, existing_images, require_file,
                                    select_frames)
+from smapkit.datasets.depth import first_depth_check, read_depth
+from smapkit.datasets.images import image_size, read_image
+from smapkit.datasets.points import read_points_ply
+from smapkit.datasets.poses import RotationCheck
+from smapkit.datasets.tables import read_matrix
 from smapkit.core.errors import DataError
 from smapkit.core.interfaces import PluginSpec
 from smapkit.core.types import PinholeCamera, SensorRig

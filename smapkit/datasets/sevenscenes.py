@@ -12,7 +12,7 @@ SimpleMapping report on. The depth maps come from the Kinect's depth (IR) camera
 585, cx = 320, cy = 240 (``depth_fx depth_fy depth_cx depth_cy``), the intrinsics 7-Scenes
 publishes. The dataset gives both the same pose and no extrinsic between them, so the loader
 treats them as one centre with two intrinsics: each depth map is resampled into the colour
-camera (a pure intrinsics remap, nearest neighbour: :class:`~smapkit.datasets.base.DepthToColour`),
+camera (a pure intrinsics remap, nearest neighbour: :class:`~smapkit.datasets.depth.DepthToColour`),
 and ``Frame.gt_depth`` lies on the colour image's grid, where MVS depth is scored and the
 reference mesh is fused (``dataset.depth_camera`` is the 585 camera). The colour view is the
 wider one: a border of about 33 px (left, right) and 25 px (top, bottom) has no depth. Known
@@ -22,7 +22,7 @@ intrinsics equal to the colour ones pairs the images pixel by pixel (this loader
 before, with 585 for both).
 
 Pose files are orthonormal only to about 4e-4 (redkitchen seq-01: max |RᵀR - I| 3.8e-4): their
-rotations are re-orthonormalised and reported once (:class:`~smapkit.datasets.base.RotationCheck`);
+rotations are re-orthonormalised and reported once (:class:`~smapkit.datasets.poses.RotationCheck`);
 one far from rigid is a DataError. Timestamps: frame N at ``N / fps`` s (``fps`` 30, the
 Kinect's rate). A frame without a readable pose is skipped.
 """
@@ -31,9 +31,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
-from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, RotationCheck,
-                                   SkipCounter, as_config, dataset_root, existing_images,
-                                   first_depth_check, image_size, select_frames)
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter, as_config,
+                                   dataset_root, existing_images, select_frames)
+from smapkit.datasets.depth import first_depth_check
+from smapkit.datasets.images import image_size
+from smapkit.datasets.poses import RotationCheck
 from smapkit.datasets.scannet import read_pose_file
 from smapkit.core.errors import DataError
 from smapkit.core.interfaces import PluginSpec

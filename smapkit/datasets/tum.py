@@ -30,12 +30,14 @@ from typing import Optional
 
 import numpy as np
 
-from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter,
-                                   Undistorter, as_config, dataset_root, drop_missing_depth,
-                                   existing_images, finite_rows, first_depth_check, image_size,
-                                   increasing, interpolate_poses, log, nearest_within, read_table,
-                                   read_timestamped_files, read_tum_trajectory, require_file,
+from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, SkipCounter, as_config,
+                                   dataset_root, drop_missing_depth, existing_images, log, require_file,
                                    select_frames)
+from smapkit.datasets.depth import first_depth_check
+from smapkit.datasets.images import Undistorter, image_size
+from smapkit.datasets.poses import interpolate_poses, read_tum_trajectory
+from smapkit.datasets.tables import (finite_rows, increasing, nearest_within, read_table,
+                                     read_timestamped_files)
 from smapkit.core.errors import DataError
 from smapkit.core.interfaces import PluginSpec
 from smapkit.core.types import PinholeCamera, SensorRig
