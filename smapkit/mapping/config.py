@@ -87,6 +87,7 @@ class EvaluationOptions:
     mesh_threshold: float = 0.05        # precision / recall distance (m)
     trajectory_align: str = "se3"       # se3 for metric systems, sim3 for monocular ones
     reference_mesh: bool = True         # no GT mesh but sensor depth: score against its 1 cm fusion
+    reference_fuser: str = "torch_tsdf"  # the fuser plugin that fuses that reference
 
 
 @dataclass
