@@ -33,9 +33,10 @@ from smapkit.core.types import PinholeCamera
 from smapkit.world import image_stats
 from smapkit.world.render import Renderer
 from smapkit.world.render import PhotometricConfig, PhotometricDrift
-from smapkit.world.scene import generate_scene, sample_view
+from smapkit.world.scene import generate_scene
 from smapkit.world.sequence import SequenceConfig, sequence_camera
 from smapkit.world.trajectory import TrajectoryConfig, make_trajectory
+from smapkit.world.views import sample_view
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"

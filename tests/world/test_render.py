@@ -4,7 +4,8 @@ import pytest
 from smapkit.core.types import PinholeCamera
 from smapkit.world import image_stats
 from smapkit.world.render import PhotometricConfig, Renderer
-from smapkit.world.scene import SceneConfig, generate_scene, look_at, sample_view
+from smapkit.world.scene import SceneConfig, generate_scene
+from smapkit.world.views import look_at, sample_view
 
 CAM = PinholeCamera(160, 120, 130.0, 130.0, 79.5, 59.5)
 
