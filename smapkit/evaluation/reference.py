@@ -12,11 +12,15 @@ the fusion already resampled into the colour camera by the loader (``Frame.gt_de
 ``Frame.camera``'s grid), so back-projecting it with ``Frame.camera`` is back-projecting the raw
 maps with the depth camera.
 
+The fuser is a plugin, built through the registry by name (``ReferenceParams.fuser``, the
+run's ``evaluation.reference_fuser``; ``torch_tsdf`` by default) from its own config with the
+settings above.
+
 The fusion runs once per sequence and is cached as ``<cache>/reference/<name>-<hash>.npz``
 (``$SMAPKIT_CACHE`` or ``~/.cache/smapkit``, beside the synthetic sequences); the hash covers
 everything the fusion reads: the fused frames' timestamps, poses, depth maps (their bytes) and
-cameras (size and intrinsics), the dataset's depth camera, the frame stride and the fusion
-parameters (voxel size, truncation, depth range, frame budget).
+cameras (size and intrinsics), the dataset's depth camera, the frame stride, the frame budget,
+and the fuser's name and whole config (voxel size, truncation, depth range and its defaults).
 """
 from __future__ import annotations
 
@@ -25,12 +29,14 @@ import io
 import json
 import logging
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from smapkit.core.interfaces import Dataset
+from smapkit.core.errors import SmapkitError
+from smapkit.core.interfaces import Dataset, Fuser
 from smapkit.core.types import Mesh, PinholeCamera
 
 log = logging.getLogger(__name__)
@@ -39,8 +45,9 @@ FORMAT = "smapkit-reference-2"
 
 @dataclass(frozen=True)
 class ReferenceParams:
-    """How the reference is fused."""
+    """How the reference is fused: the fuser plugin and the settings given to its config."""
 
+    fuser: str = "torch_tsdf"
     voxel_size: float = 0.01
     sdf_trunc: float = 0.04
     depth_min: float = 0.1
@@ -59,7 +66,7 @@ class Reference:
 
 def describe(params: ReferenceParams, frames: int) -> str:
     return (f"mesh fused from the dataset's sensor depth at its ground-truth poses ({frames} frames, "
-            f"torch_tsdf, {params.voxel_size * 100:g} cm voxels, {params.sdf_trunc * 100:g} cm truncation, "
+            f"{params.fuser}, {params.voxel_size * 100:g} cm voxels, {params.sdf_trunc * 100:g} cm truncation, "
             f"depth {params.depth_min:g}-{params.depth_max:g} m)")
 
 
@@ -77,11 +84,30 @@ def _camera_key(camera: PinholeCamera | None) -> list | None:
             [round(float(d), 12) for d in camera.distortion]]
 
 
-def _fingerprint(dataset: Dataset, params: ReferenceParams, stride: int) -> tuple[str, int]:
-    """(cache key, frames fused): a hash of everything :func:`fuse_reference_mesh` reads."""
+FUSER_SETTINGS = ("voxel_size", "sdf_trunc", "depth_min", "depth_max")
+
+
+def fuser_config(params: ReferenceParams, registry=None) -> Any:
+    """The config of ``params.fuser`` (a registered fuser plugin) with the reference settings;
+    SmapkitError when no such fuser is installed or its config lacks one of the settings."""
+    from smapkit.core.registry import default_registry
+
+    registry = registry if registry is not None else default_registry()
+    config_class = registry.get("fuser", params.fuser).config
+    missing = [k for k in FUSER_SETTINGS if k not in {f.name for f in fields(config_class)}]
+    if missing:
+        raise SmapkitError(f"evaluation.reference_fuser={params.fuser}: its config has no "
+                           f"{', '.join(missing)}; the reference fusion needs a TSDF fuser")
+    return config_class(**{k: getattr(params, k) for k in FUSER_SETTINGS})
+
+
+def _fingerprint(dataset: Dataset, params: ReferenceParams, stride: int, config: Any) -> tuple[str, int]:
+    """(cache key, frames fused): a hash of everything :func:`fuse_reference_mesh` reads,
+    ``config`` (the fuser's whole config) included."""
     depth_camera = getattr(dataset, "depth_camera", None)     # None: a Dataset-like object without it
     digest = hashlib.sha1(json.dumps({"format": FORMAT, **asdict(params), "stride": stride,
-                                      "depth_camera": _camera_key(depth_camera)}).encode())
+                                      "fuser_config": asdict(config),
+                                      "depth_camera": _camera_key(depth_camera)}, default=str).encode())
     count = 0
     for frame in _frames_with_depth(dataset, stride):
         depth = np.ascontiguousarray(frame.gt_depth, np.float32)
@@ -94,32 +120,41 @@ def _fingerprint(dataset: Dataset, params: ReferenceParams, stride: int) -> tupl
     return digest.hexdigest()[:16], count
 
 
-def fuse_reference_mesh(dataset: Dataset, params: ReferenceParams = ReferenceParams(), stride: int = 1) -> Mesh:
-    """The TSDF mesh of ``dataset``'s sensor depth at its ground-truth poses."""
+def fuse_reference_mesh(dataset: Dataset, params: ReferenceParams = ReferenceParams(), stride: int = 1,
+                        registry=None) -> Mesh:
+    """The TSDF mesh of ``dataset``'s sensor depth at its ground-truth poses, fused by the
+    fuser plugin ``params.fuser`` (found through ``registry``, default: the installed plugins)."""
     from smapkit.core.progress import track
-    from smapkit_plugins.fusers.torch_tsdf.fuser import TorchTSDFConfig, TorchTSDFFuser
+    from smapkit.core.registry import default_registry
 
-    fuser = TorchTSDFFuser(TorchTSDFConfig(voxel_size=params.voxel_size, sdf_trunc=params.sdf_trunc,
-                                           depth_min=params.depth_min, depth_max=params.depth_max))
+    registry = registry if registry is not None else default_registry()
+    fuser: Fuser = registry.build("fuser", params.fuser, fuser_config(params, registry))
     frames = math.ceil(len(dataset) / stride)  # at most: frames without depth are left out
     for frame in track(_frames_with_depth(dataset, stride), frames, "reference fusion", "frame"):
         fuser.integrate(frame.gt_depth, frame.image, frame.camera, frame.gt_world_T_cam)
-    if fuser.skipped:
+    if getattr(fuser, "skipped", None):
         log.info("reference fusion skipped: %s", fuser.skipped)
     return fuser.extract_mesh()
 
 
 def sensor_depth_reference(dataset: Dataset, cache_dir: str | Path | None = None,
-                           params: ReferenceParams | None = None) -> Reference | None:
+                           params: ReferenceParams | None = None, *, fuser: str | None = None,
+                           registry=None) -> Reference | None:
     """Reference points fused from ``dataset``'s sensor depth (cached), or None when the
-    dataset has no frame with both depth and a ground-truth pose."""
+    dataset has no frame with both depth and a ground-truth pose.
+
+    ``fuser`` names the fuser plugin (the run's ``evaluation.reference_fuser``) in place of
+    ``params.fuser``; ``registry`` finds it (default: the installed plugins).
+    """
     from smapkit.io.atomic import atomic_write_bytes
     from smapkit.world.sequence import default_cache_dir
 
     params = params if params is not None else ReferenceParams()
+    if fuser is not None:
+        params = replace(params, fuser=fuser)
 
     stride = max(1, math.ceil(len(dataset) / max(1, params.max_frames)))
-    key, frames = _fingerprint(dataset, params, stride)
+    key, frames = _fingerprint(dataset, params, stride, fuser_config(params, registry))
     if frames == 0:
         return None
     description = describe(params, frames)
@@ -134,7 +169,7 @@ def sensor_depth_reference(dataset: Dataset, cache_dir: str | Path | None = None
         except (OSError, KeyError, ValueError) as exc:
             log.warning("%s: unreadable reference cache (%s); fusing it again", path, exc)
     log.info("fusing the reference mesh from %d frames of sensor depth (%s)", frames, path)
-    mesh = fuse_reference_mesh(dataset, params, stride)
+    mesh = fuse_reference_mesh(dataset, params, stride, registry)
     if len(mesh.vertices) == 0:
         return None
     buffer = io.BytesIO()

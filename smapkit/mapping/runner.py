@@ -226,7 +226,7 @@ def score(cfg: DictConfig, dataset: Dataset, views, trajectory, records, mesh) -
     points, reference = dataset.groundtruth_points(), "dataset ground truth"
     if points is None and seen and ev.get("reference_mesh", True):  # real data: fuse its sensor depth
         from smapkit.evaluation.reference import sensor_depth_reference
-        found = sensor_depth_reference(dataset)
+        found = sensor_depth_reference(dataset, fuser=str(ev.get("reference_fuser", "torch_tsdf")))
         if found is not None:
             points, reference = found.points, found.description
     gt = GroundTruth(

@@ -123,3 +123,33 @@ def test_the_reference_back_projects_with_the_depth_camera(tmp_path):
     ref = sensor_depth_reference(dataset, tmp_path, PARAMS)
     dist, _ = cKDTree(synthetic.groundtruth_points()).query(ref.points)
     assert len(ref.points) > 1000 and np.median(dist) < 0.02
+
+
+def test_the_fuser_is_a_plugin_named_by_config_and_in_the_cache_key(recording):
+    """The reference fuser is built through the registry (smapkit/evaluation imports no plugin);
+    its name and whole config are in the cache key and its name in the description."""
+    import ast
+    import dataclasses
+
+    from smapkit.core.errors import SmapkitError
+    from smapkit.evaluation import reference
+    from smapkit.mapping.config import EvaluationOptions
+
+    for path in Path(reference.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not any(n.startswith("smapkit_plugins") for n in names), f"{path.name} imports {names}"
+    assert EvaluationOptions().reference_fuser == ReferenceParams().fuser == "torch_tsdf"
+    dataset, _ = recording
+    config = reference.fuser_config(PARAMS)
+    assert type(config).__name__ == "TorchTSDFConfig"
+    assert (config.voxel_size, config.sdf_trunc, config.depth_min, config.depth_max) == (0.03, 0.09, 0.1, 5.0)
+    key, frames = reference._fingerprint(dataset, PARAMS, 1, config)
+    assert frames > 0
+    assert reference._fingerprint(dataset, PARAMS, 1, dataclasses.replace(config, max_weight=32.0))[0] != key
+    open3d = dataclasses.replace(PARAMS, fuser="open3d")
+    assert reference._fingerprint(dataset, open3d, 1, reference.fuser_config(open3d))[0] != key
+    assert "open3d, 3 cm voxels" in reference.describe(open3d, frames)
+    with pytest.raises(SmapkitError):
+        reference.fuser_config(dataclasses.replace(PARAMS, fuser="no_such_fuser"))
