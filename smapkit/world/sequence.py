@@ -32,7 +32,6 @@ import logging
 import os
 import shutil
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from smapkit.core.progress import Progress
 from smapkit.core.types import ImuNoise, PinholeCamera
+from smapkit.io.atomic import atomic_path, remove_stale_temps
 from smapkit.world.imu import simulate_imu
 from smapkit.world.render import PhotometricConfig, PhotometricDrift, Renderer
 from smapkit.world.scene import SceneConfig, generate_scene
@@ -163,19 +163,8 @@ def write_sequence(config: SequenceConfig, root: Path) -> Path:
     root = Path(root)
     if root.exists() and any(root.iterdir()):
         raise FileExistsError(f"{root} exists and is not empty")
-    root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = root.parent / f".{root.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    try:
+    with atomic_path(root, overwrite=False) as tmp:   # only an empty folder is replaced
         _write(config, tmp, root.name)
-        try:
-            if root.exists():
-                root.rmdir()
-            os.rename(tmp, root)
-        except OSError as exc:
-            raise FileExistsError(f"{root} appeared while writing") from exc
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     log.info("wrote synthetic sequence %s", root)
     return root
 
@@ -226,25 +215,6 @@ def verify_sequence(root: Path) -> str | None:
         except OSError:
             return f"{png.relative_to(root)} is missing or unreadable"
     return None
-
-
-def remove_stale_temps(parent: Path, name: str) -> int:
-    """Delete ``parent/.<name>.tmp-<pid>-*`` folders left by killed processes; returns the count."""
-    removed = 0
-    for tmp in Path(parent).glob(f".{name}.tmp-*"):
-        try:
-            pid = int(tmp.name[len(name) + 6:].split("-")[0])
-            os.kill(pid, 0)                 # still running: leave it alone
-            continue
-        except (ValueError, ProcessLookupError):
-            pass
-        except PermissionError:
-            continue
-        shutil.rmtree(tmp, ignore_errors=True)
-        removed += 1
-    if removed:
-        log.info("removed %d stale temporary folder(s) of %s", removed, name)
-    return removed
 
 
 # --- writing ------------------------------------------------------------------------------

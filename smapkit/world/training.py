@@ -24,9 +24,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
-import shutil
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +33,7 @@ import numpy as np
 
 from smapkit.core.progress import Progress, ProgressOptions
 from smapkit.core.types import PinholeCamera
+from smapkit.io.atomic import atomic_path, remove_stale_temps
 from smapkit.world.scene import SceneConfig
 
 log = logging.getLogger(__name__)
@@ -88,8 +87,6 @@ def write_training_set(out: Path, config: TrainingConfig = TrainingConfig(), wor
     ``progress``: the scenes written, as the mapping run reports its frames."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    from smapkit.world.sequence import remove_stale_temps
-
     todo = [i for i in range(config.scenes) if not (out / f"scene_{i:04d}" / MARKER).is_file()]
     for i in todo:
         remove_stale_temps(out, f"scene_{i:04d}")
@@ -146,8 +143,7 @@ def write_scene(root: Path, config: TrainingConfig, index: int) -> Path:
         return root
     t0 = time.perf_counter()
     scene_seed, traj_seed, render_seed, difficulty = scene_seeds(config, index)
-    tmp = root.parent / f".{root.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    try:
+    with atomic_path(root) as tmp:          # a stale, incomplete scene at root is replaced
         for sub in ("color", "depth", "pose", "intrinsic"):
             (tmp / sub).mkdir(parents=True)
         scene = generate_scene(seed=scene_seed, config=config.scene)
@@ -177,12 +173,6 @@ def write_scene(root: Path, config: TrainingConfig, index: int) -> Path:
                    "frames": config.frames_per_scene, "camera": dataclasses.asdict(camera),
                    "seconds": round(time.perf_counter() - t0, 2)}
         (tmp / MARKER).write_text(json.dumps(summary, indent=2, default=str) + "\n")
-        if root.exists():
-            shutil.rmtree(root)              # a stale, incomplete scene
-        os.rename(tmp, root)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return root
 
 
