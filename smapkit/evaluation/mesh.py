@@ -21,15 +21,24 @@ from smapkit.core.geometry import invert_pose
 from smapkit.core.types import Mesh, PinholeCamera
 
 
+def triangle_areas(mesh: Mesh) -> np.ndarray:
+    """(M,) float64 area of each triangle of ``mesh`` (square metres)."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    tri = np.asarray(mesh.triangles, dtype=np.int64).reshape(-1, 3)
+    a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
 def sample_mesh_points(mesh: Mesh, n: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
-    """(n, 3) float64 points uniform over the surface of ``mesh`` (area-weighted)."""
+    """(n, 3) float64 points uniform over the surface of ``mesh`` (area-weighted); the same
+    ``rng`` (or seed) gives the same points."""
     rng = np.random.default_rng(rng)
     v = np.asarray(mesh.vertices, dtype=np.float64)
     tri = np.asarray(mesh.triangles, dtype=np.int64).reshape(-1, 3)
     if len(tri) == 0:
         raise ValueError("the mesh has no triangles to sample")
     a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    area = triangle_areas(mesh)
     total = area.sum()
     if not np.isfinite(total) or total <= 0:
         raise ValueError("the mesh has zero surface area")
