@@ -1,4 +1,4 @@
-# `python -m smapkit.train +model=NAME`: the training app's primary config (see smapkit/train.py).
+# `python -m smapkit.train +model=NAME`: the training app's primary config (schema: smapkit/training/config.py).
 # Models are installed `smapkit.models` entry points (completion, simplerecon, spa) or the
 # presets in conf/model/ (the paper's stage 3 and ablations).
 defaults:

@@ -1,5 +1,5 @@
-"""What the generic training app (:mod:`smapkit.train`) needs from these networks: one
-:class:`~smapkit.train.TrainingTask` per model, behind the ``smapkit.models`` entry points.
+"""What the generic training app (``python -m smapkit.train``) needs from these networks: one
+:class:`~smapkit.training.task.TrainingTask` per model, behind the ``smapkit.models`` entry points.
 
 The paper's three stages:
   1. ``model=completion``: the completion network alone (L1 + edge-aware smoothness);
@@ -21,8 +21,8 @@ import torch
 
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import PluginSpec
-from smapkit.train import TrainingTask
-from smapkit_plugins.networks.checkpoint import build_module, read_weights, save_weights
+from smapkit.training.task import TrainingTask
+from smapkit_plugins.networks.checkpoint import build_module, read_weights, resolve_weights, save_weights
 from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConfig
 from smapkit_plugins.networks.losses import completion_loss, mvs_loss
 from smapkit_plugins.networks.mvs import MVSNet, MVSNetConfig
@@ -82,6 +82,13 @@ class SpaTaskConfig(SimpleReconTaskConfig):
 class _NetworkTask(TrainingTask):
     """Export and initialisation through smapkit weights files."""
 
+    shipped = ""
+    """The file under ``weights/`` that ``"shipped"`` names."""
+
+    @classmethod
+    def starting_weights(cls, weights: str, who: str) -> Path:
+        return resolve_weights(weights, cls.shipped, who)
+
     def export(self, path: Path, meta: dict) -> None:
         save_weights(path, self.modules(), meta)
 
@@ -111,6 +118,7 @@ class _NetworkTask(TrainingTask):
 
 class CompletionTask(_NetworkTask):
     single_view = True
+    shipped = "spa.pt"          # the completion network lives in spa.pt
 
     def __init__(self, cfg: CompletionTaskConfig | None = None) -> None:
         self.cfg = cfg or CompletionTaskConfig()
@@ -129,6 +137,8 @@ class CompletionTask(_NetworkTask):
 
 
 class SimpleReconTask(_NetworkTask):
+    shipped = "simplerecon.pt"
+
     def __init__(self, cfg: SimpleReconTaskConfig | None = None) -> None:
         self.cfg = cfg or SimpleReconTaskConfig()
         self.net = MVSNet(self._net_config())
@@ -171,6 +181,12 @@ class SimpleReconTask(_NetworkTask):
 
 
 class SpaTask(SimpleReconTask):
+    shipped = "spa.pt"
+
+    @classmethod
+    def init_overrides(cls, init: Path) -> list[str]:
+        return [f"model.completion_weights={init}"]     # the frozen completion network too
+
     def __init__(self, cfg: SpaTaskConfig | None = None) -> None:
         cfg = cfg or SpaTaskConfig()
         if not cfg.completion_weights:

@@ -72,34 +72,21 @@ import numpy as np
 from smapkit.core.errors import SmapkitError
 from smapkit.core.geometry import invert_pose, perturb_pose, pose_distance, project, transform_points
 from smapkit.core.interfaces import KeyframeMap, PluginSpec, Tracker
-from smapkit.training.simulation import SparseNoise, detect_corners, simulate_vio_points  # noqa: F401 (re-exported)
+from smapkit.training.simulation import (SparseNoise, detect_corners, noise_of,  # noqa: F401 (re-exported)
+                                        simulate_vio_points)
 from smapkit.core.types import Frame, Keyframe, Observations, PinholeCamera, SensorRig, TrackingResult
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
-class GroundTruthTrackerConfig:
-    """Ground-truth poses with SimpleMapping's simulated noisy sparse points."""
+class GroundTruthTrackerConfig(SparseNoise):
+    """Ground-truth poses with SimpleMapping's simulated noisy sparse points: the noise settings
+    are :class:`~smapkit.training.simulation.SparseNoise`'s (``num_points``, ``fast_threshold``,
+    ``sigma_f``, ``sigma_c``, ``sigma_R``, ``sigma_t``, ``sigma_d``, ``sigma_uv``)."""
 
     keyframe_distance: float = 0.1
     """New keyframe when the pose distance to the last one reaches this (DeepVideoMVS: 0.1)."""
-    num_points: int = 250
-    """FAST corners kept per keyframe, strongest first (paper: 250)."""
-    fast_threshold: int = 10
-    """OpenCV FAST intensity threshold."""
-    sigma_f: float = 0.1
-    """Focal-length noise, pixels (the paper's "0.1 mm", read as pixels; see the docstring)."""
-    sigma_c: float = 0.1
-    """Principal-point noise, pixels."""
-    sigma_R: float = 0.01
-    """Orientation noise, degrees per axis."""
-    sigma_t: float = 0.005
-    """Translation noise, metres per axis."""
-    sigma_d: float = 0.45
-    """Depth noise, metres (the paper's default)."""
-    sigma_uv: float = 3.0
-    """Pixel-position noise, pixels per axis."""
     match_radius_px: float = 3.0
     """Landmark association: projection within this many pixels of the corner."""
     match_depth_tol: float = 0.05
@@ -250,13 +237,6 @@ class GroundTruthTracker(Tracker):
             self.landmarks_world = np.concatenate([self.landmarks_world,
                                                    transform_points(pose, points_cam)])
         return ids
-
-
-def noise_of(cfg: GroundTruthTrackerConfig) -> SparseNoise:
-    """The :class:`~smapkit.training.simulation.SparseNoise` of a tracker config."""
-    return SparseNoise(num_points=cfg.num_points, fast_threshold=cfg.fast_threshold, sigma_f=cfg.sigma_f,
-                       sigma_c=cfg.sigma_c, sigma_R=cfg.sigma_R, sigma_t=cfg.sigma_t, sigma_d=cfg.sigma_d,
-                       sigma_uv=cfg.sigma_uv)
 
 
 SPEC = PluginSpec(name="groundtruth", config=GroundTruthTrackerConfig,

@@ -1,19 +1,36 @@
-"""The parts of the training loop (:mod:`smapkit.train`) that are not the loop itself:
-batches that survive a resume, the datasets, the learning-rate schedule, validation,
-BatchNorm re-estimation, atomic saves and the history files."""
+"""The training loop of ``python -m smapkit.train`` (:func:`train`) and its parts: batches that
+survive a resume, the datasets, the learning-rate schedule, validation, BatchNorm
+re-estimation and the history files.
+
+One process or several (``torchrun``): each rank takes its share of every batch and gradients
+are averaged over ranks before each step (what DistributedDataParallel does, without its
+bucketing); rank 0 validates and writes files. A resumed run reproduces the uninterrupted one
+(same seed, CPU).
+"""
 from __future__ import annotations
 
+import copy
 import json
+import logging
 import math
+import os
 import random
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+from smapkit.core.errors import SmapkitError
+from smapkit.core.progress import Progress, ProgressOptions
+from smapkit.io.atomic import atomic_path, atomic_write_text
+
 if TYPE_CHECKING:
-    from smapkit.train import TrainingTask, TrainOptions
+    from smapkit.training.config import TrainOptions
+    from smapkit.training.task import TrainingTask
+
+log = logging.getLogger("smapkit.train")
 
 
 # ----------------------------------------------------------------------------------- data
@@ -49,13 +66,13 @@ def to_device(batch: dict, device: torch.device) -> dict:
 
 
 def make_datasets(cfg, single_view: bool):
-    from smapkit.training.simulation import SparseNoise
+    from smapkit.training.simulation import noise_of
     from smapkit.training.tuples import SampleOptions, TupleDataset, TupleSpec, load_tuples
 
     d = cfg.data
-    spec = TupleSpec(num_sources=d.num_sources, keyframe_distance=d.keyframe_distance)
-    noise = SparseNoise(num_points=d.num_points, sigma_f=d.sigma_f, sigma_c=d.sigma_c, sigma_R=d.sigma_R,
-                        sigma_t=d.sigma_t, sigma_d=d.sigma_d, sigma_uv=d.sigma_uv)
+    spec = TupleSpec(num_sources=d.num_sources, keyframe_distance=d.keyframe_distance, tracker=d.tracker,
+                     keyframes=d.keyframes)
+    noise = noise_of(d)
     pose_error = dict(pose_sigma_t=d.pose_sigma_t, pose_sigma_deg=d.pose_sigma_deg)
     train_opts = SampleOptions(height=d.height, width=d.width, noise=noise, augment=d.augment,
                                max_sources=d.train_sources, **pose_error)
@@ -91,12 +108,6 @@ def set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
     np.random.set_state(state["numpy"])
     random.setstate(state["python"])
-
-
-def atomic_save(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    tmp.replace(path)
 
 
 def validate(task: TrainingTask, val, device: torch.device, limit: int, batch: int) -> dict:
@@ -148,9 +159,7 @@ def recalibrate_batchnorm(task: TrainingTask, train_set, device: torch.device, b
 
 def write_history(out_dir: Path, history: dict) -> None:
     """``history.json`` and, with matplotlib, ``history.png`` (training loss, validation AbsRel)."""
-    tmp = out_dir / "history.json.tmp"
-    tmp.write_text(json.dumps(history, indent=1, default=float))
-    tmp.replace(out_dir / "history.json")
+    atomic_write_text(out_dir / "history.json", json.dumps(history, indent=1, default=float))
     try:
         import matplotlib
 
@@ -166,5 +175,203 @@ def write_history(out_dir: Path, history: dict) -> None:
         axes[1].plot([r["step"] for r in history["val"]], [r["abs_rel"] for r in history["val"]], "o-")
     axes[1].set(title="validation AbsRel", xlabel="step")
     fig.tight_layout()
-    fig.savefig(out_dir / "history.png", dpi=80)
+    with atomic_path(out_dir / "history.png") as tmp:
+        fig.savefig(tmp, dpi=80)
     plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------- loop
+def train(cfg, out_dir: Path) -> dict:
+    """Run (or resume) training; returns the last validation metrics (or {})."""
+    import torch.distributed as dist
+
+    from omegaconf import OmegaConf
+
+    from smapkit.core.devices import resolve_device
+    from smapkit.core.registry import default_registry
+
+    opts: TrainOptions = cfg.train
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    device = resolve_device(opts.device)
+    if world > 1:
+        if device.type == "cuda":
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    if opts.threads > 0:
+        torch.set_num_threads(opts.threads)
+    torch.manual_seed(opts.seed)
+    np.random.seed(opts.seed)
+    random.seed(opts.seed)
+
+    model_name = cfg.model_name
+    spec = default_registry().get("model", model_name)
+    task: TrainingTask = default_registry().build("model", model_name, OmegaConf.to_object(cfg.model))
+    if opts.init:
+        loaded = task.initialise(Path(opts.init).expanduser())
+        log.info("initialised %s from %s", ", ".join(loaded), opts.init)
+    for m in task.modules().values():
+        m.to(device)
+    params = [p for m in task.trainable() for p in m.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=opts.lr, weight_decay=opts.weight_decay)
+    clock = {"trained_s": 0.0}     # seconds of training steps, saved in the checkpoint
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, opts, clock["trained_s"]))
+    train_set, val_set = make_datasets(cfg, task.single_view)
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / "checkpoint.pt"
+    step, history, best = 0, {"train": [], "val": []}, math.inf
+    if opts.resume and ckpt_path.is_file():
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        if ckpt.get("model") != model_name:
+            raise SmapkitError(f"{ckpt_path} is a checkpoint of model={ckpt.get('model')}, not {model_name}; "
+                               "use another train.out_dir or train.resume=false")
+        for name, m in task.modules().items():
+            m.load_state_dict(ckpt["modules"][name])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        set_rng_state(ckpt["rng"])
+        step, history, best = int(ckpt["step"]), ckpt["history"], float(ckpt["best"])
+        clock["trained_s"] = float(ckpt.get("trained_s", 0.0))
+        log.info("resumed %s at step %d from %s", model_name, step, ckpt_path)
+
+    def save_checkpoint() -> None:
+        if rank == 0:
+            with atomic_path(ckpt_path) as tmp:
+                torch.save({"model": model_name, "step": step, "best": best, "history": history,
+                            "modules": {n: m.state_dict() for n, m in task.modules().items()},
+                            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                            "rng": rng_state(), "trained_s": clock["trained_s"]}, tmp)
+
+    def meta() -> dict:
+        return {"model": model_name, "step": step, "config": OmegaConf.to_container(cfg, resolve=True),
+                "validation": history["val"][-1] if history["val"] else None,
+                "train_scenes": len(train_set.scenes), "train_tuples": len(train_set),
+                "wall_s": round(sum(h.get("seconds", 0.0) for h in history["train"]), 1),
+                "torch": torch.__version__, "device": str(device)}
+
+    def validate_both_statistics() -> dict:
+        """Validation metrics; with re-estimation on, of the better of the moving-average and
+        the re-estimated BatchNorm statistics, which the modules keep (``batchnorm`` says which)."""
+        metrics = validate(task, val_set, device, cfg.data.val_tuples, opts.batch_size)
+        layers = batchnorm_layers(task)
+        if opts.bn_recalibration_batches <= 0 or step == 0 or not layers:
+            return metrics
+        moving = [copy.deepcopy(m.state_dict()) for m in layers]
+        recalibrate_batchnorm(task, train_set, device, opts.bn_recalibration_batches, opts.batch_size)
+        again = validate(task, val_set, device, cfg.data.val_tuples, opts.batch_size)
+        log.info("val step %d: BatchNorm moving averages AbsRel %.4f, re-estimated %.4f", step,
+                 metrics["abs_rel"], again["abs_rel"])
+        if again["abs_rel"] < metrics["abs_rel"]:
+            return again | {"batchnorm": "re-estimated", "abs_rel_moving_averages": metrics["abs_rel"]}
+        for m, state in zip(layers, moving):
+            m.load_state_dict(state)
+        return metrics | {"batchnorm": "moving averages", "abs_rel_re_estimated": again["abs_rel"]}
+
+    def run_validation() -> None:
+        nonlocal best
+        if rank != 0 or val_set is None or len(val_set) == 0:
+            return
+        metrics = validate_both_statistics()
+        metrics["step"] = step
+        history["val"].append(metrics)
+        log.info("val step %d: AbsDiff %.4f AbsRel %.4f d<1.25 %.3f", step, metrics["abs_diff"],
+                 metrics["abs_rel"], metrics["delta_1.25"])
+        task.export(out_dir / "weights.pt", meta())
+        if metrics["abs_rel"] < best:
+            best = metrics["abs_rel"]
+            task.export(out_dir / "best.pt", meta())
+        write_history(out_dir, history)
+
+    sampler = BatchKeys(len(train_set), opts.batch_size, opts.seed, step, opts.steps, rank, world)
+    loader = torch.utils.data.DataLoader(train_set, batch_sampler=sampler, num_workers=cfg.data.workers,
+                                         collate_fn=collate, persistent_workers=False)
+    log.info("training %s (%s) on %s: %d tuples, %d trainable parameters, steps %d -> %d, batch %d x %d",
+             model_name, spec.description, device, len(train_set), sum(p.numel() for p in params), step,
+             opts.steps, opts.batch_size, world)
+    if step == 0 and opts.init:
+        run_validation()      # the initial weights' score: best.pt is never worse than them
+    bad = 0
+    window_t0, window_start, sums = time.perf_counter(), step, {}
+    task.set_training(True)
+    shown = cfg.get("progress") or ProgressOptions()
+    progress = Progress(opts.steps, f"training {model_name}", "step", shown.interval_s,
+                        enabled=shown.enabled and rank == 0, initial=step)
+    tick = time.perf_counter()
+    for batch in loader:
+        batch = to_device(batch, device)
+        losses = task.loss(batch)
+        loss = losses["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        if not torch.isfinite(loss):
+            bad += 1
+            log.warning("step %d: non-finite loss %s, step skipped (%d in a row)", step, float(loss), bad)
+            if bad >= opts.max_bad_steps:
+                raise SmapkitError(f"training stopped: {bad} non-finite losses in a row at step {step} "
+                                   "(lower train.lr, or check the data)")
+            scheduler.step()
+            step += 1
+            progress.update()
+            continue
+        bad = 0
+        loss.backward()
+        if world > 1:
+            for p in params:
+                if p.grad is not None:
+                    dist.all_reduce(p.grad)
+                    p.grad /= world
+        if opts.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(params, opts.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        step += 1
+        for k, v in losses.items():
+            sums[k] = sums.get(k, 0.0) + float(v.detach() if torch.is_tensor(v) else v)
+        progress.update(loss=sums["loss"] / (step - window_start))  # the mean since the last log line
+        clock["trained_s"] += time.perf_counter() - tick
+        out_of_time = opts.max_minutes > 0 and _all_ranks_max(clock["trained_s"], world, device) >= 60.0 * opts.max_minutes
+        if step % opts.log_every == 0 or step == opts.steps or out_of_time:
+            seconds = time.perf_counter() - window_t0
+            n = step - window_start
+            row = {"step": step, "seconds": round(seconds, 2), "lr": scheduler.get_last_lr()[0],
+                   **{k: v / n for k, v in sums.items()}}
+            history["train"].append(row)
+            rate = n / max(seconds, 1e-9)
+            log.info("step %d/%d loss %.4f (%s) %.2f steps/s, ETA %.0f min", step, opts.steps, row["loss"],
+                     ", ".join(f"{k} {v:.4f}" for k, v in row.items() if k not in ("step", "seconds", "lr", "loss")),
+                     rate, (opts.steps - step) / max(rate, 1e-9) / 60)
+            window_t0, window_start, sums = time.perf_counter(), step, {}
+        if step % opts.val_every == 0 or step == opts.steps or out_of_time:
+            run_validation()
+            task.set_training(True)
+        if step % opts.checkpoint_every == 0 or step == opts.steps:
+            save_checkpoint()
+        if opts.stop_at_step is not None and step >= opts.stop_at_step:
+            log.info("stopping at step %d as asked (train.stop_at_step); rerun to resume", step)
+            break
+        if out_of_time:
+            log.info("stopping at step %d: the time budget of %.1f minutes is spent (train.max_minutes)",
+                     step, opts.max_minutes)
+            break
+        tick = time.perf_counter()
+    progress.close()
+    if rank == 0:
+        save_checkpoint()
+        if not history["val"] or history["val"][-1]["step"] != step:
+            task.export(out_dir / "weights.pt", meta())
+        write_history(out_dir, history)
+    if world > 1:
+        dist.destroy_process_group()
+    return history["val"][-1] if history["val"] else {}
+
+
+def _all_ranks_max(value: float, world: int, device: torch.device) -> float:
+    """``value``, the largest over the ranks in a multi-process run (so all stop together)."""
+    if world <= 1:
+        return value
+    import torch.distributed as dist
+
+    t = torch.tensor([value], dtype=torch.float64, device=device)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return float(t)

@@ -10,6 +10,7 @@ back-projected with the noisy camera and observed in the true camera.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,18 +19,25 @@ from smapkit.core.geometry import invert_pose, make_pose, project, so3_exp, tran
 from smapkit.core.types import PinholeCamera
 
 
-@dataclass(frozen=True)
+@dataclass
 class SparseNoise:
-    """Noise of the simulated VIO points (defaults: the paper's)."""
+    """Noise of the simulated VIO points (defaults: the paper's). The configs that draw these
+    points extend it (``tracker=groundtruth``'s, the training app's ``data``), so its fields
+    are their settings (``tracker.num_points``, ``data.sigma_d``, ...)."""
 
-    num_points: int = 250
-    fast_threshold: int = 10
+    num_points: int = 250    # FAST corners kept per keyframe, strongest first (paper: 250)
+    fast_threshold: int = 10  # OpenCV FAST intensity threshold
     sigma_f: float = 0.1     # focal length, pixels (the paper's "0.1 mm", read as pixels)
     sigma_c: float = 0.1     # principal point, pixels
     sigma_R: float = 0.01    # orientation, degrees per axis
     sigma_t: float = 0.005   # translation, metres per axis
-    sigma_d: float = 0.45    # depth, metres
+    sigma_d: float = 0.45    # depth, metres (the paper's default)
     sigma_uv: float = 3.0    # pixel position, pixels per axis
+
+
+def noise_of(config) -> SparseNoise:
+    """The :class:`SparseNoise` of a config that extends it (a dataclass or its DictConfig)."""
+    return SparseNoise(**{f.name: getattr(config, f.name) for f in dataclasses.fields(SparseNoise)})
 
 
 def detect_corners(image: np.ndarray, depth: np.ndarray, num_points: int,

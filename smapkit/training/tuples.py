@@ -1,8 +1,9 @@
 """Training tuples (a reference keyframe + its sources) from any dataset the loaders read.
 
-Tuples are chosen exactly as at run time: ``tracker=groundtruth`` makes the keyframes (and
-their landmarks, hence covisibility) and the configured keyframe selector (``penalty``: the
-paper's rule) picks the sources of each keyframe. The index of a scene is computed once and
+Tuples are chosen exactly as at run time: the spec's tracker (``data.tracker``, default
+``groundtruth``) makes the keyframes (and their landmarks, hence covisibility) and its keyframe
+selector (``data.keyframes``, default ``penalty``: the paper's rule) picks the sources of each
+keyframe; both are built through the registry. The index of a scene is computed once and
 cached (``~/.cache/smapkit/tuples/<hash>.json``, or ``$SMAPKIT_CACHE``).
 
 Each sample then reloads its views through the loader (random access over the loader's
@@ -17,7 +18,7 @@ import hashlib
 import json
 import logging
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,8 +28,9 @@ import torch
 
 from smapkit.core.errors import SmapkitError
 from smapkit.core.geometry import perturb_pose, resize_sparse_depth
-from smapkit.training.simulation import SparseNoise, simulate_sparse_depth
 from smapkit.core.types import PinholeCamera
+from smapkit.io.atomic import atomic_write_text
+from smapkit.training.simulation import SparseNoise, simulate_sparse_depth
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +39,21 @@ INDEX_VERSION = 1
 
 @dataclass(frozen=True)
 class TupleSpec:
-    """How tuples are chosen from a scene (part of the index cache key)."""
+    """How tuples are chosen from a scene (part of the index cache key): the ``tracker``'s
+    keyframes every ``keyframe_distance``, each with the ``num_sources`` sources the
+    ``keyframes`` selector picks (plugins built from their default configs with these settings)."""
 
     num_sources: int = 7
     keyframe_distance: float = 0.1
+    tracker: str = "groundtruth"
+    keyframes: str = "penalty"
+
+    def cache_fields(self) -> dict:
+        """The spec in the cache key; the plugins only where they are not the defaults, so
+        the indexes made before they were settings stay valid."""
+        default = TupleSpec()
+        return {k: v for k, v in asdict(self).items()
+                if k not in ("tracker", "keyframes") or v != getattr(default, k)}
 
 
 @dataclass(frozen=True)
@@ -68,17 +81,24 @@ def scene_folders(root: str | Path) -> list[Path]:
     return [root] if looks_like_scene or not scenes else scenes
 
 
+def build_plugin(group: str, name: str, who: str, **settings):
+    """Plugin ``name`` of ``group``, built through the registry from its config with
+    ``settings``; a setting its config lacks is one SmapkitError line starting with ``who``."""
+    from smapkit.core.registry import default_registry
+
+    registry = default_registry()
+    try:
+        config = registry.get(group, name).config(**settings)
+    except TypeError as exc:
+        raise SmapkitError(f"{who}: {exc}") from None
+    return registry.build(group, name, config)
+
+
 def build_loader(dataset: str, path: Path, options: tuple = ()):
     """A loader of ``dataset`` type for ``path`` that supports random access (records);
     ``options`` are more (key, value) settings of its config (``start``, ``max_frames``, ...)."""
-    from smapkit.core.registry import default_registry
-
-    spec = default_registry().get("dataset", dataset)
-    try:
-        config = spec.config(path=str(path), **dict(options))
-    except TypeError as exc:
-        raise SmapkitError(f"dataset={dataset} loader settings {dict(options)}: {exc}") from None
-    loader = default_registry().build("dataset", dataset, config)
+    loader = build_plugin("dataset", dataset, f"dataset={dataset} loader settings {dict(options)}",
+                          path=str(path), **dict(options))
     if not hasattr(loader, "records") or not hasattr(loader, "load_record"):
         raise SmapkitError(f"dataset={dataset} cannot be used for training: its loader has no random "
                            "access (records / load_record)")
@@ -88,27 +108,24 @@ def build_loader(dataset: str, path: Path, options: tuple = ()):
 def index_scene(dataset: str, path: Path, spec: TupleSpec, options: tuple = ()) -> SceneTuples:
     """Tuples of one scene, from the cache or computed with the run-time keyframe rules;
     ``options``: extra loader settings, as in :func:`build_loader`."""
-    ident = [INDEX_VERSION, dataset, str(path.resolve()), asdict(spec)] + ([list(options)] if options else [])
+    ident = [INDEX_VERSION, dataset, str(path.resolve()), spec.cache_fields()] + ([list(options)] if options else [])
     key = hashlib.sha1(json.dumps(ident).encode()).hexdigest()[:16]
     cached = cache_dir() / f"{key}.json"
     if cached.is_file():
         data = json.loads(cached.read_text())
         return SceneTuples(str(path), tuple(tuple(t) for t in data["tuples"]), options)
     from smapkit.core.interfaces import keyframe_windows
-    from smapkit.core.registry import default_registry
 
     loader = build_loader(dataset, path, options)
-    reg = default_registry()
-    selector = reg.build("keyframes", "penalty", reg.get("keyframes", "penalty").config(num_sources=spec.num_sources))
-    tracker = reg.build("tracker", "groundtruth",
-                        reg.get("tracker", "groundtruth").config(keyframe_distance=spec.keyframe_distance))
+    selector = build_plugin("keyframes", spec.keyframes, f"data.keyframes={spec.keyframes}",
+                            num_sources=spec.num_sources)
+    tracker = build_plugin("tracker", spec.tracker, f"data.tracker={spec.tracker}",
+                           keyframe_distance=spec.keyframe_distance)
     by_ts = {int(r.timestamp_ns): i for i, r in enumerate(loader.records)}
     tuples = [tuple(by_ts[int(kf.timestamp_ns)] for kf in (window.reference,) + tuple(window.sources))
               for window in keyframe_windows(loader, tracker, selector) if len(window.sources) >= spec.num_sources]
-    cached.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cached.with_name(cached.name + f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps({"path": str(path), "dataset": dataset, "spec": asdict(spec), "tuples": tuples}))
-    tmp.replace(cached)
+    atomic_write_text(cached, json.dumps({"path": str(path), "dataset": dataset, "spec": asdict(spec),
+                                          "tuples": tuples}))
     return SceneTuples(str(path), tuple(tuples), options)
 
 
@@ -118,7 +135,7 @@ class SampleOptions:
 
     height: int = 192
     width: int = 256
-    noise: SparseNoise = SparseNoise()
+    noise: SparseNoise = field(default_factory=SparseNoise)
     augment: bool = True
     sparse_max_depth: float = 5.0
     sparse_max_residual: float = 2.0

@@ -89,7 +89,8 @@ def test_a_benchmark_loop_shows_its_lines_in_a_script_that_logs_only_warnings():
 
 
 def test_the_training_export_and_the_training_loop_report_progress(tmp_path, caplog):
-    from smapkit.train import compose_train_config, train
+    from smapkit.training.config import compose_train_config
+    from smapkit.training.loop import train
     from smapkit.world.training import TrainingConfig, write_training_set
 
     with caplog.at_level(logging.INFO, logger="smapkit.core.progress"):

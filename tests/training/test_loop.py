@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from smapkit.train import TrainOptions
+from smapkit.training.config import TrainOptions
 from smapkit.training.loop import BatchKeys, lr_factor, recalibrate_batchnorm
 
 

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from smapkit.core.errors import SmapkitError
-from smapkit.train import compose_train_config, train
+from smapkit.training.config import compose_train_config
+from smapkit.training.loop import train
 
 
 @pytest.fixture(scope="module")

@@ -59,3 +59,23 @@ def test_a_pose_error_moves_only_the_sources_the_network_sees(scene_root, monkey
     steps, angles = np.concatenate(steps), np.concatenate(angles)
     assert steps.std() == pytest.approx(0.01, rel=0.35)
     assert np.median(angles) == pytest.approx(0.2 * 1.54, rel=0.35)   # median of a 3-axis Gaussian norm
+
+
+def test_the_tracker_and_the_selector_of_the_tuples_are_settings(scene_root, monkeypatch, tmp_path):
+    """``data.tracker`` / ``data.keyframes`` (TupleSpec) are built through the registry; a plugin
+    whose config lacks the setting the tuples give it is one line naming the setting."""
+    monkeypatch.setenv("SMAPKIT_CACHE", str(tmp_path))
+    default = load_tuples("scannet", str(scene_root), TupleSpec(num_sources=2))[0]
+    named = load_tuples("scannet", str(scene_root), TupleSpec(num_sources=2, tracker="groundtruth",
+                                                              keyframes="penalty"))[0]
+    assert named.tuples == default.tuples
+    with pytest.raises(SmapkitError, match="data.tracker=gtsam_vio") as err:
+        load_tuples("scannet", str(scene_root), TupleSpec(num_sources=2, tracker="gtsam_vio"))
+    assert "\n" not in str(err.value) and "keyframe_distance" in str(err.value)
+    with pytest.raises(SmapkitError, match="unknown keyframes 'nope'"):
+        load_tuples("scannet", str(scene_root), TupleSpec(num_sources=2, keyframes="nope"))
+
+
+def test_the_index_cache_key_of_the_default_plugins_is_the_one_before_they_were_settings():
+    assert TupleSpec(num_sources=2).cache_fields() == {"num_sources": 2, "keyframe_distance": 0.1}
+    assert TupleSpec(keyframes="other").cache_fields()["keyframes"] == "other"
