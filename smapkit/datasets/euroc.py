@@ -36,7 +36,7 @@ from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, Sk
 from smapkit.datasets.depth import first_depth_check
 from smapkit.datasets.images import Undistorter
 from smapkit.datasets.imu import ImuStream, imu_from_table
-from smapkit.datasets.points import read_points_ply
+from smapkit.datasets.points import ground_truth_points
 from smapkit.datasets.poses import RotationCheck, interpolate_poses, read_pose_table
 from smapkit.datasets.tables import increasing, read_table
 from smapkit.core.errors import DataError
@@ -259,7 +259,7 @@ class EurocDataset(RecordDataset):
     def groundtruth_points(self) -> Optional[np.ndarray]:
         """Points of ``mav0/pointcloud0/data.ply`` (sampled on it when it is a mesh), or None."""
         if self._points is None and self._points_path.is_file():
-            self._points = read_points_ply(self._points_path)
+            self._points = ground_truth_points(self._points_path)
         return self._points
 
 

@@ -47,7 +47,7 @@ from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, Sk
                                    dataset_root, drop_missing_depth, log, select_frames)
 from smapkit.datasets.depth import first_depth_check, read_depth
 from smapkit.datasets.images import image_size
-from smapkit.datasets.points import read_points_ply
+from smapkit.datasets.points import ground_truth_points
 from smapkit.datasets.poses import RotationCheck
 from smapkit.datasets.tables import read_matrix, read_table
 from smapkit.core.errors import DataError
@@ -191,7 +191,7 @@ class FolderDataset(RecordDataset):
             return None
         if getattr(self, "_points", None) is None:
             path = Path(self.config.points_file).expanduser()
-            self._points = read_points_ply(path if path.is_absolute() else self.root / path)
+            self._points = ground_truth_points(path if path.is_absolute() else self.root / path)
         return self._points
 
 

@@ -200,7 +200,3 @@ def read_pose_table(path: Path, skips: SkipCounter, unit: str, quat_columns: lis
     check.report()
     return times, poses_from_tq(values[:, :3], quaternions)
 
-
-def read_tum_trajectory(path: Path, skips: SkipCounter) -> tuple[np.ndarray, np.ndarray]:
-    """TUM-format poses ``t[s] tx ty tz qx qy qz qw`` -> (timestamps_ns (N,), poses (N, 4, 4))."""
-    return read_pose_table(path, skips, "s", [3, 4, 5, 6])

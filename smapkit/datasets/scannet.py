@@ -35,7 +35,7 @@ from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, Sk
                                    select_frames)
 from smapkit.datasets.depth import first_depth_check, read_depth
 from smapkit.datasets.images import image_size, read_image
-from smapkit.datasets.points import read_points_ply
+from smapkit.datasets.points import ground_truth_points
 from smapkit.datasets.poses import RotationCheck
 from smapkit.datasets.tables import read_matrix
 from smapkit.core.errors import DataError
@@ -186,7 +186,7 @@ class ScannetDataset(RecordDataset):
             if not found:
                 return None
             path = found[0]
-        self._points = read_points_ply(path, sample_mesh=False)
+        self._points = ground_truth_points(path, sample_mesh=False)
         return self._points
 
 

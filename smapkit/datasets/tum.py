@@ -35,7 +35,7 @@ from smapkit.datasets.base import (DatasetConfig, FrameRecord, RecordDataset, Sk
                                    select_frames)
 from smapkit.datasets.depth import first_depth_check
 from smapkit.datasets.images import Undistorter, image_size
-from smapkit.datasets.poses import interpolate_poses, read_tum_trajectory
+from smapkit.datasets.poses import interpolate_poses, read_pose_table
 from smapkit.datasets.tables import (finite_rows, increasing, nearest_within, read_table,
                                      read_timestamped_files)
 from smapkit.core.errors import DataError
@@ -131,7 +131,7 @@ def read_rgbd_folder(root: Path, cfg, skips: SkipCounter
     TUM-format RGB-D folder, with frames lacking depth dropped and the depth units checked.
     ``cfg`` needs ``max_time_diff_s``, ``groundtruth_max_gap_s`` and ``check_depth_units``."""
     gt_path = root / "groundtruth.txt"
-    gt = read_tum_trajectory(gt_path, skips) if gt_path.is_file() else None
+    gt = read_pose_table(gt_path, skips, "s", [3, 4, 5, 6]) if gt_path.is_file() else None
     records = rgbd_records(root, skips, cfg, cfg.max_time_diff_s, gt, cfg.groundtruth_max_gap_s)
     drop_missing_depth(records, skips)
     if not records:

@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smapkit.datasets.points import read_points_ply, sample_mesh_points
+from smapkit.datasets.points import ground_truth_points
 from smapkit.core.errors import DataError
 
 SQUARE = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 1.0, 1.0], [0.0, 1.0, 1.0]])
@@ -21,26 +21,26 @@ def _ply(path: Path, vertices: np.ndarray, faces: tuple = ()) -> Path:
 
 
 def test_a_point_cloud_gives_its_points(tmp_path):
-    np.testing.assert_allclose(read_points_ply(_ply(tmp_path / "c.ply", SQUARE)), SQUARE)
+    np.testing.assert_allclose(ground_truth_points(_ply(tmp_path / "c.ply", SQUARE)), SQUARE)
 
 
 def test_a_mesh_gives_points_sampled_on_its_surface_or_its_vertices(tmp_path):
     path = _ply(tmp_path / "m.ply", SQUARE, ((0, 1, 2), (0, 2, 3)))
-    points = read_points_ply(path, spacing_m=0.05)
+    points = ground_truth_points(path, spacing_m=0.05)
     assert len(points) == 400                                     # 1 m^2 at one point per 5 cm^2
     np.testing.assert_allclose(points[:, 2], 1.0)
     assert (points[:, :2] > -1e-12).all() and (points[:, :2] < 1 + 1e-12).all()
-    np.testing.assert_array_equal(points, read_points_ply(path, spacing_m=0.05))    # deterministic
-    np.testing.assert_allclose(read_points_ply(path, sample_mesh=False), SQUARE)
+    np.testing.assert_array_equal(points, ground_truth_points(path, spacing_m=0.05))    # deterministic
+    np.testing.assert_allclose(ground_truth_points(path, sample_mesh=False), SQUARE)
 
 
-def test_sampling_is_capped_and_never_below_the_vertex_count():
-    triangles = np.array([[0, 1, 2], [0, 2, 3]])
-    assert len(sample_mesh_points(SQUARE, triangles, spacing_m=0.01, max_points=1000)) == 1000
-    assert len(sample_mesh_points(SQUARE, triangles, spacing_m=10.0, max_points=1000)) == 4
+def test_sampling_is_capped_and_never_below_the_vertex_count(tmp_path):
+    path = _ply(tmp_path / "m.ply", SQUARE, ((0, 1, 2), (0, 2, 3)))
+    assert len(ground_truth_points(path, spacing_m=0.01, max_points=1000)) == 1000
+    assert len(ground_truth_points(path, spacing_m=10.0, max_points=1000)) == 4
 
 
 def test_not_a_ply_is_a_data_error(tmp_path):
     (tmp_path / "x.ply").write_text("solid x\n")
     with pytest.raises(DataError, match="not a PLY"):
-        read_points_ply(tmp_path / "x.ply")
+        ground_truth_points(tmp_path / "x.ply")
