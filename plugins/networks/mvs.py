@@ -28,6 +28,7 @@ absolute head.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -47,18 +48,41 @@ _FUSE = ("none", "encoder", "decoder", "both")
 
 
 @dataclass
-class MVSNetConfig:
-    """Architecture of the MVS network (stored in every checkpoint)."""
+class MatchingSettings:
+    """The matching choices of an MVS network that its training config exposes."""
 
     num_hypotheses: int = 64
     min_depth: float = 0.25
     max_depth: float = 5.0
-    volume: str = "planes"
-    """"planes" (SimpleRecon) or "prior" (SPA-MVSNet's prior-guided volume)."""
-    interval: float = 0.04
-    """Spacing of the prior-guided surfaces, metres (paper: 0.04)."""
     metadata: str = "full"
     """Cost-volume metadata: "full" (MLP over SimpleRecon-style metadata) or "dot"."""
+    fine_hypotheses: int = 0
+    """Hypotheses of the fine matching stage at 1/2 (0: none, the paper's network; beyond
+    the paper, :mod:`.fine_stage`)."""
+    fine_spacing: float = 0.02
+    """Log-depth step between the fine stage's hypotheses."""
+
+
+@dataclass
+class PriorSettings:
+    """How an MVS network uses the completion prior (SPA-MVSNet's choices and ablations)."""
+
+    volume: str = "planes"
+    """"planes" (SimpleRecon) or "prior" (SPA-MVSNet's prior-guided volume, DGCV)."""
+    interval: float = 0.04
+    """Spacing of the prior-guided surfaces, metres (paper: 0.04; ablation 0.02, 0.075)."""
+    fuse: str = "none"
+    """Where the completion features go: "none", "encoder", "decoder" or "both"."""
+    num_prior_features: int = 5
+    """How many completion feature maps are fused (4: strides 2..16, 5: strides 1..16)."""
+    prior_residual: bool = False
+    """Predict log-depth relative to the prior when one is given."""
+
+
+@dataclass
+class MVSNetConfig(PriorSettings, MatchingSettings):
+    """Architecture of the MVS network (stored in every checkpoint)."""
+
     mlp_channels: tuple = (16, 16)
     matching_channels: int = 12
     """Channels of the matching features at 1/4 (SimpleRecon: 16; 12 keeps 7 sources within the CPU budget)."""
@@ -68,18 +92,13 @@ class MVSNetConfig:
     """Cost-volume encoder at strides 4, 8, 16, 32."""
     decoder_channels: tuple = (96, 64, 48, 24)
     """Decoder at strides 16, 8, 4, 2."""
-    fuse: str = "none"
-    """Where the completion features go: "none", "encoder", "decoder" or "both"."""
-    num_prior_features: int = 5
-    """How many completion feature maps are fused (4: strides 2..16, 5: strides 1..16)."""
     prior_feature_channels: tuple = (12, 24, 48, 64, 96)
     """Channels of the completion feature maps, finest first (must match the completer)."""
-    prior_residual: bool = False
-    """Predict log-depth relative to the prior when one is given."""
-    fine_hypotheses: int = 0
-    """Hypotheses of the fine matching stage at 1/2 (0: none, the paper's network)."""
-    fine_spacing: float = 0.02
-    """Log-depth step between the fine stage's hypotheses."""
+
+
+def settings_of(cfg, *kinds) -> dict:
+    """The fields of the settings classes ``kinds`` read from ``cfg`` (a task config)."""
+    return {f.name: getattr(cfg, f.name) for kind in kinds for f in dataclasses.fields(kind)}
 
 
 @dataclass

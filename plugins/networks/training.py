@@ -25,7 +25,7 @@ from smapkit.training.task import TrainingTask
 from smapkit_plugins.networks.checkpoint import build_module, read_weights, resolve_weights, save_weights
 from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConfig
 from smapkit_plugins.networks.losses import completion_loss, mvs_loss
-from smapkit_plugins.networks.mvs import MVSNet, MVSNetConfig
+from smapkit_plugins.networks.mvs import MatchingSettings, MVSNet, MVSNetConfig, PriorSettings, settings_of
 
 
 @dataclass
@@ -38,40 +38,23 @@ class CompletionTaskConfig:
 
 
 @dataclass
-class SimpleReconTaskConfig:
+class SimpleReconTaskConfig(MatchingSettings):
     """The baseline MVS network: fronto-parallel planes, no prior."""
 
-    num_hypotheses: int = 64
-    min_depth: float = 0.25
-    max_depth: float = 5.0
-    metadata: str = "full"
-    """"full" (metadata MLP) or "dot" (dot product only)."""
     w_grad: float = 1.0
     w_normals: float = 1.0
     w_multiview: float = 0.2
-    fine_hypotheses: int = 0
-    """Add the fine matching stage at 1/2 with this many hypotheses (0: none, the paper's
-    network; beyond the paper, :mod:`.fine_stage`)."""
-    fine_spacing: float = 0.02
-    """Log-depth step between the fine stage's hypotheses."""
     freeze_coarse: bool = False
     """Train only the fine stage; the rest of the MVS network keeps ``train.init``'s weights."""
 
 
 @dataclass
-class SpaTaskConfig(SimpleReconTaskConfig):
+class SpaTaskConfig(PriorSettings, SimpleReconTaskConfig):
     """SPA-MVSNet (stage 2; stage 3 with ``finetune_completion``)."""
 
     volume: str = "prior"
-    """"prior" (depth-prior-guided volume, DGCV) or "planes" (plain volume, CV)."""
-    interval: float = 0.04
-    """Spacing of the prior-guided surfaces, metres (ablation: 0.02, 0.04, 0.075)."""
     fuse: str = "decoder"
-    """Completion features into the MVS "decoder", "encoder", "both" or "none"."""
-    num_prior_features: int = 5
-    """4 or 5 completion feature maps (ablation)."""
     prior_residual: bool = True
-    """Predict log-depth relative to the prior."""
     completion_weights: str = ""
     """Weights file of the trained completion network (stage 1); required."""
     finetune_completion: bool = False
@@ -145,9 +128,7 @@ class SimpleReconTask(_NetworkTask):
         self._freeze()
 
     def _net_config(self) -> MVSNetConfig:
-        c = self.cfg
-        return MVSNetConfig(num_hypotheses=c.num_hypotheses, min_depth=c.min_depth, max_depth=c.max_depth,
-                            metadata=c.metadata, fine_hypotheses=c.fine_hypotheses, fine_spacing=c.fine_spacing)
+        return MVSNetConfig(**settings_of(self.cfg, MatchingSettings))
 
     def _freeze(self) -> None:
         if self.cfg.freeze_coarse:
@@ -199,12 +180,8 @@ class SpaTask(SimpleReconTask):
         super().__init__(cfg)
 
     def _net_config(self) -> MVSNetConfig:
-        c = self.cfg
-        return MVSNetConfig(num_hypotheses=c.num_hypotheses, min_depth=c.min_depth, max_depth=c.max_depth,
-                            metadata=c.metadata, volume=c.volume, interval=c.interval, fuse=c.fuse,
-                            num_prior_features=c.num_prior_features, prior_residual=c.prior_residual,
-                            prior_feature_channels=tuple(self.completion.feature_channels),
-                            fine_hypotheses=c.fine_hypotheses, fine_spacing=c.fine_spacing)
+        return MVSNetConfig(**settings_of(self.cfg, MatchingSettings, PriorSettings),
+                            prior_feature_channels=tuple(self.completion.feature_channels))
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"completion": self.completion, "mvs": self.net}
