@@ -268,13 +268,13 @@ def bench_fused(label: str, overrides: list[str], reference_points) -> dict:
     result, recorder, dataset = record_pipeline(overrides)
     kfs = [m.keyframe for m in result.mapped]
     plain = DepthAccumulator()
-    for m, kf in zip(result.mapped, kfs):
-        plain.add(m.prediction.depth, kf.gt_depth)
+    for m in result.mapped:
+        plain.add(m.prediction.depth, m.gt_depth)     # the scorer's copy: stages never see it
     points, reference = reference_points(dataset)
     out = {"data": label, "keyframes": len(kfs), "reference": reference,
            "per_keyframe": {k: plain.result()[k] for k in ("abs_diff", "abs_rel", "valid_pred_fraction")},
            "variants": {}}
-    seen = [kf for kf in kfs if kf.gt_world_T_cam is not None and kf.gt_depth is not None]
+    seen = [m for m in result.mapped if m.gt_world_T_cam is not None and m.gt_depth is not None]
     for name, (kind, options) in FUSED_VARIANTS.items():
         fuser = (TorchTSDFFuser(replace(TorchTSDFConfig(), **options)) if kind == "torch_tsdf"
                  else Open3DFuser(replace(Open3DFuserConfig(), **options)))
@@ -283,17 +283,17 @@ def bench_fused(label: str, overrides: list[str], reference_points) -> dict:
             fuser.integrate(*item[:4], confidence=item[4])
         fuse_ms = (time.perf_counter() - t0) * 1e3 / max(1, len(recorder.items))
         fused = DepthAccumulator()
-        for kf in kfs:
-            fused.add(fuser.render_depth(kf.camera, kf.world_T_cam), kf.gt_depth)
+        for m, kf in zip(result.mapped, kfs):
+            fused.add(fuser.render_depth(kf.camera, kf.world_T_cam), m.gt_depth)
         res = fused.result()
         row = {"abs_diff": res["abs_diff"], "abs_rel": res["abs_rel"],
                "valid_pred_fraction": res["valid_pred_fraction"], "fusion_ms_per_keyframe": round(fuse_ms, 1)}
         mesh = fuser.extract_mesh()
         if points is not None and len(mesh.triangles):
             row["mesh"] = evaluate_mesh(mesh, points, n_samples=200_000, threshold=0.05,
-                                        cameras=[k.camera for k in seen],
-                                        world_T_cams=np.stack([k.gt_world_T_cam for k in seen]),
-                                        depth_maps=[k.gt_depth for k in seen])
+                                        cameras=[m.keyframe.camera for m in seen],
+                                        world_T_cams=np.stack([m.gt_world_T_cam for m in seen]),
+                                        depth_maps=[m.gt_depth for m in seen])
         out["variants"][name] = row
         log.info("fused %s %s: %s", label, name, {k: v for k, v in row.items() if k != "mesh"})
     return out

@@ -40,10 +40,11 @@ TARGET_ABS_REL = 0.078
 
 
 class KeyframeScores:
-    """Observer: depth errors of every mapped keyframe against its ground-truth depth."""
+    """Observer: the MVS depth of every mapped keyframe, by timestamp (observers, like the
+    stages, see no ground truth; :meth:`rows` scores them against the dataset's)."""
 
     def __init__(self) -> None:
-        self.rows: list[dict] = []
+        self.depth_by_ts: dict[int, np.ndarray] = {}
 
     def on_tracked(self, result) -> None:
         pass
@@ -52,20 +53,26 @@ class KeyframeScores:
         pass
 
     def on_depth(self, keyframe, prediction) -> None:
+        self.depth_by_ts[int(keyframe.timestamp_ns)] = prediction.depth
+
+    def rows(self, dataset) -> list[dict]:
+        """Depth errors of the keyframes against ``dataset``'s ground-truth depth, in keyframe order."""
         from smapkit.evaluation.depth import depth_metrics
 
-        if keyframe.gt_depth is not None and (keyframe.gt_depth > 0).any():
-            self.rows.append(depth_metrics(prediction.depth, keyframe.gt_depth))
+        gt = {int(f.timestamp_ns): f.gt_depth for f in dataset if int(f.timestamp_ns) in self.depth_by_ts}
+        return [depth_metrics(depth, gt[ts]) for ts, depth in self.depth_by_ts.items()
+                if gt.get(ts) is not None and (gt[ts] > 0).any()]
 
 
 def run_case(overrides: list[str], work: Path) -> dict:
     """Per-keyframe scores of one configuration, summarised."""
     from smapkit.mapping.config import compose_config
-    from smapkit.mapping.runner import run
+    from smapkit.mapping.runner import build_dataset, run
 
+    cfg = compose_config([*COMMON, *overrides])
     scores = KeyframeScores()
-    run(compose_config([*COMMON, *overrides]), work, observers=[scores])
-    return summarise(scores.rows)
+    run(cfg, work, observers=[scores])
+    return summarise(scores.rows(build_dataset(cfg)))
 
 
 def summarise(rows: list[dict]) -> dict:

@@ -4,8 +4,9 @@ recording without ground truth, then map it with the adapted weights.
 1. The configured tracker and keyframe selector run over the dataset (as in a mapping run)
    and every keyframe window is kept, stripped of its ground truth: what adaptation sees is
    the images, the tracker's poses and the tracker's sparse points, never dense depth.
-2. The MVS plugin fine-tunes itself on those windows (it must offer ``adapt``; ``mvs=spa``
-   does, see :mod:`smapkit_plugins.networks.adaptation`) and writes ``adapted.pt``.
+2. The MVS plugin fine-tunes itself on those windows (it must offer ``adapt``, the
+   :class:`~smapkit.core.capabilities.AdaptableMVS` capability; ``mvs=spa`` does, see
+   :mod:`smapkit_plugins.networks.adaptation`) and writes ``adapted.pt``.
 3. The same configuration maps the recording with ``mvs.weights`` and ``completer.weights``
    set to ``adapted.pt``; ground truth, when the dataset has it, is used for scoring only.
 
@@ -18,13 +19,13 @@ line for a user error.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import sys
 import time
 from pathlib import Path
 
+from smapkit.core.capabilities import AdaptableMVS
 from smapkit.core.errors import SmapkitError
 from smapkit.core.progress import Progress
 
@@ -49,8 +50,10 @@ def split_arguments(argv: list[str]) -> tuple[list[str], dict[str, str], dict[st
 
 
 def collect_windows(cfg, registry=None) -> list:
-    """Every keyframe window the configured tracker and selector make on the dataset, with
-    the keyframes' ground truth removed (``gt_depth`` and ``gt_world_T_cam`` are None)."""
+    """Every keyframe window with sources that the configured tracker and selector make on
+    the dataset, without ground truth, as in a mapping run: ``keyframe_windows(...,
+    ground_truth=False)`` hands the frames' ground truth only to a tracker declaring
+    ``reads_ground_truth`` and the windows' keyframes carry none (``gt_*`` None)."""
     from smapkit.core.interfaces import keyframe_windows
     from smapkit.mapping.runner import build_dataset, build_stage
 
@@ -60,9 +63,8 @@ def collect_windows(cfg, registry=None) -> list:
     limit = cfg.pipeline.get("max_frames")
     total = len(dataset) if limit is None else min(len(dataset), int(limit))
     with Progress(total, "collecting windows", "frame", cfg.progress.interval_s, enabled=cfg.progress.enabled) as shown:
-        windows = keyframe_windows(_Counting(dataset, shown), tracker, selector, limit)
-        return [dataclasses.replace(w, reference=_blind(w.reference), sources=tuple(_blind(k) for k in w.sources))
-                for w in windows if w.sources]
+        windows = keyframe_windows(_Counting(dataset, shown), tracker, selector, limit, ground_truth=False)
+        return [w for w in windows if w.sources]
 
 
 class _Counting:
@@ -77,10 +79,6 @@ class _Counting:
             self._progress.update()
 
 
-def _blind(keyframe):
-    return dataclasses.replace(keyframe, gt_depth=None, gt_world_T_cam=None)
-
-
 def adapt(run_overrides: list[str], options: dict[str, str], out_dir: Path) -> dict:
     """Collect, adapt, map; returns the mapping run's metrics."""
     from smapkit.mapping.config import compose_config
@@ -88,7 +86,7 @@ def adapt(run_overrides: list[str], options: dict[str, str], out_dir: Path) -> d
 
     cfg = compose_config(run_overrides)
     mvs_name, mvs = build_stage(cfg, "mvs")
-    if not hasattr(mvs, "adapt"):
+    if not isinstance(mvs, AdaptableMVS):
         raise SmapkitError(f"mvs={mvs_name} cannot adapt itself (no adapt method); use mvs=spa")
     completer_name, completer = build_stage(cfg, "completer")
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -22,11 +22,12 @@ the scene's surface and cover it. Each limit is a share of the baseline's error,
 the margins measured on the real plugins beside it.
 
 Plugins never see the ground truth: the suites hand them frames and keyframes whose
-``gt_depth`` and ``gt_world_T_cam`` are None (:func:`without_ground_truth`) and score them
-against their own copy, so a plugin that reads those fields fails (it crashes, or falls back
-and is not accurate).
+``gt_depth`` and ``gt_world_T_cam`` are None (:func:`~smapkit.core.types.without_ground_truth`,
+the helper the pipeline and adaptation use too) and score them against their own copy, so a
+plugin that reads those fields fails (it crashes, or falls back and is not accurate).
 
-A plugin that does not claim this declares it with a class attribute, and the suite then
+A plugin that does not claim this declares it with a class attribute (declared, with its
+default, on the stage interface; :mod:`smapkit.core.capabilities`), and the suite then
 checks what it declares instead: ``claims_accuracy = False`` on a tracker (poses are not
 scored), ``gives_prior = False`` on a completer (the prior must then be all zeros, i.e.
 "no prior", as ``completer=none`` returns), ``claims_accuracy = False`` on an MVS network
@@ -35,22 +36,24 @@ then be no less accurate than that prior, and need not be more). ``reads_ground_
 tracker says it is an oracle that needs the ground truth (``tracker=groundtruth`` reports the
 dataset's poses and simulates VIO points from the ground-truth depth): it alone gets the
 frames with their ground truth, so passing its pose check shows that it hands the poses on,
-not that it can track.
+not that it can track. An MVS declaring ``requires_decoder_features = True`` is given the
+prior of an installed completer declaring ``provides_decoder_features`` (``completer=spa``).
 """
 from __future__ import annotations
 
 import functools
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from smapkit.core.capabilities import declared, handed_to
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet, Tracker
 from smapkit.core.registry import default_registry
-from smapkit.core.types import DepthPrediction, DepthPrior, Frame, Keyframe, KeyframeWindow
+from smapkit.core.types import (DepthPrediction, DepthPrior, Frame, Keyframe, KeyframeWindow,  # noqa: F401
+                                without_ground_truth)
 
 
 @functools.lru_cache(maxsize=None)
@@ -93,15 +96,6 @@ def window_with_sources(num_sources: int = 4, reference: int = -1) -> KeyframeWi
     return KeyframeWindow(kmap.get(ids[k]), tuple(kmap.get(i) for i in ids[max(0, k - num_sources):k]))
 
 
-def without_ground_truth(item: Frame | Keyframe | KeyframeWindow):
-    """``item`` with ``gt_depth`` and ``gt_world_T_cam`` set to None (for a window: of every
-    keyframe): what the suites hand a plugin."""
-    if isinstance(item, KeyframeWindow):
-        return KeyframeWindow(without_ground_truth(item.reference),
-                              tuple(without_ground_truth(s) for s in item.sources))
-    return replace(item, gt_depth=None, gt_world_T_cam=None)
-
-
 def abs_rel(depth: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
     """Mean absolute relative error of ``depth`` against ``gt`` over ``mask``."""
     return float(np.mean(np.abs(depth[mask] - gt[mask]) / gt[mask]))
@@ -129,13 +123,14 @@ def completer_scores(instance: DepthCompleter, ref: Keyframe) -> tuple[DepthPrio
 def mvs_scores(instance: MVSNet, window: KeyframeWindow,
                completer: DepthCompleter | None = None) -> tuple[DepthPrediction, DepthPrior, dict]:
     """``instance``'s prediction for ``window`` (handed over without ground truth) given the
-    prior of ``completer`` (default: the one the network ``requires_completer``, else
+    prior of ``completer`` (default: for a network declaring ``requires_decoder_features``
+    the first installed completer declaring ``provides_decoder_features``, else
     ``completer=interp``), the prior, and the scores against the reference's ground truth on
     the pixels both predicted and true: ``abs_rel``, ``median_rel``, ``prior_abs_rel`` (the
     prior on the same pixels) and ``coverage`` (their share of the image)."""
     ref = window.reference
     if completer is None:
-        completer = build("completer", getattr(instance, "requires_completer", None) or "interp")
+        completer = build("completer", _completer_for(instance))
     prior = completer.complete(ref.image, sparse_depth(ref), ref.camera)
     pred = instance.predict(without_ground_truth(window), prior)
     assert pred.depth.shape == (ref.camera.height, ref.camera.width) and pred.depth.dtype == np.float32
@@ -147,6 +142,17 @@ def mvs_scores(instance: MVSNet, window: KeyframeWindow,
         scores.update(abs_rel=abs_rel(pred.depth, gt, valid), prior_abs_rel=abs_rel(prior.depth, gt, valid),
                       median_rel=float(np.median(np.abs(pred.depth[valid] - gt[valid]) / gt[valid])))
     return pred, prior, scores
+
+
+def _completer_for(mvs: MVSNet) -> str:
+    """The completer whose prior the suite gives ``mvs``."""
+    if not declared(mvs, MVSNet, "requires_decoder_features"):
+        return "interp"
+    providers = default_registry().declaring("completer", "provides_decoder_features")
+    if not providers:
+        raise AssertionError("the MVS declares requires_decoder_features, but no installed completer "
+                             "declares provides_decoder_features")
+    return providers[0]
 
 
 def _names(group: str) -> list[str]:
@@ -169,9 +175,7 @@ class TrackerSuite(_Suite):
     def handed(instance: Tracker, frames) -> list[Frame]:
         """The frames as the suite hands them to ``instance``: without ground truth, unless it
         declares ``reads_ground_truth = True`` (an oracle such as ``tracker=groundtruth``)."""
-        if getattr(instance, "reads_ground_truth", False):
-            return list(frames)
-        return [without_ground_truth(f) for f in frames]
+        return [handed_to(instance, f) for f in frames]
 
     def test_one_pose_per_frame_and_keyframes_in_map(self, instance: Tracker):
         frames, ds = small_sequence()
@@ -191,7 +195,7 @@ class TrackerSuite(_Suite):
     def test_poses_lie_near_the_ground_truth(self, instance: Tracker):
         from smapkit.evaluation.trajectory import ate
 
-        if not getattr(instance, "claims_accuracy", True):
+        if not declared(instance, Tracker, "claims_accuracy"):
             pytest.skip(f"tracker={self.plugin} declares claims_accuracy = False")
         frames, ds = small_sequence()
         kmap = KeyframeMap()
@@ -208,8 +212,8 @@ class TrackerSuite(_Suite):
         seen = np.stack([by_ts[t] for t in ts])
         travel = np.linalg.norm(np.diff(seen[:, :3, 3], axis=0), axis=1).sum()
         assert travel > 2 * self.max_ate_m  # the check can tell a moving camera from a still one
-        up_to_scale = getattr(instance, "trajectory_align", "se3") == "sim3" or \
-            not getattr(instance, "scale_observable", True)
+        up_to_scale = declared(instance, Tracker, "trajectory_align") == "sim3" or \
+            not declared(instance, Tracker, "scale_observable")
         align = "sim3" if up_to_scale else "se3"
         try:
             err = ate(ts, est, gt_ts, gt, align=align)["ate_rmse_m"]
@@ -249,7 +253,7 @@ class DepthCompleterSuite(_Suite):
         """Mean absolute error against the ground truth below ``max_error_vs_constant`` of the
         constant prior's; a completer declaring ``gives_prior = False`` must return zeros instead."""
         prior, err, constant = completer_scores(instance, window_with_sources().reference)
-        if not getattr(instance, "gives_prior", True):
+        if not declared(instance, DepthCompleter, "gives_prior"):
             assert not prior.depth.any(), f"completer={self.plugin} declares gives_prior = False"
             return
         assert err < self.max_error_vs_constant * constant, \
@@ -274,7 +278,7 @@ class MVSNetSuite(_Suite):
         _, _, scores = mvs_scores(instance, window_with_sources())
         assert scores["coverage"] > 0.2, f"depth on {scores['coverage']:.0%} of the image"
         assert scores["median_rel"] < self.max_median_rel_error
-        claims = getattr(instance, "claims_accuracy", True)
+        claims = declared(instance, MVSNet, "claims_accuracy")
         limit = self.max_error_vs_prior if claims else self.max_error_vs_prior_declared
         assert scores["abs_rel"] < limit * scores["prior_abs_rel"], \
             (f"AbsRel {scores['abs_rel']:.4f}, the prior's {scores['prior_abs_rel']:.4f} (limit {limit} x)"

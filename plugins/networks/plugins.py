@@ -4,7 +4,9 @@ Each loads its network from a weights file (:mod:`.checkpoint`; ``weights=shippe
 file under ``weights/``), runs it at a working resolution (``height`` rows, width from the
 camera's aspect ratio unless given, multiples of 32) and returns depth at the camera's size.
 ``mvs=spa`` needs the prior of ``completer=spa``: its depth centres the cost volume and its
-decoder features (``DepthPrior.features``) enter the MVS decoder. ``refine=sweep`` (the
+decoder features (``DepthPrior.decoder_features``) enter the MVS decoder; the two declare it
+(``requires_decoder_features``, ``provides_decoder_features``), so a run refuses another
+completer. ``refine=sweep`` (the
 ``mvs=spa_checked`` preset, the default run's MVS) checks a network's depth with a narrow
 plane sweep around it and keeps the pixels the sweep confirms.
 """
@@ -62,6 +64,9 @@ class SpaCompleterConfig:
 class SpaCompleter(DepthCompleter):
     """Dense depth prior + decoder features from an image and its sparse depth."""
 
+    #: its priors carry the decoder's five feature maps, which mvs=spa fuses
+    provides_decoder_features = True
+
     def __init__(self, config: SpaCompleterConfig | None = None) -> None:
         self.config = c = config or SpaCompleterConfig()
         self.device = resolve_device(c.device)
@@ -78,7 +83,7 @@ class SpaCompleter(DepthCompleter):
         depth = upsample_depth(out.depth_b1hw, camera.height, camera.width)
         if not (sparse > 0).any():
             log.warning("completer=spa: no sparse points; the prior is the network's single-view guess")
-        return DepthPrior(depth=depth, features=tuple(out.features))
+        return DepthPrior(depth=depth, decoder_features=tuple(out.features))
 
 
 @dataclass
@@ -189,8 +194,8 @@ class SpaMVS(_NetworkMVS):
 
     shipped = "spa.pt"
     name = "spa"
-    #: the completer whose prior (depth and decoder features) this network needs
-    requires_completer = "spa"
+    #: it needs the prior's depth and decoder features: a completer with provides_decoder_features
+    requires_decoder_features = True
 
     def __init__(self, config: SpaMVSConfig | None = None) -> None:
         super().__init__(config or SpaMVSConfig())
@@ -233,14 +238,15 @@ class SpaMVS(_NetworkMVS):
         depth = F.interpolate(depth, size=(h, w), mode="nearest").to(self.device)
         feats = None
         if cfg.fuse != "none":
-            if len(prior.features) != 5:
+            given = prior.decoder_features or ()
+            if len(given) != 5:
                 raise SmapkitError(f"mvs=spa: the prior of keyframe {ref.keyframe_id} has "
-                                   f"{len(prior.features)} feature maps; mvs=spa fuses the 5 decoder maps "
+                                   f"{len(given)} decoder feature maps; mvs=spa fuses the 5 decoder maps "
                                    "of completer=spa (choose completer=spa)")
             feats = [f.to(self.device) if f.shape[-2:] == (h // 2 ** i, w // 2 ** i)
                      else F.interpolate(f.to(self.device), size=(h // 2 ** i, w // 2 ** i), mode="bilinear",
                                         align_corners=False)
-                     for i, f in enumerate(prior.features)]
+                     for i, f in enumerate(given)]
         return depth, feats
 
 

@@ -1,7 +1,10 @@
 """The stage interfaces every plugin implements, and the shared keyframe map.
 
 A plugin is a config dataclass plus the class it builds, tied together by a
-:class:`PluginSpec` that an entry point exposes (see :mod:`smapkit.core.registry`).
+:class:`PluginSpec` that an entry point exposes (see :mod:`smapkit.core.registry`). The
+contract is docs/architecture.md. Besides the abstract methods, the interfaces declare the
+optional capabilities the framework reads as class attributes with their defaults (a plugin
+overrides them); the optional methods are the protocols of :mod:`smapkit.core.capabilities`.
 """
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from smapkit.core.types import (DepthPrediction, DepthPrior, Frame, Keyframe, KeyframeWindow, Mesh,
-                           PinholeCamera, SensorRig, TrackingResult)
+                                PinholeCamera, SensorRig, TrackingResult, without_ground_truth)
 
 
 @dataclass(frozen=True)
@@ -80,9 +83,14 @@ class KeyframeMap:
     ground-truth depth of keyframes that can no longer be MVS sources (the pipeline calls it
     with the selector's :attr:`KeyframeSelector.history`); their pose, observations and
     covisibility stay, and a released keyframe's ``image`` and ``gt_depth`` are None.
+
+    With ``keep_ground_truth=False`` (the pipeline's map) keyframes are stored without
+    ``gt_depth`` and ``gt_world_T_cam`` even when a tracker that reads the ground truth adds
+    them with it, so the selector, completer, MVS and fuser never see it.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, keep_ground_truth: bool = True) -> None:
+        self.keep_ground_truth = keep_ground_truth
         self._lock = threading.RLock()
         self._keyframes: dict[int, Keyframe] = {}
         self._covisibility: dict[int, dict[int, int]] = {}
@@ -97,6 +105,8 @@ class KeyframeMap:
         Costs O(its landmarks x keyframes per landmark) through a landmark index, not
         O(stored keyframes), so a long run does not slow down as keyframes accumulate.
         """
+        if not self.keep_ground_truth:
+            keyframe = without_ground_truth(keyframe)
         with self._lock:
             kid = keyframe.keyframe_id
             new_ids = set(keyframe.observations.landmark_ids.tolist())
@@ -178,7 +188,27 @@ def _released(keyframe: Keyframe) -> Keyframe:
 
 
 class Tracker(ABC):
-    """Estimates a metric pose per frame and decides which frames become keyframes."""
+    """Estimates a metric pose per frame and decides which frames become keyframes.
+
+    Optional methods the framework calls when present: ``stats()`` and ``stage_timing_ms()``
+    (:class:`~smapkit.core.capabilities.TrackerStats`, :class:`~smapkit.core.capabilities.StageTiming`).
+    """
+
+    reads_ground_truth: bool = False
+    """True for an oracle that needs ``frame.gt_world_T_cam`` / ``frame.gt_depth``
+    (``tracker=groundtruth``): only such a tracker is handed frames with their ground truth
+    (:func:`~smapkit.core.capabilities.handed_to`); every other plugin gets None there."""
+
+    scale_observable: bool = True
+    """False for an up-to-scale tracker: a run scores it with Sim3 when
+    ``evaluation.trajectory_align`` is the default se3, and the suite aligns with Sim3."""
+
+    trajectory_align: str = "se3"
+    """The alignment its poses need to be compared with ground truth (``"sim3"``: up to
+    scale); read by the tracker suite and the VIO benchmark."""
+
+    claims_accuracy: bool = True
+    """False: the tracker suite does not score its poses."""
 
     def start(self, rig: SensorRig, keyframe_map: KeyframeMap) -> None:
         """Called once before the first frame; keyframes go into ``keyframe_map``."""
@@ -207,16 +237,23 @@ class KeyframeSelector(ABC):
 
 
 def keyframe_windows(dataset: Dataset, tracker: Tracker, selector: KeyframeSelector,
-                     max_frames: int | None = None) -> Iterator[KeyframeWindow]:
+                     max_frames: int | None = None, ground_truth: bool = True) -> Iterator[KeyframeWindow]:
     """The windows a mapping run would send to MVS: ``tracker`` over the first ``max_frames``
     frames of ``dataset`` (all when None), ``selector`` on each new keyframe; windows the
-    selector declines (None) are skipped. The tracker is started and finished here."""
-    keyframe_map = KeyframeMap()
+    selector declines (None) are skipped. The tracker is started and finished here.
+
+    ``ground_truth=True`` (training tuples, tests): the tracker gets the frames as they are
+    and the windows' keyframes keep whatever ground truth the tracker put in them.
+    ``ground_truth=False`` (adaptation): as in a mapping run, only a tracker declaring
+    ``reads_ground_truth`` gets the frames' ground truth, and no window carries any."""
+    from smapkit.core.capabilities import handed_to
+
+    keyframe_map = KeyframeMap(keep_ground_truth=ground_truth)
     tracker.start(dataset.rig, keyframe_map)
     for i, frame in enumerate(dataset):
         if max_frames is not None and i >= max_frames:
             break
-        result = tracker.track(frame)
+        result = tracker.track(frame if ground_truth else handed_to(tracker, frame))
         if result.keyframe is not None:
             window = selector.select(keyframe_map, result.keyframe.keyframe_id)
             if window is not None:
@@ -227,6 +264,12 @@ def keyframe_windows(dataset: Dataset, tracker: Tracker, selector: KeyframeSelec
 class DepthCompleter(ABC):
     """Densifies the sparse depth of one image (single view)."""
 
+    gives_prior: bool = True
+    """False: it returns no prior, and its depth must then be all zeros (``completer=none``)."""
+
+    provides_decoder_features: bool = False
+    """True: its priors carry :attr:`DepthPrior.decoder_features` (``completer=spa``)."""
+
     @abstractmethod
     def complete(self, image: np.ndarray, sparse_depth: np.ndarray,
                  camera: PinholeCamera) -> DepthPrior:
@@ -234,7 +277,20 @@ class DepthCompleter(ABC):
 
 
 class MVSNet(ABC):
-    """Predicts the dense depth of a reference keyframe from a window of keyframes."""
+    """Predicts the dense depth of a reference keyframe from a window of keyframes.
+
+    Optional method: ``adapt(windows, completer, options, out_path)``, self-supervised
+    fine-tuning for ``python -m smapkit.adapt`` (:class:`~smapkit.core.capabilities.AdaptableMVS`).
+    """
+
+    claims_accuracy: bool = True
+    """False: built from the prior (``mvs=prior``); the suite then asks its AbsRel to be at
+    most 1.02 x the prior's instead of clearly better."""
+
+    requires_decoder_features: bool = False
+    """True: it needs priors with :attr:`DepthPrior.decoder_features` (``mvs=spa``); a run
+    refuses a completer that does not declare ``provides_decoder_features``, and the suite
+    gives it such a completer."""
 
     @abstractmethod
     def predict(self, window: KeyframeWindow, prior: DepthPrior | None) -> DepthPrediction:
@@ -242,7 +298,11 @@ class MVSNet(ABC):
 
 
 class Fuser(ABC):
-    """Fuses posed depth maps into a map and extracts a mesh."""
+    """Fuses posed depth maps into a map and extracts a mesh.
+
+    Optional methods: ``save(folder)`` and ``load(folder)`` for checkpoints and ``+resume``
+    (:class:`~smapkit.core.capabilities.SavableFuser`).
+    """
 
     @abstractmethod
     def integrate(self, depth: np.ndarray, image: np.ndarray, camera: PinholeCamera,

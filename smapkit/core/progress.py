@@ -6,7 +6,7 @@ CI and cluster logs are not terminals, so they get short lines such as::
 
 instead of a bar redrawn many times a second. :class:`Progress` serves any loop (rendering
 synthetic data, training, benchmarks); :class:`RunProgress` is the pipeline's
-:class:`~smapkit.mapping.pipeline.Observer` (frames, keyframes, real-time factor, ETA).
+:class:`~smapkit.mapping.results.Observer` (frames, keyframes, real-time factor, ETA).
 """
 from __future__ import annotations
 

@@ -1,8 +1,9 @@
 """Plugin discovery through entry points, one mechanism for built-in and third-party plugins.
 
-Each stage group maps to an entry-point group (a DESIGN.md contract). An entry point names a
-:class:`~smapkit.core.interfaces.PluginSpec`. Loading is lazy (on the first question about a
-group); a plugin whose import fails is skipped with a warning that names it.
+Each stage group maps to an entry-point group (the contract: docs/architecture.md, "Entry
+points and plugin specs"). An entry point names a :class:`~smapkit.core.interfaces.PluginSpec`.
+Loading is lazy (on the first question about a group); a plugin whose import fails is skipped
+with a warning that names it.
 """
 from __future__ import annotations
 
@@ -108,6 +109,21 @@ class Registry:
         """Instantiate plugin ``name`` from its config dataclass instance."""
         spec = self.get(group, name)
         return _resolve(spec.target)(config)
+
+    def declaring(self, group: str, name: str) -> list[str]:
+        """Names of ``group``'s plugins whose target is a class declaring the capability
+        attribute ``name`` true (e.g. completers with ``provides_decoder_features``), for
+        messages and the suites; resolving a ``"module:attr"`` target imports its module, and
+        one that fails to import is left out."""
+        found = []
+        for plugin, spec in self.specs(group).items():
+            try:
+                target = _resolve(spec.target)
+            except Exception:   # an import error is the plugin's, reported when it is built
+                continue
+            if isinstance(target, type) and getattr(target, name, False) is True:
+                found.append(plugin)
+        return found
 
     def register_configs(self) -> None:
         """Store every plugin's config dataclass in Hydra's ConfigStore as ``group/name``."""

@@ -1,14 +1,23 @@
 """Payload types passed between stages.
 
-Conventions (see DESIGN.md): poses are 4x4 float64 ``world_T_cam`` (camera-to-world),
-depth is float32 metres with 0 = invalid, images are HxWx3 uint8 RGB or HxW uint8 gray,
-timestamps are integer nanoseconds.
+Conventions (the contract: docs/architecture.md, "Payloads"): poses are 4x4 float64
+``world_T_cam`` (camera-to-world), depth is float32 metres with 0 = invalid, images are HxWx3
+uint8 RGB or HxW uint8 gray, timestamps are integer nanoseconds.
+
+Ground truth (``gt_depth``, ``gt_world_T_cam`` of :class:`Frame` and :class:`Keyframe`) is for
+scoring and for oracles that declare ``reads_ground_truth``: :func:`without_ground_truth` is
+the one place it is removed, used by the pipeline, ``keyframe_windows(ground_truth=False)``
+(adaptation) and the shared suites.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -158,12 +167,22 @@ class DepthPrior:
     """Output of a depth completer.
 
     Attributes:
-        depth: HxW float32 metres at the reference camera's resolution.
-        features: decoder feature maps, each (1, C_i, H_i, W_i) torch tensors, finest first.
+        depth: HxW float32 metres at the reference camera's resolution (0 = no prior).
+        decoder_features: data for the MVS that declares ``requires_decoder_features``, from a
+            completer that declares ``provides_decoder_features`` (``completer=spa`` for
+            ``mvs=spa``): the completion decoder's five feature maps, finest first, each a
+            float torch tensor (1, C_i, H_i, W_i) with ``H_i = H / 2**i``, ``W_i = W / 2**i``
+            (i = 0..4) at the completer's working resolution H x W, on its device
+            (``completer=spa``: C = 12, 24, 48, 64, 96). None when the completer gives none.
     """
 
     depth: np.ndarray
-    features: tuple = ()
+    decoder_features: tuple[torch.Tensor, ...] | None = None
+
+    @property
+    def features(self) -> tuple:
+        """Deprecated read-only alias of :attr:`decoder_features` (``()`` when None)."""
+        return self.decoder_features or ()
 
 
 @dataclass(frozen=True)
@@ -186,3 +205,18 @@ class Mesh:
 
     def __len__(self) -> int:
         return int(self.vertices.shape[0])
+
+
+def without_ground_truth(item):
+    """``item`` (a :class:`Frame`, :class:`Keyframe`, :class:`KeyframeWindow` or
+    :class:`TrackingResult`) with ``gt_depth`` and ``gt_world_T_cam`` set to None (for a
+    window: of every keyframe; for a tracking result: of its keyframe). The one helper that
+    strips ground truth: what the pipeline, adaptation and the suites hand to plugins."""
+    if isinstance(item, KeyframeWindow):
+        return KeyframeWindow(without_ground_truth(item.reference),
+                              tuple(without_ground_truth(s) for s in item.sources))
+    if isinstance(item, TrackingResult):
+        return item if item.keyframe is None else replace(item, keyframe=without_ground_truth(item.keyframe))
+    if item.gt_depth is None and item.gt_world_T_cam is None:
+        return item
+    return replace(item, gt_depth=None, gt_world_T_cam=None)

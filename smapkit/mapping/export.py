@@ -230,7 +230,7 @@ def write_run_exports(output_dir: str | Path, result, dataset) -> list[Path]:
     """Write every export of a finished run (see the module docs); returns the files written.
 
     Args:
-        result: the :class:`smapkit.mapping.pipeline.RunResult`.
+        result: the :class:`smapkit.mapping.results.RunResult`.
         dataset: the run's dataset (ground truth and gravity direction, when it has them).
     """
     out = Path(output_dir)

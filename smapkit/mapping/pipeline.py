@@ -35,6 +35,12 @@ Reliability rules (``pipeline.*`` options, counted in the result and in ``metric
   ``history`` before it lose their image and ground-truth depth in the map
   (:meth:`KeyframeMap.release_before`); a selector without a ``history`` keeps every image.
   A fused keyframe keeps only what the outputs need (see :class:`MappedKeyframe`).
+- Ground truth: no stage sees it; only a tracker declaring ``reads_ground_truth`` gets the
+  frames' ``gt_*`` (see :mod:`smapkit.mapping.steps`).
+
+Layout: the result types are in :mod:`smapkit.mapping.results`, the stage steps in
+:mod:`smapkit.mapping.steps`, the policies and checks in :mod:`smapkit.mapping.policy`; this
+module schedules the steps (threads, queues, backlog, stops) and re-exports the public names.
 """
 from __future__ import annotations
 
@@ -42,111 +48,22 @@ import logging
 import queue
 import threading
 import time
-from collections import defaultdict
-from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Protocol
+from typing import Callable
 
-import numpy as np
-
-from smapkit.core.errors import SmapkitError
-from smapkit.core.geometry import sparse_depth_map
-from smapkit.core.interfaces import (Dataset, DepthCompleter, Fuser, KeyframeMap, KeyframeSelector,
-                                MVSNet, Tracker)
-from smapkit.mapping.policy import (Fault, FaultPolicy, StageError, StopRequest, _depth_problem,  # noqa: F401
-                                     _released_sources, canonical_mesh, is_rigid, peak_rss_mb)
-from smapkit.core.types import DepthPrediction, DepthPrior, Keyframe, Mesh, TrackingResult
+from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeSelector, MVSNet, Tracker
+from smapkit.core.types import DepthPrediction
+from smapkit.mapping.policy import (Fault, FaultPolicy, StageError, StopRequest, canonical_mesh,  # noqa: F401
+                                    is_rigid, peak_rss_mb)
+from smapkit.mapping.results import (STAGE_GROUPS, MappedKeyframe, Observer, RunResult,  # noqa: F401
+                                     StageTimer)
+from smapkit.mapping.steps import StageSteps
 
 log = logging.getLogger(__name__)
-
-STAGE_GROUPS = ("tracker", "keyframes", "completer", "mvs", "fuser")
-
-
-class StageTimer:
-    """Thread-safe wall-time records per stage, in milliseconds."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self.records: dict[str, list[float]] = defaultdict(list)
-
-    @contextmanager
-    def time(self, stage: str):
-        """Record the wall time of the ``with`` body under ``stage``."""
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            ms = (time.perf_counter() - t0) * 1e3
-            with self._lock:
-                self.records[stage].append(ms)
-
-    def mean_ms(self) -> dict[str, float]:
-        with self._lock:
-            return {k: float(np.mean(v)) for k, v in self.records.items() if v}
-
-
-class Observer(Protocol):
-    """Live hooks (viewers, progress bars). Called from the stage threads; keep them quick."""
-
-    def on_tracked(self, result: TrackingResult) -> None: ...
-    def on_depth(self, keyframe: Keyframe, prediction: DepthPrediction) -> None: ...
-    def on_mesh(self, mesh: Mesh) -> None: ...
-
-
-@dataclass
-class MappedKeyframe:
-    """A keyframe that went through MVS: its snapshot, sparse depth, prior and prediction.
-
-    Once the keyframe is fused, only what the outputs and the scores need is kept: the
-    image, ``sparse_depth``, ``prior`` and the prediction's confidence are dropped (None),
-    so a long run holds per mapped keyframe its predicted depth, pose, camera, observations
-    and ground-truth depth (when the dataset has it). ``restored`` marks a keyframe read
-    back from a checkpoint (``+resume``) rather than mapped in this run.
-    """
-
-    keyframe: Keyframe
-    source_ids: tuple[int, ...]
-    sparse_depth: np.ndarray | None
-    prior: DepthPrior | None
-    prediction: DepthPrediction
-    restored: bool = False
-
-
-@dataclass
-class RunResult:
-    """Everything a run produced (the outputs module writes it to disk)."""
-
-    timestamps_ns: list[int] = field(default_factory=list)
-    world_T_cam: list[np.ndarray] = field(default_factory=list)
-    tracking_ok: list[bool] = field(default_factory=list)
-    mapped: list[MappedKeyframe] = field(default_factory=list)
-    keyframes_total: int = 0
-    frames_read: int = 0
-    mesh: Mesh | None = None
-    timings_ms: dict[str, float] = field(default_factory=dict)
-    wall_s: float = 0.0
-    interrupted: bool = False
-    stop_reason: str | None = None          # "SIGTERM", "SIGINT", ... when interrupted
-    faults: dict = field(default_factory=dict)
-    backlog: dict = field(default_factory=dict)
-    peak_rss_mb: float = 0.0
-    error: BaseException | None = None      # what ended the run early (also raised by run())
-
-    @property
-    def frames(self) -> int:
-        return len(self.timestamps_ns)
-
-    @property
-    def sensor_duration_s(self) -> float:
-        if len(self.timestamps_ns) < 2:
-            return 0.0
-        return (self.timestamps_ns[-1] - self.timestamps_ns[0]) * 1e-9
-
 
 _DONE = object()
 
 
-class Pipeline:
+class Pipeline(StageSteps):
     """Runs one dataset through the five stages.
 
     Args:
@@ -182,139 +99,25 @@ class Pipeline:
                  restored: dict[int, DepthPrediction] | None = None, fuser_loaded: bool = False) -> None:
         if backlog not in ("wait", "drop_oldest"):
             raise ValueError(f"backlog must be 'wait' or 'drop_oldest', got {backlog!r}")
-        self.dataset, self.tracker, self.selector = dataset, tracker, selector
-        self.completer, self.mvs, self.fuser = completer, mvs, fuser
+        super().__init__(tracker, selector, completer, mvs, fuser, sparse_max_depth=sparse_max_depth,
+                         sparse_max_reproj_error=sparse_max_reproj_error, mesh_every=mesh_every,
+                         observers=observers, on_keyframe=on_keyframe, on_stage_error=on_stage_error,
+                         max_consecutive_failures=max_consecutive_failures, names=names,
+                         checkpoint_every=checkpoint_every, on_checkpoint=on_checkpoint,
+                         restored=restored, fuser_loaded=fuser_loaded)
+        self.dataset = dataset
         self.parallel, self.queue_size = parallel, max(1, queue_size)
-        self.sparse_max_depth, self.sparse_max_reproj_error = sparse_max_depth, sparse_max_reproj_error
-        self.mesh_every, self.max_frames = mesh_every, max_frames
-        self.observers = list(observers)
-        self.on_keyframe = on_keyframe
-        stages = {"tracker": tracker, "keyframes": selector, "completer": completer, "mvs": mvs,
-                  "fuser": fuser}
-        self.names = {g: (names or {}).get(g, type(s).__name__) for g, s in stages.items()}
-        self.faults = FaultPolicy(on_stage_error, max_consecutive_failures, self.names)
+        self.max_frames = max_frames
         self.backlog_policy, self.grace_s = backlog, float(grace_s)
         self.stop = stop if stop is not None else StopRequest()
-        self.checkpoint_every, self.on_checkpoint = max(0, int(checkpoint_every)), on_checkpoint
-        self.restored = dict(restored or {})
-        self.fuser_loaded = fuser_loaded
-        self.keyframe_map = KeyframeMap()
-        self.timer = StageTimer()
-        self.result = RunResult()
         self._stop = threading.Event()       # drop whatever is queued (second request, grace over)
         self._failed = threading.Event()     # a stage raised: read no more frames, map nothing new,
                                              # but fuse what is already predicted
         self._errors: list[BaseException] = []
-        self._fusions = 0
         self._backlog = {"waits": 0, "wait_s": 0.0, "dropped_keyframes": 0, "dropped_on_stop": 0,
                          "max_depth_queue": 0, "abandoned_in_progress": 0}
         self._noticed = 0                    # stop requests already logged
         self._busy: dict[str, bool] = {}     # worker name -> inside a step
-
-    # --- the three steps -------------------------------------------------------------
-    def _call(self, group: str, fn: Callable[[], Any], where: dict,
-              check: Callable[[Any], str | None] | None = None) -> tuple[bool, Any]:
-        """Run one stage call under the fault policy: ``(ok, value)``."""
-        try:
-            value = fn()
-        except SmapkitError:
-            raise  # a user error (bad config or data), not a keyframe's fault: one line, exit 2
-        except Exception as exc:
-            self.faults.failed(group, f"raised {type(exc).__name__}: {exc}", exc, **where)
-            return False, None
-        problem = check(value) if check is not None else None
-        if problem:
-            self.faults.failed(group, problem, **where)
-            return False, None
-        self.faults.succeeded(group)
-        return True, value
-
-    def _track(self, frame) -> TrackingResult | None:
-        where = {"frame_index": frame.index, "timestamp_ns": frame.timestamp_ns}
-        self.result.frames_read += 1
-        with self.timer.time("tracking"):
-            ok, res = self._call("tracker", lambda: self.tracker.track(frame), where,
-                                 lambda r: None if is_rigid(r.world_T_cam) else "returned a non-rigid pose")
-        if not ok:
-            return None
-        self.result.timestamps_ns.append(res.timestamp_ns)
-        self.result.world_T_cam.append(np.asarray(res.world_T_cam, np.float64))
-        self.result.tracking_ok.append(bool(res.ok))
-        if res.keyframe is not None:
-            self.result.keyframes_total += 1
-        for ob in self.observers:
-            ob.on_tracked(res)
-        return res
-
-    def _keyframe_item(self, keyframe: Keyframe):
-        """What goes down the queues for a new keyframe: its id, or a restored keyframe."""
-        prediction = self.restored.get(keyframe.timestamp_ns)
-        if prediction is None:
-            return keyframe.keyframe_id
-        return MappedKeyframe(keyframe, (), None, None, prediction, restored=True)
-
-    def _dense_depth(self, item) -> MappedKeyframe | None:
-        if isinstance(item, MappedKeyframe):   # restored from a checkpoint: no MVS
-            return item
-        keyframe_id = item
-        history = getattr(self.selector, "history", None)
-        if history is not None:  # later references are newer: older keyframes are no source
-            self.keyframe_map.release_before(keyframe_id, history)
-        ref = self.keyframe_map.get(keyframe_id)
-        where = {"keyframe_id": keyframe_id, "frame_index": ref.frame_index, "timestamp_ns": ref.timestamp_ns}
-        shape = (ref.camera.height, ref.camera.width)
-        with self.timer.time("selection"):
-            ok, window = self._call("keyframes", lambda: self.selector.select(self.keyframe_map, keyframe_id),
-                                    where, lambda w: _released_sources(w, history))
-        if not ok or window is None:
-            return None
-        ref = window.reference
-        sparse = sparse_depth_map(ref.observations, ref.camera, self.sparse_max_depth,
-                                  self.sparse_max_reproj_error)
-        with self.timer.time("completion"):
-            ok, prior = self._call("completer", lambda: self.completer.complete(ref.image, sparse, ref.camera),
-                                   where, lambda p: _depth_problem(p.depth, shape))
-        if not ok:
-            return None
-        with self.timer.time("mvs"):
-            ok, prediction = self._call("mvs", lambda: self.mvs.predict(window, prior), where,
-                                        lambda p: _depth_problem(p.depth, shape))
-        if not ok:
-            return None
-        for ob in self.observers:
-            ob.on_depth(ref, prediction)
-        return MappedKeyframe(ref, tuple(s.keyframe_id for s in window.sources), sparse, prior, prediction)
-
-    def _fuse(self, mapped: MappedKeyframe) -> None:
-        kf = mapped.keyframe
-        world_T_cam = self.keyframe_map.get(kf.keyframe_id).world_T_cam  # latest (refined) pose
-        where = {"keyframe_id": kf.keyframe_id, "frame_index": kf.frame_index, "timestamp_ns": kf.timestamp_ns}
-        if not is_rigid(world_T_cam):
-            self.faults.failed("tracker", "keyframe pose is not rigid", **where)
-            return
-        if not (mapped.restored and self.fuser_loaded):
-            with self.timer.time("fusion"):
-                ok, _ = self._call("fuser", lambda: self.fuser.integrate(mapped.prediction.depth, kf.image,
-                                                                         kf.camera, world_T_cam,
-                                                                         confidence=mapped.prediction.confidence), where)
-            if not ok:
-                return
-        mapped = replace(mapped, keyframe=replace(kf, image=None), sparse_depth=None, prior=None,
-                         prediction=replace(mapped.prediction, confidence=None))  # what outputs need
-        self.result.mapped.append(mapped)
-        self._fusions += 1
-        if self.on_keyframe is not None:
-            self.on_keyframe(mapped)
-        if self.checkpoint_every and self.on_checkpoint is not None and not mapped.restored \
-                and len(self.result.mapped) % self.checkpoint_every == 0:
-            with self.timer.time("checkpoint"):
-                self.on_checkpoint(self.result)
-        if self.observers and self.mesh_every > 0 and self._fusions % self.mesh_every == 0:
-            with self.timer.time("meshing"):
-                ok, mesh = self._call("fuser", self.fuser.extract_mesh, where)
-            if ok:
-                for ob in self.observers:
-                    ob.on_mesh(mesh)
 
     # --- stops -----------------------------------------------------------------------
     def _halted(self) -> bool:
@@ -424,6 +227,7 @@ class Pipeline:
                         # queue on an error, a second stop request or the end of the grace time
                         if name != "fusion" and (self._halted() or self._failed.is_set()):
                             self._backlog["dropped_on_stop"] += 1
+                            self._forget(item)
                             continue  # drain so the producer never blocks
                         out = step(item)
                     finally:
@@ -461,6 +265,7 @@ class Pipeline:
                     drop_oldest = False
                     continue
                 self._backlog["dropped_keyframes"] += 1
+                self._forget(old)
                 (log.warning if self._backlog["dropped_keyframes"] == 1 else log.debug)(
                     "backlog: mapping falls behind; dropped queued keyframe %s (pipeline.backlog="
                     "drop_oldest; metrics.json counts the drops)", old)
@@ -536,7 +341,7 @@ class Pipeline:
             return False
         while True:  # make room for the end marker, so both threads can end later
             try:
-                first.get_nowait()
+                self._forget(first.get_nowait())
                 self._backlog["dropped_on_stop"] += 1
             except queue.Empty:
                 break

@@ -5,7 +5,7 @@ Every N fused keyframes the fusion thread replaces ``RUN_DIR/checkpoint/`` (writ
 
     state.json      format, config fingerprint, frames tracked, timestamps of the fused keyframes
     trajectory.txt  TUM rows of the frames tracked so far
-    map/            the fuser's map, when the fuser has ``save(folder)`` (and ``load(folder)``)
+    map/            the fuser's map, when the fuser is savable (``save`` and ``load``)
 
 The depth maps of the fused keyframes are the run's own ``keyframes/`` (each written
 atomically as it is fused).
@@ -18,9 +18,9 @@ the keyframes fused before the checkpoint are not mapped again. Their depth is r
 directory. The trajectory of the checkpoint is compared with the replayed one: a tracker
 that does not give the same poses again is reported, since the map was built with the old ones.
 
-Optional fuser interface assumed here: ``save(folder: Path) -> None`` writes the whole map
-into the (existing, empty) ``folder``; ``load(folder: Path) -> None`` replaces the fuser's
-map with the one saved there.
+The optional fuser capability read here is :class:`~smapkit.core.capabilities.SavableFuser`:
+``save(folder)`` writes the whole map into the (existing, empty) ``folder``, ``load(folder)``
+replaces the fuser's map with the one saved there. A fuser without both is not savable.
 """
 from __future__ import annotations
 
@@ -33,9 +33,10 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from smapkit.core.capabilities import SavableFuser
 from smapkit.core.errors import DataError, SmapkitError
-from smapkit.mapping.pipeline import RunResult
 from smapkit.core.types import DepthPrediction
+from smapkit.mapping.results import RunResult
 
 log = logging.getLogger(__name__)
 
@@ -55,14 +56,6 @@ def fingerprint(cfg: DictConfig) -> dict:
     return json.loads(json.dumps(plain, default=str))
 
 
-def fuser_can_save(fuser) -> bool:
-    return callable(getattr(fuser, "save", None))
-
-
-def fuser_can_load(fuser) -> bool:
-    return callable(getattr(fuser, "load", None))
-
-
 class Checkpointer:
     """Writes ``output_dir/checkpoint/`` from the fusion thread (the pipeline's ``on_checkpoint``)."""
 
@@ -71,9 +64,9 @@ class Checkpointer:
         self.fingerprint = fingerprint(cfg)
         self.fuser, self.fuser_name = fuser, fuser_name
         self.count = 0
-        if not fuser_can_save(fuser):
-            log.warning("fuser=%s has no save(folder): checkpoints keep the trajectory and the "
-                        "keyframe depth maps, and a resumed run fuses those depth maps again",
+        if not isinstance(fuser, SavableFuser):
+            log.warning("fuser=%s has no save(folder) and load(folder): checkpoints keep the trajectory "
+                        "and the keyframe depth maps, and a resumed run fuses those depth maps again",
                         fuser_name)
 
     def __call__(self, result: RunResult) -> None:
@@ -89,7 +82,7 @@ class Checkpointer:
         tmp.mkdir(parents=True)
         write_tum_trajectory(tmp / "trajectory.txt", np.asarray(ts, np.int64),
                              np.asarray(poses).reshape(-1, 4, 4))
-        has_map = fuser_can_save(self.fuser)
+        has_map = isinstance(self.fuser, SavableFuser)
         if has_map:
             (tmp / "map").mkdir()
             self.fuser.save(tmp / "map")
@@ -147,9 +140,9 @@ class Resume:
         """Load the saved map into ``fuser``; False when there is none or the fuser cannot."""
         if not self.state.get("map"):
             return False
-        if not fuser_can_load(fuser):
-            log.warning("fuser=%s has no load(folder): fusing the %d restored depth maps again",
-                        fuser_name, len(self.restored))
+        if not isinstance(fuser, SavableFuser):
+            log.warning("fuser=%s has no save(folder) and load(folder): fusing the %d restored depth "
+                        "maps again", fuser_name, len(self.restored))
             return False
         fuser.load(self.folder / "map")
         return True

@@ -1,8 +1,9 @@
 """Build the stages from a composed config, run the pipeline, write the run outputs.
 
-Outputs (a DESIGN.md contract), all in ``output_dir``: ``mesh.ply``, ``trajectory.txt``
-(TUM), ``keyframes/`` (16-bit mm depth PNGs with poses, written as each keyframe is fused,
-so an interrupted run keeps them) and ``metrics.json`` (written atomically, last).
+Outputs (the contract: docs/architecture.md, "Run outputs"), all in ``output_dir``:
+``mesh.ply``, ``trajectory.txt`` (TUM), ``keyframes/`` (16-bit mm depth PNGs with poses,
+written as each keyframe is fused, so an interrupted run keeps them) and ``metrics.json``
+(written atomically, last).
 """
 from __future__ import annotations
 
@@ -13,10 +14,12 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from smapkit.core.capabilities import StageTiming, TrackerStats, declared
 from smapkit.core.errors import SmapkitError
-from smapkit.core.interfaces import Dataset
-from smapkit.mapping.pipeline import MappedKeyframe, Observer, Pipeline, RunResult, StopRequest
+from smapkit.core.interfaces import Dataset, DepthCompleter, MVSNet, Tracker
 from smapkit.core.registry import GROUPS, Registry, _resolve, default_registry
+from smapkit.mapping.pipeline import Pipeline, StopRequest
+from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 
 log = logging.getLogger(__name__)
 
@@ -68,10 +71,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     names = {g: name for g, (name, _) in built.items()}
     stages = {g: instance for g, (_, instance) in built.items()}
     log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
-    needed = getattr(stages["mvs"], "requires_completer", None)
-    if needed and names["completer"] != needed:
-        raise SmapkitError(f"mvs={names['mvs']} needs the prior of completer={needed} (depth and decoder "
-                           f"features), not completer={names['completer']}; add completer={needed}")
+    _check_prior_features(stages, names, registry)
 
     keyframes_dir = output_dir / "keyframes"
 
@@ -151,6 +151,19 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     return metrics
 
 
+def _check_prior_features(stages: dict, names: dict[str, str], registry: Registry) -> None:
+    """An MVS declaring ``requires_decoder_features`` needs a completer that declares
+    ``provides_decoder_features``; otherwise the run is refused with one line."""
+    if not declared(stages["mvs"], MVSNet, "requires_decoder_features") or \
+            declared(stages["completer"], DepthCompleter, "provides_decoder_features"):
+        return
+    providers = registry.declaring("completer", "provides_decoder_features")
+    choices = ", ".join(f"completer={n}" for n in providers) or "none installed"
+    raise SmapkitError(f"mvs={names['mvs']} needs a completer that provides decoder features ({choices}), "
+                       f"not completer={names['completer']}"
+                       + (f"; add completer={providers[0]}" if providers else ""))
+
+
 def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[int, np.ndarray]:
     """Depth of the final fused map at every mapped keyframe ("fused" rows of the paper)."""
     from smapkit.io.depth import write_depth_png
@@ -166,10 +179,12 @@ def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[i
 def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[int, np.ndarray],
              names: dict[str, str], score_it: bool = True, tracker=None) -> dict:
     """The metrics of a run. A tracker may add ``stats()`` (its state counts, under
-    ``"tracker"``) and ``stage_timing_ms()`` (e.g. ``backend`` per keyframe, into
-    ``timing_ms``). The trajectory is scored on the frames tracked ``ok``; a tracker that
-    declares ``scale_observable = False`` is scored with Sim3 unless another alignment than
-    the default se3 is configured."""
+    ``"tracker"``; :class:`~smapkit.core.capabilities.TrackerStats`) and ``stage_timing_ms()``
+    (e.g. ``backend`` per keyframe, into ``timing_ms``; :class:`~smapkit.core.capabilities.StageTiming`).
+    The trajectory is scored on the frames tracked ``ok``; a tracker that declares
+    ``scale_observable = False`` is scored with Sim3 unless another alignment than the default
+    se3 is configured. Keyframe depth is scored against the scorer's copy of the ground truth
+    (:class:`MappedKeyframe`'s ``gt_*``), which no stage saw."""
     from smapkit.io.depth import KeyframeRecord
 
     metrics: dict[str, Any] = {"dataset": getattr(dataset, "name", names["dataset"]),
@@ -183,23 +198,23 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
     metrics["memory"] = {"peak_rss_mb": result.peak_rss_mb}
     if cfg.evaluation.enabled and score_it:
         kfs = [m.keyframe for m in result.mapped]
-        views = [(k.timestamp_ns, k.camera, k.gt_world_T_cam, k.gt_depth) for k in kfs]
+        views = [(k.timestamp_ns, k.camera, m.gt_world_T_cam, m.gt_depth) for k, m in zip(kfs, result.mapped)]
         records = [KeyframeRecord(k.timestamp_ns, m.prediction.depth, k.world_T_cam, k.camera,
                                   fused.get(k.timestamp_ns)) for k, m in zip(kfs, result.mapped)]
         ok = np.asarray(result.tracking_ok, bool) if len(result.tracking_ok) == result.frames else \
             np.ones(result.frames, bool)
         trajectory = (np.asarray(result.timestamps_ns, np.int64)[ok],
                       np.asarray(result.world_T_cam).reshape(-1, 4, 4)[ok]) if ok.any() else None
-        if tracker is not None and not getattr(tracker, "scale_observable", True) and \
+        if tracker is not None and not declared(tracker, Tracker, "scale_observable") and \
                 str(cfg.evaluation.trajectory_align) == "se3":
             cfg = OmegaConf.merge(cfg, {"evaluation": {"trajectory_align": "sim3"}})
         metrics.update(score(cfg, dataset, views, trajectory, records, result.mesh))
         if "trajectory" in metrics and not ok.all():
             metrics["trajectory"]["frames_not_ok"] = int((~ok).sum())
     timing = {k: round(v, 3) for k, v in result.timings_ms.items()}
-    if tracker is not None and callable(getattr(tracker, "stage_timing_ms", None)):
+    if isinstance(tracker, StageTiming):
         timing.update({k: round(v, 3) for k, v in tracker.stage_timing_ms().items() if k not in timing})
-    if tracker is not None and callable(getattr(tracker, "stats", None)):
+    if isinstance(tracker, TrackerStats):
         metrics["tracker"] = tracker.stats()
     if result.frames and result.wall_s > 0:
         timing["per_frame"] = round(result.wall_s * 1e3 / result.frames, 3)

@@ -101,12 +101,19 @@ def test_ctrl_c_maps_the_queued_keyframes_and_keeps_everything():
 
 # ------------------------------------------------------------------ reliability: faults, backlog, stops
 
+def _true_depth(keyframe) -> np.ndarray:
+    """The small sequence's ground-truth depth of ``keyframe``'s frame, looked up by the test
+    (the pipeline hands stages keyframes without ground truth)."""
+    frames, _ = small_sequence()
+    return frames[keyframe.frame_index].gt_depth
+
+
 class _GroundTruthMVS(MVSNet):
     """Returns the reference's ground-truth depth: fast, so the tests below exercise the
     pipeline's plumbing rather than stereo."""
 
     def predict(self, window, prior):
-        return DepthPrediction(window.reference.gt_depth.astype(np.float32))
+        return DepthPrediction(_true_depth(window.reference).astype(np.float32))
 
 
 class _FailOn:
@@ -123,7 +130,7 @@ class _FailOn:
         if window.reference.keyframe_id in self.ids or "all" in self.ids:
             if self.how == "raise":
                 raise RuntimeError(f"boom on keyframe {window.reference.keyframe_id}")
-            return DepthPrediction(np.full_like(window.reference.gt_depth, np.nan))
+            return DepthPrediction(np.full_like(_true_depth(window.reference), np.nan))
         return self.inner.predict(window, prior)
 
     def complete(self, image, sparse, camera):
@@ -355,7 +362,7 @@ class _StuckMVS(MVSNet):
         if self.calls >= 3:
             self.stop.request("SIGTERM")
             assert self.gate.wait(300)
-        return DepthPrediction(window.reference.gt_depth.astype(np.float32))
+        return DepthPrediction(_true_depth(window.reference).astype(np.float32))
 
 
 def test_after_the_grace_time_a_keyframe_stuck_in_mvs_is_not_waited_for():
@@ -379,7 +386,7 @@ class _SourceMVS(MVSNet):
 
     def predict(self, window, prior):
         bright = float(np.mean([s.image.mean() for s in window.sources]))
-        return DepthPrediction((window.reference.gt_depth * (1.0 + 1e-4 * bright)).astype(np.float32))
+        return DepthPrediction((_true_depth(window.reference) * (1.0 + 1e-4 * bright)).astype(np.float32))
 
 
 class _CountingSelector:
@@ -413,7 +420,7 @@ def test_images_held_stay_bounded_and_results_do_not_change(parallel):
     assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in full.mapped]
     for a, b in zip(res.mapped, full.mapped):
         np.testing.assert_array_equal(a.prediction.depth, b.prediction.depth)
-        np.testing.assert_array_equal(a.keyframe.gt_depth, b.keyframe.gt_depth)   # kept for scoring
+        np.testing.assert_array_equal(a.gt_depth, b.gt_depth)   # the scorer's copy, kept for scoring
     np.testing.assert_array_equal(res.mesh.vertices, full.mesh.vertices)
 
 
@@ -423,3 +430,85 @@ def test_a_selector_reaching_beyond_its_history_is_a_named_fault():
     res = _fast(False, keyframes=sel, mvs=_SourceMVS(), max_consecutive_failures=0).run()
     assert res.faults["counts"].get("keyframes", 0) > 0 and res.frames == 60
     assert "beyond its history=1" in res.faults["first"][0]["what"]
+
+
+# ------------------------------------------------------------------ ground truth never reaches a stage
+
+class _Peeking:
+    """Wraps a stage and records the ``gt_*`` of everything it is handed."""
+
+    def __init__(self, inner):
+        self.inner, self.seen = inner, []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def _keyframes(self, keyframe_map):
+        return [keyframe_map.get(i) for i in keyframe_map.ids()]
+
+    def track(self, frame):
+        self.seen.append((frame.gt_depth, frame.gt_world_T_cam))
+        return self.inner.track(frame)
+
+    def select(self, keyframe_map, reference_id):
+        self.seen += [(k.gt_depth, k.gt_world_T_cam) for k in self._keyframes(keyframe_map)]
+        return self.inner.select(keyframe_map, reference_id)
+
+    def predict(self, window, prior):
+        self.seen += [(k.gt_depth, k.gt_world_T_cam) for k in (window.reference, *window.sources)]
+        return self.inner.predict(window, prior)
+
+
+class _PlainTracker:
+    """tracker=groundtruth's keyframes from the test's own copy of the poses and depth, as a
+    tracker that does not declare ``reads_ground_truth``: it is handed frames without them."""
+
+    def __init__(self):
+        self.inner = build("tracker", "groundtruth")
+        self.seen = []
+
+    def start(self, rig, keyframe_map):
+        self.inner.start(rig, keyframe_map)
+
+    def finish(self):
+        self.inner.finish()
+
+    def track(self, frame):
+        self.seen.append((frame.gt_depth, frame.gt_world_T_cam))
+        frames, _ = small_sequence()
+        return self.inner.track(frames[frame.index])
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_an_mvs_reading_ground_truth_in_a_pipeline_run_gets_none(parallel):
+    tracker = _Peeking(build("tracker", "groundtruth"))        # declares reads_ground_truth
+    selector, mvs = _Peeking(build("keyframes", "penalty")), _Peeking(_GroundTruthMVS())
+    seen_by_observers = []
+
+    class Watch:
+        def on_tracked(self, r):
+            if r.keyframe is not None:
+                seen_by_observers.append((r.keyframe.gt_depth, r.keyframe.gt_world_T_cam))
+        def on_depth(self, kf, pred): seen_by_observers.append((kf.gt_depth, kf.gt_world_T_cam))
+        def on_mesh(self, mesh): pass
+
+    pipe = _fast(parallel, tracker=tracker, keyframes=selector, mvs=mvs, observers=[Watch()])
+    res = pipe.run()
+    assert len(res.mapped) >= 5 and mvs.seen and selector.seen and seen_by_observers
+    assert all(d is None and T is None for d, T in mvs.seen + selector.seen + seen_by_observers)
+    assert all(d is not None and T is not None for d, T in tracker.seen)    # the oracle gets it
+    assert all(pipe.keyframe_map.get(i).gt_depth is None for i in pipe.keyframe_map.ids())
+    frames, _ = small_sequence()
+    for m in res.mapped:    # the scorer's copy is the dataset's, beside the stripped keyframe
+        f = frames[m.keyframe.frame_index]
+        assert m.keyframe.gt_depth is None and m.keyframe.gt_world_T_cam is None
+        assert m.gt_depth is f.gt_depth and np.array_equal(m.gt_world_T_cam, f.gt_world_T_cam)
+
+
+def test_a_tracker_that_does_not_declare_reads_ground_truth_gets_frames_without_it(reference):
+    tracker = _PlainTracker()
+    res = _fast(False, tracker=tracker).run()
+    assert len(tracker.seen) == 60 and all(d is None and T is None for d, T in tracker.seen)
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in reference.mapped]
+    for a, b in zip(res.mapped, reference.mapped):     # scored as before: the pipeline kept the truth
+        assert a.gt_depth is b.gt_depth and np.array_equal(a.gt_world_T_cam, b.gt_world_T_cam)

@@ -1,6 +1,7 @@
 """The runner's write path: sequential runs are reproducible bit for bit."""
 import json
 
+import numpy as np
 import pytest
 
 from smapkit.mapping.config import compose_config
@@ -37,3 +38,61 @@ def test_sequential_runs_are_bit_identical(two_runs):
     assert _accuracy(m1) == _accuracy(m2)
     assert _accuracy(json.loads((a / "metrics.json").read_text())) == _accuracy(json.loads((b / "metrics.json").read_text()))
     assert {"trajectory", "depth", "depth_fused", "mesh"} <= set(m1)
+
+
+def test_an_mvs_needing_decoder_features_refuses_a_completer_without_them():
+    """Declared needs, not plugin names: mvs=spa declares requires_decoder_features, and only a
+    completer declaring provides_decoder_features (completer=spa) satisfies it."""
+    from smapkit.core.errors import SmapkitError
+    from smapkit.core.interfaces import DepthCompleter, MVSNet
+    from smapkit.core.registry import default_registry
+    from smapkit.mapping.runner import _check_prior_features
+    from smapkit.testing import build
+
+    class NeedsFeatures(MVSNet):
+        requires_decoder_features = True
+
+        def predict(self, window, prior):
+            raise NotImplementedError
+
+    class GivesFeatures(DepthCompleter):
+        provides_decoder_features = True
+
+        def complete(self, image, sparse_depth, camera):
+            raise NotImplementedError
+
+    names = {"mvs": "spa", "completer": "interp"}
+    with pytest.raises(SmapkitError, match=r"^mvs=spa needs a completer that provides decoder features "
+                                           r"\(completer=spa\), not completer=interp; add completer=spa$"):
+        _check_prior_features({"mvs": NeedsFeatures(), "completer": build("completer", "interp")}, names,
+                              default_registry())
+    _check_prior_features({"mvs": NeedsFeatures(), "completer": GivesFeatures()}, names, default_registry())
+    _check_prior_features({"mvs": build("mvs", "planesweep"), "completer": build("completer", "none")}, names,
+                          default_registry())
+
+
+def test_the_metrics_read_a_trackers_declared_stats_and_stage_timing():
+    from smapkit.core.capabilities import StageTiming, TrackerStats
+    from smapkit.mapping.results import RunResult
+    from smapkit.mapping.runner import _metrics
+
+    class Timed:
+        def stage_timing_ms(self):
+            return {"backend": 2.5, "tracking": 99.0}     # the pipeline's own key is not overwritten
+
+        def stats(self):
+            return {"initialisations": 1}
+
+    class Plain:
+        stats = None                                     # not a TrackerStats
+
+    assert isinstance(Timed(), StageTiming) and isinstance(Timed(), TrackerStats)
+    assert not isinstance(Plain(), TrackerStats)
+    cfg = compose_config(["evaluation.enabled=false"])
+    result = RunResult(timestamps_ns=[0, 10**9], world_T_cam=[np.eye(4)] * 2, tracking_ok=[True] * 2,
+                       timings_ms={"tracking": 1.0}, wall_s=1.0)
+    names = {"dataset": "synthetic"}
+    metrics = _metrics(cfg, None, result, {}, names, tracker=Timed())
+    assert metrics["tracker"] == {"initialisations": 1}
+    assert metrics["timing_ms"]["backend"] == 2.5 and metrics["timing_ms"]["tracking"] == 1.0
+    assert "tracker" not in _metrics(cfg, None, result, {}, names, tracker=Plain())

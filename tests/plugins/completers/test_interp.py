@@ -55,7 +55,7 @@ def test_a_plane_is_reproduced_exactly_inside_the_hull():
     sparse = sample(depth, 250)
     prior = InterpolationCompleter(InterpolationCompleterConfig(outside="zero")).complete(
         np.zeros((120, 160, 3), np.uint8), sparse, CAMERA)
-    assert prior.depth.dtype == np.float32 and prior.features == ()
+    assert prior.depth.dtype == np.float32 and prior.decoder_features is None
     inside = hull_mask(sparse)
     assert ((prior.depth > 0) == inside).all()
     assert np.abs(prior.depth - depth)[inside].max() < 1e-4

@@ -52,3 +52,24 @@ def test_refine_keep_leaves_the_unconfirmed_network_depth_at_confidence_zero(win
 def test_a_bad_refinement_setting_is_named(change, words):
     with pytest.raises(SmapkitError, match=words.replace("(", r"\(")):
         SpaMVS(SpaMVSConfig(device="cpu", **SIZE, **change))
+
+
+def test_the_spa_prior_carries_the_typed_decoder_features(window, prior):
+    """completer=spa declares provides_decoder_features and fills DepthPrior.decoder_features:
+    five (1, C_i, H / 2**i, W / 2**i) maps at its working size (96 x 128 here), finest first."""
+    import torch
+
+    assert SpaCompleter.provides_decoder_features and SpaMVS.requires_decoder_features
+    feats = prior.decoder_features
+    assert isinstance(feats, tuple) and len(feats) == 5 and all(isinstance(f, torch.Tensor) for f in feats)
+    h, w = feats[0].shape[-2:]
+    assert [tuple(f.shape[-2:]) for f in feats] == [(h // 2 ** i, w // 2 ** i) for i in range(5)]
+    assert [f.shape[0] for f in feats] == [1] * 5 and [f.shape[1] for f in feats] == [12, 24, 48, 64, 96]
+    assert h == SIZE["height"]
+
+
+def test_mvs_spa_refuses_a_prior_without_decoder_features(window, prior):
+    from smapkit.core.types import DepthPrior
+
+    with pytest.raises(SmapkitError, match="0 decoder feature maps.*completer=spa"):
+        SpaMVS(SpaMVSConfig(device="cpu", **SIZE)).predict(window, DepthPrior(prior.depth))

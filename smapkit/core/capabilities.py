@@ -1,0 +1,78 @@
+"""The optional capabilities the framework reads from plugins, declared in one place.
+
+The contract is docs/architecture.md ("Optional capabilities"). Two kinds:
+
+- Declared attributes, with their defaults, on the stage interfaces of
+  :mod:`smapkit.core.interfaces`: ``Tracker.reads_ground_truth``, ``scale_observable``,
+  ``trajectory_align``, ``claims_accuracy``; ``KeyframeSelector.history``;
+  ``DepthCompleter.gives_prior``, ``provides_decoder_features``; ``MVSNet.claims_accuracy``,
+  ``requires_decoder_features``. A plugin overrides them as class (or instance) attributes;
+  the core reads them with :func:`declared`, which takes the default from the interface's
+  declaration (so a plugin that does not subclass its interface gets the same default).
+- Optional methods, as the runtime-checkable protocols below, which the core tests with
+  ``isinstance``: :class:`StageTiming`, :class:`TrackerStats` (trackers), :class:`SavableFuser`
+  (fusers), :class:`AdaptableMVS` (MVS).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+from smapkit.core.interfaces import Tracker
+from smapkit.core.types import without_ground_truth
+
+if TYPE_CHECKING:
+    from smapkit.core.interfaces import DepthCompleter
+    from smapkit.core.types import KeyframeWindow
+
+
+@runtime_checkable
+class StageTiming(Protocol):
+    """A tracker timing its own stages: mean ms per call (``frontend``, ``backend``, ...),
+    merged into ``metrics.json``'s ``timing_ms`` without overwriting the pipeline's keys."""
+
+    def stage_timing_ms(self) -> dict[str, float]: ...
+
+
+@runtime_checkable
+class TrackerStats(Protocol):
+    """A tracker reporting its state counts, written to ``metrics.json`` under ``"tracker"``."""
+
+    def stats(self) -> dict: ...
+
+
+@runtime_checkable
+class SavableFuser(Protocol):
+    """A fuser whose whole map can be written and read back: checkpoints hold it in
+    ``checkpoint/map/`` and ``+resume`` loads it. ``save`` writes into an existing, empty
+    folder; ``load`` replaces the fuser's map with the one saved there. A fuser with only one
+    of the two is not savable (checkpoints keep the depth maps, and a resumed run fuses them
+    again)."""
+
+    def save(self, folder: Path) -> Any: ...
+
+    def load(self, folder: Path) -> None: ...
+
+
+@runtime_checkable
+class AdaptableMVS(Protocol):
+    """An MVS that fine-tunes itself (and ``completer``) on a recording's windows without
+    ground truth, for ``python -m smapkit.adapt``: writes the weights to ``out_path`` and
+    returns the losses before and after (``mvs=spa``)."""
+
+    def adapt(self, windows: list[KeyframeWindow], completer: DepthCompleter, options: dict[str, str],
+              out_path: Path) -> dict: ...
+
+
+def declared(stage: Any, interface: type, name: str) -> Any:
+    """The value ``stage`` declares for the capability attribute ``name`` of ``interface``,
+    else the default that ``interface`` declares. AttributeError for a name ``interface``
+    does not declare (a misspelt capability fails loudly instead of reading a default)."""
+    default = getattr(interface, name)
+    return getattr(stage, name, default)
+
+
+def handed_to(tracker: Any, frame):
+    """``frame`` as a tracker gets it: with its ground truth only when the tracker declares
+    ``reads_ground_truth`` (an oracle), else without (:func:`without_ground_truth`)."""
+    return frame if declared(tracker, Tracker, "reads_ground_truth") else without_ground_truth(frame)

@@ -1,0 +1,108 @@
+"""What a mapping run produces and reports: :class:`RunResult`, each :class:`MappedKeyframe`,
+the :class:`StageTimer` behind ``timing_ms``, and the :class:`Observer` hooks.
+
+The run's outputs and ``metrics.json`` (docs/architecture.md, "Run outputs") are written from
+a :class:`RunResult` by :mod:`smapkit.mapping.runner` and :mod:`smapkit.mapping.export`.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from smapkit.core.types import DepthPrediction, DepthPrior, Keyframe, Mesh, TrackingResult
+
+STAGE_GROUPS = ("tracker", "keyframes", "completer", "mvs", "fuser")
+
+
+class StageTimer:
+    """Thread-safe wall-time records per stage, in milliseconds."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.records: dict[str, list[float]] = defaultdict(list)
+
+    @contextmanager
+    def time(self, stage: str):
+        """Record the wall time of the ``with`` body under ``stage``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            ms = (time.perf_counter() - t0) * 1e3
+            with self._lock:
+                self.records[stage].append(ms)
+
+    def mean_ms(self) -> dict[str, float]:
+        with self._lock:
+            return {k: float(np.mean(v)) for k, v in self.records.items() if v}
+
+
+class Observer(Protocol):
+    """Live hooks (viewers, progress bars). Called from the stage threads; keep them quick.
+    Like the stages, observers see no ground truth (tracking results and keyframes without
+    ``gt_*``)."""
+
+    def on_tracked(self, result: TrackingResult) -> None: ...
+    def on_depth(self, keyframe: Keyframe, prediction: DepthPrediction) -> None: ...
+    def on_mesh(self, mesh: Mesh) -> None: ...
+
+
+@dataclass
+class MappedKeyframe:
+    """A keyframe that went through MVS: its snapshot, sparse depth, prior and prediction.
+
+    ``keyframe`` is the snapshot the stages saw, so its ``gt_*`` fields are None; the
+    scorer's copy of the dataset's ground truth for the keyframe's frame is kept beside it in
+    ``gt_world_T_cam`` and ``gt_depth`` (None when the dataset has none), never handed to a
+    stage. Once the keyframe is fused, only what the outputs and the scores need is kept: the
+    image, ``sparse_depth``, ``prior`` and the prediction's confidence are dropped (None), so a
+    long run holds per mapped keyframe its predicted depth, pose, camera, observations and
+    ground truth. ``restored`` marks a keyframe read back from a checkpoint (``+resume``)
+    rather than mapped in this run.
+    """
+
+    keyframe: Keyframe
+    source_ids: tuple[int, ...]
+    sparse_depth: np.ndarray | None
+    prior: DepthPrior | None
+    prediction: DepthPrediction
+    restored: bool = False
+    gt_world_T_cam: np.ndarray | None = None
+    gt_depth: np.ndarray | None = None
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced (the outputs module writes it to disk)."""
+
+    timestamps_ns: list[int] = field(default_factory=list)
+    world_T_cam: list[np.ndarray] = field(default_factory=list)
+    tracking_ok: list[bool] = field(default_factory=list)
+    mapped: list[MappedKeyframe] = field(default_factory=list)
+    keyframes_total: int = 0
+    frames_read: int = 0
+    mesh: Mesh | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    wall_s: float = 0.0
+    interrupted: bool = False
+    stop_reason: str | None = None          # "SIGTERM", "SIGINT", ... when interrupted
+    faults: dict = field(default_factory=dict)
+    backlog: dict = field(default_factory=dict)
+    peak_rss_mb: float = 0.0
+    error: BaseException | None = None      # what ended the run early (also raised by run())
+
+    @property
+    def frames(self) -> int:
+        return len(self.timestamps_ns)
+
+    @property
+    def sensor_duration_s(self) -> float:
+        if len(self.timestamps_ns) < 2:
+            return 0.0
+        return (self.timestamps_ns[-1] - self.timestamps_ns[0]) * 1e-9

@@ -1,0 +1,201 @@
+"""The steps of a mapping run, each stage call under the fault policy: tracking one frame,
+the dense depth of one keyframe (selection, sparse depth, completion, MVS), fusing it.
+
+:class:`~smapkit.mapping.pipeline.Pipeline` schedules these steps (inline or on threads);
+they hold no scheduling logic themselves.
+
+Ground truth never reaches a plugin (docs/architecture.md, "Ground truth"): a frame goes to
+the tracker without ``gt_*`` unless the tracker declares ``reads_ground_truth``
+(:func:`~smapkit.core.capabilities.handed_to`); the keyframe map stores keyframes without
+them, so the selector, completer, MVS and fuser never see them even when an oracle tracker
+made the keyframe; tracking results reach observers without them. The scorer's copy is
+taken here from the dataset's frame that became the keyframe, carried to the keyframe's
+:class:`~smapkit.mapping.results.MappedKeyframe` (``gt_world_T_cam``, ``gt_depth``).
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import replace
+from typing import Any, Callable
+
+import numpy as np
+
+from smapkit.core.capabilities import declared, handed_to
+from smapkit.core.errors import SmapkitError
+from smapkit.core.geometry import sparse_depth_map
+from smapkit.core.interfaces import (DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet,
+                                     Tracker)
+from smapkit.core.types import DepthPrediction, Frame, Keyframe, TrackingResult, without_ground_truth
+from smapkit.mapping.policy import FaultPolicy, _depth_problem, _released_sources, is_rigid
+from smapkit.mapping.results import MappedKeyframe, Observer, RunResult, StageTimer
+
+#: frames whose ground truth is remembered for a keyframe made from an earlier frame than the
+#: one just tracked (both built-in trackers make keyframes of the current frame)
+TRUTH_LOOKBACK = 8
+
+
+class StageSteps:
+    """The stages of a run and the steps that call them; see the module docstring.
+
+    The arguments are :class:`~smapkit.mapping.pipeline.Pipeline`'s of the same names.
+    """
+
+    def __init__(self, tracker: Tracker, selector: KeyframeSelector, completer: DepthCompleter,
+                 mvs: MVSNet, fuser: Fuser, *, sparse_max_depth: float, sparse_max_reproj_error: float,
+                 mesh_every: int, observers: list[Observer],
+                 on_keyframe: Callable[[MappedKeyframe], None] | None, on_stage_error: str,
+                 max_consecutive_failures: int, names: dict[str, str] | None, checkpoint_every: int,
+                 on_checkpoint: Callable[[RunResult], None] | None,
+                 restored: dict[int, DepthPrediction] | None, fuser_loaded: bool) -> None:
+        self.tracker, self.selector = tracker, selector
+        self.completer, self.mvs, self.fuser = completer, mvs, fuser
+        self.sparse_max_depth, self.sparse_max_reproj_error = sparse_max_depth, sparse_max_reproj_error
+        self.mesh_every = mesh_every
+        self.observers = list(observers)
+        self.on_keyframe = on_keyframe
+        stages = {"tracker": tracker, "keyframes": selector, "completer": completer, "mvs": mvs,
+                  "fuser": fuser}
+        self.names = {g: (names or {}).get(g, type(s).__name__) for g, s in stages.items()}
+        self.faults = FaultPolicy(on_stage_error, max_consecutive_failures, self.names)
+        self.checkpoint_every, self.on_checkpoint = max(0, int(checkpoint_every)), on_checkpoint
+        self.restored = dict(restored or {})
+        self.fuser_loaded = fuser_loaded
+        self.keyframe_map = KeyframeMap(keep_ground_truth=False)
+        self.timer = StageTimer()
+        self.result = RunResult()
+        self._fusions = 0
+        # the scorer's ground truth: of the last frames read, and per keyframe until it is mapped
+        self._recent_truth: deque[tuple[int, np.ndarray | None, np.ndarray | None]] = \
+            deque(maxlen=TRUTH_LOOKBACK)
+        self._truth: dict[int, tuple[np.ndarray | None, np.ndarray | None]] = {}
+
+    def _call(self, group: str, fn: Callable[[], Any], where: dict,
+              check: Callable[[Any], str | None] | None = None) -> tuple[bool, Any]:
+        """Run one stage call under the fault policy: ``(ok, value)``."""
+        try:
+            value = fn()
+        except SmapkitError:
+            raise  # a user error (bad config or data), not a keyframe's fault: one line, exit 2
+        except Exception as exc:
+            self.faults.failed(group, f"raised {type(exc).__name__}: {exc}", exc, **where)
+            return False, None
+        problem = check(value) if check is not None else None
+        if problem:
+            self.faults.failed(group, problem, **where)
+            return False, None
+        self.faults.succeeded(group)
+        return True, value
+
+    # --- ground truth: the scorer's copy ------------------------------------------------
+    def _remember_truth(self, frame: Frame) -> None:
+        if frame.gt_world_T_cam is not None or frame.gt_depth is not None:
+            pose = None if frame.gt_world_T_cam is None else np.array(frame.gt_world_T_cam, np.float64)
+            self._recent_truth.append((frame.index, pose, frame.gt_depth))
+
+    def _truth_of(self, keyframe: Keyframe) -> tuple[np.ndarray | None, np.ndarray | None]:
+        for index, pose, depth in reversed(self._recent_truth):
+            if index == keyframe.frame_index:
+                return pose, depth
+        return None, None
+
+    def _forget(self, item) -> None:
+        """A queued keyframe (its id) that will not be mapped: drop the scorer's copy of its truth."""
+        if not isinstance(item, MappedKeyframe):
+            self._truth.pop(item, None)
+
+    # --- the three steps -------------------------------------------------------------
+    def _track(self, frame: Frame) -> TrackingResult | None:
+        where = {"frame_index": frame.index, "timestamp_ns": frame.timestamp_ns}
+        self.result.frames_read += 1
+        self._remember_truth(frame)
+        handed = handed_to(self.tracker, frame)
+        with self.timer.time("tracking"):
+            ok, res = self._call("tracker", lambda: self.tracker.track(handed), where,
+                                 lambda r: None if is_rigid(r.world_T_cam) else "returned a non-rigid pose")
+        if not ok:
+            return None
+        if res.keyframe is not None:
+            self._truth[res.keyframe.keyframe_id] = self._truth_of(res.keyframe)
+            res = without_ground_truth(res)
+        self.result.timestamps_ns.append(res.timestamp_ns)
+        self.result.world_T_cam.append(np.asarray(res.world_T_cam, np.float64))
+        self.result.tracking_ok.append(bool(res.ok))
+        if res.keyframe is not None:
+            self.result.keyframes_total += 1
+        for ob in self.observers:
+            ob.on_tracked(res)
+        return res
+
+    def _keyframe_item(self, keyframe: Keyframe):
+        """What goes down the queues for a new keyframe: its id, or a restored keyframe."""
+        prediction = self.restored.get(keyframe.timestamp_ns)
+        if prediction is None:
+            return keyframe.keyframe_id
+        gt_pose, gt_depth = self._truth.pop(keyframe.keyframe_id, (None, None))
+        return MappedKeyframe(keyframe, (), None, None, prediction, restored=True,
+                              gt_world_T_cam=gt_pose, gt_depth=gt_depth)
+
+    def _dense_depth(self, item) -> MappedKeyframe | None:
+        if isinstance(item, MappedKeyframe):   # restored from a checkpoint: no MVS
+            return item
+        keyframe_id = item
+        gt_pose, gt_depth = self._truth.pop(keyframe_id, (None, None))
+        history = declared(self.selector, KeyframeSelector, "history")
+        if history is not None:  # later references are newer: older keyframes are no source
+            self.keyframe_map.release_before(keyframe_id, history)
+        ref = self.keyframe_map.get(keyframe_id)
+        where = {"keyframe_id": keyframe_id, "frame_index": ref.frame_index, "timestamp_ns": ref.timestamp_ns}
+        shape = (ref.camera.height, ref.camera.width)
+        with self.timer.time("selection"):
+            ok, window = self._call("keyframes", lambda: self.selector.select(self.keyframe_map, keyframe_id),
+                                    where, lambda w: _released_sources(w, history))
+        if not ok or window is None:
+            return None
+        ref = window.reference
+        sparse = sparse_depth_map(ref.observations, ref.camera, self.sparse_max_depth,
+                                  self.sparse_max_reproj_error)
+        with self.timer.time("completion"):
+            ok, prior = self._call("completer", lambda: self.completer.complete(ref.image, sparse, ref.camera),
+                                   where, lambda p: _depth_problem(p.depth, shape))
+        if not ok:
+            return None
+        with self.timer.time("mvs"):
+            ok, prediction = self._call("mvs", lambda: self.mvs.predict(window, prior), where,
+                                        lambda p: _depth_problem(p.depth, shape))
+        if not ok:
+            return None
+        for ob in self.observers:
+            ob.on_depth(ref, prediction)
+        return MappedKeyframe(ref, tuple(s.keyframe_id for s in window.sources), sparse, prior, prediction,
+                              gt_world_T_cam=gt_pose, gt_depth=gt_depth)
+
+    def _fuse(self, mapped: MappedKeyframe) -> None:
+        kf = mapped.keyframe
+        world_T_cam = self.keyframe_map.get(kf.keyframe_id).world_T_cam  # latest (refined) pose
+        where = {"keyframe_id": kf.keyframe_id, "frame_index": kf.frame_index, "timestamp_ns": kf.timestamp_ns}
+        if not is_rigid(world_T_cam):
+            self.faults.failed("tracker", "keyframe pose is not rigid", **where)
+            return
+        if not (mapped.restored and self.fuser_loaded):
+            with self.timer.time("fusion"):
+                ok, _ = self._call("fuser", lambda: self.fuser.integrate(mapped.prediction.depth, kf.image,
+                                                                         kf.camera, world_T_cam,
+                                                                         confidence=mapped.prediction.confidence), where)
+            if not ok:
+                return
+        mapped = replace(mapped, keyframe=replace(kf, image=None), sparse_depth=None, prior=None,
+                         prediction=replace(mapped.prediction, confidence=None))  # what outputs need
+        self.result.mapped.append(mapped)
+        self._fusions += 1
+        if self.on_keyframe is not None:
+            self.on_keyframe(mapped)
+        if self.checkpoint_every and self.on_checkpoint is not None and not mapped.restored \
+                and len(self.result.mapped) % self.checkpoint_every == 0:
+            with self.timer.time("checkpoint"):
+                self.on_checkpoint(self.result)
+        if self.observers and self.mesh_every > 0 and self._fusions % self.mesh_every == 0:
+            with self.timer.time("meshing"):
+                ok, mesh = self._call("fuser", self.fuser.extract_mesh, where)
+            if ok:
+                for ob in self.observers:
+                    ob.on_mesh(mesh)
