@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
 
     @hydra.main(config_path=str(CONF_DIR), config_name=PRIMARY_CONFIG, version_base=None)
     def app(cfg) -> None:
-        from smapkit.mapping.pipeline import StageError, StopRequest
+        from smapkit.mapping.policy import StageError, StopRequest
         from smapkit.mapping.runner import run
 
         output_dir = Path(HydraConfig.get().runtime.output_dir)

@@ -209,7 +209,7 @@ def test_stop_signals_become_stop_requests_and_abort_before_mapping(sig):
     import signal
 
     from smapkit.cli import SetupInterrupted, _stop_signals
-    from smapkit.mapping.pipeline import StopRequest
+    from smapkit.mapping.policy import StopRequest
 
     number = getattr(signal, sig)
     before = signal.getsignal(number)

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from smapkit.core.errors import SmapkitError
-from smapkit.mapping.pipeline import is_rigid
+from smapkit.mapping.policy import is_rigid
 from smapkit.core.types import PinholeCamera
 
 log = logging.getLogger(__name__)

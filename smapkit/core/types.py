@@ -179,11 +179,6 @@ class DepthPrior:
     depth: np.ndarray
     decoder_features: tuple[torch.Tensor, ...] | None = None
 
-    @property
-    def features(self) -> tuple:
-        """Deprecated read-only alias of :attr:`decoder_features` (``()`` when None)."""
-        return self.decoder_features or ()
-
 
 @dataclass(frozen=True)
 class DepthPrediction:

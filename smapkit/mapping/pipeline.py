@@ -52,10 +52,8 @@ from typing import Callable
 
 from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeSelector, MVSNet, Tracker
 from smapkit.core.types import DepthPrediction
-from smapkit.mapping.policy import (Fault, FaultPolicy, StageError, StopRequest, canonical_mesh,  # noqa: F401
-                                    is_rigid, peak_rss_mb)
-from smapkit.mapping.results import (STAGE_GROUPS, MappedKeyframe, Observer, RunResult,  # noqa: F401
-                                     StageTimer)
+from smapkit.mapping.policy import StopRequest, canonical_mesh, peak_rss_mb
+from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 from smapkit.mapping.steps import StageSteps
 
 log = logging.getLogger(__name__)

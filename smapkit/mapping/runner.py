@@ -18,7 +18,8 @@ from smapkit.core.capabilities import StageTiming, TrackerStats, declared
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import Dataset, DepthCompleter, MVSNet, Tracker
 from smapkit.core.registry import GROUPS, Registry, _resolve, default_registry
-from smapkit.mapping.pipeline import Pipeline, StopRequest
+from smapkit.mapping.pipeline import Pipeline
+from smapkit.mapping.policy import StopRequest
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 
 log = logging.getLogger(__name__)
@@ -53,7 +54,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
 
     Every output is written on every way out of the pipeline: a finished run, a stop request
     (``stop``, the CLI's signal handlers) or a crash. A crash re-raises its error (a
-    :class:`smapkit.mapping.pipeline.StageError` names the plugin and keyframe) after writing.
+    :class:`smapkit.mapping.policy.StageError` names the plugin and keyframe) after writing.
     """
     from smapkit.mapping.resume import Checkpointer, Resume
     from smapkit.io.metrics import write_metrics_json

@@ -138,4 +138,4 @@ def test_keyframe_windows_without_ground_truth_are_the_same_windows_without_it()
 
 def test_a_prior_has_typed_decoder_features():
     prior = DepthPrior(np.zeros((3, 4), np.float32))
-    assert prior.decoder_features is None and prior.features == ()     # the deprecated alias
+    assert prior.decoder_features is None

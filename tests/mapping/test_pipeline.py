@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from smapkit.core.interfaces import MVSNet
-from smapkit.mapping.pipeline import Pipeline, StageError, StopRequest
+from smapkit.mapping.pipeline import Pipeline
+from smapkit.mapping.policy import StageError, StopRequest
 from smapkit.testing import build, small_sequence
 from smapkit.core.types import DepthPrediction, DepthPrior
 

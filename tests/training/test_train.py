@@ -72,8 +72,8 @@ def test_exported_weights_load_into_the_completer(tiny_set, tmp_path):
     sparse[::9, ::11] = 2.0
     prior = completer.complete(np.full((80, 120, 3), 120, np.uint8), sparse, cam)
     assert prior.depth.shape == (80, 120) and prior.depth.dtype == np.float32 and (prior.depth > 0).all()
-    assert len(prior.features) == 5 and prior.features[0].shape[-2:] == (64, 96)
-    assert [f.shape[-1] for f in prior.features] == [96, 48, 24, 12, 6]
+    assert len(prior.decoder_features) == 5 and prior.decoder_features[0].shape[-2:] == (64, 96)
+    assert [f.shape[-1] for f in prior.decoder_features] == [96, 48, 24, 12, 6]
 
 
 def test_a_run_initialised_from_weights_scores_them_first(tiny_set, tmp_path):

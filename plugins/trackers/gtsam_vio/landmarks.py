@@ -101,8 +101,7 @@ class LandmarkMixin:
         map_id = self.next_map_id
         self.next_map_id += 1
         keyframe = Keyframe(map_id, frame.index, frame.timestamp_ns, frame.image, frame.camera,
-                            np.array(world_T_cam, np.float64), obs, frame.gt_depth,
-                            None if frame.gt_world_T_cam is None else np.array(frame.gt_world_T_cam, np.float64))
+                            np.array(world_T_cam, np.float64), obs)
         self.keyframe_map.add(keyframe)
         self.map_kfs[kf.kf_id] = map_id
         self.last_map_pose = np.array(world_T_cam, np.float64)

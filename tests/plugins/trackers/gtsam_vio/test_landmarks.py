@@ -35,6 +35,7 @@ def test_map_keyframes_are_spaced_by_the_map_distance(mapped):
 
 def test_landmark_depths_in_map_keyframes_match_the_rendered_scene(mapped):
     name, tracker, kmap, _ = mapped
+    frames, _ = small_sequence()
     rel, reproj = [], []
     for kid in kmap.ids():
         kf = kmap.get(kid)
@@ -43,7 +44,7 @@ def test_landmark_depths_in_map_keyframes_match_the_rendered_scene(mapped):
         assert (obs.depth > 0).all() and len(np.unique(obs.landmark_ids)) == len(obs.landmark_ids)
         u = np.clip(np.round(obs.uv[:, 0]).astype(int), 0, kf.camera.width - 1)
         v = np.clip(np.round(obs.uv[:, 1]).astype(int), 0, kf.camera.height - 1)
-        gt = kf.gt_depth[v, u]
+        gt = frames[kf.frame_index].gt_depth[v, u]       # the test's own ground truth
         has = gt > 0
         rel.append(obs.depth[has] / gt[has])
         reproj.append(obs.reproj_error)
