@@ -29,7 +29,7 @@ folder unless given).
 ``--rows KEYS`` runs only some rows (comma-separated keys, ``networks``: the rows that need
 trained weights, ``classical``: the others) and merges them into the committed report of the
 same table, keeping its other rows; e.g. after new weights land:
-``python benchmarks/tables.py mvs --rows networks`` (see the README for each table's command).
+``python benchmarks/tables.py mvs --rows networks`` (benchmarks/README.md gives each table's command).
 The mapping table lives in ``table_mapping.py``, the ablation sweeps in ``table_ablation.py``, the row harness in ``table_runs.py``, the
 pictures in ``table_pictures.py``.
 """
