@@ -30,11 +30,17 @@ def guarded(pytester, monkeypatch):
     return pytester
 
 
-def test_a_skip_off_the_list_fails_a_strict_run(guarded, monkeypatch):
-    guarded.makepyfile(TESTS.format(reason="rosbags is not installed"))
+def _strict_run_with_one_skip(guarded, monkeypatch, reason: str):
+    """Run a passing test and a test skipped for ``reason`` in strict mode."""
+    guarded.makepyfile(TESTS.format(reason=reason))
     monkeypatch.setenv("SMAPKIT_STRICT_SKIPS", "1")
     result = guarded.runpytest()
     result.assert_outcomes(passed=1, skipped=1)
+    return result
+
+
+def test_a_skip_off_the_list_fails_a_strict_run(guarded, monkeypatch):
+    result = _strict_run_with_one_skip(guarded, monkeypatch, "rosbags is not installed")
     assert result.ret == pytest.ExitCode.TESTS_FAILED
     result.stdout.fnmatch_lines(["*skips not on the allow-list*", "*::test_skipped: rosbags is not installed",
                                  "1 skip(s) fail this strict run*"])
@@ -58,9 +64,6 @@ def test_a_module_level_importorskip_fails_a_strict_run(guarded, monkeypatch):
 
 
 def test_the_allow_listed_cuda_skip_passes_a_strict_run(guarded, monkeypatch):
-    guarded.makepyfile(TESTS.format(reason="no CUDA device"))
-    monkeypatch.setenv("SMAPKIT_STRICT_SKIPS", "1")
-    result = guarded.runpytest()
-    result.assert_outcomes(passed=1, skipped=1)
+    result = _strict_run_with_one_skip(guarded, monkeypatch, "no CUDA device")
     assert result.ret == pytest.ExitCode.OK
     assert "skips not on the allow-list" not in result.stdout.str()
