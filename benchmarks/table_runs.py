@@ -6,7 +6,6 @@ report, and the Markdown of a metrics table.
 """
 from __future__ import annotations
 
-import re
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -60,16 +59,7 @@ def select_rows(specs: list[RowSpec], wanted: str | None) -> list[RowSpec]:
 DEADLINE: list[float] = []   # time.monotonic() after which rows are not started (``--budget-s``)
 
 
-# resolve_weights' message for a weights file that does not exist (an untrained ablation preset, say)
-_MISSING_WEIGHTS = re.compile(r"weights file (?P<path>.+?) not found")
 NOT_TRAINED = "weights not trained"
-
-
-def missing_weights(exc: Exception) -> str | None:
-    """The path of the weights file whose absence ``exc`` reports, or None: only that error
-    makes a row "unavailable"; a file that exists but is broken is a failure."""
-    found = _MISSING_WEIGHTS.search(str(exc))
-    return found["path"] if found and not Path(found["path"]).is_file() else None
 
 
 def run_row(label: str, dataset: str, overrides: list[str], run_dir: Path, **extra) -> dict:
@@ -79,7 +69,7 @@ def run_row(label: str, dataset: str, overrides: list[str], run_dir: Path, **ext
     file, a bad override, a missing plugin; traceback in ``run_dir/error.txt``).
     ``extra`` (key, difficulty, seed, run, ...) is copied into the row."""
     from smapkit.mapping.config import compose_config
-    from smapkit.core.errors import SmapkitError
+    from smapkit.core.errors import MissingWeightsError
     from smapkit.mapping.runner import run
 
     row = {"row": label, "dataset": dataset, **extra, "overrides": overrides, "run_dir": str(run_dir)}
@@ -96,9 +86,7 @@ def run_row(label: str, dataset: str, overrides: list[str], run_dir: Path, **ext
         run_dir.mkdir(parents=True, exist_ok=True)
         _write_hydra_files(run_dir, cfg, run_overrides)
         metrics = adapt(run_overrides, adapt_options, run_dir) if adapt_options else run(cfg, run_dir)
-    except SmapkitError as exc:
-        if missing_weights(exc) is None:
-            return _failed(row, run_dir, exc)
+    except MissingWeightsError as exc:   # only an absent file; a broken one is a failure below
         print(f"[tables]   unavailable: {exc}", flush=True)
         return row | {"status": "unavailable", "reason": f"{NOT_TRAINED}: {exc}"}
     except Exception as exc:  # reported as a row, with the traceback in the run folder

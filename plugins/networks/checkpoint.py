@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from smapkit.core.errors import SmapkitError
+from smapkit.core.errors import MissingWeightsError, SmapkitError
 from smapkit.io.atomic import atomic_path
 
 FORMAT = "smapkit-weights-1"
@@ -51,10 +51,11 @@ def resolve_weights(weights: str, shipped_name: str, who: str) -> Path:
         group = who.split("=")[0]
         if weights.startswith("ablations/"):
             preset = Path(weights).stem
-            raise SmapkitError(f"{who}: weights file {WEIGHTS_DIR / weights} not found: this ablation preset is not "
-                               f"trained yet (`python -m smapkit.train +model={preset} ...`, then copy its "
+            raise MissingWeightsError(WEIGHTS_DIR / weights,
+                                      f"{who}: weights file {WEIGHTS_DIR / weights} not found: this ablation preset is not "
+                                      f"trained yet (`python -m smapkit.train +model={preset} ...`, then copy its "
                                f"weights.pt there or pass {group}.weights=PATH)")
-        raise SmapkitError(f"{who}: weights file {path} not found (train it with `python -m smapkit.train`, "
+        raise MissingWeightsError(path, f"{who}: weights file {path} not found (train it with `python -m smapkit.train`, "
                            f"then pass {group}.weights=PATH)")
     return path
 

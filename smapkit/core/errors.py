@@ -19,5 +19,13 @@ class DataError(SmapkitError):
         super().__init__(f"{where}: {problem}")
 
 
+class MissingWeightsError(SmapkitError):
+    """A weights file that does not exist (``path``): not trained yet, or a wrong path."""
+
+    def __init__(self, path: str | Path, message: str) -> None:
+        self.path = Path(path)
+        super().__init__(message)
+
+
 class PluginError(SmapkitError):
     """An unknown or broken plugin."""
