@@ -33,7 +33,7 @@ GROUPS: dict[str, str] = {
 EXTRA_GROUPS: dict[str, str] = {"model": "smapkit.models"}
 
 
-def _resolve(target: Callable[..., Any] | str) -> Callable[..., Any]:
+def resolve_target(target: Callable[..., Any] | str) -> Callable[..., Any]:
     if callable(target):
         return target
     module, _, attr = target.partition(":")
@@ -108,7 +108,7 @@ class Registry:
     def build(self, group: str, name: str, config: Any) -> Any:
         """Instantiate plugin ``name`` from its config dataclass instance."""
         spec = self.get(group, name)
-        return _resolve(spec.target)(config)
+        return resolve_target(spec.target)(config)
 
     def declaring(self, group: str, name: str) -> list[str]:
         """Names of ``group``'s plugins whose target is a class declaring the capability
@@ -118,7 +118,7 @@ class Registry:
         found = []
         for plugin, spec in self.specs(group).items():
             try:
-                target = _resolve(spec.target)
+                target = resolve_target(spec.target)
             except Exception:   # an import error is the plugin's, reported when it is built
                 continue
             if isinstance(target, type) and getattr(target, name, False) is True:

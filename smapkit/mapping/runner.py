@@ -17,7 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from smapkit.core.capabilities import StageTiming, TrackerStats, declared
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import Dataset, DepthCompleter, MVSNet, Tracker
-from smapkit.core.registry import GROUPS, Registry, _resolve, default_registry
+from smapkit.core.registry import GROUPS, Registry, resolve_target, default_registry
 from smapkit.mapping.pipeline import Pipeline
 from smapkit.mapping.policy import StopRequest
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
@@ -41,7 +41,7 @@ def build_stage(cfg: DictConfig, group: str, registry: Registry | None = None) -
     if missing:
         raise SmapkitError(f"{group}={spec.name} needs {', '.join(f'{group}.{k}' for k in missing)}; "
                            f"add {group}.{missing[0]}=... to the command line")
-    return spec.name, _resolve(spec.target)(OmegaConf.to_object(node))
+    return spec.name, resolve_target(spec.target)(OmegaConf.to_object(node))
 
 
 def build_dataset(cfg: DictConfig, registry: Registry | None = None) -> Dataset:

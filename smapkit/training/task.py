@@ -77,7 +77,7 @@ class TrainingTask(ABC):
 def task_class(name: str) -> type[TrainingTask]:
     """What model ``name``'s entry point builds, not built (for the class methods above); a
     target that is not a TrainingTask class gets the defaults."""
-    from smapkit.core.registry import _resolve, default_registry
+    from smapkit.core.registry import resolve_target, default_registry
 
-    target = _resolve(default_registry().get("model", name).target)
+    target = resolve_target(default_registry().get("model", name).target)
     return target if isinstance(target, type) and issubclass(target, TrainingTask) else TrainingTask
