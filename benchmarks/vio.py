@@ -40,23 +40,24 @@ def run_tracker(name: str, frames, rig, gt) -> dict:
     from smapkit.evaluation.trajectory import align_trajectories, ate_from_alignment
     from smapkit.core.interfaces import KeyframeMap
     from smapkit.core.registry import default_registry
+    from smapkit.core.types import per_frame
 
     reg = default_registry()
     spec = reg.get("tracker", name)
     tracker = reg.build("tracker", name, spec.config())
     kmap = KeyframeMap()
     tracker.start(rig, kmap)
-    ts, poses, ok, wall = [], [], [], []
+    results, wall = [], []
     for f in frames:
         t0 = time.perf_counter()
-        r = tracker.track(f)
+        results.append(tracker.track(f))
         wall.append(time.perf_counter() - t0)
-        ts.append(r.timestamp_ns)
-        poses.append(r.world_T_cam)
-        ok.append(r.ok)
     tracker.finish()
-    ts, poses, ok = np.asarray(ts, np.int64), np.stack(poses), np.asarray(ok)
+    final = per_frame(results)   # a frame recovered later counts with its recovered pose
+    ts = np.asarray([r.timestamp_ns for r in final], np.int64)
+    poses, ok = np.stack([r.world_T_cam for r in final]), np.asarray([r.ok for r in final])
     out = {"tracker": name, "frames": len(ts), "frames_ok": int(ok.sum()),
+           "frames_recovered": sum(len(r.recovered) for r in results),
            "track_ms_mean": round(1e3 * float(np.mean(wall)), 2)}
     stats = tracker.stats() if hasattr(tracker, "stats") else {}
     timing = tracker.stage_timing_ms() if hasattr(tracker, "stage_timing_ms") else {}
@@ -117,8 +118,8 @@ def memory_run(duration: float, width: int, height: int, every_s: float = 30.0) 
             start_ns, base = frame.timestamp_ns, current_rss_mb()
         r = tracker.track(frame)
         ok += bool(r.ok)
-        if r.keyframe is not None:
-            kmap.release_before(r.keyframe.keyframe_id, history)
+        for keyframe in r.keyframes():
+            kmap.release_before(keyframe.keyframe_id, history)
         t = (frame.timestamp_ns - start_ns) * 1e-9
         if t >= next_s:
             held = sum(a.nbytes for kid in kmap.ids() for a in _arrays(kmap.get(kid)))

@@ -53,7 +53,7 @@ from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet, Tracker
 from smapkit.core.registry import default_registry
 from smapkit.core.types import (DepthPrediction, DepthPrior, Frame, Keyframe, KeyframeWindow,  # noqa: F401
-                                without_ground_truth)
+                                per_frame, without_ground_truth)
 
 
 @functools.lru_cache(maxsize=None)
@@ -81,11 +81,10 @@ def tracked_map(num_frames: int = 60) -> tuple[KeyframeMap, list[int]]:
     tracker.start(ds.rig, kmap)
     ids = []
     for frame in frames[:num_frames]:
-        res = tracker.track(frame)
-        if res.keyframe is not None:
-            ids.append(res.keyframe.keyframe_id)
+        ids += [kf.keyframe_id for kf in tracker.track(frame).keyframes()]
     tracker.finish()
     return kmap, ids
+
 
 
 def window_with_sources(num_sources: int = 4, reference: int = -1) -> KeyframeWindow:
@@ -184,10 +183,15 @@ class TrackerSuite(_Suite):
         results = [instance.track(f) for f in self.handed(instance, frames[:40])]
         instance.finish()
         assert [r.frame_index for r in results] == [f.index for f in frames[:40]]
-        poses = np.stack([r.world_T_cam for r in results])
+        reach = declared(instance, Tracker, "recovers_frames")
+        for i, res in enumerate(results):   # recovered: earlier frames, oldest first, within reach
+            back = [i - (res.frame_index - r.frame_index) for r in res.recovered]
+            assert all(0 <= b < i and i - b <= reach for b in back) and back == sorted(set(back)), \
+                f"frame {res.frame_index} recovers frames {[r.frame_index for r in res.recovered]} (reach {reach})"
+        poses = np.stack([r.world_T_cam for r in per_frame(results)])
         assert poses.shape == (40, 4, 4) and np.isfinite(poses).all()
         assert np.allclose(poses[:, 3], [0, 0, 0, 1])
-        kf_ids = [r.keyframe.keyframe_id for r in results if r.keyframe is not None]
+        kf_ids = [kf.keyframe_id for r in results for kf in r.keyframes()]
         assert len(kf_ids) >= 2 and kmap.ids() == kf_ids
 
     max_ate_m = 0.05  # on the 3 s, easy-motion small sequence (the tracked part must move > 0.1 m)
@@ -202,7 +206,7 @@ class TrackerSuite(_Suite):
         instance.start(ds.rig, kmap)
         results = [instance.track(f) for f in self.handed(instance, frames)]
         instance.finish()
-        ok = [r for r in results if r.ok]
+        ok = [r for r in per_frame(results) if r.ok]
         assert len(ok) >= 10, f"only {len(ok)} of {len(results)} frames tracked (ok=True)"
         ts = np.array([r.timestamp_ns for r in ok], np.int64)
         est = np.stack([r.world_T_cam for r in ok])

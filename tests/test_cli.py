@@ -69,6 +69,32 @@ def test_paper_command_runs_and_writes_the_contract_outputs(tmp_path, tmp_path_f
     assert rescored["depth"]["abs_rel"] == pytest.approx(metrics["depth"]["abs_rel"], abs=1e-3)  # mm PNGs
 
 
+def test_a_vio_runs_trajectory_file_scores_as_its_metrics(tmp_path, tmp_path_factory):
+    """The README's evaluate command on a gtsam_vio run's ``trajectory.txt`` gives the ATE of
+    its ``metrics.json``: the frames before the start are not in the file (they were identity
+    rows, scored 10x worse than the metrics said)."""
+    run_dir = tmp_path / "run"
+    out = smapkit("+tracker=gtsam_vio", "tracker.init_kf_parallax_deg=1.0", "tracker.init_min_span_s=1.0",
+                  "tracker.init_keyframes=10", "completer=interp", "mvs=planesweep", "dataset.width=160",
+                  "dataset.height=120", "dataset.duration_s=5", "evaluation.mesh_samples=20000",
+                  f"hydra.run.dir={run_dir}", env=_cache_env(tmp_path_factory))
+    assert out.returncode == 0, out.stderr[-3000:]
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    tr = metrics["trajectory"]
+    rows = [r for r in (run_dir / "trajectory.txt").read_text().splitlines() if r and not r.startswith("#")]
+    assert tr["frames_not_ok"] > 0, "the VIO started at once: this test needs frames before its start"
+    assert len(rows) == metrics["frames"] - tr["frames_not_ok"] == tr["matched"]
+    euroc = [r for r in (run_dir / "trajectory_euroc.csv").read_text().splitlines() if r and not r.startswith("#")]
+    assert len(euroc) == len(rows)
+    scored = subprocess.run([sys.executable, "-m", "smapkit.evaluate", "--trajectory", str(run_dir / "trajectory.txt"),
+                             "--gt-trajectory", str(run_dir / "groundtruth.txt"), "--align", "se3",
+                             "--out", str(tmp_path / "m.json")], capture_output=True, text=True, timeout=600)
+    assert scored.returncode == 0, scored.stderr[-3000:]
+    again = json.loads((tmp_path / "m.json").read_text())["trajectory"]
+    assert again["ate_rmse_m"] == pytest.approx(tr["ate_rmse_m"], rel=1e-6, abs=1e-6)
+    assert again["matched"] == tr["matched"]
+
+
 @pytest.fixture(scope="module")
 def toy_site(tmp_path_factory):
     """The toy plugin package installed (as a user would) into its own folder."""

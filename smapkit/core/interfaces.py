@@ -210,6 +210,10 @@ class Tracker(ABC):
     claims_accuracy: bool = True
     """False: the tracker suite does not score its poses."""
 
+    recovers_frames: int = 0
+    """How many frames back a result's ``TrackingResult.recovered`` may reach (0: it never
+    recovers frames). The pipeline keeps the scorer's ground truth of that many frames."""
+
     def start(self, rig: SensorRig, keyframe_map: KeyframeMap) -> None:
         """Called once before the first frame; keyframes go into ``keyframe_map``."""
         self.rig = rig
@@ -254,8 +258,8 @@ def keyframe_windows(dataset: Dataset, tracker: Tracker, selector: KeyframeSelec
         if max_frames is not None and i >= max_frames:
             break
         result = tracker.track(frame if ground_truth else handed_to(tracker, frame))
-        if result.keyframe is not None:
-            window = selector.select(keyframe_map, result.keyframe.keyframe_id)
+        for keyframe in result.keyframes():
+            window = selector.select(keyframe_map, keyframe.keyframe_id)
             if window is not None:
                 yield window
     tracker.finish()

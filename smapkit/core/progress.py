@@ -181,8 +181,7 @@ class RunProgress:
         if self._first_ns is None:
             self._first_ns = int(result.timestamp_ns)
             self._t0 = time.perf_counter()
-        if result.keyframe is not None:
-            self.keyframes += 1
+        self.keyframes += len(result.keyframes())
         sensor_s = (int(result.timestamp_ns) - self._first_ns) * 1e-9
         wall_s = time.perf_counter() - self._t0
         self.progress.update(1, keyframes=self.keyframes, mapped=self.mapped,

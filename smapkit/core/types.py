@@ -145,13 +145,26 @@ class Keyframe:
 
 @dataclass(frozen=True)
 class TrackingResult:
-    """What a tracker says about one frame. ``keyframe`` is set when it made one."""
+    """What a tracker says about one frame. ``keyframe`` is set when it made one.
+
+    ``recovered``: results of earlier frames whose pose the tracker could only give now, oldest
+    first, each replacing what was said of that frame before (``gtsam_vio``: the frames of its
+    start window, posed once it initialises). They may carry keyframes, made before this one;
+    :meth:`keyframes` lists them all. They reach back at most the tracker's
+    ``Tracker.recovers_frames`` frames (docs/architecture.md, "Tracking results").
+    """
 
     frame_index: int
     timestamp_ns: int
     world_T_cam: np.ndarray
     ok: bool = True
     keyframe: Keyframe | None = None
+    recovered: tuple["TrackingResult", ...] = ()
+
+    def keyframes(self) -> list[Keyframe]:
+        """The keyframes this result adds, oldest first: those of ``recovered``, then its own."""
+        made = [r.keyframe for r in self.recovered if r.keyframe is not None]
+        return made + ([self.keyframe] if self.keyframe is not None else [])
 
 
 @dataclass(frozen=True)
@@ -205,13 +218,28 @@ class Mesh:
 def without_ground_truth(item):
     """``item`` (a :class:`Frame`, :class:`Keyframe`, :class:`KeyframeWindow` or
     :class:`TrackingResult`) with ``gt_depth`` and ``gt_world_T_cam`` set to None (for a
-    window: of every keyframe; for a tracking result: of its keyframe). The one helper that
-    strips ground truth: what the pipeline, adaptation and the suites hand to plugins."""
+    window: of every keyframe; for a tracking result: of its keyframes, recovered ones too).
+    The one helper that strips ground truth: what the pipeline, adaptation and the suites
+    hand to plugins."""
     if isinstance(item, KeyframeWindow):
         return KeyframeWindow(without_ground_truth(item.reference),
                               tuple(without_ground_truth(s) for s in item.sources))
     if isinstance(item, TrackingResult):
-        return item if item.keyframe is None else replace(item, keyframe=without_ground_truth(item.keyframe))
+        if item.keyframe is None and not item.recovered:
+            return item
+        return replace(item, keyframe=None if item.keyframe is None else without_ground_truth(item.keyframe),
+                       recovered=tuple(without_ground_truth(r) for r in item.recovered))
     if item.gt_depth is None and item.gt_world_T_cam is None:
         return item
     return replace(item, gt_depth=None, gt_world_T_cam=None)
+
+
+def per_frame(results: list[TrackingResult]) -> list[TrackingResult]:
+    """One result a frame, in frame order, as a run keeps them: a ``recovered`` result
+    replaces the one said of its frame before."""
+    final: dict[int, TrackingResult] = {}
+    for res in results:
+        for earlier in res.recovered:
+            final[earlier.frame_index] = earlier
+        final[res.frame_index] = res
+    return [final[i] for i in sorted(final)]

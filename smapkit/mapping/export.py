@@ -4,7 +4,7 @@
 beside the contract outputs (``mesh.ply``, ``trajectory.txt``, ``keyframes/``)::
 
     mesh.obj, mesh.glb         the mesh (vertex colours kept) for Blender, MeshLab, web viewers
-    trajectory_euroc.csv       the estimate in EuRoC's ASL csv (``#timestamp [ns],p_RS_R_x [m],...``)
+    trajectory_euroc.csv       the frames tracked ok in EuRoC's ASL csv (``#timestamp [ns],p_RS_R_x [m],...``)
     groundtruth.txt            the dataset's ground-truth camera poses (TUM), when it has some
     keyframes/depth/<ts>.npy   each keyframe's MVS depth, HxW float32 metres (0 = invalid),
                                beside the 16-bit millimetre PNG of the same name
@@ -226,17 +226,18 @@ def plot_trajectory_png(path: str | Path, estimate: tuple[np.ndarray, np.ndarray
 
 # --------------------------------------------------------------------------- the run
 
-def write_run_exports(output_dir: str | Path, result, dataset) -> list[Path]:
+def write_run_exports(output_dir: str | Path, result, dataset, align: str = "se3") -> list[Path]:
     """Write every export of a finished run (see the module docs); returns the files written.
 
     Args:
-        result: the :class:`smapkit.mapping.results.RunResult`.
+        result: the :class:`smapkit.mapping.results.RunResult`; the trajectory files and
+            picture hold its frames tracked ``ok`` (:meth:`RunResult.tracked_trajectory`).
         dataset: the run's dataset (ground truth and gravity direction, when it has them).
+        align: how ``trajectory.png`` aligns the estimate, as ``metrics.json`` scores it.
     """
     out = Path(output_dir)
     written: list[Path] = []
-    ts = np.asarray(result.timestamps_ns, np.int64)
-    poses = np.asarray(result.world_T_cam, np.float64).reshape(-1, 4, 4)
+    ts, poses = result.tracked_trajectory()
     write_euroc_trajectory(out / "trajectory_euroc.csv", ts, poses)
     written.append(out / "trajectory_euroc.csv")
     gt = dataset.groundtruth_trajectory()
@@ -254,6 +255,6 @@ def write_run_exports(output_dir: str | Path, result, dataset) -> list[Path]:
     gravity = np.asarray(getattr(dataset.rig, "gravity_world", (0.0, 0.0, -9.81)), np.float64)
     up = -gravity if np.linalg.norm(gravity) > 0 else np.array([0.0, 0.0, 1.0])
     render_mesh_png(out / "mesh.png", mesh, up)
-    plot_trajectory_png(out / "trajectory.png", (ts, poses), gt, up)
+    plot_trajectory_png(out / "trajectory.png", (ts, poses), gt, up, align=align)
     written += [out / "mesh.png", out / "trajectory.png"]
     return written

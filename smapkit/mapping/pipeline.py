@@ -206,11 +206,10 @@ class Pipeline(StageSteps):
     def _run_sequential(self) -> None:
         for frame in self._frames():
             res = self._track(frame)
-            if res is None or res.keyframe is None:
-                continue
-            mapped = self._dense_depth(self._keyframe_item(res.keyframe))
-            if mapped is not None:
-                self._fuse(mapped)
+            for keyframe in ([] if res is None else res.keyframes()):
+                mapped = self._dense_depth(self._keyframe_item(keyframe))
+                if mapped is not None:
+                    self._fuse(mapped)
 
     def _worker(self, name: str, inbox: queue.Queue, step, outbox: queue.Queue | None) -> threading.Thread:
         def loop():
@@ -292,12 +291,11 @@ class Pipeline(StageSteps):
                     if self._stop.is_set() or self._failed.is_set():
                         break
                     res = self._track(frame)
-                    if res is None or res.keyframe is None:
-                        continue
-                    item = self._keyframe_item(res.keyframe)
-                    drop = self.backlog_policy == "drop_oldest" and not isinstance(item, MappedKeyframe)
-                    self._put(to_depth, item, drop_oldest=drop)
-                    self._backlog["max_depth_queue"] = max(self._backlog["max_depth_queue"], to_depth.qsize())
+                    for keyframe in ([] if res is None else res.keyframes()):
+                        item = self._keyframe_item(keyframe)
+                        drop = self.backlog_policy == "drop_oldest" and not isinstance(item, MappedKeyframe)
+                        self._put(to_depth, item, drop_oldest=drop)
+                        self._backlog["max_depth_queue"] = max(self._backlog["max_depth_queue"], to_depth.qsize())
             except KeyboardInterrupt:
                 self._keyboard_interrupt()
         except BaseException:

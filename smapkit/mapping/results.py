@@ -87,6 +87,8 @@ class RunResult:
     mapped: list[MappedKeyframe] = field(default_factory=list)
     keyframes_total: int = 0
     frames_read: int = 0
+    recovered_frames: int = 0               # rows a later TrackingResult.recovered replaced
+    recovered_ignored: int = 0              # recovered results of no known frame, or not rigid
     mesh: Mesh | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
@@ -100,6 +102,14 @@ class RunResult:
     @property
     def frames(self) -> int:
         return len(self.timestamps_ns)
+
+    def tracked_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(timestamps_ns (M,), world_T_cam (M, 4, 4))`` of the frames tracked ``ok``: what
+        ``trajectory.txt`` and ``trajectory_euroc.csv`` hold and what ``metrics.json`` scores."""
+        ts = np.asarray(self.timestamps_ns, np.int64)
+        poses = np.asarray(self.world_T_cam, np.float64).reshape(-1, 4, 4)
+        ok = np.asarray(self.tracking_ok, bool) if len(self.tracking_ok) == len(ts) else np.ones(len(ts), bool)
+        return ts[ok], poses[ok]
 
     @property
     def sensor_duration_s(self) -> float:

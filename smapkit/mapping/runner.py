@@ -115,8 +115,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     if result.faults.get("total"):
         log.warning("stage failures: %s", ", ".join(f"{g}: {n}" for g, n in result.faults["counts"].items()))
 
-    write_tum_trajectory(output_dir / "trajectory.txt", np.asarray(result.timestamps_ns),
-                         np.asarray(result.world_T_cam).reshape(-1, 4, 4))
+    write_tum_trajectory(output_dir / "trajectory.txt", *result.tracked_trajectory())
     if result.mesh is not None:
         write_mesh_ply(output_dir / "mesh.ply", result.mesh)
     extra = {"resumed_from": str(resume.run_dir), "restored_keyframes": len(resume.restored),
@@ -130,7 +129,8 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     metrics = _metrics(cfg, stages["dataset"], result, {}, names, score_it=False, tracker=stages["tracker"]) | extra
     write_metrics_json(output_dir / "metrics.json", metrics)
     try:
-        write_run_exports(output_dir, result, stages["dataset"])  # OBJ/GLB, EuRoC csv, .npy, pictures
+        write_run_exports(output_dir, result, stages["dataset"],   # OBJ/GLB, EuRoC csv, .npy, pictures
+                          align=trajectory_alignment(cfg, stages["tracker"]))
     except Exception:
         if crash is None:
             raise
@@ -177,6 +177,15 @@ def _render_fused_depth(result: RunResult, fuser, keyframes_dir: Path) -> dict[i
     return fused
 
 
+def trajectory_alignment(cfg: DictConfig, tracker=None) -> str:
+    """The alignment a run scores its trajectory with: ``evaluation.trajectory_align``, or Sim3
+    for a tracker that declares ``scale_observable = False`` while that is the default se3."""
+    align = str(cfg.evaluation.trajectory_align)
+    if tracker is not None and align == "se3" and not declared(tracker, Tracker, "scale_observable"):
+        return "sim3"
+    return align
+
+
 def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[int, np.ndarray],
              names: dict[str, str], score_it: bool = True, tracker=None) -> dict:
     """The metrics of a run. A tracker may add ``stats()`` (its state counts, under
@@ -202,16 +211,14 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         views = [(k.timestamp_ns, k.camera, m.gt_world_T_cam, m.gt_depth) for k, m in zip(kfs, result.mapped)]
         records = [KeyframeRecord(k.timestamp_ns, m.prediction.depth, k.world_T_cam, k.camera,
                                   fused.get(k.timestamp_ns)) for k, m in zip(kfs, result.mapped)]
-        ok = np.asarray(result.tracking_ok, bool) if len(result.tracking_ok) == result.frames else \
-            np.ones(result.frames, bool)
-        trajectory = (np.asarray(result.timestamps_ns, np.int64)[ok],
-                      np.asarray(result.world_T_cam).reshape(-1, 4, 4)[ok]) if ok.any() else None
-        if tracker is not None and not declared(tracker, Tracker, "scale_observable") and \
-                str(cfg.evaluation.trajectory_align) == "se3":
-            cfg = OmegaConf.merge(cfg, {"evaluation": {"trajectory_align": "sim3"}})
+        trajectory = result.tracked_trajectory()
+        not_ok = result.frames - len(trajectory[0])
+        trajectory = trajectory if len(trajectory[0]) else None
+        cfg = OmegaConf.merge(cfg, {"evaluation": {"trajectory_align": trajectory_alignment(cfg, tracker)}})
         metrics.update(score(cfg, dataset, views, trajectory, records, result.mesh))
-        if "trajectory" in metrics and not ok.all():
-            metrics["trajectory"]["frames_not_ok"] = int((~ok).sum())
+        if "trajectory" in metrics:
+            metrics["trajectory"]["frames_not_ok"] = int(not_ok)
+            metrics["trajectory"]["frames_recovered"] = int(result.recovered_frames)
     timing = {k: round(v, 3) for k, v in result.timings_ms.items()}
     if isinstance(tracker, StageTiming):
         timing.update({k: round(v, 3) for k, v in tracker.stage_timing_ms().items() if k not in timing})

@@ -66,7 +66,8 @@ class StageSteps:
         self._fusions = 0
         # the scorer's ground truth: of the last frames read, and per keyframe until it is mapped
         self._recent_truth: deque[tuple[int, np.ndarray | None, np.ndarray | None]] = \
-            deque(maxlen=TRUTH_LOOKBACK)
+            deque(maxlen=TRUTH_LOOKBACK + max(0, int(declared(tracker, Tracker, "recovers_frames"))))
+        self._row_of_frame: dict[int, int] = {}   # frame index -> its row in the trajectory
         self._truth: dict[int, tuple[np.ndarray | None, np.ndarray | None]] = {}
 
     def _call(self, group: str, fn: Callable[[], Any], where: dict,
@@ -114,14 +115,24 @@ class StageSteps:
                                  lambda r: None if is_rigid(r.world_T_cam) else "returned a non-rigid pose")
         if not ok:
             return None
-        if res.keyframe is not None:
-            self._truth[res.keyframe.keyframe_id] = self._truth_of(res.keyframe)
-            res = without_ground_truth(res)
+        for keyframe in res.keyframes():
+            self._truth[keyframe.keyframe_id] = self._truth_of(keyframe)
+        res = without_ground_truth(res)
+        for earlier in res.recovered:   # frames posed only now: their rows are replaced
+            row = self._row_of_frame.get(earlier.frame_index)
+            if row is None or not is_rigid(earlier.world_T_cam):
+                self.result.recovered_ignored += 1
+                continue
+            self.result.world_T_cam[row] = np.asarray(earlier.world_T_cam, np.float64)
+            self.result.tracking_ok[row] = bool(earlier.ok)
+            self.result.recovered_frames += 1
+        self._row_of_frame[res.frame_index] = len(self.result.timestamps_ns)
+        if len(self._row_of_frame) > self._recent_truth.maxlen:
+            del self._row_of_frame[next(iter(self._row_of_frame))]
         self.result.timestamps_ns.append(res.timestamp_ns)
         self.result.world_T_cam.append(np.asarray(res.world_T_cam, np.float64))
         self.result.tracking_ok.append(bool(res.ok))
-        if res.keyframe is not None:
-            self.result.keyframes_total += 1
+        self.result.keyframes_total += len(res.keyframes())
         for ob in self.observers:
             ob.on_tracked(res)
         return res

@@ -513,3 +513,54 @@ def test_a_tracker_that_does_not_declare_reads_ground_truth_gets_frames_without_
     assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in reference.mapped]
     for a, b in zip(res.mapped, reference.mapped):     # scored as before: the pipeline kept the truth
         assert a.gt_depth is b.gt_depth and np.array_equal(a.gt_world_T_cam, b.gt_world_T_cam)
+
+
+class _LateStart(_PlainTracker):
+    """tracker=groundtruth's results, but the first ``late`` frames are reported not ok and
+    given only at frame ``late`` as ``recovered`` (a start posed once it initialises)."""
+
+    recovers_frames = 30
+
+    def __init__(self, late=20):
+        super().__init__()
+        self.late, self.held, self.map = late, [], None
+
+    def start(self, rig, keyframe_map):
+        from smapkit.core.interfaces import KeyframeMap
+        self.map = keyframe_map
+        self.inner.start(rig, KeyframeMap(keep_ground_truth=False))   # its keyframes reach the map late
+
+    def track(self, frame):
+        res = super().track(frame)
+        for kf in res.keyframes():
+            if frame.index >= self.late:
+                self.map.add(kf)
+        if frame.index < self.late:
+            self.held.append(res)
+            return dataclasses.replace(res, world_T_cam=np.eye(4), ok=False, keyframe=None)
+        if frame.index == self.late:
+            for kf in (r.keyframe for r in self.held if r.keyframe is not None):
+                self.map.add(kf)
+            res = dataclasses.replace(res, recovered=tuple(self.held))
+        return res
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_recovered_frames_replace_their_rows_and_their_keyframes_are_mapped(parallel, reference):
+    res = _fast(parallel, tracker=_LateStart(20)).run()
+    assert res.recovered_frames == 20 and res.recovered_ignored == 0
+    assert all(res.tracking_ok) and res.frames == 60
+    np.testing.assert_array_equal(np.stack(res.world_T_cam), np.stack(reference.world_T_cam))
+    assert res.keyframes_total == reference.keyframes_total
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in reference.mapped]
+    for a, b in zip(res.mapped, reference.mapped):   # the scorer kept the truth of the late keyframes
+        assert a.gt_depth is b.gt_depth and np.array_equal(a.gt_world_T_cam, b.gt_world_T_cam)
+        np.testing.assert_allclose(a.prediction.depth, b.prediction.depth, atol=1e-4)
+
+
+def test_a_recovered_frame_beyond_the_declared_reach_is_counted_not_applied():
+    tracker = _LateStart(20)
+    tracker.recovers_frames = 5      # it reaches 20 back: the pipeline no longer knows those rows
+    res = _fast(False, tracker=tracker).run()
+    assert res.recovered_frames + res.recovered_ignored == 20 and res.recovered_ignored > 0
+    assert sum(res.tracking_ok) == 60 - res.recovered_ignored

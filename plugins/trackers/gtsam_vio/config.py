@@ -72,6 +72,19 @@ class GtsamVioConfig:
     """After this long of unobservable windows the best window solve is taken anyway (logged)."""
     init_failed_solve_ratio: float = 1.5
     """A window solve ending above this multiple of the lowest error counts as failed."""
+    recover_start: bool = False
+    """Once a moving start initialises, the frames of its window are posed and reported in
+    ``TrackingResult.recovered`` (keyframes at their optimised poses, and mapped; the frames
+    between them interpolated) instead of staying ``ok=False``: the map and the trajectory
+    begin with the window's first keyframe, seconds before the start. Off by default, by
+    measurement: the window's shape is right (Sim3 ATE 2 mm on the default sequence) but its
+    scale is not yet (12 % small; the sliding window needs ~3.5 s more to reach 1 %), and
+    mapping it lowered the default room's mesh F from 0.363 to 0.121 (ATE 3.9 -> 7.0 cm)."""
+    recover_max_frames: int = 200
+    """At most this many frames back are recovered (10 s at 20 Hz; the pipeline keeps the
+    scorer's ground truth of as many frames)."""
+    init_accel_bias_sigma: float = 0.1
+    """Prior standard deviation of the accelerometer bias in the moving-start window, m/s^2."""
     init_scale_refinements: int = 5
     """Steps of a 1-D search from the best of those hypotheses (parabola in log scale, or the
     range doubled past an end)."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -60,7 +61,7 @@ class StartMixin:
             self.init_kfs = []
             return self._not_ok(frame)
         if not self.init_kfs:
-            self.init_kfs.append((KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
+            self.init_kfs.append((KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame))
             self.next_kf += 1
             return self._not_ok(frame)
         last, _ = self.init_kfs[-1]
@@ -74,7 +75,7 @@ class StartMixin:
         f = self.K[0, 0]
         if (par < f * np.radians(cfg.init_kf_parallax_deg) and dt < cfg.kf_max_interval_s) or dt < cfg.kf_min_interval_s:
             return self._not_ok(frame)
-        self.init_kfs.append((KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame.index))
+        self.init_kfs.append((KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy()), frame))
         self.next_kf += 1
         span = (t - self.init_kfs[0][0].t_ns) * 1e-9
         if len(self.init_kfs) < cfg.init_keyframes or span < cfg.init_min_span_s:
@@ -212,7 +213,8 @@ class StartMixin:
                 prior = None
                 if i == 0:   # the gauge (VIO: yaw and position; VO: the whole pose)
                     rot = 0.05 if self.inertial else 1e-3
-                    prior = {"pose": np.array([rot] * 3 + [1e-3] * 3), "velocity": 2.0, "bias": (0.1, 0.01)}
+                    prior = {"pose": np.array([rot] * 3 + [1e-3] * 3), "velocity": 2.0,
+                             "bias": (cfg.init_accel_bias_sigma, 0.01)}
                 motion = None
                 if not self.inertial and i > 0:
                     motion = (np.linalg.inv(states[i - 1].world_T_body) @ states[i].world_T_body, 0.2, 1.0)
@@ -282,6 +284,7 @@ class StartMixin:
             for tid, uv in zip(k.ids.tolist(), k.uv):
                 if not self.backend.has_landmark(tid):
                     self.track_obs.setdefault(tid, {})[k.kf_id] = uv
+        recovered = self._recover_window(kfs) if cfg.recover_start else ()
         self.counts["moving_initialisations"] += 1
         kf = KeyframeTracks(last.kf_id, last.t_ns, tracks.ids.copy(), tracks.uv.copy())
         log.info("tracker=%s: moving initialisation at frame %d over %d keyframes (%d landmarks%s)", self.name,
@@ -289,10 +292,39 @@ class StartMixin:
                  f", linear scale {al.scale:.3f}, kept x{best[1]:.2f}, |g| free {al.gravity_norm_free:.2f}"
                  if self.inertial else "")
         self.init_kfs = []
-        return self._start_tracking(frame, last.t_ns, kf, tracks)
+        return replace(self._start_tracking(frame, last.t_ns, kf, tracks), recovered=recovered)
+
+    def _recover_window(self, kfs: list[KeyframeTracks]) -> tuple[TrackingResult, ...]:
+        """The frames of the solved start window before its last keyframe, posed now (they were
+        reported ``ok=False``): its keyframes at their optimised poses, in the map at
+        ``map_keyframe_distance`` like any keyframe, and the frames between them interpolated
+        (linear position, slerp); oldest first. Frames before the window stay not ok."""
+        from smapkit.datasets.poses import interpolate_poses
+
+        frame_of = {k.kf_id: f for k, f in self.init_kfs}
+        live = set(self.backend.window_kfs)
+        kfs = [k for k in kfs if k.kf_id in live]   # a window longer than the backend's lost its oldest
+        times = np.array([k.t_ns for k in kfs], np.int64)
+        poses = np.stack([self.backend.state(k.kf_id).world_T_body @ self.imu_T_cam for k in kfs])
+        by_index = {frame_of[k.kf_id].index: (k, poses[i]) for i, k in enumerate(kfs[:-1]) if k.kf_id in frame_of}
+        todo = [(index, ts, t) for index, ts, t in self.unposed if kfs[0].t_ns <= t < kfs[-1].t_ns]
+        between = interpolate_poses(np.array([t for _, _, t in todo], np.int64), times, poses, max_gap_ns=2 ** 62)
+        out = []
+        for (index, ts, _), pose in zip(todo, between):
+            keyframe = None
+            if index in by_index:
+                k, pose = by_index[index]
+                keyframe = self._maybe_map_keyframe(frame_of[k.kf_id], k, pose)
+            if pose is not None and np.isfinite(pose).all():
+                out.append(TrackingResult(index, ts, np.array(pose, np.float64), ok=True, keyframe=keyframe))
+        self.unposed.clear()
+        self.counts["recovered_frames"] += len(out)
+        self.counts["frames_not_ok"] -= len(out)
+        return tuple(out)
 
     def _start_tracking(self, frame: Frame, t: int, kf: KeyframeTracks, tracks) -> TrackingResult:
         self.initialised = True
+        self.unposed.clear()
         if self.counts["initialised_at_frame"] < 0:
             self.counts["initialised_at_frame"] = int(frame.index)
         self.counts["initialisations"] += 1

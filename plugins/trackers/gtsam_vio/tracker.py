@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 
 import numpy as np
 
@@ -69,6 +70,7 @@ class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
         if not self.inertial:
             self.trajectory_align = "sim3"
             self.scale_observable = False
+        self.recovers_frames = int(self.config.recover_max_frames) if self.config.recover_start else 0
         self.counts: dict[str, int] = {}
         self.timing_ms: dict[str, list[float]] = {"backend": [], "frontend": [], "initialisation": []}
 
@@ -82,7 +84,7 @@ class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
                        "timestamp_gaps": 0, "timestamp_backwards": 0, "imu_gaps": 0,
                        "bad_imu_samples": 0, "frames_without_imu": 0, "bad_images": 0,
                        "bad_calibration": 0, "static_initialisations": 0, "moving_initialisations": 0,
-                       "init_attempts": 0, "init_sfm_failures": 0}
+                       "init_attempts": 0, "init_sfm_failures": 0, "recovered_frames": 0}
         self.timing_ms = {"backend": [], "frontend": [], "initialisation": []}
         self.disabled = False
         self.initialised = False
@@ -91,6 +93,7 @@ class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
         self.still_tracks: list = []           # (t, ids, uv) of the still frames of the last window
         self.last_pose = np.eye(4)
         self.last_frame_t: int | None = None
+        self.unposed: deque = deque(maxlen=max(1, self.recovers_frames))   # (index, ts, IMU t) before a start
         cam = rig.camera
         problem = calibration_problem(rig, self.inertial)
         if self.inertial and rig.imu_noise is None:
@@ -270,6 +273,7 @@ class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
         self.timing_ms["frontend"].append((time.perf_counter() - t0) * 1e3)
         self._update_still(tracks, t, prev_t)
         if not self.initialised:
+            self.unposed.append((frame.index, frame.timestamp_ns, t))
             return self._initialise(frame, t, prev_t, tracks)
         return self._tracking(frame, t, prev_t, tracks)
 

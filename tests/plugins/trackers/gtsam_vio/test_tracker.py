@@ -30,6 +30,44 @@ class TestGtsamVo(TrackerSuite):
     plugin = "gtsam_vo"
 
 
+class TestGtsamVioRecoveringItsStart(TrackerSuite):
+    """The suite with ``recover_start``: results carry the start window's frames."""
+
+    plugin = "gtsam_vio"
+
+    @pytest.fixture
+    def instance(self):
+        return GtsamVioTracker(dataclasses.replace(SHORT_INIT, recover_start=True))
+
+
+def test_a_recovered_start_poses_the_window_frames_and_maps_its_keyframes_first():
+    from smapkit.core.types import per_frame
+    from smapkit.evaluation.trajectory import ate
+
+    frames, _ = small_sequence()
+    tracker = GtsamVioTracker(dataclasses.replace(SHORT_INIT, recover_start=True))
+    results, kmap = _run(tracker, frames)
+    start = next(r for r in results if r.ok)
+    assert start.recovered and not any(r.recovered for r in results if r is not start)
+    back = [r.frame_index for r in start.recovered]
+    assert back == sorted(back) and back[-1] < start.frame_index and all(r.ok for r in start.recovered)
+    # the window's keyframes went into the map before the start frame's, in time order
+    made = [kf.keyframe_id for r in results for kf in r.keyframes()]
+    assert kmap.ids() == made and len([r for r in start.recovered if r.keyframe is not None]) >= 1
+    times = [kmap.get(i).timestamp_ns for i in kmap.ids()]
+    assert times == sorted(times)
+    # the recovered frames have the window's shape: Sim3 ATE against the ground truth of a few mm
+    ts = np.array([r.timestamp_ns for r in start.recovered], np.int64)
+    est = np.stack([r.world_T_cam for r in start.recovered])
+    gt = np.stack([frames[r.frame_index].gt_world_T_cam for r in start.recovered])
+    assert ate(ts, est, ts, gt, align="sim3")["ate_rmse_m"] < 0.01
+    final = per_frame(results)
+    assert [r.frame_index for r in final] == [f.index for f in frames]
+    assert sum(r.ok for r in final) == sum(r.ok for r in results) + len(start.recovered)
+    assert tracker.stats()["frames_not_ok"] == sum(not r.ok for r in final)
+    assert tracker.stats()["recovered_frames"] == len(start.recovered)
+
+
 def _run(tracker, frames, rig=None):
     _, ds = small_sequence()
     kmap = KeyframeMap()
