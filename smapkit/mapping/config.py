@@ -61,6 +61,18 @@ OmegaConf.register_new_resolver("smapkit_dirname", job_dirname, replace=True)
 
 
 @dataclass
+class ThreadOptions:
+    """CPU threads of the libraries' own pools, set once at the start of a run, process-wide
+    (:func:`smapkit.core.devices.set_thread_budget`; ``metrics.json`` ``threads`` gives the
+    effective counts). None leaves the library's default (torch: ``OMP_NUM_THREADS`` or the
+    cores; OpenCV and Open3D: the cores). GTSAM runs on the calling thread."""
+
+    torch: Optional[int] = None    # torch.set_num_threads: intra-op threads of the networks
+    opencv: Optional[int] = None   # cv2.setNumThreads: OpenCV's pool (image work, gtsam_vio's frontend)
+    open3d: Optional[int] = None   # open3d.utility.set_max_threads: Open3D's TBB pool (fuser=open3d)
+
+
+@dataclass
 class PipelineOptions:
     """How the stages run."""
 
@@ -75,6 +87,7 @@ class PipelineOptions:
     backlog: str = "wait"          # depth queue full: wait (tracking waits) or drop_oldest (live use)
     grace_s: float = 20.0          # after SIGINT/SIGTERM/SIGHUP, seconds to map the queued keyframes
     checkpoint_every: int = 0      # checkpoint map and trajectory every N fused keyframes (0: off)
+    threads: ThreadOptions = field(default_factory=ThreadOptions)  # thread pools per library
 
 
 @dataclass

@@ -156,6 +156,7 @@ class Pipeline(StageSteps):
                 return
             if self._stop.is_set() or (self.max_frames is not None and i >= self.max_frames):
                 return
+            self._read_at.append((frame.index, time.perf_counter()))  # frame-to-map latency
             yield frame
 
     def run(self) -> RunResult:

@@ -95,6 +95,7 @@ class RunResult:
     faults: dict = field(default_factory=dict)
     backlog: dict = field(default_factory=dict)
     peak_rss_mb: float = 0.0
+    latency_s: list[float] = field(default_factory=list)  # per fused keyframe: frame read -> integrated
     error: BaseException | None = None      # what ended the run early (also raised by run())
 
     @property

@@ -68,6 +68,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     _seed_everything(int(cfg.seed))
+    threads = _thread_budget(cfg)
     built = {g: build_stage(cfg, g, registry) for g in GROUPS}
     names = {g: name for g, (name, _) in built.items()}
     stages = {g: instance for g, (_, instance) in built.items()}
@@ -124,6 +125,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
              "resume_max_pose_change_m": resume.check_trajectory(result)} if resume else {}
     if checkpointer is not None:
         extra["checkpoints"] = checkpointer.count
+    extra["threads"] = threads
     if crash is not None:
         extra["error"] = f"{type(crash).__name__}: {crash}"
     # counts and timing first (cheap), so a second kill during scoring still leaves a metrics.json
@@ -222,6 +224,11 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         timing["fps"] = round(result.frames / result.wall_s, 3)
         timing["realtime_factor"] = round(result.sensor_duration_s / result.wall_s, 4)
     metrics["timing_ms"] = timing
+    if result.latency_s:
+        latency = np.asarray(result.latency_s, np.float64)
+        metrics["latency"] = {"p50_s": round(float(np.percentile(latency, 50)), 4),
+                              "p95_s": round(float(np.percentile(latency, 95)), 4),
+                              "max_s": round(float(latency.max()), 4), "keyframes": int(latency.size)}
     metrics["wall_s"] = round(result.wall_s, 3)
     return metrics
 
@@ -289,6 +296,14 @@ def evaluate_run_dir(run_dir: Path, registry: Registry | None = None) -> dict:
                "keyframes": len(records)}
     metrics.update(score(cfg, dataset, list(views.values()), trajectory, records, mesh))
     return metrics
+
+
+def _thread_budget(cfg: DictConfig) -> dict:
+    """Apply ``pipeline.threads`` once, at the start of the run; the effective counts."""
+    from smapkit.core.devices import set_thread_budget
+
+    budget = cfg.pipeline.get("threads") or {}
+    return set_thread_budget(budget.get("torch"), budget.get("opencv"), budget.get("open3d"))
 
 
 def _seed_everything(seed: int) -> None:

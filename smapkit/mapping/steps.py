@@ -14,6 +14,7 @@ taken here from the dataset's frame that became the keyframe, carried to the key
 """
 from __future__ import annotations
 
+import time
 from collections import deque
 from dataclasses import replace
 from typing import Any, Callable
@@ -68,6 +69,10 @@ class StageSteps:
         self._recent_truth: deque[tuple[int, np.ndarray | None, np.ndarray | None]] = \
             deque(maxlen=TRUTH_LOOKBACK)
         self._truth: dict[int, tuple[np.ndarray | None, np.ndarray | None]] = {}
+        # frame-to-map latency: when the last frames were read (the pipeline's frame iterator
+        # adds them), and for each keyframe sent to the depth stage, in order, its frame's time
+        self._read_at: deque[tuple[int, float]] = deque(maxlen=TRUTH_LOOKBACK)
+        self._queued_at: deque[tuple[int, float]] = deque()
 
     def _call(self, group: str, fn: Callable[[], Any], where: dict,
               check: Callable[[Any], str | None] | None = None) -> tuple[bool, Any]:
@@ -130,6 +135,8 @@ class StageSteps:
         """What goes down the queues for a new keyframe: its id, or a restored keyframe."""
         prediction = self.restored.get(keyframe.timestamp_ns)
         if prediction is None:
+            read_at = next((t for index, t in reversed(self._read_at) if index == keyframe.frame_index), None)
+            self._queued_at.append((keyframe.keyframe_id, read_at))
             return keyframe.keyframe_id
         gt_pose, gt_depth = self._truth.pop(keyframe.keyframe_id, (None, None))
         return MappedKeyframe(keyframe, (), None, None, prediction, restored=True,
@@ -183,6 +190,7 @@ class StageSteps:
                                                                          confidence=mapped.prediction.confidence), where)
             if not ok:
                 return
+            self._note_latency(mapped)
         mapped = replace(mapped, keyframe=replace(kf, image=None), sparse_depth=None, prior=None,
                          prediction=replace(mapped.prediction, confidence=None))  # what outputs need
         self.result.mapped.append(mapped)
@@ -199,3 +207,14 @@ class StageSteps:
             if ok:
                 for ob in self.observers:
                     ob.on_mesh(mesh)
+
+    def _note_latency(self, mapped: MappedKeyframe) -> None:
+        """Seconds from reading a keyframe's frame to the end of its integration. Keyframes
+        reach fusion in the order they were queued; the ones before it that did not (dropped,
+        failed, no window) leave the queue here."""
+        while self._queued_at and not mapped.restored:
+            keyframe_id, read_at = self._queued_at.popleft()
+            if keyframe_id == mapped.keyframe.keyframe_id:
+                if read_at is not None:
+                    self.result.latency_s.append(time.perf_counter() - read_at)
+                return

@@ -37,6 +37,8 @@ def test_compose_default_and_plus_override():
     assert cfg.pipeline.parallel is True
     cfg2 = compose_config(["+tracker=groundtruth", "+mvs=planesweep", "mvs.num_planes=8"])
     assert cfg2.mvs.num_planes == 8
+    cfg3 = compose_config(["pipeline.threads.torch=2", "pipeline.threads.opencv=null"])
+    assert cfg3.pipeline.threads.torch == 2 and cfg3.pipeline.threads.opencv is None
 
 
 def test_bad_key_or_value_is_one_line_naming_it():

@@ -47,6 +47,9 @@ def test_parallel_and_sequential_give_the_same_map():
     assert len(seq.mesh.vertices) == len(par.mesh.vertices) > 0
     for stage in ["tracking", "selection", "completion", "mvs", "fusion"]:
         assert seq.timings_ms[stage] > 0 and par.timings_ms[stage] > 0
+    for res in (seq, par):   # frame-to-map latency: one per fused keyframe, within the run
+        assert len(res.latency_s) == len(res.mapped)
+        assert all(0 <= s < res.wall_s for s in res.latency_s)
 
 
 class _Exploding(MVSNet):
@@ -261,6 +264,7 @@ def test_backlog_wait_loses_nothing_and_drop_oldest_counts_drops(reference):
     dropping = _fast(fuser=fuser, backlog="drop_oldest", observers=[OpenAtTheEnd()]).run()
     assert dropping.backlog["policy"] == "drop_oldest" and dropping.backlog["dropped_keyframes"] > 0
     assert len(dropping.mapped) < len(reference.mapped)
+    assert len(dropping.latency_s) == len(dropping.mapped)   # dropped keyframes have no latency
     fuser = _GatedFuser()
     waiting = _fast(fuser=fuser)
     opener = _open_when(lambda: waiting._backlog["waits"] > 0, fuser.gate)

@@ -14,7 +14,7 @@ SMALL = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=
 
 def _accuracy(metrics: dict) -> dict:
     """Every score of metrics.json (not timing, wall time or memory, which vary)."""
-    return {k: v for k, v in metrics.items() if k not in ("timing_ms", "wall_s", "memory", "backlog")}
+    return {k: v for k, v in metrics.items() if k not in ("timing_ms", "wall_s", "memory", "backlog", "latency")}
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +38,31 @@ def test_sequential_runs_are_bit_identical(two_runs):
     assert _accuracy(m1) == _accuracy(m2)
     assert _accuracy(json.loads((a / "metrics.json").read_text())) == _accuracy(json.loads((b / "metrics.json").read_text()))
     assert {"trajectory", "depth", "depth_fused", "mesh"} <= set(m1)
+
+
+def test_metrics_give_the_frame_to_map_latency_and_the_thread_counts(two_runs):
+    (m1, m2), (a, _) = two_runs
+    for m in (m1, json.loads((a / "metrics.json").read_text())):
+        lat = m["latency"]
+        assert lat["keyframes"] == m["mapped_keyframes"]
+        assert 0 <= lat["p50_s"] <= lat["p95_s"] <= lat["max_s"] < m["wall_s"]
+        assert set(m["threads"]) == {"torch", "opencv", "open3d", "cpus"}
+        assert all(isinstance(n, int) and n >= 1 for n in m["threads"].values())
+
+
+def test_metrics_summarise_latency_and_carry_the_backlog_drops():
+    from smapkit.mapping.results import RunResult
+    from smapkit.mapping.runner import _metrics
+
+    cfg = compose_config(["evaluation.enabled=false"])
+    backlog = {"policy": "drop_oldest", "waits": 0, "wait_s": 0.0, "dropped_keyframes": 3, "dropped_on_stop": 0,
+               "max_depth_queue": 4, "abandoned_in_progress": 0}
+    result = RunResult(timestamps_ns=[0, 10**9], world_T_cam=[np.eye(4)] * 2, tracking_ok=[True] * 2,
+                       wall_s=2.0, backlog=backlog, latency_s=[0.4, 0.1, 0.2, 0.3, 1.0])
+    metrics = _metrics(cfg, None, result, {}, {"dataset": "synthetic"})
+    assert metrics["backlog"]["dropped_keyframes"] == 3
+    assert metrics["latency"] == {"p50_s": 0.3, "p95_s": 0.88, "max_s": 1.0, "keyframes": 5}
+    assert "latency" not in _metrics(cfg, None, RunResult(), {}, {"dataset": "synthetic"})  # nothing fused
 
 
 def test_an_mvs_needing_decoder_features_refuses_a_completer_without_them():
