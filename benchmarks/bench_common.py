@@ -46,6 +46,18 @@ def machine() -> dict:
     return info
 
 
+def cpu_model() -> dict:
+    """``{"cpu_model": /proc/cpuinfo's model name, "nproc": the CPUs this process may use}``."""
+    model = "unknown"
+    try:
+        model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                      if line.startswith("model name")), model)
+    except OSError:
+        pass
+    nproc = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cpu_model": model, "nproc": nproc}
+
+
 def header(command: str | None = None) -> dict:
     """``{"command", "date", "commit", "machine"}`` of this benchmark run (command: the script's argv)."""
     if command is None:

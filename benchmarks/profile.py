@@ -38,7 +38,7 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-from bench_common import RESULTS, header, header_markdown, markdown_table, write_results
+from bench_common import RESULTS, cpu_model, header, header_markdown, markdown_table, write_results
 
 ROWS = {"default": [], "vio": ["+tracker=gtsam_vio"]}
 STAGES = ("tracking", "depth", "fusion", "meshing", "main")
@@ -186,16 +186,6 @@ def profile_row(name: str, overrides: list[str], work: Path, rate: int, timeout_
     return out
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
-
-
 def markdown(meta: dict, rows: list[dict]) -> str:
     lines = ["# Profile of a mapping run (py-spy)", "", *header_markdown(meta),
              f"CPU model: {meta['cpu_model']}; `nproc` {meta['nproc']}.", "",
@@ -243,8 +233,7 @@ def main() -> None:
     ap.add_argument("--from-raw", type=Path, nargs="+", default=None,
                     help="summarise these raw dumps (row name: file name before '.raw') instead of running")
     args = ap.parse_args()
-    meta = header() | {"cpu_model": cpu_model(), "nproc": subprocess.run(["nproc"], capture_output=True,
-                                                                          text=True).stdout.strip()}
+    meta = header() | cpu_model()
     if args.from_raw:
         rows = []
         for raw in args.from_raw:

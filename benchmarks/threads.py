@@ -1,0 +1,118 @@
+"""Thread budget and live mode of the default run: ``pipeline.threads`` settings side by side.
+
+    python benchmarks/threads.py                    # every setting twice, interleaved, then live mode
+    python benchmarks/threads.py --rows lib,all1 --repeats 1
+
+Each row is ``python -m smapkit`` (the default system on the default sequence) with a
+``pipeline.threads`` setting, run as a user runs it (a subprocess; ``OMP_NUM_THREADS`` and
+``MKL_NUM_THREADS`` are removed from its environment so that ``lib`` is the libraries' own
+default). The rows are run in turn, ``--repeats`` rounds, so a change in the machine's load
+reaches every row alike; the report gives each row's median over its runs of the real-time
+factor, per-stage milliseconds (``timing_ms``), frame-to-map latency and mesh F-score (which a
+thread count must not change beyond float noise), and the effective thread counts
+(``metrics.json`` ``threads``). The ``live`` rows run the same with
+``pipeline.backlog=drop_oldest`` and report the keyframes dropped.
+
+Writes ``threads.json`` and ``threads.md`` into ``--out`` (default ``benchmarks/results``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from bench_common import RESULTS, cpu_model, header, header_markdown, markdown_table, track, write_results
+
+ROWS = {   # name -> pipeline.threads overrides (null: the library's default)
+    "lib": ["pipeline.threads.torch=null", "pipeline.threads.opencv=null", "pipeline.threads.open3d=null"],
+    "all1": ["pipeline.threads.torch=1", "pipeline.threads.opencv=1", "pipeline.threads.open3d=1"],
+    "torch2": ["pipeline.threads.torch=2", "pipeline.threads.opencv=1", "pipeline.threads.open3d=1"],
+    "open3d2": ["pipeline.threads.torch=1", "pipeline.threads.opencv=1", "pipeline.threads.open3d=2"],
+    "config": [],   # the shipped defaults of pipeline.threads
+}
+LIVE = ["pipeline.backlog=drop_oldest"]
+STAGES = ("tracking", "selection", "completion", "mvs", "fusion", "meshing")
+
+
+def run_once(overrides: list[str], run_dir: Path, timeout_s: float) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    cmd = [sys.executable, "-m", "smapkit", "progress.enabled=false", *overrides, f"hydra.run.dir={run_dir}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    m = json.loads((run_dir / "metrics.json").read_text())
+    t = m["timing_ms"]
+    return {"realtime_factor": t.get("realtime_factor"), "wall_s": m["wall_s"],
+            **{f"{s}_ms": t.get(s) for s in STAGES},
+            "latency_p50_s": (m.get("latency") or {}).get("p50_s"),
+            "latency_p95_s": (m.get("latency") or {}).get("p95_s"),
+            "mesh_fscore": (m.get("mesh") or {}).get("fscore"), "keyframes": m["keyframes"],
+            "mapped_keyframes": m["mapped_keyframes"], "dropped_keyframes": m["backlog"].get("dropped_keyframes"),
+            "waits": m["backlog"].get("waits"), "threads": m.get("threads"),
+            "load_average_1min": round(os.getloadavg()[0], 2)}
+
+
+def summary(runs: list[dict]) -> dict:
+    """Medians of the numbers over a row's runs; the thread counts of its first run."""
+    out = {"runs": len(runs), "threads": runs[0]["threads"]}
+    for key, value in runs[0].items():
+        if isinstance(value, (int, float)) and all(r[key] is not None for r in runs):
+            out[key] = round(statistics.median(r[key] for r in runs), 4)
+    out["mesh_fscore_all"] = [r["mesh_fscore"] for r in runs]
+    out["realtime_factor_all"] = [r["realtime_factor"] for r in runs]
+    return out
+
+
+def markdown(meta: dict, rows: dict, settings: dict) -> str:
+    def threads(r):
+        t = r["threads"] or {}
+        return f"{t.get('torch')} / {t.get('opencv')} / {t.get('open3d')}"
+
+    columns = ["row", "overrides", "threads torch / cv / o3d", "runs", "RTF (each)", "wall s",
+               *[f"{s} ms" for s in STAGES], "latency p50 / p95 s", "mesh F (each)", "kf mapped / made", "dropped"]
+    table = [[name, " ".join(settings[name]) or "(shipped defaults)", threads(r), r["runs"],
+              f"{r.get('realtime_factor')} ({', '.join(str(x) for x in r['realtime_factor_all'])})", r.get("wall_s"),
+              *[r.get(f"{s}_ms") for s in STAGES], f"{r.get('latency_p50_s')} / {r.get('latency_p95_s')}",
+              ", ".join(f"{f:.4f}" for f in r["mesh_fscore_all"] if f is not None),
+              f"{r.get('mapped_keyframes')} / {r.get('keyframes')}", r.get("dropped_keyframes")]
+             for name, r in rows.items()]
+    return "\n".join(["# Thread budget and live mode of the default run", "", *header_markdown(meta),
+                      f"CPU model: {meta['cpu_model']}; `nproc` {meta['nproc']}. Each run: "
+                      "`python -m smapkit progress.enabled=false OVERRIDES` without `OMP_NUM_THREADS` / "
+                      "`MKL_NUM_THREADS` in its environment; rows taken in turn, medians over the runs.", "",
+                      *markdown_table(columns, table), ""])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", default=",".join(ROWS), help=f"comma-separated, of {', '.join(ROWS)}")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--live-repeats", type=int, default=1, help="runs of the live row (0: none)")
+    ap.add_argument("--work", type=Path, default=None, help="run folders (default: a temporary folder)")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--timeout-s", type=float, default=1800.0, help="per run")
+    args = ap.parse_args()
+    meta = header() | cpu_model()
+    names = args.rows.split(",")
+    unknown = [n for n in names if n not in ROWS]
+    if unknown:
+        raise SystemExit(f"unknown rows {unknown}; rows: {', '.join(ROWS)}")
+    work = args.work or Path(tempfile.mkdtemp(prefix="smapkit_threads_"))
+    settings = {n: ROWS[n] for n in names} | ({"live": LIVE} if args.live_repeats else {})
+    plan = [(n, i) for i in range(args.repeats) for n in names] + [("live", i) for i in range(args.live_repeats)]
+    runs: dict[str, list[dict]] = {}
+    for name, i in track(plan, "threads"):
+        runs.setdefault(name, []).append(run_once(settings[name], work / f"{name}_{i}", args.timeout_s))
+    rows = {name: summary(r) for name, r in runs.items()}
+    write_results(args.out, "threads", {**meta, "settings": settings, "rows": rows, "runs": runs},
+                  markdown(meta, rows, settings))
+    print(f"wrote {args.out / 'threads.md'}")
+
+
+if __name__ == "__main__":
+    main()
