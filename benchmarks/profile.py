@@ -186,7 +186,15 @@ def profile_row(name: str, overrides: list[str], work: Path, rate: int, timeout_
     return out
 
 
-def markdown(meta: dict, rows: list[dict]) -> str:
+def dominates(row: dict, n: int = 4) -> str:
+    """The stages by share, and the ``n`` largest self entries over all stages, in words."""
+    stages = sorted(row["stages"].items(), key=lambda kv: -kv[1]["share"])
+    leaves = sorted(((f, x, s) for s, v in row["stages"].items() for f, x in v["self"]), key=lambda t: -t[1])[:n]
+    return (", ".join(f"{s} {v['share']} %" for s, v in stages if v["share"]) + "; largest self time: "
+            + ", ".join(f"`{f}` {x} % ({s})" for f, x, s in leaves) + ".")
+
+
+def markdown(meta: dict, rows: list[dict], note: str = "") -> str:
     lines = ["# Profile of a mapping run (py-spy)", "", *header_markdown(meta),
              f"CPU model: {meta['cpu_model']}; `nproc` {meta['nproc']}.", "",
              "Samples are py-spy's of threads on a CPU (idle threads, waiting for a queue, a lock or the GIL, "
@@ -205,6 +213,7 @@ def markdown(meta: dict, rows: list[dict]) -> str:
                   f"(metrics.json): completion {t.get('completion')}, MVS {t.get('mvs')}, fusion {t.get('fusion')}, "
                   f"meshing {t.get('meshing')} per extraction; mesh F {run.get('mesh_fscore')}.", "",
                   "Threads: " + ", ".join(f"`{k}` {v} %" for k, v in r["threads"].items()), "",
+                  "Dominates: " + dominates(r), "",
                   *markdown_table(["stage", "share %", "CPU s", "parts (share %)", "threads (share %)"],
                                   [[s, v["share"], v["cpu_s"],
                                     ", ".join(f"{p} {x}" for p, x in v["parts"].items()),
@@ -219,6 +228,8 @@ def markdown(meta: dict, rows: list[dict]) -> str:
                       *markdown_table(["inclusive", "%", "self", "%"],
                                       [[a[0] and f"`{a[0]}`", a[1], b[0] and f"`{b[0]}`", b[1]]
                                        for a, b in zip(pad(v["inclusive"]), pad(v["self"]))]), ""]
+    if note:
+        lines += ["## Reading", "", note, ""]
     return "\n".join(lines)
 
 
@@ -230,6 +241,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None, help="run folders and raw dumps (default: a temporary folder, kept)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--timeout-s", type=float, default=1800.0, help="per row")
+    ap.add_argument("--note", default="", help="what the numbers say, in words (goes into the report)")
     ap.add_argument("--from-raw", type=Path, nargs="+", default=None,
                     help="summarise these raw dumps (row name: file name before '.raw') instead of running")
     args = ap.parse_args()
@@ -256,7 +268,8 @@ def main() -> None:
                 raise SystemExit(f"unknown row {name!r}; rows: {', '.join(ROWS)}")
             print(f"profiling row {name} (raw dump and run folder in {work})", flush=True)
             rows.append(profile_row(name, ROWS[name], work, args.rate, args.timeout_s, args.top))
-    json_path, md_path = write_results(args.out, "profile", {**meta, "rows": rows}, markdown(meta, rows))
+    json_path, md_path = write_results(args.out, "profile", {**meta, "rows": rows, "note": args.note},
+                                     markdown(meta, rows, args.note))
     print(f"wrote {md_path} and {json_path}")
 
 

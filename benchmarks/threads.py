@@ -2,6 +2,7 @@
 
     python benchmarks/threads.py                    # every setting twice, interleaved, then live mode
     python benchmarks/threads.py --rows lib,all1 --repeats 1
+    python benchmarks/threads.py --summarise results/threads.json --note TEXT   # the report again, with a reading
 
 Each row is ``python -m smapkit`` (the default system on the default sequence) with a
 ``pipeline.threads`` setting, run as a user runs it (a subprocess; ``OMP_NUM_THREADS`` and
@@ -68,7 +69,7 @@ def summary(runs: list[dict]) -> dict:
     return out
 
 
-def markdown(meta: dict, rows: dict, settings: dict) -> str:
+def markdown(meta: dict, rows: dict, settings: dict, note: str = "") -> str:
     def threads(r):
         t = r["threads"] or {}
         return f"{t.get('torch')} / {t.get('opencv')} / {t.get('open3d')}"
@@ -85,7 +86,8 @@ def markdown(meta: dict, rows: dict, settings: dict) -> str:
                       f"CPU model: {meta['cpu_model']}; `nproc` {meta['nproc']}. Each run: "
                       "`python -m smapkit progress.enabled=false OVERRIDES` without `OMP_NUM_THREADS` / "
                       "`MKL_NUM_THREADS` in its environment; rows taken in turn, medians over the runs.", "",
-                      *markdown_table(columns, table), ""])
+                      *markdown_table(columns, table), "",
+                      *(["## Reading", "", note, ""] if note else [])])
 
 
 def main() -> None:
@@ -96,7 +98,16 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None, help="run folders (default: a temporary folder)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--timeout-s", type=float, default=1800.0, help="per run")
+    ap.add_argument("--note", default="", help="what the numbers say, in words (goes into the report)")
+    ap.add_argument("--summarise", type=Path, default=None,
+                    help="write the report again from this threads.json (its runs), with --note")
     args = ap.parse_args()
+    if args.summarise:
+        saved = json.loads(args.summarise.read_text())
+        saved["note"] = args.note
+        write_results(args.out, "threads", saved, markdown(saved, saved["rows"], saved["settings"], args.note))
+        print(f"wrote {args.out / 'threads.md'}")
+        return
     meta = header() | cpu_model()
     names = args.rows.split(",")
     unknown = [n for n in names if n not in ROWS]
@@ -109,8 +120,8 @@ def main() -> None:
     for name, i in track(plan, "threads"):
         runs.setdefault(name, []).append(run_once(settings[name], work / f"{name}_{i}", args.timeout_s))
     rows = {name: summary(r) for name, r in runs.items()}
-    write_results(args.out, "threads", {**meta, "settings": settings, "rows": rows, "runs": runs},
-                  markdown(meta, rows, settings))
+    write_results(args.out, "threads", {**meta, "settings": settings, "rows": rows, "runs": runs, "note": args.note},
+                  markdown(meta, rows, settings, args.note))
     print(f"wrote {args.out / 'threads.md'}")
 
 

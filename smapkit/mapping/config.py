@@ -65,11 +65,17 @@ class ThreadOptions:
     """CPU threads of the libraries' own pools, set once at the start of a run, process-wide
     (:func:`smapkit.core.devices.set_thread_budget`; ``metrics.json`` ``threads`` gives the
     effective counts). None leaves the library's default (torch: ``OMP_NUM_THREADS`` or the
-    cores; OpenCV and Open3D: the cores). GTSAM runs on the calling thread."""
+    cores; OpenCV and Open3D: the cores). GTSAM runs on the calling thread.
 
-    torch: Optional[int] = None    # torch.set_num_threads: intra-op threads of the networks
-    opencv: Optional[int] = None   # cv2.setNumThreads: OpenCV's pool (image work, gtsam_vio's frontend)
-    open3d: Optional[int] = None   # open3d.utility.set_max_threads: Open3D's TBB pool (fuser=open3d)
+    The defaults (1 each) were measured on 2 cores (benchmarks/results/threads.md): the run's
+    own three threads (tracking, depth, fusion) already fill them, the libraries' defaults
+    (2 / 2 / 2) were the slowest setting there, and one torch thread keeps the default run's
+    depth independent of the machine's core count. On a machine with more cores, give the
+    networks more: ``pipeline.threads.torch=N``."""
+
+    torch: Optional[int] = 1       # torch.set_num_threads: intra-op threads of the networks
+    opencv: Optional[int] = 1      # cv2.setNumThreads: OpenCV's pool (image work, gtsam_vio's frontend)
+    open3d: Optional[int] = 1      # open3d.utility.set_max_threads: Open3D's TBB pool (fuser=open3d)
 
 
 @dataclass
