@@ -244,8 +244,18 @@ def main() -> None:
     ap.add_argument("--note", default="", help="what the numbers say, in words (goes into the report)")
     ap.add_argument("--from-raw", type=Path, nargs="+", default=None,
                     help="summarise these raw dumps (row name: file name before '.raw') instead of running")
+    ap.add_argument("--summarise", type=Path, default=None,
+                    help="write the report again from this profile.json (its rows), with --note")
     args = ap.parse_args()
+    if args.summarise:
+        saved = json.loads(args.summarise.read_text())
+        saved["note"] = args.note
+        write_results(args.out, "profile", saved, markdown(saved, saved["rows"], args.note))
+        print(f"wrote {args.out / 'profile.md'}")
+        return
     meta = header() | cpu_model()
+    if args.note:      # the reading goes below the tables, not into the command line
+        meta["command"] = re.sub(r" --note .*?(?= --|$)", " --note TEXT", meta["command"], flags=re.S)
     if args.from_raw:
         rows = []
         for raw in args.from_raw:

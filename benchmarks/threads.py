@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -109,6 +110,8 @@ def main() -> None:
         print(f"wrote {args.out / 'threads.md'}")
         return
     meta = header() | cpu_model()
+    if args.note:      # the reading goes below the table, not into the command line
+        meta["command"] = re.sub(r" --note .*?(?= --|$)", " --note TEXT", meta["command"], flags=re.S)
     names = args.rows.split(",")
     unknown = [n for n in names if n not in ROWS]
     if unknown:
