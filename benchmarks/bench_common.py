@@ -92,6 +92,23 @@ def write_results(out_dir: Path, name: str, result: dict, markdown: str) -> tupl
     return json_path, md_path
 
 
+def add_report_options(ap, name: str) -> None:
+    """``--note`` (the reading, in words) and ``--summarise`` (write the report again from a
+    saved ``<name>.json``) of a benchmark script."""
+    ap.add_argument("--note", default="", help="what the numbers say, in words (goes into the report)")
+    ap.add_argument("--summarise", type=Path, default=None,
+                    help=f"write the report again from this {name}.json, with --note")
+
+
+def rewrite_report(saved_json: Path, out_dir: Path, name: str, note: str, render) -> None:
+    """The ``--summarise`` action: ``render(saved)`` (the Markdown of the saved results, their
+    note replaced by ``note``) written beside them as ``<name>.md`` and ``<name>.json``."""
+    saved = json.loads(Path(saved_json).read_text())
+    saved["note"] = note
+    write_results(out_dir, name, saved, render(saved))
+    print(f"wrote {out_dir / (name + '.md')}")
+
+
 def markdown_table(columns: list[str], rows: list[list]) -> list[str]:
     """A Markdown table: header, rule, one line per row (None shows as "-")."""
     def cell(v):

@@ -38,7 +38,8 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-from bench_common import RESULTS, cpu_model, header, header_markdown, markdown_table, write_results
+from bench_common import (RESULTS, add_report_options, cpu_model, header, header_markdown, markdown_table,
+                          rewrite_report, write_results)
 
 ROWS = {"default": [], "vio": ["+tracker=gtsam_vio"]}
 STAGES = ("tracking", "depth", "fusion", "meshing", "main")
@@ -241,17 +242,13 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None, help="run folders and raw dumps (default: a temporary folder, kept)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--timeout-s", type=float, default=1800.0, help="per row")
-    ap.add_argument("--note", default="", help="what the numbers say, in words (goes into the report)")
     ap.add_argument("--from-raw", type=Path, nargs="+", default=None,
                     help="summarise these raw dumps (row name: file name before '.raw') instead of running")
-    ap.add_argument("--summarise", type=Path, default=None,
-                    help="write the report again from this profile.json (its rows), with --note")
+    add_report_options(ap, "profile")
     args = ap.parse_args()
     if args.summarise:
-        saved = json.loads(args.summarise.read_text())
-        saved["note"] = args.note
-        write_results(args.out, "profile", saved, markdown(saved, saved["rows"], args.note))
-        print(f"wrote {args.out / 'profile.md'}")
+        rewrite_report(args.summarise, args.out, "profile", args.note,
+                       lambda saved: markdown(saved, saved["rows"], args.note))
         return
     meta = header() | cpu_model()
     if args.note:      # the reading goes below the tables, not into the command line

@@ -28,7 +28,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench_common import RESULTS, cpu_model, header, header_markdown, markdown_table, track, write_results
+from bench_common import (RESULTS, add_report_options, cpu_model, header, header_markdown, markdown_table,
+                          rewrite_report, track, write_results)
 
 ROWS = {   # name -> pipeline.threads overrides (null: the library's default)
     "lib": ["pipeline.threads.torch=null", "pipeline.threads.opencv=null", "pipeline.threads.open3d=null"],
@@ -99,15 +100,11 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None, help="run folders (default: a temporary folder)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--timeout-s", type=float, default=1800.0, help="per run")
-    ap.add_argument("--note", default="", help="what the numbers say, in words (goes into the report)")
-    ap.add_argument("--summarise", type=Path, default=None,
-                    help="write the report again from this threads.json (its runs), with --note")
+    add_report_options(ap, "threads")
     args = ap.parse_args()
     if args.summarise:
-        saved = json.loads(args.summarise.read_text())
-        saved["note"] = args.note
-        write_results(args.out, "threads", saved, markdown(saved, saved["rows"], saved["settings"], args.note))
-        print(f"wrote {args.out / 'threads.md'}")
+        rewrite_report(args.summarise, args.out, "threads", args.note,
+                       lambda saved: markdown(saved, saved["rows"], saved["settings"], args.note))
         return
     meta = header() | cpu_model()
     if args.note:      # the reading goes below the table, not into the command line
