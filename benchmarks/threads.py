@@ -54,7 +54,10 @@ def run_once(overrides: list[str], run_dir: Path, timeout_s: float) -> dict:
             **{f"{s}_ms": t.get(s) for s in STAGES},
             "latency_p50_s": (m.get("latency") or {}).get("p50_s"),
             "latency_p95_s": (m.get("latency") or {}).get("p95_s"),
-            "mesh_fscore": (m.get("mesh") or {}).get("fscore"), "keyframes": m["keyframes"],
+            "mesh_fscore": (m.get("mesh") or {}).get("fscore"),
+            "mesh_accuracy_m": (m.get("mesh") or {}).get("accuracy_m"),
+            "mesh_completeness_m": (m.get("mesh") or {}).get("completeness_m"),
+            "depth_abs_rel": (m.get("depth") or {}).get("abs_rel"), "keyframes": m["keyframes"],
             "mapped_keyframes": m["mapped_keyframes"], "dropped_keyframes": m["backlog"].get("dropped_keyframes"),
             "waits": m["backlog"].get("waits"), "threads": m.get("threads"),
             "load_average_1min": round(os.getloadavg()[0], 2)}

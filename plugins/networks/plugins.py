@@ -41,10 +41,11 @@ _REFINE = ("none", "sweep")
 
 
 def refining_sweep(sweep: PlaneSweepConfig, width: int, height: int, max_sources: int, device: str) -> PlaneSweep:
-    """The plane sweep of ``refine=sweep``: ``sweep`` at the network's working size and sources,
-    searching the band around the depth it is handed as a prior. ValueError on bad settings."""
+    """The plane sweep of ``refine=sweep``: ``sweep`` at the network's working size, on at most
+    the network's sources (fewer with a smaller ``sweep.max_sources``), searching the band
+    around the depth it is handed as a prior. ValueError on bad settings."""
     return PlaneSweep(dataclasses.replace(sweep, width=width, height=height, use_prior=True,
-                                          max_sources=max_sources, device=device))
+                                          max_sources=min(sweep.max_sources, max_sources), device=device))
 
 
 @dataclass
@@ -105,7 +106,8 @@ class SimpleReconConfig:
     network's depth at confidence 0 (for a fuser's ``min_confidence``)."""
     sweep: PlaneSweepConfig = field(default_factory=lambda: PlaneSweepConfig(
         num_planes=24, use_prior=True, prior_band=0.2))
-    """The refining sweep (its working size and sources follow the network's)."""
+    """The refining sweep (its working size follows the network's; its sources are the
+    network's, at most ``sweep.max_sources``)."""
     refine_keep: bool = False
     """Keep unconfirmed pixels' network depth (confidence 0) instead of dropping them."""
 

@@ -1,0 +1,91 @@
+"""What the speed knobs of the default run cost in mesh quality: keyframe rate and the check.
+
+    python benchmarks/knobs.py                                   # every row on the validation seeds
+    python benchmarks/knobs.py --rows paper,kd015 --seeds 0      # some rows on the default room
+    python benchmarks/knobs.py --summarise results/knobs.json --note TEXT
+
+Each run is ``python -m smapkit`` (the default system) on a synthetic room
+``dataset.scene_seed=S dataset.trajectory_seed=S`` with a row's overrides, run as a user runs
+it (``benchmarks/threads.py``'s ``run_once``). Rows are taken in turn per seed, so the
+machine's load reaches each alike; the report gives per row and seed the keyframes made, mesh
+F-score, accuracy and completeness, keyframe AbsRel, real-time factor, MVS milliseconds per
+keyframe and frame-to-map latency p95, and per row the mean F and real-time factor over the
+seeds. Choose a default on the validation seeds (500, 501: the default), report it elsewhere.
+
+Writes ``knobs.json`` and ``knobs.md`` into ``--out`` (default ``benchmarks/results``).
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import statistics
+import tempfile
+from pathlib import Path
+
+from bench_common import (RESULTS, add_report_options, cpu_model, header, header_markdown, markdown_table,
+                          rewrite_report, track, write_results)
+from threads import run_once
+
+ROWS = {   # name -> overrides of the default run
+    "paper": [],                                            # the paper's keyframe rule (0.1) and check
+    "kd015": ["tracker.keyframe_distance=0.15"],
+    "kd020": ["tracker.keyframe_distance=0.2"],
+    "kd025": ["tracker.keyframe_distance=0.25"],
+    "planes12": ["mvs.sweep.num_planes=12"],                # the check with half its planes
+    "check4": ["mvs.sweep.max_sources=4"],                  # the check on 4 of the 7 sources
+}
+COLUMNS = ("keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
+           "realtime_factor", "mvs_ms", "latency_p95_s")
+
+
+def markdown(meta: dict, runs: dict, settings: dict, note: str = "") -> str:
+    table = []
+    for name, by_seed in runs.items():
+        for seed, r in by_seed.items():
+            table.append([name, " ".join(settings[name]) or "(default)", seed, *[r.get(c) for c in COLUMNS]])
+        fs = [r["mesh_fscore"] for r in by_seed.values() if r.get("mesh_fscore") is not None]
+        rtf = [r["realtime_factor"] for r in by_seed.values() if r.get("realtime_factor") is not None]
+        table.append([f"**{name}**", "mean over seeds", "", "", round(statistics.mean(fs), 4) if fs else None,
+                      "", "", "", round(statistics.mean(rtf), 3) if rtf else None, "", ""])
+    return "\n".join(["# Speed knobs of the default run and their mesh quality", "", *header_markdown(meta),
+                      f"CPU model: {meta['cpu_model']}; `nproc` {meta['nproc']}. Each run: `python -m smapkit "
+                      "progress.enabled=false dataset.scene_seed=S dataset.trajectory_seed=S OVERRIDES`; "
+                      "rows in turn per seed.", "",
+                      *markdown_table(["row", "overrides", "seed", *COLUMNS], table), "",
+                      *(["## Reading", "", note, ""] if note else [])])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", default=",".join(ROWS), help=f"comma-separated, of {', '.join(ROWS)}")
+    ap.add_argument("--seeds", default="500,501", help="scene and trajectory seeds (500, 501: validation)")
+    ap.add_argument("--work", type=Path, default=None, help="run folders (default: a temporary folder)")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--timeout-s", type=float, default=1800.0, help="per run")
+    add_report_options(ap, "knobs")
+    args = ap.parse_args()
+    if args.summarise:
+        rewrite_report(args.summarise, args.out, "knobs", args.note,
+                       lambda saved: markdown(saved, saved["runs"], saved["settings"], args.note))
+        return
+    meta = header() | cpu_model()
+    if args.note:
+        meta["command"] = re.sub(r" --note .*?(?= --|$)", " --note TEXT", meta["command"], flags=re.S)
+    names = args.rows.split(",")
+    unknown = [n for n in names if n not in ROWS]
+    if unknown:
+        raise SystemExit(f"unknown rows {unknown}; rows: {', '.join(ROWS)}")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    work = args.work or Path(tempfile.mkdtemp(prefix="smapkit_knobs_"))
+    settings = {n: ROWS[n] for n in names}
+    runs: dict[str, dict[int, dict]] = {n: {} for n in names}
+    for seed, name in track([(s, n) for s in seeds for n in names], "knobs"):
+        data = [f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}"]
+        runs[name][seed] = run_once(data + settings[name], work / f"s{seed}_{name}", args.timeout_s)
+    write_results(args.out, "knobs", {**meta, "settings": settings, "runs": runs, "note": args.note},
+                  markdown(meta, runs, settings, args.note))
+    print(f"wrote {args.out / 'knobs.md'}")
+
+
+if __name__ == "__main__":
+    main()
