@@ -1,7 +1,7 @@
 """What the speed knobs of the default run cost in mesh quality: keyframe rate and the check.
 
     python benchmarks/knobs.py                                   # every row on the validation seeds
-    python benchmarks/knobs.py --rows paper,kd015 --seeds 0      # some rows on the default room
+    python benchmarks/knobs.py --rows paper,planes12 --seeds 0 --name knobs_room0   # the default room
     python benchmarks/knobs.py --summarise results/knobs.json --note TEXT
 
 Each run is ``python -m smapkit`` (the default system) on a synthetic room
@@ -12,7 +12,8 @@ F-score, accuracy and completeness, keyframe AbsRel, real-time factor, MVS milli
 keyframe and frame-to-map latency p95, and per row the mean F and real-time factor over the
 seeds. Choose a default on the validation seeds (500, 501: the default), report it elsewhere.
 
-Writes ``knobs.json`` and ``knobs.md`` into ``--out`` (default ``benchmarks/results``).
+Writes ``NAME.json`` and ``NAME.md`` (``--name``, default ``knobs``) into ``--out`` (default
+``benchmarks/results``).
 """
 from __future__ import annotations
 
@@ -33,6 +34,8 @@ ROWS = {   # name -> overrides of the default run
     "kd025": ["tracker.keyframe_distance=0.25"],
     "planes12": ["mvs.sweep.num_planes=12"],                # the check with half its planes
     "check4": ["mvs.sweep.max_sources=4"],                  # the check on 4 of the 7 sources
+    "planes8": ["mvs.sweep.num_planes=8"],
+    "planes12_check4": ["mvs.sweep.num_planes=12", "mvs.sweep.max_sources=4"],
 }
 COLUMNS = ("keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
            "realtime_factor", "mvs_ms", "latency_p95_s")
@@ -62,10 +65,11 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None, help="run folders (default: a temporary folder)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--timeout-s", type=float, default=1800.0, help="per run")
+    ap.add_argument("--name", default="knobs", help="file name of the report (NAME.md, NAME.json)")
     add_report_options(ap, "knobs")
     args = ap.parse_args()
     if args.summarise:
-        rewrite_report(args.summarise, args.out, "knobs", args.note,
+        rewrite_report(args.summarise, args.out, args.name, args.note,
                        lambda saved: markdown(saved, saved["runs"], saved["settings"], args.note))
         return
     meta = header() | cpu_model()
@@ -82,9 +86,9 @@ def main() -> None:
     for seed, name in track([(s, n) for s in seeds for n in names], "knobs"):
         data = [f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}"]
         runs[name][seed] = run_once(data + settings[name], work / f"s{seed}_{name}", args.timeout_s)
-    write_results(args.out, "knobs", {**meta, "settings": settings, "runs": runs, "note": args.note},
+    write_results(args.out, args.name, {**meta, "settings": settings, "runs": runs, "note": args.note},
                   markdown(meta, runs, settings, args.note))
-    print(f"wrote {args.out / 'knobs.md'}")
+    print(f"wrote {args.out / (args.name + '.md')}")
 
 
 if __name__ == "__main__":
