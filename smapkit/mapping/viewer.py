@@ -106,7 +106,7 @@ class RerunViewer:
                                "viewer.connect=URL")
         self.rec.set_sinks(*sinks)
         self.camera = dataset.rig.camera
-        self._estimate: list[np.ndarray] = []
+        self._estimate: dict[int, np.ndarray] = {}   # frame index -> camera position, frames tracked ok
         self._landmarks: list[np.ndarray] = []
         self._landmark_count = 0
         self._frames = 0
@@ -152,14 +152,19 @@ class RerunViewer:
     def on_tracked(self, result) -> None:
         self._time(result.timestamp_ns)
         self.rec.log("world/camera", self._transform(result.world_T_cam))
-        self._estimate.append(np.asarray(result.world_T_cam, np.float64)[:3, 3].copy())
-        if len(self._estimate) % 10 == 1:
+        for res in (*result.recovered, result):   # the path of trajectory.txt: frames tracked ok
+            if res.ok:
+                self._estimate[res.frame_index] = np.asarray(res.world_T_cam, np.float64)[:3, 3].copy()
+            else:
+                self._estimate.pop(res.frame_index, None)
+        if result.recovered or len(self._estimate) % 10 == 1:
             self._log_estimate()
 
     def _log_estimate(self) -> None:
         if self._estimate:
             self.rec.log("world/trajectory/estimate",
-                         self.rr.LineStrips3D([np.stack(self._estimate)], colors=[[40, 120, 255]],
+                         self.rr.LineStrips3D([np.stack([self._estimate[i] for i in sorted(self._estimate)])],
+                                              colors=[[40, 120, 255]],
                                               radii=[0.005]))
 
     @_guarded

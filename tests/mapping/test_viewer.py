@@ -87,3 +87,27 @@ def test_every_run_folder_has_the_exports(rerun_run):
     assert np.abs(depth * 1000 - png)[png > 0].max() <= 0.5 + 1e-3  # the PNG is the rounded npy
     picture = cv2.imread(str(out / "mesh.png"))
     assert (picture < 250).any(axis=2).mean() > 0.05  # the mesh is visible
+
+
+def test_the_drawn_path_is_the_frames_tracked_ok_with_recovered_ones_in_place(tmp_path):
+    """No jump from the origin for the frames before a start; recovered frames join the path."""
+    import smapkit.mapping.viewer as viewer
+    from smapkit.core.types import TrackingResult
+    from smapkit.testing import small_sequence
+
+    _, ds = small_sequence()
+    view = viewer.RerunViewer(viewer.ViewerOptions(name="rerun"), tmp_path, ds)
+
+    def pose(x):
+        T = np.eye(4)
+        T[0, 3] = x
+        return T
+
+    for i in range(3):                                   # before the start: identity, not ok
+        view.on_tracked(TrackingResult(i, i, np.eye(4), ok=False))
+    assert view._estimate == {}
+    view.on_tracked(TrackingResult(3, 3, pose(3.0), recovered=tuple(TrackingResult(i, i, pose(float(i)))
+                                                                  for i in (1, 2))))
+    view.on_tracked(TrackingResult(4, 4, pose(4.0)))
+    assert sorted(view._estimate) == [1, 2, 3, 4]
+    assert [view._estimate[i][0] for i in sorted(view._estimate)] == [1.0, 2.0, 3.0, 4.0]
