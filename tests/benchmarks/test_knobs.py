@@ -12,10 +12,15 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _bench():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
+    """The script as a module; benchmarks/ is on sys.path only while it loads (its modules
+    must not shadow others for the rest of the session)."""
     spec = importlib.util.spec_from_file_location("knobs_bench", ROOT / "benchmarks" / "knobs.py")
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
     return module
 
 

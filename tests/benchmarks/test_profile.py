@@ -1,4 +1,4 @@
-"""benchmarks/profile.py's aggregation of py-spy's raw collapsed stacks (no py-spy run here):
+"""benchmarks/profile_run.py's aggregation of py-spy's raw collapsed stacks (no py-spy run here):
 thread names, stages from the outermost pipeline step, parts from the plugin method a step
 calls, and the shares."""
 from __future__ import annotations
@@ -24,7 +24,7 @@ thread (11): MainThread;Pipeline.run (smapkit/mapping/pipeline.py:160);Pipeline.
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("profile_bench", ROOT / "benchmarks" / "profile.py")
+    spec = importlib.util.spec_from_file_location("profile_bench", ROOT / "benchmarks" / "profile_run.py")
     module = importlib.util.module_from_spec(spec)
     import sys
     sys.path.insert(0, str(ROOT / "benchmarks"))

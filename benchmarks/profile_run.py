@@ -1,9 +1,9 @@
 """Where the time of a mapping run goes: a sampling profile of ``python -m smapkit`` with py-spy.
 
     pip install -e ".[bench]"                     # py-spy
-    python benchmarks/profile.py                  # the default run; writes results/profile.{json,md}
-    python benchmarks/profile.py --rows default,vio   # and a second row with +tracker=gtsam_vio
-    python benchmarks/profile.py --from-raw RAW.txt [RAW2.txt ...]   # summarise dumps again
+    python benchmarks/profile_run.py                  # the default run; writes results/profile.{json,md}
+    python benchmarks/profile_run.py --rows default,vio   # and a second row with +tracker=gtsam_vio
+    python benchmarks/profile_run.py --from-raw RAW.txt [RAW2.txt ...]   # summarise dumps again
 
 Each row runs the CLI as a user does, spawned under ``py-spy record --format raw --threads
 --rate R --nonblocking -- python -m smapkit ...`` (spawn mode: py-spy starts the process, so no
