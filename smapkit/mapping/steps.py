@@ -71,8 +71,9 @@ class StageSteps:
         self._row_of_frame: dict[int, int] = {}   # frame index -> its row in the trajectory
         self._truth: dict[int, tuple[np.ndarray | None, np.ndarray | None]] = {}
         # frame-to-map latency: when the last frames were read (the pipeline's frame iterator
-        # adds them), and for each keyframe sent to the depth stage, in order, its frame's time
-        self._read_at: deque[tuple[int, float]] = deque(maxlen=TRUTH_LOOKBACK)
+        # adds them; as far back as a recovered keyframe may reach), and for each keyframe sent
+        # to the depth stage, in order, its frame's time
+        self._read_at: deque[tuple[int, float]] = deque(maxlen=self._recent_truth.maxlen)
         self._queued_at: deque[tuple[int, float]] = deque()
 
     def _call(self, group: str, fn: Callable[[], Any], where: dict,

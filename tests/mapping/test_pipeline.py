@@ -553,6 +553,7 @@ class _LateStart(_PlainTracker):
 def test_recovered_frames_replace_their_rows_and_their_keyframes_are_mapped(parallel, reference):
     res = _fast(parallel, tracker=_LateStart(20)).run()
     assert res.recovered_frames == 20 and res.recovered_ignored == 0
+    assert len(res.latency_s) == len(res.mapped)   # late keyframes' latency counts from their frame
     assert all(res.tracking_ok) and res.frames == 60
     np.testing.assert_array_equal(np.stack(res.world_T_cam), np.stack(reference.world_T_cam))
     assert res.keyframes_total == reference.keyframes_total
