@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import platform
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -80,6 +81,23 @@ def header_markdown(meta: dict) -> list[str]:
     return [f"Command: `{meta['command']}`  ", f"Date: {meta['date']}, commit {meta['commit']}  ",
             f"Machine: {m['cpus']} CPUs ({m['processor'] or m['platform']}), Python {m['python']}{torch_text}{gpu}; "
             f"1-minute load average {m['load_average_1min']} at the start (other jobs slow every timing)."]
+
+
+def report_meta(note: str = "") -> dict:
+    """:func:`header` with :func:`cpu_model`, for a report read with ``--note``: the reading
+    goes below the table, so the recorded command line says ``--note TEXT``."""
+    meta = header() | cpu_model()
+    if note:
+        meta["command"] = re.sub(r" --note .*?(?= --|$)", " --note TEXT", meta["command"], flags=re.S)
+    return meta
+
+
+def report_markdown(title: str, meta: dict, how: str, table: list[str], note: str = "") -> str:
+    """A side-by-side report: title, :func:`header_markdown`, the CPU and how each run was made,
+    the table's lines, and the reading (``--note``) when there is one."""
+    return "\n".join([f"# {title}", "", *header_markdown(meta),
+                      f"CPU model: {meta['cpu_model']}; `nproc` {meta['nproc']}. {how}", "",
+                      *table, "", *(["## Reading", "", note, ""] if note else [])])
 
 
 def write_results(out_dir: Path, name: str, result: dict, markdown: str) -> tuple[Path, Path]:

@@ -18,12 +18,11 @@ Writes ``NAME.json`` and ``NAME.md`` (``--name``, default ``knobs``) into ``--ou
 from __future__ import annotations
 
 import argparse
-import re
 import statistics
 import tempfile
 from pathlib import Path
 
-from bench_common import (RESULTS, add_report_options, cpu_model, header, header_markdown, markdown_table,
+from bench_common import (RESULTS, add_report_options, markdown_table, report_markdown, report_meta,
                           rewrite_report, track, write_results)
 from threads import run_once
 
@@ -50,12 +49,10 @@ def markdown(meta: dict, runs: dict, settings: dict, note: str = "") -> str:
         rtf = [r["realtime_factor"] for r in by_seed.values() if r.get("realtime_factor") is not None]
         table.append([f"**{name}**", "mean over seeds", "", "", round(statistics.mean(fs), 4) if fs else None,
                       "", "", "", round(statistics.mean(rtf), 3) if rtf else None, "", ""])
-    return "\n".join(["# Speed knobs of the default run and their mesh quality", "", *header_markdown(meta),
-                      f"CPU model: {meta['cpu_model']}; `nproc` {meta['nproc']}. Each run: `python -m smapkit "
-                      "progress.enabled=false dataset.scene_seed=S dataset.trajectory_seed=S OVERRIDES`; "
-                      "rows in turn per seed.", "",
-                      *markdown_table(["row", "overrides", "seed", *COLUMNS], table), "",
-                      *(["## Reading", "", note, ""] if note else [])])
+    return report_markdown("Speed knobs of the default run and their mesh quality", meta,
+                           "Each run: `python -m smapkit progress.enabled=false dataset.scene_seed=S "
+                           "dataset.trajectory_seed=S OVERRIDES`; rows in turn per seed.",
+                           markdown_table(["row", "overrides", "seed", *COLUMNS], table), note)
 
 
 def main() -> None:
@@ -72,9 +69,7 @@ def main() -> None:
         rewrite_report(args.summarise, args.out, args.name, args.note,
                        lambda saved: markdown(saved, saved["runs"], saved["settings"], args.note))
         return
-    meta = header() | cpu_model()
-    if args.note:
-        meta["command"] = re.sub(r" --note .*?(?= --|$)", " --note TEXT", meta["command"], flags=re.S)
+    meta = report_meta(args.note)
     names = args.rows.split(",")
     unknown = [n for n in names if n not in ROWS]
     if unknown:

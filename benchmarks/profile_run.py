@@ -38,7 +38,7 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-from bench_common import (RESULTS, add_report_options, cpu_model, header, header_markdown, markdown_table,
+from bench_common import (RESULTS, add_report_options, header_markdown, markdown_table, report_meta,
                           rewrite_report, write_results)
 
 ROWS = {"default": [], "vio": ["+tracker=gtsam_vio"]}
@@ -250,9 +250,7 @@ def main() -> None:
         rewrite_report(args.summarise, args.out, "profile", args.note,
                        lambda saved: markdown(saved, saved["rows"], args.note))
         return
-    meta = header() | cpu_model()
-    if args.note:      # the reading goes below the tables, not into the command line
-        meta["command"] = re.sub(r" --note .*?(?= --|$)", " --note TEXT", meta["command"], flags=re.S)
+    meta = report_meta(args.note)
     if args.from_raw:
         rows = []
         for raw in args.from_raw:

@@ -21,14 +21,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import statistics
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-from bench_common import (RESULTS, add_report_options, cpu_model, header, header_markdown, markdown_table,
+from bench_common import (RESULTS, add_report_options, markdown_table, report_markdown, report_meta,
                           rewrite_report, track, write_results)
 
 ROWS = {   # name -> pipeline.threads overrides (null: the library's default)
@@ -87,12 +86,10 @@ def markdown(meta: dict, rows: dict, settings: dict, note: str = "") -> str:
               ", ".join(f"{f:.4f}" for f in r["mesh_fscore_all"] if f is not None),
               f"{r.get('mapped_keyframes')} / {r.get('keyframes')}", r.get("dropped_keyframes")]
              for name, r in rows.items()]
-    return "\n".join(["# Thread budget and live mode of the default run", "", *header_markdown(meta),
-                      f"CPU model: {meta['cpu_model']}; `nproc` {meta['nproc']}. Each run: "
-                      "`python -m smapkit progress.enabled=false OVERRIDES` without `OMP_NUM_THREADS` / "
-                      "`MKL_NUM_THREADS` in its environment; rows taken in turn, medians over the runs.", "",
-                      *markdown_table(columns, table), "",
-                      *(["## Reading", "", note, ""] if note else [])])
+    return report_markdown("Thread budget and live mode of the default run", meta,
+                           "Each run: `python -m smapkit progress.enabled=false OVERRIDES` without "
+                           "`OMP_NUM_THREADS` / `MKL_NUM_THREADS` in its environment; rows taken in turn, "
+                           "medians over the runs.", markdown_table(columns, table), note)
 
 
 def main() -> None:
@@ -109,9 +106,7 @@ def main() -> None:
         rewrite_report(args.summarise, args.out, "threads", args.note,
                        lambda saved: markdown(saved, saved["rows"], saved["settings"], args.note))
         return
-    meta = header() | cpu_model()
-    if args.note:      # the reading goes below the table, not into the command line
-        meta["command"] = re.sub(r" --note .*?(?= --|$)", " --note TEXT", meta["command"], flags=re.S)
+    meta = report_meta(args.note)
     names = args.rows.split(",")
     unknown = [n for n in names if n not in ROWS]
     if unknown:

@@ -3,11 +3,6 @@ thread names, stages from the outermost pipeline step, parts from the plugin met
 calls, and the shares."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[2]
-
 STEP = "StageSteps._dense_depth (smapkit/mapping/steps.py:150);StageSteps._call (smapkit/mapping/steps.py:77)"
 LAMBDA = "StageSteps._dense_depth.<locals>.<lambda> (smapkit/mapping/steps.py:152)"
 BOOT = "Thread._bootstrap (threading.py:1002);Thread.run (threading.py:982)"
@@ -23,20 +18,8 @@ thread (11): MainThread;Pipeline.run (smapkit/mapping/pipeline.py:160);Pipeline.
 """
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("profile_bench", ROOT / "benchmarks" / "profile_run.py")
-    module = importlib.util.module_from_spec(spec)
-    import sys
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    return module
-
-
-def test_stacks_are_split_into_threads_stages_and_parts():
-    bench = _bench()
+def test_stacks_are_split_into_threads_stages_and_parts(load_script):
+    bench = load_script("profile_run")
     rows = bench.parse_raw(RAW)
     assert rows[0][0] == "MainThread" and len(rows) == 8   # the first line takes the name given later
     out = bench.aggregate(rows, rate=50, top=3)
