@@ -35,6 +35,19 @@ ROWS = {   # name -> overrides of the default run
     "check4": ["mvs.sweep.max_sources=4"],                  # the check on 4 of the 7 sources
     "planes8": ["mvs.sweep.num_planes=8"],
     "planes12_check4": ["mvs.sweep.num_planes=12", "mvs.sweep.max_sources=4"],
+    "planes8_fine5": ["mvs.sweep.num_planes=8", "mvs.sweep.refine_planes=5"],   # coarse to fine: 13 planes
+    "planes8_fine3": ["mvs.sweep.num_planes=8", "mvs.sweep.refine_planes=3"],
+    "planes8_fine7": ["mvs.sweep.num_planes=8", "mvs.sweep.refine_planes=7"],
+    "planes6_fine5": ["mvs.sweep.num_planes=6", "mvs.sweep.refine_planes=5"],
+    "planes12_fine5": ["mvs.sweep.num_planes=12", "mvs.sweep.refine_planes=5"],
+    "planes13": ["mvs.sweep.num_planes=13"],                # the cost of planes8_fine5 in uniform planes
+    "torch_tsdf": ["fuser=torch_tsdf"],                     # the peer of the rows below
+    "torch_conf": ["fuser=torch_tsdf", "fuser.confidence_weight=true"],
+    # every pixel fused: the network's unconfirmed depth at a low confidence fills the holes
+    "fill10": ["fuser=torch_tsdf", "fuser.confidence_weight=true", "mvs.refine_keep=true",
+               "mvs.unconfirmed_confidence=0.1"],
+    "fill03": ["fuser=torch_tsdf", "fuser.confidence_weight=true", "mvs.refine_keep=true",
+               "mvs.unconfirmed_confidence=0.03"],
 }
 COLUMNS = ("keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
            "realtime_factor", "mvs_ms", "latency_p95_s")

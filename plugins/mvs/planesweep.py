@@ -6,7 +6,11 @@ homography, sampled with ``grid_sample``) and compared with a windowed zero-mean
 cross-correlation (ZNCC, box filters). Per pixel and plane the costs ``1 - ZNCC`` of the
 ``top_k`` best sources are averaged (robust to occlusion; a missing view counts as ZNCC 0),
 the winner takes all, and a parabola through the winner and its two neighbours refines the
-depth between planes.
+depth between planes. With ``refine_planes`` a second, finer sweep of that many planes spans
+one coarse plane step either side of the coarse depth (averaged over the ZNCC window, so that
+a window's pixels test similar depths) and the parabola runs on its cost curve; the winning
+cost, and so the confidence, is the lower of the two sweeps' (coarse to fine: 8 + 5 planes keep
+more pixels within 0.5 % of the truth than 8 alone, at the cost of 13 planes).
 
 Filters (a filtered pixel gets depth 0 and confidence 0):
   * texture: the reference window's intensity std must reach ``min_texture``;
@@ -67,6 +71,7 @@ class PlaneSweepConfig:
     fb_tolerance: float = 0.05       # relative depth tolerance of the forward-backward check
     use_prior: bool = False          # sweep a narrow band around the prior's depth where it has one
     prior_band: float = 0.25         # band half-width as a ratio: prior * (1 + band)^[-1, 1]
+    refine_planes: int = 0           # a finer second sweep of this many planes between the winner's neighbours (0: none)
     chunk_planes: int = 1            # planes processed together (small = cache-friendly on CPU; raise on GPU)
     device: str = "cpu"
 
@@ -180,6 +185,8 @@ class PlaneSweep(MVSNet):
             problems.append(f"min_depth={c.min_depth}, max_depth={c.max_depth} (need 0 < min < max)")
         if c.num_planes < 3 or c.width < c.window or c.height < c.window:
             problems.append("num_planes must be >= 3 and width/height >= window")
+        if c.refine_planes != 0 and c.refine_planes < 3:
+            problems.append(f"refine_planes={c.refine_planes} (use 0 for none, or >= 3)")
         if c.max_sources < 1 or c.top_k < 1 or c.chunk_planes < 1 or c.prior_band <= 0:
             problems.append("max_sources, top_k, chunk_planes and prior_band must be positive")
         if problems:
@@ -310,23 +317,23 @@ class PlaneSweep(MVSNet):
         pairs = self._pairs(ref, srcs)
         plane_depth = lambda frac_hw: self._depth(lo_hw + (hi_hw - lo_hw) * frac_hw)  # noqa: E731
 
-        # Matching score per plane: mean ZNCC of the top_k sources (a missing view scores 0).
-        steps = torch.linspace(0, 1, n_planes, device=self.device)
-        score_dhw = torch.empty(n_planes, h, w, device=self.device)
-        for start in range(0, n_planes, c.chunk_planes):
-            stop = min(start + c.chunk_planes, n_planes)
-            depth_dn = plane_depth(steps[start:stop, None, None]).reshape(stop - start, -1)
-            score_dhw[start:stop] = top_k_mean(self._zncc(pairs, depth_dn), min(c.top_k, n_src))
-        cost_dhw = 1.0 - score_dhw
+        cost_dhw = self._costs(pairs, plane_depth, torch.linspace(0, 1, n_planes, device=self.device)[:, None, None],
+                               n_src)
 
         # Winner-take-all and a parabola through the winner and its neighbours.
         c1_hw, i_hw = cost_dhw.min(dim=0)
         interior = (i_hw > 0) & (i_hw < n_planes - 1)
-        ii = i_hw.clamp(1, n_planes - 2)
-        cm, c0, cp = (cost_dhw.gather(0, (ii + j)[None])[0] for j in (-1, 0, 1))
-        curv = cm - 2 * c0 + cp
-        offset = torch.where(curv > 1e-9, 0.5 * (cm - cp) / curv.clamp(min=1e-9), torch.zeros_like(curv))
-        depth_hw = plane_depth((ii.float() + offset.clamp(-0.5, 0.5)) / (n_planes - 1))
+        depth_hw, fine_c1_hw = self._parabola(cost_dhw, i_hw, plane_depth, n_planes)
+        if c.refine_planes:  # coarse to fine: a sweep between the winner's neighbouring planes
+            step = (hi_hw - lo_hw) / (n_planes - 1)
+            # centred on the coarse depth averaged over the ZNCC window: windows need smooth planes
+            centre = box_sum(self._coord(depth_hw)[None, None], c.window)[0, 0] / pairs.n_hw
+            fine_lo = centre - step
+            fine_depth = lambda frac_hw: self._depth(fine_lo + 2 * step * frac_hw)  # noqa: E731
+            fine_cost = self._costs(pairs, fine_depth, torch.linspace(0, 1, c.refine_planes,
+                                                                      device=self.device)[:, None, None], n_src)
+            depth_hw, fine_c1_hw = self._parabola(fine_cost, fine_cost.argmin(dim=0), fine_depth, c.refine_planes)
+            c1_hw = torch.minimum(c1_hw, fine_c1_hw)
 
         # Peak ratio against the best other local minimum of the cost curve.
         padded = F.pad(cost_dhw[None, None], (0, 0, 0, 0, 1, 1), value=float("inf"))[0, 0]
@@ -342,6 +349,29 @@ class PlaneSweep(MVSNet):
             valid &= agree_shw.sum(0) >= min(c.min_views, n_src)
         zeros = torch.zeros_like(depth_hw)
         return _Sweep(torch.where(valid, depth_hw, zeros), torch.where(valid, conf_hw, zeros), agree_shw)
+
+    def _costs(self, pairs: _Pairs, plane_depth, steps_d11: torch.Tensor, n_src: int) -> torch.Tensor:
+        """Matching cost (D, h, w): 1 - the mean ZNCC of the top_k sources (a missing view
+        scores 0) at the planes ``plane_depth(steps_d11)`` (D, h, w)."""
+        c = self.config
+        n_planes = steps_d11.shape[0]
+        score_dhw = torch.empty(n_planes, c.height, c.width, device=self.device)
+        for start in range(0, n_planes, c.chunk_planes):
+            stop = min(start + c.chunk_planes, n_planes)
+            depth_dn = plane_depth(steps_d11[start:stop]).reshape(stop - start, -1)
+            score_dhw[start:stop] = top_k_mean(self._zncc(pairs, depth_dn), min(c.top_k, n_src))
+        return 1.0 - score_dhw
+
+    @staticmethod
+    def _parabola(cost_dhw: torch.Tensor, i_hw: torch.Tensor, plane_depth, n_planes: int):
+        """Depth (h, w) of a parabola through the winner ``i_hw`` and its neighbours (the end
+        planes use their inner neighbour's triple), and the winner's cost (h, w)."""
+        ii = i_hw.clamp(1, n_planes - 2)
+        cm, c0, cp = (cost_dhw.gather(0, (ii + j)[None])[0] for j in (-1, 0, 1))
+        curv = cm - 2 * c0 + cp
+        offset = torch.where(curv > 1e-9, 0.5 * (cm - cp) / curv.clamp(min=1e-9), torch.zeros_like(curv))
+        depth_hw = plane_depth((ii.float() + offset.clamp(-0.5, 0.5)) / (n_planes - 1))
+        return depth_hw, cost_dhw.gather(0, i_hw[None])[0]
 
     def _forward_backward(self, ref: _View, srcs: list[_View], sweep: _Sweep) -> torch.Tensor:
         """(h, w) bool: reference depths confirmed by a sweep from the best-agreeing source."""

@@ -109,7 +109,13 @@ class SimpleReconConfig:
     """The refining sweep (its working size follows the network's; its sources are the
     network's, at most ``sweep.max_sources``)."""
     refine_keep: bool = False
-    """Keep unconfirmed pixels' network depth (confidence 0) instead of dropping them."""
+    """Keep unconfirmed pixels' network depth (at ``unconfirmed_confidence``) instead of
+    dropping them."""
+    unconfirmed_confidence: float = 0.0
+    """With ``refine_keep``: the confidence of the network's depth where the check did not
+    confirm it (confirmed pixels carry the sweep's, at least ``sweep.min_confidence``). A fuser
+    that weights by confidence (``fuser=torch_tsdf fuser.confidence_weight=true``) then lets
+    confirmed depth dominate and the network fill the holes."""
 
 
 @dataclass
@@ -136,6 +142,8 @@ class _NetworkMVS(MVSNet):
         if getattr(c, "interval", 0.0) > 0:
             self.net.cfg.interval = float(c.interval)
         self.fast = folded_for_inference(self.net)     # what runs; self.net is what adapts and saves
+        if not 0.0 <= c.unconfirmed_confidence <= 1.0:
+            raise SmapkitError(f"mvs={self.name}: unconfirmed_confidence={c.unconfirmed_confidence} must be in [0, 1]")
         if c.refine not in _REFINE:
             raise SmapkitError(f"mvs={self.name}: refine={c.refine!r}; choose one of {', '.join(_REFINE)}")
         if c.refine == "sweep":
@@ -173,8 +181,10 @@ class _NetworkMVS(MVSNet):
             return DepthPrediction(depth=depth)
         checked = self._check(w, h).predict(window, DepthPrior(depth=depth))   # the photometric check
         if self.config.refine_keep:
-            return DepthPrediction(depth=np.where(checked.depth > 0, checked.depth, depth).astype(np.float32),
-                                   confidence=checked.confidence)
+            confirmed = checked.depth > 0
+            return DepthPrediction(depth=np.where(confirmed, checked.depth, depth).astype(np.float32),
+                                   confidence=np.where(confirmed, checked.confidence,
+                                                       np.float32(self.config.unconfirmed_confidence)))
         return checked
 
     def _prior(self, prior, ref, h, w):

@@ -176,6 +176,31 @@ def test_prior_narrows_the_sweep(scene):
     assert (PlaneSweep(cfg).predict(window, wrong).depth > 0).mean() < 0.05
 
 
+def test_a_finer_second_sweep_makes_few_planes_precise(scene):
+    from scipy.ndimage import gaussian_filter
+
+    window, _ = scene
+    gt = window.reference.gt_depth
+    v, u = np.mgrid[0:HEIGHT, 0:WIDTH]
+    prior = DepthPrior(depth=(gaussian_filter(gt, 3.0) * (1 + 0.08 * np.sin(u / 40.0) * np.cos(v / 30.0)))
+                       .astype(np.float32))
+    base = dataclasses.replace(PlaneSweepConfig(), use_prior=True, prior_band=0.2, num_planes=8)
+    coarse = PlaneSweep(base).predict(window, prior)
+    fine = PlaneSweep(dataclasses.replace(base, refine_planes=5)).predict(window, prior)
+
+    def within(pred, tolerance):
+        return float(((pred.depth > 0) & (np.abs(pred.depth - gt) < tolerance * gt)).mean())
+
+    print("within 0.5 %: coarse", within(coarse, 0.005), "coarse to fine", within(fine, 0.005))
+    assert within(fine, 0.005) > within(coarse, 0.005) + 0.01
+    assert within(fine, 0.01) >= within(coarse, 0.01)
+    step = np.log(1.2 ** 2) / 7     # one coarse plane (log spacing over the +-20 % band)
+    both = (fine.depth > 0) & (coarse.depth > 0)
+    assert np.quantile(np.abs(np.log(fine.depth[both] / coarse.depth[both])), 0.99) < 1.5 * step
+    with pytest.raises(ValueError, match="refine_planes=2"):
+        PlaneSweep(dataclasses.replace(base, refine_planes=2))
+
+
 def test_forward_backward_check(scene, default_prediction):
     window, _ = scene
     gt = window.reference.gt_depth

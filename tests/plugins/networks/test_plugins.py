@@ -39,16 +39,23 @@ def test_the_photometric_check_keeps_pixels_near_the_network_depth_and_more_accu
     assert _abs_rel(checked.depth, gt, scored) < _abs_rel(dense.depth, gt, scored)
 
 
-def test_refine_keep_leaves_the_unconfirmed_network_depth_at_confidence_zero(window, prior):
+@pytest.mark.parametrize("floor", [0.0, 0.1])
+def test_refine_keep_leaves_the_unconfirmed_network_depth_at_its_confidence(window, prior, floor):
     dense = SpaMVS(SpaMVSConfig(device="cpu", **SIZE)).predict(window, prior)
-    kept = SpaMVS(SpaMVSConfig(device="cpu", refine="sweep", refine_keep=True, **SIZE)).predict(window, prior)
-    unconfirmed = kept.confidence == 0
+    checked = SpaMVS(SpaMVSConfig(device="cpu", refine="sweep", **SIZE)).predict(window, prior)
+    kept = SpaMVS(SpaMVSConfig(device="cpu", refine="sweep", refine_keep=True, unconfirmed_confidence=floor,
+                               **SIZE)).predict(window, prior)
+    unconfirmed = checked.depth == 0
     assert unconfirmed.any() and (kept.depth > 0).all()
     np.testing.assert_allclose(kept.depth[unconfirmed], dense.depth[unconfirmed])
+    assert (kept.confidence[unconfirmed] == np.float32(floor)).all()
+    np.testing.assert_array_equal(kept.depth[~unconfirmed], checked.depth[~unconfirmed])
+    np.testing.assert_array_equal(kept.confidence[~unconfirmed], checked.confidence[~unconfirmed])
 
 
 @pytest.mark.parametrize("change, words", [(dict(refine="photo"), "refine='photo'"),
-                                           (dict(refine="sweep", sweep=PlaneSweepConfig(window=4)), "window=4")])
+                                           (dict(refine="sweep", sweep=PlaneSweepConfig(window=4)), "window=4"),
+                                           (dict(refine="sweep", unconfirmed_confidence=1.5), "unconfirmed_confidence=1.5")])
 def test_a_bad_refinement_setting_is_named(change, words):
     with pytest.raises(SmapkitError, match=words.replace("(", r"\(")):
         SpaMVS(SpaMVSConfig(device="cpu", **SIZE, **change))
