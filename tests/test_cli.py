@@ -75,7 +75,7 @@ def test_a_vio_runs_trajectory_file_scores_as_its_metrics(tmp_path, tmp_path_fac
     rows, scored 10x worse than the metrics said)."""
     run_dir = tmp_path / "run"
     out = smapkit("+tracker=gtsam_vio", "tracker.init_kf_parallax_deg=1.0", "tracker.init_min_span_s=1.0",
-                  "tracker.init_keyframes=10", "completer=interp", "mvs=planesweep", "dataset.width=160",
+                  "tracker.init_keyframes=10", "tracker.refine_after_s=[]", "completer=interp", "mvs=planesweep", "dataset.width=160",
                   "dataset.height=120", "dataset.duration_s=5", "evaluation.mesh_samples=20000",
                   f"hydra.run.dir={run_dir}", env=_cache_env(tmp_path_factory))
     assert out.returncode == 0, out.stderr[-3000:]

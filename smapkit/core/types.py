@@ -149,7 +149,8 @@ class TrackingResult:
 
     ``recovered``: results of earlier frames whose pose the tracker could only give now, oldest
     first, each replacing what was said of that frame before (``gtsam_vio``: the frames of its
-    start window, posed once it initialises). They may carry keyframes, made before this one;
+    start window, posed once it initialises, and every frame since, posed again after a
+    history refinement). They may carry keyframes, made before this one;
     :meth:`keyframes` lists them all. They reach back at most the tracker's
     ``Tracker.recovers_frames`` frames (docs/architecture.md, "Tracking results").
     """

@@ -87,6 +87,15 @@ def L(j: int) -> int:
     return gtsam.symbol("l", int(j))
 
 
+def _noise(cov, sigmas):
+    """A Gaussian noise model of covariance ``cov`` (None: diagonal ``sigmas``)."""
+    import gtsam
+
+    if cov is None:
+        return gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, np.float64))
+    return gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, np.float64))
+
+
 @dataclass
 class State:
     """A keyframe's estimate: ``world_T_body`` 4x4, ``velocity`` (3,), ``bias`` gtsam bias."""
@@ -173,7 +182,9 @@ class Backend:
             guess: initial estimate of the keyframe's state.
             pim: ``PreintegratedCombinedMeasurements`` from the previous keyframe (inertial).
             prior: ``{"pose": (rot_sigma, trans_sigma) or 6-vector, "velocity": s, "bias": (acc, gyro)}``
-                priors around ``guess`` (the first keyframe of a window, or a reset).
+                priors around ``guess`` (the first keyframe of a window, or a reset); with
+                ``"covariances": {"pose": 6x6, "velocity": 3x3, "bias": 6x6}`` those given are
+                used instead (a window re-seeded from the history batch's marginals).
             observations: ``{landmark id: uv}`` of existing landmarks seen by ``kf``.
             new_landmarks: ``{landmark id: (world point, {kf: uv, ...})}`` to create, with
                 their observations in ``kf`` and earlier window keyframes.
@@ -197,17 +208,17 @@ class Backend:
             stamps[V(kf)] = float(self.seq)
             stamps[B(kf)] = float(self.seq)
         if prior:
+            cov = prior.get("covariances") or {}    # full marginals (a re-seeded window) win
             pose_sigma = np.asarray(prior.get("pose", (0.01, 0.01)), np.float64)
             if pose_sigma.size == 2:
                 pose_sigma = np.repeat(pose_sigma, 3)
-            g.add(gtsam.PriorFactorPose3(X(kf), gtsam.Pose3(guess.world_T_body),
-                                         gtsam.noiseModel.Diagonal.Sigmas(pose_sigma)))
+            g.add(gtsam.PriorFactorPose3(X(kf), gtsam.Pose3(guess.world_T_body), _noise(cov.get("pose"), pose_sigma)))
             if self.inertial:
-                g.add(gtsam.PriorFactorVector(V(kf), np.asarray(guess.velocity, np.float64),
-                                              gtsam.noiseModel.Isotropic.Sigma(3, float(prior.get("velocity", 0.1)))))
+                g.add(gtsam.PriorFactorVector(V(kf), np.asarray(guess.velocity, np.float64), _noise(
+                    cov.get("velocity"), np.full(3, float(prior.get("velocity", 0.1))))))
                 acc_s, gyro_s = prior.get("bias", (0.1, 0.01))
-                g.add(gtsam.PriorFactorConstantBias(B(kf), guess.bias, gtsam.noiseModel.Diagonal.Sigmas(
-                    np.array([acc_s] * 3 + [gyro_s] * 3, np.float64))))
+                g.add(gtsam.PriorFactorConstantBias(B(kf), guess.bias, _noise(
+                    cov.get("bias"), np.array([acc_s] * 3 + [gyro_s] * 3, np.float64))))
         if prev is not None and self.inertial and pim is not None:
             g.add(gtsam.CombinedImuFactor(X(prev), V(prev), X(kf), V(kf), B(prev), B(kf), pim))
         elif prev is not None and self.inertial:

@@ -83,6 +83,37 @@ class GtsamVioConfig:
     recover_max_frames: int = 200
     """At most this many frames back are recovered (10 s at 20 Hz; the pipeline keeps the
     scorer's ground truth of as many frames)."""
+    refine_after_s: List[float] = field(default_factory=lambda: [3.0])
+    """Seconds after the start at which the whole history of keyframes (the start window's
+    included) is solved in one visual-inertial batch (:mod:`.history`: IMU factors, landmarks
+    of every track, scale, gravity, biases and velocities all free) and the sliding window is
+    re-seeded from it; the frames since the history's first keyframe are reported again in
+    ``TrackingResult.recovered`` at the refined poses (:mod:`.refine`). Empty: never.
+    [3.0] against [] (tuning seeds 0-2, 15 s, easy / medium; ATE se3 over the frames from the
+    start on, the frames tracked without it): s0 3.9 / 2.9 -> 1.7 / 2.6 cm, s1 7.0 / 1.6 ->
+    4.0 / 2.8 cm (medium worse), s2 1.7 / 1.5 -> 1.7 / 1.3 cm; frames posed 1313 -> 1693 of
+    1800. Default sequence (``python -m smapkit +tracker=gtsam_vio``): frames not ok 82 -> 0,
+    ATE 3.9 -> 2.0 cm, mesh F 0.362 -> 0.739. A second refinement at 10 s: s0 2.0 / 2.5,
+    s1 4.0 / 2.8 cm over all frames (no better)."""
+    refine_defer_map: bool = True
+    """With ``refine_after_s``: keyframes made before the first refinement go to the map only
+    then, at their refined poses (in the recovered results), so the map never holds the
+    start's scale."""
+    refine_min_history_s: float = 5.0
+    """... and only once the history (start window included) spans this long: over 1.6-2 s of
+    the tests' 3 s sequence the batch scaled the trajectory x2.6 / x1.4, the wrong way."""
+    refine_max_scale_change: float = 1.5
+    """A batch that changes the history's end-to-end distance by more than this factor (either
+    way) is not applied (counted in ``refinement_rejected``)."""
+    refine_max_history_s: float = 25.0
+    """The batch holds the keyframes of at most this long (the IMU buffer keeps 30 s)."""
+    refine_min_views: int = 3
+    """A track enters the batch as a landmark when this many keyframes see it."""
+    refine_iterations: int = 50
+    """Levenberg-Marquardt iterations of each batch solve."""
+    refine_scales: List[float] = field(default_factory=lambda: [1.0])
+    """Multiples of the estimate's scale (about the first keyframe) the batch starts from; the
+    lowest error is kept."""
     init_accel_bias_sigma: float = 0.1
     """Prior standard deviation of the accelerometer bias in the moving-start window, m/s^2."""
     init_scale_refinements: int = 5

@@ -90,6 +90,9 @@ class LandmarkMixin:
     def _maybe_map_keyframe(self, frame: Frame, kf: KeyframeTracks, world_T_cam: np.ndarray) -> Keyframe | None:
         from smapkit.core.geometry import pose_distance
 
+        if self._defer_map():     # mapped once the history refinement sets the scale
+            self._defer(frame, kf)
+            return None
         d = self.config.map_keyframe_distance
         if self.last_map_pose is not None and d > 0 and \
                 pose_distance(np.linalg.inv(self.last_map_pose) @ world_T_cam)[0] < d:
@@ -104,6 +107,8 @@ class LandmarkMixin:
                             np.array(world_T_cam, np.float64), obs)
         self.keyframe_map.add(keyframe)
         self.map_kfs[kf.kf_id] = map_id
+        if hasattr(self, "hist_map"):
+            self.hist_map[kf.kf_id] = map_id
         self.last_map_pose = np.array(world_T_cam, np.float64)
         self.counts["map_keyframes"] += 1
         return keyframe

@@ -291,6 +291,8 @@ class StartMixin:
                  frame.index, len(kfs), len(self.backend.landmarks),
                  f", linear scale {al.scale:.3f}, kept x{best[1]:.2f}, |g| free {al.gravity_norm_free:.2f}"
                  if self.inertial else "")
+        frame_of = {k.kf_id: f for k, f in self.init_kfs}
+        self._start_window = [(k, frame_of[k.kf_id]) for k in kfs[:-1] if k.kf_id in frame_of]
         self.init_kfs = []
         return replace(self._start_tracking(frame, last.t_ns, kf, tracks), recovered=recovered)
 
@@ -324,6 +326,8 @@ class StartMixin:
 
     def _start_tracking(self, frame: Frame, t: int, kf: KeyframeTracks, tracks) -> TrackingResult:
         self.initialised = True
+        self._history_start(getattr(self, "_start_window", []), t)   # the history refinement's
+        self._start_window = []
         self.unposed.clear()
         if self.counts["initialised_at_frame"] < 0:
             self.counts["initialised_at_frame"] = int(frame.index)
@@ -331,6 +335,7 @@ class StartMixin:
         self.kfs[kf.kf_id] = kf
         self.last_kf = kf
         self.kf_state = self.backend.state(kf.kf_id)
+        self._history_add(kf, frame)
         self._new_pim()
         self.counts["keyframes"] += 1
         for tid, uv in zip(tracks.ids.tolist(), tracks.uv):

@@ -4,7 +4,9 @@ One tracker class, two modes; the parts live beside this module: :mod:`.config` 
 :mod:`.frontend` (KLT tracks), :mod:`.imu` (sample buffer, preintegration set-up),
 :mod:`.start` (how tracking starts) on :mod:`.init` (static and moving initialisation maths),
 :mod:`.landmarks` (new landmarks, the visual-only pose, keyframes into the map),
-:mod:`.backend` (GTSAM sliding window).
+:mod:`.backend` (GTSAM sliding window), :mod:`.history` and :mod:`.refine` (the visual-inertial
+batch over every keyframe since the start at ``refine_after_s``, the window re-seeded from
+it, the history re-posed in ``TrackingResult.recovered`` and mapped then).
 
 Per frame:
 
@@ -41,6 +43,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 
@@ -52,12 +55,13 @@ from .config import GtsamVioConfig, GtsamVoConfig
 from .frontend import KeyframeTracks
 from .poses import calibration_problem, make_T, rigid
 from .landmarks import LandmarkMixin
+from .refine import RefineMixin
 from .start import StartMixin
 
 log = logging.getLogger(__name__)
 
 
-class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
+class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
     """See the module docstring."""
 
     trajectory_align = "se3"
@@ -70,7 +74,8 @@ class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
         if not self.inertial:
             self.trajectory_align = "sim3"
             self.scale_observable = False
-        self.recovers_frames = int(self.config.recover_max_frames) if self.config.recover_start else 0
+        recovers = self.config.recover_start or (self.inertial and bool(self.config.refine_after_s))
+        self.recovers_frames = int(self.config.recover_max_frames) if recovers else 0
         self.counts: dict[str, int] = {}
         self.timing_ms: dict[str, list[float]] = {"backend": [], "frontend": [], "initialisation": []}
 
@@ -129,6 +134,8 @@ class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
 
     def _reset_estimate(self) -> None:
         """Back to the uninitialised state (tracks and the pose anchor are kept)."""
+        self._history_lost()
+        self._history_reset()
         self.initialised = False
         self.kfs: dict[int, KeyframeTracks] = {}          # backend keyframes in the window
         self.track_obs: dict[int, dict[int, np.ndarray]] = {}   # track id -> {kf: uv} (not landmarks)
@@ -274,8 +281,8 @@ class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
         self._update_still(tracks, t, prev_t)
         if not self.initialised:
             self.unposed.append((frame.index, frame.timestamp_ns, t))
-            return self._initialise(frame, t, prev_t, tracks)
-        return self._tracking(frame, t, prev_t, tracks)
+            return self._history_posed(self._initialise(frame, t, prev_t, tracks), t)
+        return self._history_posed(self._tracking(frame, t, prev_t, tracks), t)
 
     def _update_still(self, tracks, t: int, prev_t: int | None) -> None:
         """``still_since``: since when the image has not moved: under ``static_flow_px`` per frame
@@ -408,6 +415,11 @@ class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
         for tid in [tid for tid in self.track_obs if tid not in current]:
             del self.track_obs[tid]          # lost tracks never become landmarks
         self.last_kf = kf
+        self._history_add(kf, frame)
+        recovered = ()
+        if self._refine_due(t):   # the history batch; the window is re-seeded from it
+            recovered = tuple(self._refine(frame, kf))
+            state = self.backend.state(kf.kf_id)
         self.kf_state = state
         self._new_pim()
         self.counts["keyframes"] += 1
@@ -417,7 +429,8 @@ class GtsamVioTracker(StartMixin, LandmarkMixin, Tracker):
         keyframe = self._maybe_map_keyframe(frame, kf, pose) if visual_ok else None
         if not self.inertial:
             self._vo_remember(pose)
-        return self._ok(frame, pose, keyframe, ok=visual_ok)
+        result = self._ok(frame, pose, keyframe, ok=visual_ok)
+        return replace(result, recovered=recovered) if recovered else result
 
     def _gap_longer(self, t0: int, t1: int, limit_s: float) -> bool:
         spans = [(a, b) for a, b in self.imu.gap_spans if a < t1 and b > t0]

@@ -9,7 +9,7 @@ from smapkit.testing import small_sequence
 from smapkit_plugins.trackers.gtsam_vio.config import GtsamVoConfig
 from smapkit_plugins.trackers.gtsam_vio.tracker import GtsamVioConfig, GtsamVioTracker
 
-SHORT_INIT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10)
+SHORT_INIT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10, refine_after_s=[])
 
 
 @pytest.fixture(scope="module", params=["gtsam_vio", "gtsam_vo"])

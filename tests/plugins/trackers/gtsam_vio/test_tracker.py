@@ -12,7 +12,8 @@ from smapkit_plugins.trackers.gtsam_vio.config import GtsamVoConfig
 from smapkit_plugins.trackers.gtsam_vio.tracker import GtsamVioConfig, GtsamVioTracker
 
 
-SHORT_INIT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10)
+SHORT_INIT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10, refine_after_s=[])
+"""The suite's 3 s leave no time for the history refinement (test_history.py runs the suite with it)."""
 
 
 class TestGtsamVio(TrackerSuite):

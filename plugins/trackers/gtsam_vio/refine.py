@@ -1,0 +1,304 @@
+"""The history refinement of :class:`.tracker.GtsamVioTracker` (``tracker.refine_after_s``).
+
+Once tracking runs, the tracker keeps every keyframe since the start (the start window's
+included: tracks, latest state, frame) and every frame it posed. At ``refine_after_s``
+seconds after the start, at a keyframe, :func:`.history.refine_history` solves all of them
+in one visual-inertial batch; then
+
+1. the sliding window is re-seeded from the batch: its keyframes at the batch's states, a
+   prior on its oldest keyframe from the batch's marginal covariances, IMU factors
+   preintegrated again with the new biases, and the batch's landmarks seen by two window
+   keyframes with those views;
+2. every frame since the history's first keyframe, as far back as ``recover_max_frames``, is
+   reported again in ``TrackingResult.recovered``: keyframes at their batch poses, the frames
+   between them moved with the correction of the keyframes on either side (interpolated;
+   frames of the start window, never posed before, interpolated between keyframes);
+3. with ``refine_defer_map`` the keyframes made before the first refinement went to no map:
+   they go now (at ``map_keyframe_distance``, their observations the batch's landmarks),
+   in the recovered results; keyframes already in the map have their poses updated.
+
+A failed batch (too few landmarks, a GTSAM error) changes nothing; deferred keyframes then go
+to the map at their current poses.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+
+import numpy as np
+
+from smapkit.core.types import Frame, Keyframe, Observations, TrackingResult
+
+log = logging.getLogger("smapkit_plugins.trackers.gtsam_vio.tracker")
+
+
+class RefineMixin:
+    """History keeping and refinement (the state lives on the tracker)."""
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _history_reset(self) -> None:
+        self.history: list = []                  # KeyframeTracks since the start, oldest first
+        self.hist_states: dict = {}              # kf id -> latest State
+        self.hist_frames: dict = {}              # kf id -> Frame (the map insert of a deferred keyframe)
+        self.hist_map: dict = {}                 # kf id -> map id
+        self.deferred: list = []                 # kf ids held out of the map until a refinement
+        self.posed: deque = deque(maxlen=max(1, int(self.config.recover_max_frames)))   # (index, ts, t, pose|None)
+        self.start_t: int | None = None
+        self.refinements = 0
+        self.pending_recovered: list = getattr(self, "pending_recovered", [])   # survives a reset
+
+    @property
+    def _refining(self) -> bool:
+        return self.inertial and bool(self.config.refine_after_s)
+
+    def _defer_map(self) -> bool:
+        return self._refining and self.config.refine_defer_map and self.refinements == 0 and \
+            self.refinements < len(self.config.refine_after_s)
+
+    def _history_start(self, window: list, t: int) -> None:
+        """The start's keyframes ``[(KeyframeTracks, Frame), ...]`` (oldest first, its last one
+        included) and the frames of the window, never posed."""
+        if not self._refining:
+            return
+        self.start_t = t
+        for k, frame in window:
+            self._history_add(k, frame)
+        first = self.history[0].t_ns if self.history else t
+        for index, ts, ft in self.unposed:
+            if first <= ft < t:
+                self.posed.append((index, ts, ft, None))
+
+    def _history_add(self, kf, frame: Frame) -> None:
+        if not self._refining or self.start_t is None:
+            return
+        self.history.append(kf)
+        self.hist_frames[kf.kf_id] = frame
+        keep = int(self.config.refine_max_history_s * 1e9)
+        while len(self.history) > 2 and self.history[0].t_ns < kf.t_ns - keep:
+            old = self.history.pop(0)
+            self.hist_states.pop(old.kf_id, None)
+            self.hist_frames.pop(old.kf_id, None)
+            self.hist_map.pop(old.kf_id, None)
+        for k in self.backend.window_kfs:
+            if k in self.hist_frames:
+                self.hist_states[k] = self.backend.state(k)
+
+    def _history_posed(self, res: TrackingResult, t: int) -> TrackingResult:
+        """Remember what was posed; attach recovered results waiting for a result."""
+        if self._refining and self.start_t is not None:
+            for r in res.recovered:
+                self.posed.append((r.frame_index, r.timestamp_ns, r.timestamp_ns + self.td_ns, r.world_T_cam))
+            if res.ok:
+                self.posed.append((res.frame_index, res.timestamp_ns, t, res.world_T_cam))
+        if self.pending_recovered:
+            from dataclasses import replace
+            res = replace(res, recovered=tuple(self.pending_recovered) + tuple(res.recovered))
+            self.pending_recovered = []
+        return res
+
+    def _history_lost(self) -> None:
+        """Before a reset: deferred keyframes go to the map at their current poses."""
+        if getattr(self, "deferred", None):
+            self.pending_recovered.extend(self._flush_deferred())
+        self.deferred = []
+
+    def _defer(self, frame: Frame, kf) -> None:
+        self.deferred.append(kf.kf_id)
+        self.hist_frames.setdefault(kf.kf_id, frame)
+
+    def _flush_deferred(self, states=None, points=None, views=None) -> list[TrackingResult]:
+        """Map the deferred keyframes (batch poses and landmarks when given)."""
+        out = []
+        for k in self.deferred:
+            frame = self.hist_frames.get(k)
+            st = (states or {}).get(k) or self.hist_states.get(k)
+            if frame is None or st is None:
+                continue
+            pose = st.world_T_body @ self.imu_T_cam
+            kfm = self._map_batch_keyframe(frame, k, pose, points or {}, views or {})
+            if kfm is not None:
+                out.append(TrackingResult(frame.index, frame.timestamp_ns, pose.copy(), ok=True, keyframe=kfm))
+        self.deferred = []
+        return out
+
+    def _map_batch_keyframe(self, frame: Frame, kf_id: int, world_T_cam: np.ndarray, points, views):
+        from smapkit.core.geometry import pose_distance
+
+        d = self.config.map_keyframe_distance
+        if self.last_map_pose is not None and d > 0 and \
+                pose_distance(np.linalg.inv(self.last_map_pose) @ world_T_cam)[0] < d:
+            return None
+        c_T_w = np.linalg.inv(world_T_cam)
+        lids, uvs, depth, err = [], [], [], []
+        for tid, vs in views.items():
+            uv = vs.get(kf_id)
+            if uv is None:
+                continue
+            p = c_T_w[:3, :3] @ points[tid] + c_T_w[:3, 3]
+            if p[2] <= 0:
+                continue
+            proj = self.K[:2, :2] @ (p[:2] / p[2]) + self.K[:2, 2]
+            lids.append(tid)
+            uvs.append(uv)
+            depth.append(p[2])
+            err.append(np.linalg.norm(proj - uv))
+        obs = Observations(np.asarray(uvs, np.float32).reshape(-1, 2), np.asarray(depth, np.float32),
+                           np.asarray(err, np.float32), np.asarray(lids, np.int64)) if lids else Observations.empty()
+        map_id = self.next_map_id
+        self.next_map_id += 1
+        keyframe = Keyframe(map_id, frame.index, frame.timestamp_ns, frame.image, frame.camera,
+                            np.array(world_T_cam, np.float64), obs)
+        self.keyframe_map.add(keyframe)
+        self.hist_map[kf_id] = map_id
+        if kf_id in self.backend.window_kfs:
+            self.map_kfs[kf_id] = map_id
+        self.last_map_pose = np.array(world_T_cam, np.float64)
+        self.counts["map_keyframes"] += 1
+        return keyframe
+
+    # ------------------------------------------------------------------ refinement
+    def _refine_due(self, t: int) -> bool:
+        at = self.config.refine_after_s
+        return self._refining and self.start_t is not None and self.refinements < len(at) and self.history and \
+            (t - self.start_t) * 1e-9 >= float(at[self.refinements]) and \
+            (t - self.history[0].t_ns) * 1e-9 >= self.config.refine_min_history_s
+
+    def _refine(self, frame: Frame, kf) -> list[TrackingResult]:
+        """Run the history batch at keyframe ``kf`` (the newest, just solved); returns the
+        recovered results (oldest first) and leaves the window re-seeded."""
+        from .history import refine_history
+
+        cfg = self.config
+        self.refinements += 1
+        t0 = time.perf_counter()
+        for k in self.backend.window_kfs:
+            if k in self.hist_frames:
+                self.hist_states[k] = self.backend.state(k)
+        kfs = [k for k in self.history if k.kf_id in self.hist_states]
+        window = [k for k in self.backend.window_kfs if k in self.hist_states]
+        res = None
+        if len(kfs) >= 3 and window:
+            try:
+                res = refine_history(kfs, self.hist_states, self.imu, self.pim_params, self.K, self.imu_T_cam,
+                                     self.backend.pixel_noise, min_views=cfg.refine_min_views,
+                                     min_ray_deg=cfg.min_ray_angle_deg, outlier_px=self.backend.cfg.outlier_px,
+                                     accel_bias_sigma=cfg.init_accel_bias_sigma, iterations=cfg.refine_iterations,
+                                     scales=cfg.refine_scales, marginal_kf=window[0], min_depth=cfg.min_depth_m,
+                                     max_depth=cfg.max_depth_m)
+            except RuntimeError as exc:
+                log.warning("tracker=%s: history refinement failed (%s)", self.name, str(exc).splitlines()[0])
+        self.timing_ms.setdefault("refinement", []).append((time.perf_counter() - t0) * 1e3)
+        if res is None:
+            self.counts["refinement_failures"] = self.counts.get("refinement_failures", 0) + 1
+            return self._flush_deferred()
+        old_T = {k: self.hist_states[k].world_T_body for k in res.states}
+        o = kfs[0].kf_id
+        span = np.linalg.norm(old_T[kfs[-1].kf_id][:3, 3] - old_T[o][:3, 3])
+        new_span = np.linalg.norm(res.states[kfs[-1].kf_id].world_T_body[:3, 3] - res.states[o].world_T_body[:3, 3])
+        log.info("tracker=%s: history refinement %d at frame %d over %d keyframes, %d landmarks: end-to-end "
+                 "distance x%.3f, start x%.2f (%.0f ms)", self.name, self.refinements, frame.index, len(kfs),
+                 len(res.points), new_span / max(span, 1e-9), res.scale, (time.perf_counter() - t0) * 1e3)
+        ratio = new_span / max(span, 1e-9)
+        if not (1 / cfg.refine_max_scale_change <= ratio <= cfg.refine_max_scale_change):
+            self.counts["refinement_rejected"] = self.counts.get("refinement_rejected", 0) + 1
+            log.warning("tracker=%s: history refinement not applied (scale x%.2f)", self.name, ratio)
+            return self._flush_deferred()
+        self.counts["refinements"] = self.refinements
+        self._reseed_window(res, window, kf)
+        self.hist_states.update(res.states)
+        for k, st in res.states.items():   # keyframes already in the map follow
+            if k in self.hist_map:
+                self.keyframe_map.update_pose(self.hist_map[k], st.world_T_body @ self.imu_T_cam)
+        mapped = {r.frame_index: r for r in self._flush_deferred(res.states, res.points, res.views)}
+        return self._recover_history(kfs, old_T, res.states, frame, mapped)
+
+    def _reseed_window(self, res, window: list[int], newest) -> None:
+        import gtsam
+
+        from .backend import State
+
+        by_id = {k.kf_id: k for k in self.history}
+        self.backend.reset()
+        added: list[int] = []
+        cov = {k: v for k, v in res.marginals.items()}
+        for i, k in enumerate(window):
+            st = res.states[k]
+            pim = None
+            if i > 0 and not self.imu.has_gap(by_id[window[i - 1]].t_ns, by_id[k].t_ns):
+                pim = gtsam.PreintegratedCombinedMeasurements(self.pim_params, res.states[window[i - 1]].bias)
+                self.imu.integrate(pim, by_id[window[i - 1]].t_ns, by_id[k].t_ns)
+            prior = None
+            if i == 0:
+                prior = {"pose": np.array([0.01] * 3 + [0.01] * 3), "velocity": 0.05, "bias": (0.05, 0.005),
+                         "covariances": cov}
+            added.append(k)
+            new = {tid: (res.points[tid], {v: uv for v, uv in vs.items() if v in added})
+                   for tid, vs in res.views.items()
+                   if k in vs and max(v for v in vs if v in window) == k and sum(v in window for v in vs) >= 2}
+            self.backend.add_keyframe(k, State(st.world_T_body, st.velocity, st.bias), pim=pim, prior=prior,
+                                      new_landmarks=new)
+        self.backend.update()
+        for _ in range(2):
+            self.backend.smoother.update()
+        self.backend.estimate = self.backend.smoother.calculateEstimate()
+        dropped = self.backend.reject_outliers()
+        if dropped:
+            self.frontend.drop(dropped)
+        live = set(self.backend.window_kfs)
+        self.kfs = {k: by_id[k] for k in self.backend.window_kfs if k in by_id}
+        current = set(newest.ids.tolist())
+        self.track_obs = {}
+        for k in self.backend.window_kfs:
+            kt = by_id.get(k)
+            if kt is None:
+                continue
+            for tid, uv in zip(kt.ids.tolist(), kt.uv):
+                if tid in current and tid not in dropped and not self.backend.has_landmark(tid):
+                    self.track_obs.setdefault(tid, {})[k] = uv
+        self.map_kfs = {k: m for k, m in self.hist_map.items() if k in live}
+
+    def _recover_history(self, kfs, old_T: dict, new: dict, frame: Frame, mapped: dict) -> list[TrackingResult]:
+        """Every posed frame since the history's first keyframe, moved (see the module docstring)."""
+        from scipy.spatial.transform import Rotation, Slerp
+
+        from smapkit.datasets.poses import interpolate_poses
+
+        times = np.array([k.t_ns for k in kfs], np.int64)
+        cam_new = np.stack([new[k.kf_id].world_T_body @ self.imu_T_cam for k in kfs])
+        corr = np.stack([new[k.kf_id].world_T_body @ np.linalg.inv(old_T[k.kf_id]) for k in kfs])
+        out = []
+        oldest = frame.index - int(self.config.recover_max_frames)
+        todo = [(i, ts, t, p) for i, ts, t, p in self.posed if times[0] <= t < times[-1] and i > oldest]
+        if not todo:
+            return list(mapped.values())
+        q = np.array([t for _, _, t, _ in todo], np.int64)
+        plain = interpolate_poses(q, times, cam_new, max_gap_ns=2 ** 62)
+        hi = np.clip(np.searchsorted(times, q, side="right"), 1, len(times) - 1)
+        lo = hi - 1
+        for j, (index, ts, t, old_pose) in enumerate(todo):
+            if old_pose is None:
+                pose = plain[j]
+            else:
+                a, b = lo[j], hi[j]
+                w = float(t - times[a]) / max(float(times[b] - times[a]), 1.0)
+                rots = Rotation.from_matrix(np.stack([corr[a][:3, :3], corr[b][:3, :3]]))
+                R = Slerp([0.0, 1.0], rots)([w]).as_matrix()[0]
+                C = np.eye(4)
+                C[:3, :3] = R
+                C[:3, 3] = (1 - w) * corr[a][:3, 3] + w * corr[b][:3, 3]
+                pose = C @ np.asarray(old_pose)   # C acts on world_T_body, hence on world_T_cam
+            if pose is None or not np.isfinite(pose).all():
+                continue
+            r = mapped.pop(index, None)
+            out.append(TrackingResult(index, ts, np.array(pose, np.float64), ok=True,
+                                      keyframe=r.keyframe if r is not None else None))
+        out.extend(mapped.values())
+        out.sort(key=lambda r: r.frame_index)
+        # what is posed now is the refined pose (a later refinement corrects from it)
+        fixed = {r.frame_index: r.world_T_cam for r in out}
+        self.posed = deque(((i, ts, t, fixed.get(i, p)) for i, ts, t, p in self.posed), maxlen=self.posed.maxlen)
+        was_not_ok = sum(1 for i, _, _, p in todo if p is None and i in fixed)
+        self.counts["recovered_frames"] += was_not_ok
+        self.counts["frames_not_ok"] -= was_not_ok
+        return out

@@ -1,0 +1,171 @@
+"""The history batch (``history.refine_history``) and the tracker's refinement (``refine.py``)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from smapkit.testing import small_sequence
+from smapkit_plugins.trackers.gtsam_vio.backend import Backend, BackendConfig, State
+from smapkit_plugins.trackers.gtsam_vio.frontend import KeyframeTracks
+from smapkit_plugins.trackers.gtsam_vio.history import refine_history
+from smapkit_plugins.trackers.gtsam_vio.imu import ImuBuffer, bias, preintegration_params
+from smapkit_plugins.trackers.gtsam_vio.tracker import GtsamVioConfig, GtsamVioTracker
+
+
+def _rot_x(deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]], np.float64)
+
+
+@pytest.fixture(scope="module")
+def history():
+    """Keyframes every 3rd frame of the 3 s sequence (a noiseless IMU: 3 s of easy motion
+    leave the scale and the accelerometer bias too entangled to test to 1 %), exact tracks of
+    random points, the ground-truth body states and the IMU buffer."""
+    import tempfile
+    from pathlib import Path
+
+    from smapkit.datasets.synthetic import SyntheticConfig, SyntheticDataset
+
+    ds = SyntheticDataset(SyntheticConfig(width=160, height=120, duration_s=3.0, imu_noise=False,
+                                          cache_dir=str(Path(tempfile.gettempdir()) / "smapkit-test-cache")))
+    frames = tuple(ds)
+    rig = ds.rig
+    cam = rig.camera
+    K = cam.K
+    imu = ImuBuffer(rig.imu_noise.rate_hz)
+    for f in frames:
+        imu.add(f.imu)
+    imu_T_cam = np.asarray(rig.imu_T_cam, np.float64)
+    sel = frames[::3]
+    bodies = np.stack([f.gt_world_T_cam @ np.linalg.inv(imu_T_cam) for f in sel])
+    t = np.array([f.timestamp_ns for f in sel], np.int64)
+    vel = np.gradient(bodies[:, :3, 3], t * 1e-9, axis=0)
+    rng = np.random.default_rng(0)
+    centre = bodies[:, :3, 3].mean(0)
+    points = centre + rng.uniform(-3, 3, (2000, 3))
+    kfs = []
+    for i, f in enumerate(sel):
+        c_T_w = np.linalg.inv(f.gt_world_T_cam)
+        p = points @ c_T_w[:3, :3].T + c_T_w[:3, 3]
+        uv = p[:, :2] / np.maximum(p[:, 2:3], 1e-9) @ K[:2, :2].T + K[:2, 2]
+        vis = (p[:, 2] > 0.2) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        ids = np.flatnonzero(vis)
+        kfs.append(KeyframeTracks(i, int(t[i]), ids.astype(np.int64), uv[ids]))
+    truth = {i: State(bodies[i], vel[i], bias()) for i in range(len(sel))}
+    params = preintegration_params(rig.imu_noise, rig.gravity_world)
+    pixel_noise = Backend(BackendConfig(), cam, imu_T_cam).pixel_noise
+    return kfs, truth, imu, params, K, imu_T_cam, pixel_noise
+
+
+def _similar(truth: dict, scale: float, tilt_deg: float) -> dict:
+    """``truth`` scaled about its first keyframe and tilted (a wrong gravity direction)."""
+    o = truth[0].world_T_body[:3, 3]
+    R = _rot_x(tilt_deg)
+    out = {}
+    for k, st in truth.items():
+        T = st.world_T_body.copy()
+        T[:3, :3] = R @ T[:3, :3]
+        T[:3, 3] = o + scale * (R @ (T[:3, 3] - o))
+        out[k] = State(T, scale * (R @ st.velocity), st.bias)
+    return out
+
+
+def _scale_and_tilt(states: dict, truth: dict) -> tuple[float, float]:
+    from smapkit.evaluation.trajectory import umeyama_alignment
+
+    P = np.stack([states[k].world_T_body[:3, 3] for k in sorted(truth)])
+    G = np.stack([truth[k].world_T_body[:3, 3] for k in sorted(truth)])
+    _, _, s = umeyama_alignment(P, G, with_scale=True)
+    # tilt: the angle between the estimate's and the truth's "up" in the first body frame
+    up_est = states[0].world_T_body[:3, :3].T @ np.array([0, 0, 1.0])
+    up_gt = truth[0].world_T_body[:3, :3].T @ np.array([0, 0, 1.0])
+    return 1.0 / s, float(np.degrees(np.arccos(np.clip(up_est @ up_gt, -1, 1))))
+
+
+def test_the_batch_recovers_a_known_scale_and_gravity_direction(history):
+    kfs, truth, imu, params, K, imu_T_cam, noise = history
+    start = _similar(truth, 0.8, 3.0)
+    s0, tilt0 = _scale_and_tilt(start, truth)
+    assert abs(s0 - 0.8) < 1e-6 and abs(tilt0 - 3.0) < 0.05     # the perturbation is what it says
+    res = refine_history(kfs, start, imu, params, K, imu_T_cam, noise, marginal_kf=kfs[-5].kf_id)
+    assert res is not None and len(res.points) > 100
+    s, tilt = _scale_and_tilt(res.states, truth)
+    # 3 s of easy motion at EuRoC-level IMU noise densities: the scale is found to a few %
+    assert abs(s - 1) < 0.03, s
+    assert tilt < 0.5, tilt
+    # ... and the same from the other side (one basin, not where it started)
+    other = refine_history(kfs, _similar(truth, 1.25, -3.0), imu, params, K, imu_T_cam, noise)
+    assert abs(_scale_and_tilt(other.states, truth)[0] - s) < 0.01
+    # the marginals of the keyframe a window is re-seeded at: positive definite
+    for key, size in (("pose", 6), ("velocity", 3), ("bias", 6)):
+        C = res.marginals[key]
+        assert C.shape == (size, size) and np.all(np.linalg.eigvalsh(C) > 0)
+
+
+def test_the_batch_needs_landmarks(history):
+    kfs, truth, imu, params, K, imu_T_cam, noise = history
+    few = [KeyframeTracks(k.kf_id, k.t_ns, k.ids[:3], k.uv[:3]) for k in kfs]
+    assert refine_history(few, truth, imu, params, K, imu_T_cam, noise) is None
+
+
+SHORT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10, refine_after_s=[0.6],
+                       refine_min_history_s=0.0, refine_max_scale_change=10.0)
+"""The mechanics on the 3 s sequence (a history of 1.6 s: too short for an accurate scale)."""
+
+
+def _run(cfg, frames, rig):
+    from smapkit.core.interfaces import KeyframeMap
+
+    tracker = GtsamVioTracker(cfg)
+    kmap = KeyframeMap()
+    tracker.start(rig, kmap)
+    results = [tracker.track(f) for f in frames]
+    tracker.finish()
+    return tracker, results, kmap
+
+
+def test_a_refinement_recovers_the_frames_since_the_start_window_and_maps_them_then():
+    from smapkit.core.types import per_frame
+
+    frames, ds = small_sequence()
+    tracker, results, kmap = _run(SHORT, frames, ds.rig)
+    start = next(r for r in results if r.ok)
+    refined = [r for r in results if r.recovered and r.frame_index > start.frame_index]
+    assert tracker.counts.get("refinements") == 1 and len(refined) == 1, tracker.counts
+    at = refined[0]
+    # nothing went to the map before the refinement; then the deferred keyframes, in time order
+    assert not any(r.keyframes() for r in results if r.frame_index < at.frame_index)
+    made = [kf.keyframe_id for r in results for kf in r.keyframes()]
+    assert kmap.ids() == made and len([r for r in at.recovered if r.keyframe is not None]) >= 2
+    back = [r.frame_index for r in at.recovered]
+    assert back == sorted(back) and back[0] < start.frame_index and back[-1] < at.frame_index
+    assert tracker.recovers_frames == SHORT.recover_max_frames
+    # every frame from the window's first keyframe on is posed in the end
+    final = per_frame(results)
+    ok = [r.frame_index for r in final if r.ok]
+    assert ok == list(range(ok[0], len(frames))) and ok[0] <= back[0]
+    assert tracker.counts["frames_not_ok"] == len(frames) - len(ok)
+
+
+def test_without_refinement_nothing_is_recovered_or_deferred():
+    frames, ds = small_sequence()
+    tracker, results, kmap = _run(dataclasses.replace(SHORT, refine_after_s=[]), frames, ds.rig)
+    assert tracker.recovers_frames == 0 and not any(r.recovered for r in results)
+    assert len(kmap) > 0 and "refinements" not in tracker.counts
+
+
+
+def test_a_short_history_is_not_refined_by_default():
+    frames, ds = small_sequence()
+    cfg = dataclasses.replace(SHORT, refine_min_history_s=GtsamVioConfig.refine_min_history_s,
+                              refine_max_scale_change=GtsamVioConfig.refine_max_scale_change)
+    tracker, results, kmap = _run(cfg, frames, ds.rig)
+    assert "refinements" not in tracker.counts and not any(r.recovered for r in results)
+
+
+def test_an_implausible_scale_change_is_not_applied_and_the_keyframes_are_mapped():
+    frames, ds = small_sequence()
+    tracker, results, kmap = _run(dataclasses.replace(SHORT, refine_max_scale_change=1.01), frames, ds.rig)
+    assert tracker.counts.get("refinement_rejected") == 1 and "refinements" not in tracker.counts
+    assert len(kmap) > 0 and [kf.keyframe_id for r in results for kf in r.keyframes()] == kmap.ids()
