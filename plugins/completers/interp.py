@@ -32,6 +32,7 @@ class InterpolationCompleterConfig:
 
 class InterpolationCompleter(DepthCompleter):
     """Linear interpolation of inverse depth over a Delaunay triangulation of sparse points."""
+    concurrent = True   # no state changes per call (pipeline.depth_workers)
 
     def __init__(self, config: InterpolationCompleterConfig | None = None) -> None:
         self.config = config or InterpolationCompleterConfig()
@@ -146,6 +147,7 @@ class NoCompleterConfig:
 
 class NoCompleter(DepthCompleter):
     """Returns a zero prior of the sparse map's shape (0 = no prior)."""
+    concurrent = True   # no state changes per call (pipeline.depth_workers)
 
     gives_prior = False  # declared to smapkit.testing: zeros by design, not a depth estimate
 

@@ -164,6 +164,7 @@ def top_k_mean(x_s___: torch.Tensor, k: int) -> torch.Tensor:
 
 class PlaneSweep(MVSNet):
     """Plane-sweep stereo over a :class:`KeyframeWindow`; see the module docstring."""
+    concurrent = True   # no state changes per call (pipeline.depth_workers)
 
     def __init__(self, config: PlaneSweepConfig | None = None) -> None:
         self.config = c = config or PlaneSweepConfig()

@@ -26,6 +26,7 @@ class PriorMVSConfig:
 
 class PriorMVS(MVSNet):
     """Returns ``prior.depth`` (HxW float32) of the reference keyframe unchanged."""
+    concurrent = True   # no state changes per call (pipeline.depth_workers)
 
     claims_accuracy = False  # declared to smapkit.testing: the prior itself, not better than it
 

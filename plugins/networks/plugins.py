@@ -64,6 +64,7 @@ class SpaCompleterConfig:
 
 class SpaCompleter(DepthCompleter):
     """Dense depth prior + decoder features from an image and its sparse depth."""
+    concurrent = True   # no state changes per call (pipeline.depth_workers)
 
     #: its priors carry the decoder's five feature maps, which mvs=spa fuses
     provides_decoder_features = True
@@ -123,6 +124,7 @@ class SpaMVSConfig(SimpleReconConfig):
 
 
 class _NetworkMVS(MVSNet):
+    concurrent = True   # no state changes per call (pipeline.depth_workers)
     shipped = ""
     name = ""
 

@@ -5,8 +5,9 @@ The contract is docs/architecture.md ("Optional capabilities"). Two kinds:
 - Declared attributes, with their defaults, on the stage interfaces of
   :mod:`smapkit.core.interfaces`: ``Tracker.reads_ground_truth``, ``scale_observable``,
   ``trajectory_align``, ``claims_accuracy``; ``KeyframeSelector.history``;
-  ``DepthCompleter.gives_prior``, ``provides_decoder_features``; ``MVSNet.claims_accuracy``,
-  ``requires_decoder_features``. A plugin overrides them as class (or instance) attributes;
+  ``DepthCompleter.gives_prior``, ``provides_decoder_features``, ``concurrent``;
+  ``MVSNet.claims_accuracy``, ``requires_decoder_features``, ``concurrent``. A plugin overrides
+  them as class (or instance) attributes;
   the core reads them with :func:`declared`, which takes the default from the interface's
   declaration (so a plugin that does not subclass its interface gets the same default).
 - Optional methods, as the runtime-checkable protocols below, which the core tests with

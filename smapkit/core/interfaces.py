@@ -274,6 +274,10 @@ class DepthCompleter(ABC):
     provides_decoder_features: bool = False
     """True: its priors carry :attr:`DepthPrior.decoder_features` (``completer=spa``)."""
 
+    concurrent: bool = False
+    """True: ``complete`` may run on several threads at once (it changes no state), so
+    ``pipeline.depth_workers`` can map keyframes side by side."""
+
     @abstractmethod
     def complete(self, image: np.ndarray, sparse_depth: np.ndarray,
                  camera: PinholeCamera) -> DepthPrior:
@@ -295,6 +299,10 @@ class MVSNet(ABC):
     """True: it needs priors with :attr:`DepthPrior.decoder_features` (``mvs=spa``); a run
     refuses a completer that does not declare ``provides_decoder_features``, and the suite
     gives it such a completer."""
+
+    concurrent: bool = False
+    """True: ``predict`` may run on several threads at once (it changes no state), so
+    ``pipeline.depth_workers`` can map keyframes side by side."""
 
     @abstractmethod
     def predict(self, window: KeyframeWindow, prior: DepthPrior | None) -> DepthPrediction:

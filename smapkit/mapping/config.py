@@ -84,6 +84,7 @@ class PipelineOptions:
 
     parallel: bool = True          # tracking, MVS and fusion in their own threads
     queue_size: int = 4            # bound of each inter-stage queue (tracking waits when full)
+    depth_workers: int = 1         # depth-stage threads side by side (parallel mode; plugins must declare concurrent)
     sparse_max_depth: float = 5.0  # landmarks deeper than this (m) are dropped from sparse depth
     sparse_max_reproj_error: float = 2.0  # landmarks with larger reprojection error (px) dropped
     mesh_every: int = 5            # extract the mesh every N fusions for observers (0: only at the end)

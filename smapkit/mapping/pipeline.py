@@ -50,8 +50,10 @@ import threading
 import time
 from typing import Callable
 
+from smapkit.core.capabilities import declared
 from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeSelector, MVSNet, Tracker
 from smapkit.core.types import DepthPrediction
+from smapkit.mapping.depth_pool import DepthPool
 from smapkit.mapping.policy import StopRequest, canonical_mesh, peak_rss_mb
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 from smapkit.mapping.steps import StageSteps
@@ -82,6 +84,8 @@ class Pipeline(StageSteps):
         restored: keyframes mapped by an earlier run (``+resume``); their timestamps are not
             mapped again. ``fuser_loaded`` says whether the fuser already holds them (its
             map was loaded); otherwise their depth is fused again.
+        depth_workers: depth-stage threads in parallel mode (:mod:`smapkit.mapping.depth_pool`);
+            more than one only when the completer and the MVS declare ``concurrent``.
     """
 
     def __init__(self, dataset: Dataset, tracker: Tracker, selector: KeyframeSelector,
@@ -94,7 +98,8 @@ class Pipeline(StageSteps):
                  backlog: str = "wait", grace_s: float = float("inf"), stop: StopRequest | None = None,
                  names: dict[str, str] | None = None, checkpoint_every: int = 0,
                  on_checkpoint: Callable[[RunResult], None] | None = None,
-                 restored: dict[int, DepthPrediction] | None = None, fuser_loaded: bool = False) -> None:
+                 restored: dict[int, DepthPrediction] | None = None, fuser_loaded: bool = False,
+                 depth_workers: int = 1) -> None:
         if backlog not in ("wait", "drop_oldest"):
             raise ValueError(f"backlog must be 'wait' or 'drop_oldest', got {backlog!r}")
         super().__init__(tracker, selector, completer, mvs, fuser, sparse_max_depth=sparse_max_depth,
@@ -105,6 +110,7 @@ class Pipeline(StageSteps):
                          restored=restored, fuser_loaded=fuser_loaded)
         self.dataset = dataset
         self.parallel, self.queue_size = parallel, max(1, queue_size)
+        self.depth_workers = self._usable_depth_workers(int(depth_workers))
         self.max_frames = max_frames
         self.backlog_policy, self.grace_s = backlog, float(grace_s)
         self.stop = stop if stop is not None else StopRequest()
@@ -116,6 +122,20 @@ class Pipeline(StageSteps):
                          "max_depth_queue": 0, "abandoned_in_progress": 0}
         self._noticed = 0                    # stop requests already logged
         self._busy: dict[str, bool] = {}     # worker name -> inside a step
+
+    def _usable_depth_workers(self, wanted: int) -> int:
+        if wanted < 1:
+            raise ValueError(f"depth_workers must be >= 1, got {wanted}")
+        if wanted == 1:
+            return 1
+        serial = [self.names[g] for g, stage, interface in (("completer", self.completer, DepthCompleter),
+                                                            ("mvs", self.mvs, MVSNet))
+                  if not declared(stage, interface, "concurrent")]
+        if serial:
+            log.warning("pipeline.depth_workers=%d: %s do(es) not declare concurrent calls safe; using one "
+                        "depth worker", wanted, " and ".join(serial))
+            return 1
+        return wanted
 
     # --- stops -----------------------------------------------------------------------
     def _halted(self) -> bool:
@@ -223,9 +243,7 @@ class Pipeline(StageSteps):
                     try:
                         # what was predicted is always fused (fast); the depth stage drops its
                         # queue on an error, a second stop request or the end of the grace time
-                        if name != "fusion" and (self._halted() or self._failed.is_set()):
-                            self._backlog["dropped_on_stop"] += 1
-                            self._forget(item)
+                        if name != "fusion" and self._skip_depth(item):
                             continue  # drain so the producer never blocks
                         out = step(item)
                     finally:
@@ -233,8 +251,7 @@ class Pipeline(StageSteps):
                     if outbox is not None and out is not None:
                         self._put(outbox, out)
             except BaseException as exc:  # surfaced in the main thread
-                self._errors.append(exc)
-                self._failed.set()
+                self._worker_failed(exc)
                 while inbox.get() is not _DONE:
                     pass
             finally:
@@ -243,6 +260,19 @@ class Pipeline(StageSteps):
         thread = threading.Thread(target=loop, name=f"smapkit-{name}", daemon=True)
         thread.start()
         return thread
+
+    def _skip_depth(self, item) -> bool:
+        """A depth worker drops its queue on an error, a second stop request or the end of
+        the grace time (counted, the scorer's truth forgotten)."""
+        if self._halted() or self._failed.is_set():
+            self._backlog["dropped_on_stop"] += 1
+            self._forget(item)
+            return True
+        return False
+
+    def _worker_failed(self, exc: BaseException) -> None:
+        self._errors.append(exc)
+        self._failed.set()
 
     def _put(self, q: queue.Queue, item, drop_oldest: bool = False) -> None:
         """Put ``item``; a full queue waits (counted) or, with ``drop_oldest``, loses its head."""
@@ -284,8 +314,13 @@ class Pipeline(StageSteps):
     def _run_parallel(self) -> None:
         to_depth: queue.Queue = queue.Queue(self.queue_size)
         to_fusion: queue.Queue = queue.Queue(self.queue_size)
-        threads = [self._worker("depth", to_depth, self._dense_depth, to_fusion),
-                   self._worker("fusion", to_fusion, self._fuse, None)]
+        if self.depth_workers == 1:
+            threads = [self._worker("depth", to_depth, self._dense_depth, to_fusion)]
+        else:
+            threads = DepthPool(self.depth_workers, to_depth, to_fusion, _DONE, select=self._select,
+                                predict=self._predict, skip=self._skip_depth, put=self._put,
+                                on_error=self._worker_failed, busy=self._busy).threads
+        threads.append(self._worker("fusion", to_fusion, self._fuse, None))
         try:
             try:
                 for frame in self._frames():
@@ -333,8 +368,8 @@ class Pipeline(StageSteps):
         keyframe still in selection, completion or MVS: once fusion is idle the outputs can
         be written. The depth thread ends by itself when its call returns (with the process,
         from the CLI); the keyframe is counted as ``abandoned_in_progress``."""
-        if not (self.stop.count and self._stop.is_set() and self._busy.get("depth")
-                and not self._busy.get("fusion")):
+        depth_busy = any(busy for name, busy in self._busy.items() if name.startswith("depth"))
+        if not (self.stop.count and self._stop.is_set() and depth_busy and not self._busy.get("fusion")):
             return False
         while True:  # make room for the end marker, so both threads can end later
             try:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -26,13 +26,26 @@ from smapkit.core.errors import SmapkitError
 from smapkit.core.geometry import sparse_depth_map
 from smapkit.core.interfaces import (DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet,
                                      Tracker)
-from smapkit.core.types import DepthPrediction, Frame, Keyframe, TrackingResult, without_ground_truth
+from smapkit.core.types import (DepthPrediction, Frame, Keyframe, KeyframeWindow, TrackingResult,
+                                without_ground_truth)
 from smapkit.mapping.policy import FaultPolicy, _depth_problem, _released_sources, is_rigid
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult, StageTimer
 
 #: frames whose ground truth is remembered for a keyframe made from an earlier frame than the
 #: one just tracked (both built-in trackers make keyframes of the current frame)
 TRUTH_LOOKBACK = 8
+
+
+@dataclass(frozen=True)
+class _Selected:
+    """A keyframe between selection and completion: its window, sparse depth (HxW), the fault
+    policy's ``where`` and the scorer's ground truth."""
+
+    window: KeyframeWindow
+    sparse: np.ndarray
+    where: dict
+    gt_pose: np.ndarray | None
+    gt_depth: np.ndarray | None
 
 
 class StageSteps:
@@ -155,6 +168,13 @@ class StageSteps:
                               gt_world_T_cam=gt_pose, gt_depth=gt_depth)
 
     def _dense_depth(self, item) -> MappedKeyframe | None:
+        """Selection, sparse depth, completion and MVS of one queued keyframe (or a restored one)."""
+        return self._predict(self._select(item))
+
+    def _select(self, item):
+        """The keyframe's window and sparse depth (a :class:`_Selected`), a restored
+        :class:`MappedKeyframe` as it is, or None (no window). Calls must come in queue order:
+        the keyframe map releases the images of keyframes no later window needs."""
         if isinstance(item, MappedKeyframe):   # restored from a checkpoint: no MVS
             return item
         keyframe_id = item
@@ -164,15 +184,23 @@ class StageSteps:
             self.keyframe_map.release_before(keyframe_id, history)
         ref = self.keyframe_map.get(keyframe_id)
         where = {"keyframe_id": keyframe_id, "frame_index": ref.frame_index, "timestamp_ns": ref.timestamp_ns}
-        shape = (ref.camera.height, ref.camera.width)
         with self.timer.time("selection"):
             ok, window = self._call("keyframes", lambda: self.selector.select(self.keyframe_map, keyframe_id),
                                     where, lambda w: _released_sources(w, history))
         if not ok or window is None:
             return None
-        ref = window.reference
-        sparse = sparse_depth_map(ref.observations, ref.camera, self.sparse_max_depth,
+        sparse = sparse_depth_map(window.reference.observations, window.reference.camera, self.sparse_max_depth,
                                   self.sparse_max_reproj_error)
+        return _Selected(window, sparse, where, gt_pose, gt_depth)
+
+    def _predict(self, selected) -> MappedKeyframe | None:
+        """Completion and MVS of a selected window; safe on several threads at once when the
+        completer and the MVS declare ``concurrent``."""
+        if selected is None or isinstance(selected, MappedKeyframe):
+            return selected
+        window, sparse, where = selected.window, selected.sparse, selected.where
+        ref = window.reference
+        shape = (ref.camera.height, ref.camera.width)
         with self.timer.time("completion"):
             ok, prior = self._call("completer", lambda: self.completer.complete(ref.image, sparse, ref.camera),
                                    where, lambda p: _depth_problem(p.depth, shape))
@@ -186,7 +214,7 @@ class StageSteps:
         for ob in self.observers:
             ob.on_depth(ref, prediction)
         return MappedKeyframe(ref, tuple(s.keyframe_id for s in window.sources), sparse, prior, prediction,
-                              gt_world_T_cam=gt_pose, gt_depth=gt_depth)
+                              gt_world_T_cam=selected.gt_pose, gt_depth=selected.gt_depth)
 
     def _fuse(self, mapped: MappedKeyframe) -> None:
         kf = mapped.keyframe

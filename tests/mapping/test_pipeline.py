@@ -52,15 +52,63 @@ def test_parallel_and_sequential_give_the_same_map():
         assert all(0 <= s < res.wall_s for s in res.latency_s)
 
 
+class _Shuffling(MVSNet):
+    """planesweep, but slow on every other keyframe, so two workers finish out of order;
+    records the threads it ran on and the most calls it saw at once."""
+
+    concurrent = True
+
+    def __init__(self):
+        self.inner, self.lock = build("mvs", "planesweep"), threading.Lock()
+        self.threads, self.running, self.most_at_once = set(), 0, 0
+
+    def predict(self, window, prior):
+        with self.lock:
+            self.threads.add(threading.current_thread().name)
+            self.running += 1
+            self.most_at_once = max(self.most_at_once, self.running)
+        try:
+            if window.reference.keyframe_id % 2 == 0:
+                time.sleep(0.3)
+            return self.inner.predict(window, prior)
+        finally:
+            with self.lock:
+                self.running -= 1
+
+
+def test_two_depth_workers_map_side_by_side_and_give_the_sequential_map():
+    seq = _pipeline(False).run()
+    mvs = _Shuffling()
+    pool = _pipeline(True, mvs=mvs, depth_workers=2).run()
+    assert mvs.threads == {"smapkit-depth-0", "smapkit-depth-1"} and mvs.most_at_once == 2
+    assert [m.keyframe.timestamp_ns for m in seq.mapped] == [m.keyframe.timestamp_ns for m in pool.mapped]
+    for a, b in zip(seq.mapped, pool.mapped):
+        np.testing.assert_array_equal(a.prediction.depth, b.prediction.depth)
+    np.testing.assert_array_equal(seq.mesh.vertices, pool.mesh.vertices)   # fused in the same order
+    assert len(pool.latency_s) == len(pool.mapped)
+
+
+def test_depth_workers_need_plugins_that_declare_concurrent_calls(caplog):
+    mvs = _Shuffling()
+    mvs.concurrent = False
+    with caplog.at_level("WARNING"):
+        pipeline = _pipeline(True, mvs=mvs, depth_workers=2)
+    assert pipeline.depth_workers == 1 and "do(es) not declare concurrent" in caplog.text
+    pipeline.run()
+    assert mvs.threads == {"smapkit-depth"}
+
+
 class _Exploding(MVSNet):
+    concurrent = True
+
     def predict(self, window, prior):
         raise RuntimeError("boom in mvs")
 
 
-@pytest.mark.parametrize("parallel", [False, True])
-def test_a_failing_stage_surfaces_its_error_under_the_raise_policy(parallel):
+@pytest.mark.parametrize("parallel, workers", [(False, 1), (True, 1), (True, 2)])
+def test_a_failing_stage_surfaces_its_error_under_the_raise_policy(parallel, workers):
     with pytest.raises(StageError, match="mvs=_Exploding failed on keyframe .*boom in mvs"):
-        _pipeline(parallel, mvs=_Exploding(), on_stage_error="raise").run()
+        _pipeline(parallel, mvs=_Exploding(), on_stage_error="raise", depth_workers=workers).run()
 
 
 def test_observers_see_frames_depths_and_meshes():
