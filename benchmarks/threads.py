@@ -1,11 +1,11 @@
-"""Thread budget and live mode of the default run: ``pipeline.threads`` settings side by side.
+"""Thread budget and live mode of the default run: ``pipeline.threads`` and depth workers side by side.
 
     python benchmarks/threads.py                    # every setting twice, interleaved, then live mode
     python benchmarks/threads.py --rows lib,all1 --repeats 1
     python benchmarks/threads.py --summarise results/threads.json --note TEXT   # the report again, with a reading
 
 Each row is ``python -m smapkit`` (the default system on the default sequence) with a
-``pipeline.threads`` setting, run as a user runs it (a subprocess; ``OMP_NUM_THREADS`` and
+``pipeline.threads`` or ``pipeline.depth_workers`` setting, run as a user runs it (a subprocess; ``OMP_NUM_THREADS`` and
 ``MKL_NUM_THREADS`` are removed from its environment so that ``lib`` is the libraries' own
 default). The rows are run in turn, ``--repeats`` rounds, so a change in the machine's load
 reaches every row alike; the report gives each row's median over its runs of the real-time
@@ -30,12 +30,14 @@ from pathlib import Path
 from bench_common import (RESULTS, add_report_options, markdown_table, report_markdown, report_meta,
                           rewrite_report, track, write_results)
 
-ROWS = {   # name -> pipeline.threads overrides (null: the library's default)
+ROWS = {   # name -> pipeline.threads / depth_workers overrides (null: the library's default)
     "lib": ["pipeline.threads.torch=null", "pipeline.threads.opencv=null", "pipeline.threads.open3d=null"],
     "all1": ["pipeline.threads.torch=1", "pipeline.threads.opencv=1", "pipeline.threads.open3d=1"],
     "torch2": ["pipeline.threads.torch=2", "pipeline.threads.opencv=1", "pipeline.threads.open3d=1"],
     "open3d2": ["pipeline.threads.torch=1", "pipeline.threads.opencv=1", "pipeline.threads.open3d=2"],
     "config": [],   # the shipped defaults of pipeline.threads
+    "workers2": ["pipeline.depth_workers=2"],   # two depth-stage threads side by side
+    "workers3": ["pipeline.depth_workers=3"],
 }
 LIVE = ["pipeline.backlog=drop_oldest"]
 STAGES = ("tracking", "selection", "completion", "mvs", "fusion", "meshing")
