@@ -11,7 +11,7 @@ The contract is docs/architecture.md ("Optional capabilities"). Two kinds:
   the core reads them with :func:`declared`, which takes the default from the interface's
   declaration (so a plugin that does not subclass its interface gets the same default).
 - Optional methods, as the runtime-checkable protocols below, which the core tests with
-  ``isinstance``: :class:`StageTiming`, :class:`TrackerStats` (trackers), :class:`SavableFuser`
+  ``isinstance``: :class:`StageTiming`, :class:`TrackerStats`, :class:`FlushingTracker` (trackers), :class:`SavableFuser`
   (fusers), :class:`AdaptableMVS` (MVS).
 """
 from __future__ import annotations
@@ -40,6 +40,17 @@ class TrackerStats(Protocol):
     """A tracker reporting its state counts, written to ``metrics.json`` under ``"tracker"``."""
 
     def stats(self) -> dict: ...
+
+
+@runtime_checkable
+class FlushingTracker(Protocol):
+    """A tracker that holds results back (``gtsam_vio`` keeps its first keyframes out of the map
+    until its history refinement): after the last frame of a run that was not stopped by an
+    error, ``flush()`` returns the results of earlier frames posed only now, oldest first, with
+    their keyframes; the pipeline applies and maps them as it does ``TrackingResult.recovered``
+    (within ``recovers_frames``)."""
+
+    def flush(self) -> tuple: ...
 
 
 @runtime_checkable

@@ -225,12 +225,17 @@ class Pipeline(StageSteps):
         self.result.peak_rss_mb = round(peak_rss_mb(), 1)
 
     def _run_sequential(self) -> None:
-        for frame in self._frames():
-            res = self._track(frame)
-            for keyframe in ([] if res is None else res.keyframes()):
+        def map_keyframes(keyframes):
+            for keyframe in keyframes:
                 mapped = self._dense_depth(self._keyframe_item(keyframe))
                 if mapped is not None:
                     self._fuse(mapped)
+
+        for frame in self._frames():
+            res = self._track(frame)
+            map_keyframes([] if res is None else res.keyframes())
+        if not (self._stop.is_set() or self._failed.is_set()):
+            map_keyframes(self._flush())
 
     def _worker(self, name: str, inbox: queue.Queue, step, outbox: queue.Queue | None) -> threading.Thread:
         def loop():
@@ -321,17 +326,22 @@ class Pipeline(StageSteps):
                                 predict=self._predict, skip=self._skip_depth, put=self._put,
                                 on_error=self._worker_failed, busy=self._busy).threads
         threads.append(self._worker("fusion", to_fusion, self._fuse, None))
+
+        def queue_keyframes(keyframes):
+            for keyframe in keyframes:
+                item = self._keyframe_item(keyframe)
+                drop = self.backlog_policy == "drop_oldest" and not isinstance(item, MappedKeyframe)
+                self._put(to_depth, item, drop_oldest=drop)
+                self._backlog["max_depth_queue"] = max(self._backlog["max_depth_queue"], to_depth.qsize())
         try:
             try:
                 for frame in self._frames():
                     if self._stop.is_set() or self._failed.is_set():
                         break
                     res = self._track(frame)
-                    for keyframe in ([] if res is None else res.keyframes()):
-                        item = self._keyframe_item(keyframe)
-                        drop = self.backlog_policy == "drop_oldest" and not isinstance(item, MappedKeyframe)
-                        self._put(to_depth, item, drop_oldest=drop)
-                        self._backlog["max_depth_queue"] = max(self._backlog["max_depth_queue"], to_depth.qsize())
+                    queue_keyframes([] if res is None else res.keyframes())
+                if not (self._stop.is_set() or self._failed.is_set()):
+                    queue_keyframes(self._flush())
             except KeyboardInterrupt:
                 self._keyboard_interrupt()
         except BaseException:

@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from smapkit.core.capabilities import declared, handed_to
+from smapkit.core.capabilities import FlushingTracker, declared, handed_to
 from smapkit.core.errors import SmapkitError
 from smapkit.core.geometry import sparse_depth_map
 from smapkit.core.interfaces import (DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet,
@@ -137,14 +137,7 @@ class StageSteps:
         for keyframe in res.keyframes():
             self._truth[keyframe.keyframe_id] = self._truth_of(keyframe)
         res = without_ground_truth(res)
-        for earlier in res.recovered:   # frames posed only now: their rows are replaced
-            row = self._row_of_frame.get(earlier.frame_index)
-            if row is None or not is_rigid(earlier.world_T_cam):
-                self.result.recovered_ignored += 1
-                continue
-            self.result.world_T_cam[row] = np.asarray(earlier.world_T_cam, np.float64)
-            self.result.tracking_ok[row] = bool(earlier.ok)
-            self.result.recovered_frames += 1
+        self._apply_recovered(res.recovered)
         self._row_of_frame[res.frame_index] = len(self.result.timestamps_ns)
         if len(self._row_of_frame) > self._recent_truth.maxlen:
             del self._row_of_frame[next(iter(self._row_of_frame))]
@@ -155,6 +148,33 @@ class StageSteps:
         for ob in self.observers:
             ob.on_tracked(res)
         return res
+
+    def _apply_recovered(self, recovered) -> None:
+        """Frames posed only now: their rows are replaced (beyond the reach: counted, ignored)."""
+        for earlier in recovered:
+            row = self._row_of_frame.get(earlier.frame_index)
+            if row is None or not is_rigid(earlier.world_T_cam):
+                self.result.recovered_ignored += 1
+                continue
+            self.result.world_T_cam[row] = np.asarray(earlier.world_T_cam, np.float64)
+            self.result.tracking_ok[row] = bool(earlier.ok)
+            self.result.recovered_frames += 1
+
+    def _flush(self) -> list[Keyframe]:
+        """After the last frame: a :class:`FlushingTracker`'s held-back results are applied
+        like ``recovered``; returns their keyframes, to be mapped."""
+        if not isinstance(self.tracker, FlushingTracker):
+            return []
+        ok, results = self._call("tracker", lambda: tuple(self.tracker.flush()), {"frame_index": None})
+        if not ok or not results:
+            return []
+        keyframes = [r.keyframe for r in results if r.keyframe is not None]
+        for keyframe in keyframes:
+            self._truth[keyframe.keyframe_id] = self._truth_of(keyframe)
+        results = [without_ground_truth(r) for r in results]
+        self._apply_recovered(results)
+        self.result.keyframes_total += len(keyframes)
+        return [without_ground_truth(r).keyframe for r in results if r.keyframe is not None]
 
     def _keyframe_item(self, keyframe: Keyframe):
         """What goes down the queues for a new keyframe: its id, or a restored keyframe."""

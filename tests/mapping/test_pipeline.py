@@ -617,3 +617,45 @@ def test_a_recovered_frame_beyond_the_declared_reach_is_counted_not_applied():
     res = _fast(False, tracker=tracker).run()
     assert res.recovered_frames + res.recovered_ignored == 20 and res.recovered_ignored > 0
     assert sum(res.tracking_ok) == 60 - res.recovered_ignored
+
+
+class _HoldsBack(_PlainTracker):
+    """tracker=groundtruth's poses, but its keyframes from frame ``hold`` on reach the map only
+    in ``flush()`` after the last frame (a refinement that never came)."""
+
+    recovers_frames = 60
+
+    def __init__(self, hold=30):
+        super().__init__()
+        self.hold, self.held, self.map = hold, [], None
+
+    def start(self, rig, keyframe_map):
+        from smapkit.core.interfaces import KeyframeMap
+        self.map = keyframe_map
+        self.inner.start(rig, KeyframeMap(keep_ground_truth=False))
+
+    def track(self, frame):
+        res = super().track(frame)
+        if frame.index >= self.hold and res.keyframe is not None:
+            self.held.append(res)
+            return dataclasses.replace(res, keyframe=None)
+        for kf in res.keyframes():
+            self.map.add(kf)
+        return res
+
+    def flush(self):
+        for r in self.held:
+            self.map.add(r.keyframe)
+        held, self.held = tuple(self.held), []
+        return held
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_keyframes_a_tracker_flushes_after_the_last_frame_are_mapped(parallel, reference):
+    tracker = _HoldsBack(30)
+    res = _fast(parallel, tracker=tracker).run()
+    assert tracker.held == [] and res.keyframes_total == reference.keyframes_total
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in reference.mapped]
+    late = [m for m in res.mapped if m.keyframe.frame_index >= 30]
+    assert late and all(m.gt_depth is not None for m in late)   # the scorer kept their truth
+    assert res.recovered_frames == len(late) and all(res.tracking_ok)

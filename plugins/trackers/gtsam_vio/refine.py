@@ -103,6 +103,22 @@ class RefineMixin:
             self.pending_recovered.extend(self._flush_deferred())
         self.deferred = []
 
+    def flush(self) -> tuple[TrackingResult, ...]:
+        """After the last frame (:class:`~smapkit.core.capabilities.FlushingTracker`): keyframes
+        still held for a refinement that never came (a run too short for ``refine_after_s``)
+        go to the map at their latest poses, with results pending from a reset."""
+        if getattr(self, "deferred", None) and getattr(self, "backend", None) is not None:
+            for k in self.backend.window_kfs:
+                if k in self.hist_frames:
+                    self.hist_states[k] = self.backend.state(k)
+        out = list(getattr(self, "pending_recovered", [])) + (self._flush_deferred() if getattr(self, "deferred", None)
+                                                              else [])
+        self.pending_recovered = []
+        if out:
+            log.info("tracker=%s: the run ended before the history refinement: %d held-back keyframes mapped "
+                     "at their current poses", self.name, sum(r.keyframe is not None for r in out))
+        return tuple(out)
+
     def _defer(self, frame: Frame, kf) -> None:
         self.deferred.append(kf.kf_id)
         self.hist_frames.setdefault(kf.kf_id, frame)

@@ -156,12 +156,18 @@ def test_without_refinement_nothing_is_recovered_or_deferred():
 
 
 
-def test_a_short_history_is_not_refined_by_default():
+def test_a_short_history_is_not_refined_by_default_and_its_keyframes_are_flushed_at_the_end():
     frames, ds = small_sequence()
     cfg = dataclasses.replace(SHORT, refine_min_history_s=GtsamVioConfig.refine_min_history_s,
                               refine_max_scale_change=GtsamVioConfig.refine_max_scale_change)
     tracker, results, kmap = _run(cfg, frames, ds.rig)
     assert "refinements" not in tracker.counts and not any(r.recovered for r in results)
+    assert not any(r.keyframes() for r in results)      # held for a refinement that never came
+    flushed = tracker.flush()
+    assert len(flushed) >= 2 and all(r.ok and r.keyframe is not None for r in flushed)
+    assert [r.keyframe.keyframe_id for r in flushed] == kmap.ids()
+    times = [r.timestamp_ns for r in flushed]
+    assert times == sorted(times) and tracker.flush() == ()
 
 
 def test_an_implausible_scale_change_is_not_applied_and_the_keyframes_are_mapped():
