@@ -7,10 +7,12 @@ cross-correlation (ZNCC, box filters). Per pixel and plane the costs ``1 - ZNCC`
 ``top_k`` best sources are averaged (robust to occlusion; a missing view counts as ZNCC 0),
 the winner takes all, and a parabola through the winner and its two neighbours refines the
 depth between planes. With ``refine_planes`` a second, finer sweep of that many planes spans
-one coarse plane step either side of the coarse depth (averaged over the ZNCC window, so that
-a window's pixels test similar depths) and the parabola runs on its cost curve; the winning
-cost, and so the confidence, is the lower of the two sweeps' (coarse to fine: 8 + 5 planes keep
-more pixels within 0.5 % of the truth than 8 alone, at the cost of 13 planes).
+one coarse plane step either side of each pixel's coarse depth; its parabola gives the depth,
+and the lower of the two winning costs the confidence. Measured (``benchmarks/knobs.py``):
+8 + 5 planes confirm more pixels than 24 uniform ones (mesh recall up, precision kept) at the
+cost of 13; per pixel they are not more precise than 13 uniform planes (neighbouring pixels'
+fine planes differ, which the ZNCC window does not assume; a window-averaged centre was
+tried and lowered mesh precision).
 
 Filters (a filtered pixel gets depth 0 and confidence 0):
   * texture: the reference window's intensity std must reach ``min_texture``;
@@ -325,11 +327,9 @@ class PlaneSweep(MVSNet):
         c1_hw, i_hw = cost_dhw.min(dim=0)
         interior = (i_hw > 0) & (i_hw < n_planes - 1)
         depth_hw, fine_c1_hw = self._parabola(cost_dhw, i_hw, plane_depth, n_planes)
-        if c.refine_planes:  # coarse to fine: a sweep between the winner's neighbouring planes
+        if c.refine_planes:  # coarse to fine: a finer sweep one coarse step either side
             step = (hi_hw - lo_hw) / (n_planes - 1)
-            # centred on the coarse depth averaged over the ZNCC window: windows need smooth planes
-            centre = box_sum(self._coord(depth_hw)[None, None], c.window)[0, 0] / pairs.n_hw
-            fine_lo = centre - step
+            fine_lo = self._coord(depth_hw) - step   # each pixel's own coarse depth
             fine_depth = lambda frac_hw: self._depth(fine_lo + 2 * step * frac_hw)  # noqa: E731
             fine_cost = self._costs(pairs, fine_depth, torch.linspace(0, 1, c.refine_planes,
                                                                       device=self.device)[:, None, None], n_src)
