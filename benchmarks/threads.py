@@ -3,6 +3,7 @@
     python benchmarks/threads.py                    # every setting twice, interleaved, then live mode
     python benchmarks/threads.py --rows lib,all1 --repeats 1
     python benchmarks/threads.py --summarise results/threads.json --note TEXT   # the report again, with a reading
+    python benchmarks/threads.py --rows viewer_inline,viewer_background --live-repeats 0 --name meshing
 
 Each row is ``python -m smapkit`` (the default system on the default sequence) with a
 ``pipeline.threads`` setting, run as a user runs it (a subprocess; ``OMP_NUM_THREADS`` and
@@ -12,7 +13,9 @@ reaches every row alike; the report gives each row's median over its runs of the
 factor, per-stage milliseconds (``timing_ms``), frame-to-map latency and mesh F-score (which a
 thread count must not change beyond float noise), and the effective thread counts
 (``metrics.json`` ``threads``). The ``live`` rows run the same with
-``pipeline.backlog=drop_oldest`` and report the keyframes dropped.
+``pipeline.backlog=drop_oldest`` and report the keyframes dropped. The ``viewer_*`` rows
+(``--name meshing``) run with ``viewer=rerun``: the observers' meshes extracted by the fusion
+thread (``pipeline.mesh_in_background=false``, as before) or by the low-priority mesher thread.
 
 Writes ``threads.json`` and ``threads.md`` into ``--out`` (default ``benchmarks/results``).
 """
@@ -37,6 +40,12 @@ ROWS = {   # name -> pipeline.threads overrides (null: the library's default)
     "open3d2": ["pipeline.threads.torch=1", "pipeline.threads.opencv=1", "pipeline.threads.open3d=2"],
     "config": [],   # the shipped defaults of pipeline.threads
 }
+#: the observers' meshes (viewer=rerun, headless: recording.rrd): extracted by the fusion thread
+#: as before, or by the low-priority mesher thread (smapkit.mapping.mesher); --name meshing
+MESH_ROWS = {
+    "viewer_inline": ["viewer=rerun", "pipeline.mesh_in_background=false"],
+    "viewer_background": ["viewer=rerun"],
+}
 LIVE = ["pipeline.backlog=drop_oldest"]
 STAGES = ("tracking", "selection", "completion", "mvs", "fusion", "meshing")
 
@@ -59,6 +68,8 @@ def run_once(overrides: list[str], run_dir: Path, timeout_s: float) -> dict:
             "depth_abs_rel": (m.get("depth") or {}).get("abs_rel"), "keyframes": m["keyframes"],
             "mapped_keyframes": m["mapped_keyframes"], "dropped_keyframes": m["backlog"].get("dropped_keyframes"),
             "waits": m["backlog"].get("waits"), "threads": m.get("threads"),
+            "observer_meshes": (m.get("observer_meshes") or {}).get("meshes"),
+            "observer_mesh_ms": (m.get("observer_meshes") or {}).get("mean_ms"),
             "load_average_1min": round(os.getloadavg()[0], 2)}
 
 
@@ -79,10 +90,13 @@ def markdown(meta: dict, rows: dict, settings: dict, note: str = "") -> str:
         return f"{t.get('torch')} / {t.get('opencv')} / {t.get('open3d')}"
 
     columns = ["row", "overrides", "threads torch / cv / o3d", "runs", "RTF (each)", "wall s",
-               *[f"{s} ms" for s in STAGES], "latency p50 / p95 s", "mesh F (each)", "kf mapped / made", "dropped"]
+               *[f"{s} ms" for s in STAGES], "observer meshes (ms each)", "latency p50 / p95 s", "mesh F (each)",
+               "kf mapped / made", "dropped"]
     table = [[name, " ".join(settings[name]) or "(shipped defaults)", threads(r), r["runs"],
               f"{r.get('realtime_factor')} ({', '.join(str(x) for x in r['realtime_factor_all'])})", r.get("wall_s"),
-              *[r.get(f"{s}_ms") for s in STAGES], f"{r.get('latency_p50_s')} / {r.get('latency_p95_s')}",
+              *[r.get(f"{s}_ms") for s in STAGES],
+              f"{r.get('observer_meshes')} ({r.get('observer_mesh_ms')})" if r.get("observer_meshes") else "",
+              f"{r.get('latency_p50_s')} / {r.get('latency_p95_s')}",
               ", ".join(f"{f:.4f}" for f in r["mesh_fscore_all"] if f is not None),
               f"{r.get('mapped_keyframes')} / {r.get('keyframes')}", r.get("dropped_keyframes")]
              for name, r in rows.items()]
@@ -94,7 +108,9 @@ def markdown(meta: dict, rows: dict, settings: dict, note: str = "") -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rows", default=",".join(ROWS), help=f"comma-separated, of {', '.join(ROWS)}")
+    ap.add_argument("--rows", default=",".join(ROWS),
+                    help=f"comma-separated, of {', '.join(ROWS)} (default) and {', '.join(MESH_ROWS)}")
+    ap.add_argument("--name", default="threads", help="report name (e.g. meshing for the MESH_ROWS)")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--live-repeats", type=int, default=1, help="runs of the live row (0: none)")
     ap.add_argument("--work", type=Path, default=None, help="run folders (default: a temporary folder)")
@@ -103,24 +119,25 @@ def main() -> None:
     add_report_options(ap, "threads")
     args = ap.parse_args()
     if args.summarise:
-        rewrite_report(args.summarise, args.out, "threads", args.note,
+        rewrite_report(args.summarise, args.out, args.name, args.note,
                        lambda saved: markdown(saved, saved["rows"], saved["settings"], args.note))
         return
     meta = report_meta(args.note)
     names = args.rows.split(",")
-    unknown = [n for n in names if n not in ROWS]
+    known = ROWS | MESH_ROWS
+    unknown = [n for n in names if n not in known]
     if unknown:
-        raise SystemExit(f"unknown rows {unknown}; rows: {', '.join(ROWS)}")
+        raise SystemExit(f"unknown rows {unknown}; rows: {', '.join(known)}")
     work = args.work or Path(tempfile.mkdtemp(prefix="smapkit_threads_"))
-    settings = {n: ROWS[n] for n in names} | ({"live": LIVE} if args.live_repeats else {})
+    settings = {n: known[n] for n in names} | ({"live": LIVE} if args.live_repeats else {})
     plan = [(n, i) for i in range(args.repeats) for n in names] + [("live", i) for i in range(args.live_repeats)]
     runs: dict[str, list[dict]] = {}
     for name, i in track(plan, "threads"):
         runs.setdefault(name, []).append(run_once(settings[name], work / f"{name}_{i}", args.timeout_s))
     rows = {name: summary(r) for name, r in runs.items()}
-    write_results(args.out, "threads", {**meta, "settings": settings, "rows": rows, "runs": runs, "note": args.note},
+    write_results(args.out, args.name, {**meta, "settings": settings, "rows": rows, "runs": runs, "note": args.note},
                   markdown(meta, rows, settings, args.note))
-    print(f"wrote {args.out / 'threads.md'}")
+    print(f"wrote {args.out / (args.name + '.md')}")
 
 
 if __name__ == "__main__":

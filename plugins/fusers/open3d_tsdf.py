@@ -25,9 +25,14 @@ weight 64, blocks of 8^3):
 - :meth:`render_depth` ray-casts the extracted mesh (cached until the next integration)
   rather than ``VoxelBlockGrid.ray_cast``: on a test room with 0.04 m voxels the latter had a
   2 cm median and ~1 m 99th-percentile error, against 0.4 mm median for the mesh.
+- :meth:`Open3DFuser.live_mesh` (observers' meshes, from a thread beside the one integrating)
+  does not call Open3D's extraction, which meshes the whole grid holding the GIL: it meshes a
+  torch mirror of the blocks changed since its last call
+  (:mod:`smapkit_plugins.fusers.open3d_live`); integration waits only while they are copied.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -87,6 +92,12 @@ class Open3DFuser(Fuser):
         self._scene = None
         self.integrated = 0
         self.checker = FrameChecker("fuser=open3d", cfg.depth_min, cfg.depth_max)
+        # integrate, extract_mesh and live_mesh's copy take _lock; live_mesh takes _live_lock.
+        # _version counts map changes; _touched: the blocks integrated since live_mesh's copy
+        self._lock, self._live_lock = threading.Lock(), threading.Lock()
+        self._version, self._live_version = 0, 0   # nothing fused: no live mesh
+        self._mirror = None
+        self._touched: list = []
 
     @property
     def skipped(self) -> dict[str, int]:
@@ -126,6 +137,12 @@ class Open3DFuser(Fuser):
             return
         depth = np.where(valid, depth, 0.0).astype(np.float32)
         color = rgb_float(image, w, h, "fuser=open3d")
+        with self._lock:
+            self._integrate(depth, color, camera, world_T_cam)
+
+    def _integrate(self, depth: np.ndarray, color: np.ndarray, camera: PinholeCamera,
+                   world_T_cam: np.ndarray) -> None:
+        o3d, o3c, cfg = self._o3d, self._o3d.core, self.config
         depth_t = o3d.t.geometry.Image(o3c.Tensor(depth, device=self._device))
         color_t = o3d.t.geometry.Image(o3c.Tensor(color, device=self._device))
         K = camera.K.copy()
@@ -140,7 +157,10 @@ class Open3DFuser(Fuser):
                              self._trunc_voxels)
         if cfg.max_weight > 0:
             self._clamp_weights(blocks)
+        if self._mirror is not None:
+            self._touched.append(blocks.cpu().numpy())
         self._mesh, self._scene = None, None
+        self._version += 1
         self.integrated += 1
 
     def _clamp_weights(self, blocks) -> None:
@@ -162,6 +182,10 @@ class Open3DFuser(Fuser):
 
     def extract_mesh(self) -> Mesh:
         """Marching-cubes surface with vertex colours in [0, 1] (empty when nothing is fused)."""
+        with self._lock:
+            return self._extract()
+
+    def _extract(self) -> Mesh:
         if self._mesh is None:
             if self._grid.hashmap().size() == 0:
                 self._mesh = Mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3)))
@@ -174,6 +198,33 @@ class Open3DFuser(Fuser):
                           if "colors" in tmesh.vertex else None)
                 self._mesh = Mesh(vertices, triangles, colors)
         return self._mesh
+
+    def live_mesh(self) -> Mesh | None:
+        """The surface for observers, or None when nothing was fused since the last call.
+        Safe beside a thread that integrates: that waits only while the blocks integrated
+        since the last call are copied into the torch mirror, which is then meshed
+        incrementally without a lock (see :mod:`smapkit_plugins.fusers.open3d_live`: Open3D's
+        vertices, smapkit's triangulation of each cube, unwelded)."""
+        from smapkit_plugins.fusers.open3d_live import BlockMirror, copy_blocks
+
+        with self._live_lock:
+            with self._lock:
+                if self._live_version == self._version:
+                    return None
+                if self._mirror is None:
+                    cfg = self.config
+                    self._mirror = BlockMirror(cfg.voxel_size, cfg.block_resolution,
+                                               float(cfg.min_observations) - 0.5)
+                    keys = None   # the first copy: every block
+                else:   # the blocks integrated into since the last copy, once each
+                    keys = np.unique(np.concatenate(self._touched), axis=0) if self._touched else []
+                cpu = self._device.get_type() == self._o3d.core.Device.DeviceType.CPU
+                copied = copy_blocks(self._grid, keys, cpu) if keys is None or len(keys) else None
+                self._touched = []
+                self._live_version = self._version
+            if copied is not None:
+                self._mirror.update(*copied)
+            return self._mirror.mesh()
 
     def save(self, target) -> "Path":
         """Write the voxel-block grid to ``target`` (``.npz``, or a folder receiving ``map.npz``)."""
@@ -201,8 +252,11 @@ class Open3DFuser(Fuser):
         if abs(saved - self.config.voxel_size) > 1e-6 * self.config.voxel_size:
             raise SmapkitError(f"{path}: saved with voxel_size={saved}, this fuser has {self.config.voxel_size}")
         grid = self._o3d.t.geometry.VoxelBlockGrid.load(str(path))
-        self._grid = grid.to(self._device) if grid.hashmap().device != self._device else grid
-        self._mesh, self._scene = None, None
+        with self._live_lock, self._lock:
+            self._grid = grid.to(self._device) if grid.hashmap().device != self._device else grid
+            self._mesh, self._scene = None, None
+            self._mirror, self._touched = None, []
+            self._version += 1
 
     def render_depth(self, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.ndarray:
         """HxW float32 z-depth of the fused surface seen from ``world_T_cam`` (0 = no hit)."""

@@ -10,8 +10,8 @@ The contract is docs/architecture.md ("Optional capabilities"). Two kinds:
   the core reads them with :func:`declared`, which takes the default from the interface's
   declaration (so a plugin that does not subclass its interface gets the same default).
 - Optional methods, as the runtime-checkable protocols below, which the core tests with
-  ``isinstance``: :class:`StageTiming`, :class:`TrackerStats` (trackers), :class:`SavableFuser`
-  (fusers), :class:`AdaptableMVS` (MVS).
+  ``isinstance``: :class:`StageTiming`, :class:`TrackerStats` (trackers), :class:`SavableFuser`,
+  :class:`LiveMeshing` (fusers), :class:`AdaptableMVS` (MVS).
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from smapkit.core.types import without_ground_truth
 
 if TYPE_CHECKING:
     from smapkit.core.interfaces import DepthCompleter
-    from smapkit.core.types import KeyframeWindow
+    from smapkit.core.types import KeyframeWindow, Mesh
 
 
 @runtime_checkable
@@ -52,6 +52,20 @@ class SavableFuser(Protocol):
     def save(self, folder: Path) -> Any: ...
 
     def load(self, folder: Path) -> None: ...
+
+
+@runtime_checkable
+class LiveMeshing(Protocol):
+    """A fuser that meshes for observers beside the thread that integrates: ``live_mesh()``
+    may be called from another thread while ``integrate`` runs, holds integration back only
+    while it copies what changed since its last call (not while it meshes, which must not
+    hold Python's GIL for long), and returns the whole current surface, or None when nothing
+    was fused since its last call. The pipeline then extracts the observers' meshes in its
+    ``smapkit-mesher`` thread (:mod:`smapkit.mapping.mesher`); a fuser without it has them
+    extracted by the fusion thread. The run's final mesh is still ``extract_mesh()``
+    (``fuser=torch_tsdf``, ``fuser=open3d``)."""
+
+    def live_mesh(self) -> Mesh | None: ...
 
 
 @runtime_checkable

@@ -305,7 +305,8 @@ class Fuser(ABC):
     """Fuses posed depth maps into a map and extracts a mesh.
 
     Optional methods: ``save(folder)`` and ``load(folder)`` for checkpoints and ``+resume``
-    (:class:`~smapkit.core.capabilities.SavableFuser`).
+    (:class:`~smapkit.core.capabilities.SavableFuser`); ``live_mesh()``, the observers' meshes
+    from a thread beside the one integrating (:class:`~smapkit.core.capabilities.LiveMeshing`).
     """
 
     @abstractmethod

@@ -87,6 +87,9 @@ class PipelineOptions:
     sparse_max_depth: float = 5.0  # landmarks deeper than this (m) are dropped from sparse depth
     sparse_max_reproj_error: float = 2.0  # landmarks with larger reprojection error (px) dropped
     mesh_every: int = 5            # extract the mesh every N fusions for observers (0: only at the end)
+    mesh_every_s: float = 0.0      # also every S seconds while the map changes, for observers (0: off)
+    mesh_in_background: bool = True  # observers' meshes from a low-priority thread (fusers with live_mesh)
+    mesh_nice: int = 10            # niceness added to that thread (Linux; 0: as the other threads)
     max_frames: Optional[int] = None  # stop after this many frames
     on_stage_error: str = "skip"   # skip: log and skip a failing keyframe/frame; raise: stop the run
     max_consecutive_failures: int = 10  # failures in a row of one stage that stop the run (0: never)

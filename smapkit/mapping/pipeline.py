@@ -50,8 +50,10 @@ import threading
 import time
 from typing import Callable
 
+from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeSelector, MVSNet, Tracker
 from smapkit.core.types import DepthPrediction
+from smapkit.mapping.mesher import BackgroundMesher
 from smapkit.mapping.policy import StopRequest, canonical_mesh, peak_rss_mb
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 from smapkit.mapping.steps import StageSteps
@@ -69,6 +71,11 @@ class Pipeline(StageSteps):
         queue_size: bound of each inter-stage queue.
         sparse_max_depth, sparse_max_reproj_error: the paper's sparse-depth filter (5 m, 2 px).
         mesh_every: extract a mesh for observers every N fusions (0 = never during the run).
+        mesh_every_s: also every S seconds while the map changes (0 = off).
+        mesh_in_background: in parallel mode, observers' meshes come from a low-priority
+            thread when the fuser has ``live_mesh`` (:mod:`smapkit.mapping.mesher`); False:
+            the fusion thread calls ``extract_mesh``, as before.
+        mesh_nice: niceness added to that thread (Linux).
         max_frames: stop after this many frames.
         on_keyframe: called in the fusion thread with each fused keyframe (e.g. to write it).
         on_stage_error: ``skip`` or ``raise`` (see the module docstring).
@@ -87,8 +94,8 @@ class Pipeline(StageSteps):
     def __init__(self, dataset: Dataset, tracker: Tracker, selector: KeyframeSelector,
                  completer: DepthCompleter, mvs: MVSNet, fuser: Fuser, *, parallel: bool = True,
                  queue_size: int = 4, sparse_max_depth: float = 5.0,
-                 sparse_max_reproj_error: float = 2.0, mesh_every: int = 5,
-                 max_frames: int | None = None, observers: list[Observer] = (),
+                 sparse_max_reproj_error: float = 2.0, mesh_every: int = 5, mesh_every_s: float = 0.0,
+                 mesh_in_background: bool = True, mesh_nice: int = 10, max_frames: int | None = None, observers: list[Observer] = (),
                  on_keyframe: Callable[[MappedKeyframe], None] | None = None,
                  on_stage_error: str = "skip", max_consecutive_failures: int = 10,
                  backlog: str = "wait", grace_s: float = float("inf"), stop: StopRequest | None = None,
@@ -99,11 +106,13 @@ class Pipeline(StageSteps):
             raise ValueError(f"backlog must be 'wait' or 'drop_oldest', got {backlog!r}")
         super().__init__(tracker, selector, completer, mvs, fuser, sparse_max_depth=sparse_max_depth,
                          sparse_max_reproj_error=sparse_max_reproj_error, mesh_every=mesh_every,
+                         mesh_every_s=mesh_every_s, mesh_in_background=mesh_in_background,
                          observers=observers, on_keyframe=on_keyframe, on_stage_error=on_stage_error,
                          max_consecutive_failures=max_consecutive_failures, names=names,
                          checkpoint_every=checkpoint_every, on_checkpoint=on_checkpoint,
                          restored=restored, fuser_loaded=fuser_loaded)
         self.dataset = dataset
+        self.mesh_nice = int(mesh_nice)
         self.parallel, self.queue_size = parallel, max(1, queue_size)
         self.max_frames = max_frames
         self.backlog_policy, self.grace_s = backlog, float(grace_s)
@@ -188,6 +197,13 @@ class Pipeline(StageSteps):
         return self.result
 
     def _finish(self, t0: float) -> None:
+        if self.meshes_for_observers:
+            made = list(self.timer.records.get("meshing", ()))
+            self.result.observer_meshes = {
+                "where": "background" if self.mesher is not None else "inline", "meshes": len(made),
+                "mean_ms": round(float(sum(made) / len(made)), 3) if made else None}
+            if self.mesher is not None:
+                self.result.observer_meshes.update(requests=self.mesher.requests, unchanged=self.mesher.unchanged)
         with self.timer.time("meshing"):
             try:
                 self.result.mesh = canonical_mesh(self.fuser.extract_mesh())
@@ -286,6 +302,10 @@ class Pipeline(StageSteps):
         to_fusion: queue.Queue = queue.Queue(self.queue_size)
         threads = [self._worker("depth", to_depth, self._dense_depth, to_fusion),
                    self._worker("fusion", to_fusion, self._fuse, None)]
+        if self.meshes_for_observers and self.live_mesh is not None:
+            self.mesher = BackgroundMesher(self.live_mesh, self._deliver_mesh, self._mesher_failed,
+                                           self._mesher_crashed, self.mesh_every_s, self.mesh_nice,
+                                           self.timer).start()
         try:
             try:
                 for frame in self._frames():
@@ -304,8 +324,21 @@ class Pipeline(StageSteps):
             raise
         finally:
             self._close(to_depth, threads)
+            if self.mesher is not None:
+                self.mesher.stop()   # after the extraction in progress, if any
         if self._errors:
             raise self._errors[0]
+
+    def _mesher_failed(self, exc: BaseException) -> None:
+        """``live_mesh`` raised: a fuser failure under the fault policy (a user error, or the
+        policy's stop, ends the run as from the fusion thread)."""
+        if isinstance(exc, SmapkitError):
+            raise exc
+        self.faults.failed("fuser", f"live_mesh raised {type(exc).__name__}: {exc}", exc)
+
+    def _mesher_crashed(self, exc: BaseException) -> None:
+        self._errors.append(exc)
+        self._failed.set()
 
     def _close(self, first: queue.Queue, threads: list[threading.Thread]) -> None:
         """Send the end marker down the queues and wait for the workers; a second stop request

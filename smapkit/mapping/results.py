@@ -38,6 +38,11 @@ class StageTimer:
             with self._lock:
                 self.records[stage].append(ms)
 
+    def record(self, stage: str, ms: float) -> None:
+        """Record ``ms`` under ``stage`` (a time measured by the caller)."""
+        with self._lock:
+            self.records[stage].append(float(ms))
+
     def mean_ms(self) -> dict[str, float]:
         with self._lock:
             return {k: float(np.mean(v)) for k, v in self.records.items() if v}
@@ -98,6 +103,7 @@ class RunResult:
     backlog: dict = field(default_factory=dict)
     peak_rss_mb: float = 0.0
     latency_s: list[float] = field(default_factory=list)  # per fused keyframe: frame read -> integrated
+    observer_meshes: dict = field(default_factory=dict)   # meshes made for observers during the run
     error: BaseException | None = None      # what ended the run early (also raised by run())
 
     @property

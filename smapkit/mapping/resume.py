@@ -45,7 +45,8 @@ FOLDER = "checkpoint"
 # config keys that may change between a run and its resumption
 _FREE_KEYS = {"resume", "evaluation"}
 _FREE_PIPELINE_KEYS = {"checkpoint_every", "max_frames", "grace_s", "backlog", "on_stage_error",
-                       "max_consecutive_failures", "mesh_every", "parallel", "queue_size", "threads"}
+                       "max_consecutive_failures", "mesh_every", "mesh_every_s", "mesh_in_background",
+                       "mesh_nice", "parallel", "queue_size", "threads"}
 
 
 def fingerprint(cfg: DictConfig) -> dict:

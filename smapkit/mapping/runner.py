@@ -93,6 +93,8 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
                         queue_size=int(opts.queue_size), sparse_max_depth=float(opts.sparse_max_depth),
                         sparse_max_reproj_error=float(opts.sparse_max_reproj_error),
                         mesh_every=int(opts.mesh_every) if observers or ui.wants_meshes else 0,
+                        mesh_every_s=float(opts.mesh_every_s) if observers or ui.wants_meshes else 0.0,
+                        mesh_in_background=bool(opts.mesh_in_background), mesh_nice=int(opts.mesh_nice),
                         max_frames=opts.max_frames,
                         observers=list(observers) + ui.observers, on_keyframe=write_keyframe,
                         on_stage_error=str(opts.on_stage_error),
@@ -236,6 +238,8 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         metrics["latency"] = {"p50_s": round(float(np.percentile(latency, 50)), 4),
                               "p95_s": round(float(np.percentile(latency, 95)), 4),
                               "max_s": round(float(latency.max()), 4), "keyframes": int(latency.size)}
+    if result.observer_meshes:
+        metrics["observer_meshes"] = result.observer_meshes
     metrics["wall_s"] = round(result.wall_s, 3)
     return metrics
 

@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from smapkit.core.capabilities import declared, handed_to
+from smapkit.core.capabilities import LiveMeshing, declared, handed_to
 from smapkit.core.errors import SmapkitError
 from smapkit.core.geometry import sparse_depth_map
 from smapkit.core.interfaces import (DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet,
@@ -43,7 +43,7 @@ class StageSteps:
 
     def __init__(self, tracker: Tracker, selector: KeyframeSelector, completer: DepthCompleter,
                  mvs: MVSNet, fuser: Fuser, *, sparse_max_depth: float, sparse_max_reproj_error: float,
-                 mesh_every: int, observers: list[Observer],
+                 mesh_every: int, mesh_every_s: float, mesh_in_background: bool, observers: list[Observer],
                  on_keyframe: Callable[[MappedKeyframe], None] | None, on_stage_error: str,
                  max_consecutive_failures: int, names: dict[str, str] | None, checkpoint_every: int,
                  on_checkpoint: Callable[[RunResult], None] | None,
@@ -51,8 +51,13 @@ class StageSteps:
         self.tracker, self.selector = tracker, selector
         self.completer, self.mvs, self.fuser = completer, mvs, fuser
         self.sparse_max_depth, self.sparse_max_reproj_error = sparse_max_depth, sparse_max_reproj_error
-        self.mesh_every = mesh_every
+        self.mesh_every, self.mesh_every_s = int(mesh_every), max(0.0, float(mesh_every_s))
         self.observers = list(observers)
+        # the observers' meshes (smapkit.mapping.mesher): the fuser's live_mesh when it has one
+        # and mesh_in_background; the pipeline's background mesher when it runs one
+        self.live_mesh = fuser.live_mesh if mesh_in_background and isinstance(fuser, LiveMeshing) else None
+        self.mesher = None
+        self._last_mesh_at = time.monotonic()
         self.on_keyframe = on_keyframe
         stages = {"tracker": tracker, "keyframes": selector, "completer": completer, "mvs": mvs,
                   "fuser": fuser}
@@ -213,12 +218,34 @@ class StageSteps:
                 and len(self.result.mapped) % self.checkpoint_every == 0:
             with self.timer.time("checkpoint"):
                 self.on_checkpoint(self.result)
-        if self.observers and self.mesh_every > 0 and self._fusions % self.mesh_every == 0:
-            with self.timer.time("meshing"):
-                ok, mesh = self._call("fuser", self.fuser.extract_mesh, where)
-            if ok:
-                for ob in self.observers:
-                    ob.on_mesh(mesh)
+        self._mesh_for_observers(where)
+
+    # --- the observers' meshes (smapkit.mapping.mesher) ---------------------------------
+    @property
+    def meshes_for_observers(self) -> bool:
+        return bool(self.observers) and (self.mesh_every > 0 or self.mesh_every_s > 0)
+
+    def _mesh_for_observers(self, where: dict) -> None:
+        """After a fusion: ask the background mesher, or extract inline when a mesh is due."""
+        if not self.meshes_for_observers:
+            return
+        counted = self.mesh_every > 0 and self._fusions % self.mesh_every == 0
+        if self.mesher is not None:   # its own clock keeps mesh_every_s
+            if counted:
+                self.mesher.request()
+            return
+        if not (counted or (self.mesh_every_s > 0 and time.monotonic() - self._last_mesh_at >= self.mesh_every_s)):
+            return
+        self._last_mesh_at = time.monotonic()
+        t0 = time.perf_counter()
+        ok, mesh = self._call("fuser", self.live_mesh or self.fuser.extract_mesh, where)
+        if ok and mesh is not None:
+            self.timer.record("meshing", (time.perf_counter() - t0) * 1e3)
+            self._deliver_mesh(mesh)
+
+    def _deliver_mesh(self, mesh) -> None:
+        for ob in self.observers:
+            ob.on_mesh(mesh)
 
     def _note_latency(self, mapped: MappedKeyframe) -> None:
         """Seconds from reading a keyframe's frame to the end of its integration. Keyframes

@@ -15,7 +15,8 @@ entity                              what
 ``world/keyframe/prior``            its completed sparse depth (the MVS prior), metres
 ``world/keyframe/mvs``              its MVS depth, metres
 ``world/mesh``                      the incrementally updated mesh (every ``pipeline.mesh_every``
-                                    fusions, and the final one)
+                                    fusions or ``mesh_every_s`` seconds, from the mesher
+                                    thread: smapkit.mapping.mesher; and the final one)
 ==================================  ===========================================================
 
 Headless (the default) it writes ``recording.rrd`` into the run folder; ``rerun recording.rrd``

@@ -63,7 +63,8 @@ def test_a_failing_stage_surfaces_its_error_under_the_raise_policy(parallel):
         _pipeline(parallel, mvs=_Exploding(), on_stage_error="raise").run()
 
 
-def test_observers_see_frames_depths_and_meshes():
+@pytest.mark.parametrize("background", [False, True])
+def test_observers_see_frames_depths_and_meshes(background):
     seen = {"tracked": 0, "depth": 0, "mesh": 0}
 
     class Counter:
@@ -71,9 +72,13 @@ def test_observers_see_frames_depths_and_meshes():
         def on_depth(self, kf, pred): seen["depth"] += 1
         def on_mesh(self, mesh): seen["mesh"] += 1
 
-    res = _pipeline(True, observers=[Counter()], mesh_every=1).run()
+    res = _pipeline(True, observers=[Counter()], mesh_every=1, mesh_in_background=background).run()
     assert seen["tracked"] == res.frames
-    assert seen["depth"] == len(res.mapped) == seen["mesh"]
+    assert seen["depth"] == len(res.mapped)
+    if background:   # requests made while the mesher meshes count as one
+        assert 1 <= seen["mesh"] <= len(res.mapped)
+    else:            # the fusion thread extracts after every fusion, as before
+        assert seen["mesh"] == len(res.mapped)
 
 
 class _CtrlCAt:

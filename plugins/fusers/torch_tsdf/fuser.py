@@ -6,7 +6,10 @@ The map is a :class:`~smapkit_plugins.fusers.torch_tsdf.hashing.BlockGrid` (a gr
 and updates their voxels (capped running average of TSDF, colour and weight; optional
 per-pixel weights from the MVS confidence). ``extract_mesh`` runs vectorised marching
 cubes and re-meshes only the blocks changed since the last extraction. ``render_depth``
-ray-casts the extracted mesh (default) or the volume itself. ``save`` / ``load`` keep the
+ray-casts the extracted mesh (default) or the volume itself. ``live_mesh`` is the same
+incremental extraction for observers, from another thread while ``integrate`` runs: it holds
+integration back only while it copies the changed blocks, one chunk at a time (torch releases
+the GIL in the marching cubes). ``save`` / ``load`` keep the
 map in ``map.npz`` (the checkpoint interface of :mod:`smapkit.mapping.resume`); ``resampled``
 gives the map at another voxel size (to mesh it again at another resolution).
 
@@ -17,6 +20,7 @@ on a GPU.
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -93,6 +97,10 @@ class TorchTSDFFuser(Fuser):
         self._mesh: Mesh | None = None
         self._scene = None
         self.integrated = 0
+        # integrate and the grid reads of an extraction take _lock; extractions (the mesh
+        # cache) take _mesh_lock, then _lock only to copy. _version counts map changes.
+        self._lock, self._mesh_lock = threading.Lock(), threading.Lock()
+        self._version, self._mesh_version, self._live_version = 0, -1, 0
 
     @property
     def skipped(self) -> dict[str, int]:
@@ -131,7 +139,11 @@ class TorchTSDFFuser(Fuser):
                 weight = conf
         if cfg.edge_threshold > 0:
             valid &= ~depth_edges(depth, valid, cfg.edge_threshold)
-        dev = self.device
+        with self._lock:
+            self._integrate(depth, valid, color, weight, camera, world_T_cam)
+
+    def _integrate(self, depth, valid, color, weight, camera, world_T_cam) -> None:
+        cfg, dev = self.config, self.device
         if cfg.map_consistency > 0 and len(self.grid) and valid.any():
             valid &= ~self._contradicts_map(depth, valid, camera, world_T_cam)
         if not valid.any():
@@ -144,7 +156,7 @@ class TorchTSDFFuser(Fuser):
             torch.as_tensor(world_T_cam, dtype=torch.float32, device=dev),
             cfg.sdf_trunc, cfg.max_weight, max(1, int(cfg.alloc_stride)))
         if updated:
-            self._mesh, self._scene = None, None
+            self._version += 1
         self.integrated += 1
 
     def _contradicts_map(self, depth: np.ndarray, valid: np.ndarray, camera: PinholeCamera,
@@ -169,11 +181,31 @@ class TorchTSDFFuser(Fuser):
     def extract_mesh(self, full: bool = False, weld: bool = False) -> Mesh:
         """Marching-cubes surface, vertex-coloured in [0, 1]; only blocks changed since the
         last call are re-meshed (``full`` re-meshes everything). Vertices on block faces are
-        stored once per block unless ``weld`` merges them (a sort of all vertices)."""
+        stored once per block unless ``weld`` merges them (a sort of all vertices). Safe to
+        call while another thread integrates (see :meth:`live_mesh`)."""
+        with self._mesh_lock:
+            return self._extract(full, weld)
+
+    def live_mesh(self) -> Mesh | None:
+        """The current surface for observers (as :meth:`extract_mesh`), or None when the map
+        has not changed since the last call. Made for a thread beside the one integrating:
+        :meth:`integrate` waits only while the changed blocks are chosen and copied, a chunk
+        at a time; the marching cubes run outside the lock."""
+        with self._mesh_lock:
+            if self._live_version == self._version:
+                return None
+            mesh = self._extract(False, False)
+            self._live_version = self._mesh_version
+            return mesh
+
+    def _extract(self, full: bool, weld: bool) -> Mesh:
+        """Under ``_mesh_lock``."""
+        version = self._version   # read first: a change during the extraction invalidates it
         if weld:
-            return self.mesher.extract(self.grid, full=full, weld=True)
-        if self._mesh is None or full:
-            self._mesh = self.mesher.extract(self.grid, full=full)
+            return self.mesher.extract(self.grid, full=full, weld=True, lock=self._lock)
+        if self._mesh is None or full or self._mesh_version != version:
+            self._mesh = self.mesher.extract(self.grid, full=full, lock=self._lock)
+            self._mesh_version = version
         return self._mesh
 
     def render_depth(self, camera: PinholeCamera, world_T_cam: np.ndarray) -> np.ndarray:
@@ -200,12 +232,13 @@ class TorchTSDFFuser(Fuser):
         mesh = self.extract_mesh()
         if len(mesh.triangles) == 0:
             return np.zeros((camera.height, camera.width), np.float32)
-        if self._scene is None:
+        if self._scene is None or self._scene[0] is not mesh:
             o3d = open3d()
-            self._scene = o3d.t.geometry.RaycastingScene()
-            self._scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, np.float32)),
-                                      o3d.core.Tensor(np.ascontiguousarray(mesh.triangles, np.uint32)))
-        return raycast_depth(self._scene, camera, world_T_cam)
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, np.float32)),
+                                o3d.core.Tensor(np.ascontiguousarray(mesh.triangles, np.uint32)))
+            self._scene = (mesh, scene)
+        return raycast_depth(self._scene[1], camera, world_T_cam)
 
     # --- persistence ---------------------------------------------------------------------
     def save(self, target: str | Path) -> Path:
@@ -243,12 +276,14 @@ class TorchTSDFFuser(Fuser):
             raise SmapkitError(f"{path}: saved with voxel_size={saved['voxel_size']} and block_resolution="
                                f"{saved['block_resolution']}, this fuser has {cfg.voxel_size} and "
                                f"{cfg.block_resolution}; load it with those and use resampled()")
-        try:
-            self.grid.load_state(**arrays)
-        except ValueError as exc:
-            raise SmapkitError(f"{path}: {exc}") from None
-        self.mesher.reset()
-        self._mesh, self._scene = None, None
+        with self._mesh_lock, self._lock:
+            try:
+                self.grid.load_state(**arrays)
+            except ValueError as exc:
+                raise SmapkitError(f"{path}: {exc}") from None
+            self.mesher.reset()
+            self._mesh, self._scene = None, None
+            self._version += 1
 
     @classmethod
     def from_file(cls, source: str | Path) -> "TorchTSDFFuser":

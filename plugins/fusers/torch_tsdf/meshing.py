@@ -15,6 +15,7 @@ meshed (a float16 snapshot per voxel); 0 = any change.
 from __future__ import annotations
 
 import functools
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,12 +50,13 @@ def _neighbours(grid: BlockGrid, slots: torch.Tensor) -> torch.Tensor:
 
 
 def _padded(src: torch.Tensor, neighbours: torch.Tensor, fill: float) -> torch.Tensor:
-    """(M, B+1, B+1, B+1) values of ``src`` (capacity, B, B, B) for the blocks of
+    """(M, B+1, B+1, B+1, ...) values of ``src`` (capacity, B, B, B, ...) for the blocks of
     ``neighbours[:, 0]`` plus one layer from their + neighbours (``fill`` where absent)."""
     B = src.shape[1]
     present = neighbours >= 0
     nb = neighbours.clamp(min=0)
-    out = torch.full((len(nb), B + 1, B + 1, B + 1), fill, dtype=src.dtype, device=src.device)
+    out = torch.full((len(nb), B + 1, B + 1, B + 1) + tuple(src.shape[4:]), fill, dtype=src.dtype,
+                     device=src.device)
     out[:, :B, :B, :B] = src[nb[:, 0]]
     faces = {1: (B, slice(B), slice(B)), 2: (slice(B), B, slice(B)), 3: (B, B, slice(B)),
              4: (slice(B), slice(B), B), 5: (B, slice(B), B), 6: (slice(B), B, B), 7: (B, B, B)}
@@ -97,6 +99,15 @@ class MeshPieces:
                           self.vertex_slot[vertex_mask], new_index[self.triangles[triangle_mask]],
                           self.triangle_slot[triangle_mask])
 
+    def by_block(self) -> "MeshPieces":
+        """The pieces ordered by owning block (stable: each block keeps its own order)."""
+        vo = torch.sort(self.vertex_slot, stable=True).indices
+        new_index = torch.empty_like(vo)
+        new_index[vo] = torch.arange(len(vo), device=vo.device)
+        to = torch.sort(self.triangle_slot, stable=True).indices
+        return MeshPieces(self.positions[vo], self.colors[vo], self.keys[vo], self.vertex_slot[vo],
+                          new_index[self.triangles[to]], self.triangle_slot[to])
+
     @staticmethod
     def cat(parts: list["MeshPieces"]) -> "MeshPieces":
         offset, tris = 0, []
@@ -108,17 +119,48 @@ class MeshPieces:
                           torch.cat(tris), torch.cat([p.triangle_slot for p in parts]))
 
 
+@dataclass
+class BlockPatch:
+    """A copy of what marching cubes reads for some blocks: their voxels plus one layer from
+    their + neighbours (so it can be meshed while the grid changes).
+
+    Attributes:
+        slots (M,) int64 the blocks' slots, origin (M, 3) int64 global index of each block's
+        first voxel, tsdf and weight (M, B+1, B+1, B+1) float32, color (M, B+1, B+1, B+1, 3)
+        float32, voxel_size metres.
+    """
+
+    slots: torch.Tensor
+    origin: torch.Tensor
+    tsdf: torch.Tensor
+    weight: torch.Tensor
+    color: torch.Tensor
+    voxel_size: float
+
+
+def gather_blocks(grid: BlockGrid, slots: torch.Tensor) -> BlockPatch:
+    """The :class:`BlockPatch` of ``slots`` (M,): a copy, independent of later grid changes."""
+    neighbours = _neighbours(grid, slots)
+    return BlockPatch(slots.clone(), grid.coords[slots] * grid.block_resolution,
+                      _padded(grid.tsdf, neighbours, 1.0), _padded(grid.weight, neighbours, 0.0),
+                      _padded(grid.color, neighbours, 0.0), grid.voxel_size)
+
+
 def mesh_blocks(grid: BlockGrid, slots: torch.Tensor, min_weight: float = 0.0) -> MeshPieces:
     """Marching cubes of the cubes of ``slots`` (M,)."""
-    table, counts, corners, edges, edge_axis = _tables(grid.device)
-    B = grid.block_resolution
-    dev = grid.device
-    neighbours = _neighbours(grid, slots)
-    tsdf = _padded(grid.tsdf, neighbours, 1.0)
-    weight = _padded(grid.weight, neighbours, 0.0)
+    return march(gather_blocks(grid, slots), min_weight)
+
+
+def march(patch: BlockPatch, min_weight: float = 0.0) -> MeshPieces:
+    """Marching cubes of the cubes of the blocks in ``patch`` (reads nothing else)."""
+    dev = patch.tsdf.device
+    table, counts, corners, edges, edge_axis = _tables(dev)
+    B = patch.tsdf.shape[1] - 1
+    tsdf, weight = patch.tsdf, patch.weight
     inside = tsdf < 0
-    pattern = torch.zeros((len(slots), B, B, B), dtype=torch.int16, device=dev)
-    low_weight = torch.full((len(slots), B, B, B), float("inf"), device=dev)
+    M = len(patch.slots)
+    pattern = torch.zeros((M, B, B, B), dtype=torch.int16, device=dev)
+    low_weight = torch.full((M, B, B, B), float("inf"), device=dev)
     for c, (cx, cy, cz) in enumerate(CORNERS.tolist()):
         pattern |= inside[:, cx:cx + B, cy:cy + B, cz:cz + B].to(torch.int16) << c
         low_weight = torch.minimum(low_weight, weight[:, cx:cx + B, cy:cy + B, cz:cz + B])
@@ -139,36 +181,25 @@ def mesh_blocks(grid: BlockGrid, slots: torch.Tensor, min_weight: float = 0.0) -
     unique, inverse = torch.unique(m[cube] * per_block + lin * 3 + edge_axis[e], return_inverse=True)
     block, lin, axis = unique // per_block, (unique // 3) % P ** 3, unique % 3
     step = torch.tensor([P * P, P, 1], device=dev)[axis]
+    at0 = block * P ** 3 + lin
     flat = tsdf.view(-1)
-    v0, v1 = flat[block * P ** 3 + lin], flat[block * P ** 3 + lin + step]
+    v0, v1 = flat[at0], flat[at0 + step]
     denom = v0 - v1
     ok = denom.abs() > 1e-12
     t = torch.where(ok, v0 / torch.where(ok, denom, torch.ones_like(denom)), torch.full_like(v0, 0.5)).clamp_(0, 1)
+    colors = patch.color.view(-1, 3)
+    c0, c1 = colors[at0], colors[at0 + step]
     p0 = torch.stack([lin // (P * P), (lin // P) % P, lin % P], 1)
-    p1 = p0 + torch.nn.functional.one_hot(axis, 3)
-    c0 = _corner_colors(grid, neighbours, block, p0)
-    c1 = _corner_colors(grid, neighbours, block, p1)
-    voxel = grid.coords[slots[block]] * B + p0                                 # (V, 3) global index
+    voxel = patch.origin[block] + p0                                           # (V, 3) global index
     pos = voxel.to(torch.float32)
     pos[torch.arange(len(pos), device=dev), axis] += t
     triangles = inverse.reshape(-1, 3)
     # a cube corner exactly on the surface can collapse a triangle to a line or a point
     proper = (triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2]) \
         & (triangles[:, 0] != triangles[:, 2])
-    return MeshPieces(pos * grid.voxel_size, c0 + t[:, None] * (c1 - c0), edge_keys(voxel, axis), slots[block],
+    slots = patch.slots
+    return MeshPieces(pos * patch.voxel_size, c0 + t[:, None] * (c1 - c0), edge_keys(voxel, axis), slots[block],
                       triangles[proper], slots[m[cube].reshape(-1, 3)[:, 0]][proper])
-
-
-def _corner_colors(grid: BlockGrid, neighbours: torch.Tensor, block: torch.Tensor,
-                   padded_index: torch.Tensor) -> torch.Tensor:
-    """(K, 3) colours at (K, 3) indices in [0, B] of the padded blocks ``block`` (K,)."""
-    B = grid.block_resolution
-    over = padded_index >= B
-    which = over[:, 0].long() + 2 * over[:, 1].long() + 4 * over[:, 2].long()
-    local = padded_index - B * over.long()
-    slot = neighbours[block, which].clamp(min=0)
-    lin = ((slot * B + local[:, 0]) * B + local[:, 1]) * B + local[:, 2]
-    return grid.color.view(-1, 3)[lin]
 
 
 def to_mesh(pieces: MeshPieces, weld: bool = False) -> Mesh:
@@ -185,8 +216,9 @@ def to_mesh(pieces: MeshPieces, weld: bool = False) -> Mesh:
 
 
 class IncrementalMesher:
-    """Per-block mesh cache; :meth:`extract` re-meshes only what changed: no step of an
-    extraction sorts the whole mesh (unless ``weld``)."""
+    """Per-block mesh cache; :meth:`extract` re-meshes only what changed, and keeps the pieces
+    in block order (a stable sort by block of the kept and new pieces), so that with
+    ``tolerance`` 0 an incremental extraction gives exactly the arrays of a full one."""
 
     def __init__(self, min_weight: float = 0.0, chunk_blocks: int = 2048, tolerance: float = 0.0,
                  truncation: float = 1.0) -> None:
@@ -201,33 +233,52 @@ class IncrementalMesher:
         self._snapshot: torch.Tensor | None = None   # TSDF (float16) of every block when last meshed
         self.last_remeshed = 0
 
-    def extract(self, grid: BlockGrid, full: bool = False, weld: bool = False) -> Mesh:
+    def extract(self, grid: BlockGrid, full: bool = False, weld: bool = False,
+                lock: AbstractContextManager | None = None) -> Mesh:
         """The mesh of the whole grid; ``full`` re-meshes every block (no cache), ``weld``
-        merges the vertices shared by neighbouring blocks (see :func:`to_mesh`)."""
-        dev = grid.device
-        n = len(grid)
-        if full or self._pieces is None:
-            remesh = torch.arange(n, device=dev)
+        merges the vertices shared by neighbouring blocks (see :func:`to_mesh`).
+
+        ``lock`` (held by whoever changes the grid) is taken only to read the grid: to choose
+        the blocks, then to copy each chunk of them (:func:`gather_blocks`); the marching cubes
+        run outside it, so another thread may integrate meanwhile. A block changed after its
+        copy keeps its ``pending`` mark and is re-meshed by the next extraction."""
+        lock = lock if lock is not None else nullcontext()
+        with lock:
+            dev = grid.device
+            fresh = full or self._pieces is None
+            remesh = torch.arange(len(grid), device=dev) if fresh else self._affected(grid, self._changed(grid))
+            capacity = grid.capacity
+        if fresh:
             parts = []
-        else:
-            remesh = self._affected(grid, self._changed(grid))
-            stale = torch.zeros(grid.capacity, dtype=torch.bool, device=dev)
-            stale[remesh] = True
+        elif len(remesh):
             old = self._pieces
-            parts = [old.keep(~stale[old.vertex_slot], ~stale[old.triangle_slot])] if len(remesh) else [old]
+            stale = torch.zeros(capacity, dtype=torch.bool, device=dev)
+            stale[remesh] = True
+            parts = [old.keep(~stale[old.vertex_slot], ~stale[old.triangle_slot])]
+        else:
+            parts = [self._pieces]
         for start in range(0, len(remesh), self.chunk_blocks):
-            parts.append(mesh_blocks(grid, remesh[start:start + self.chunk_blocks], self.min_weight))
+            chunk = remesh[start:start + self.chunk_blocks]
+            with lock:
+                patch = gather_blocks(grid, chunk)
+                self._meshed(grid, chunk)
+            parts.append(march(patch, self.min_weight))
         self._pieces = MeshPieces.cat(parts) if parts else MeshPieces.empty(dev)
-        grid.pending[remesh] = 0.0
+        if not fresh and len(remesh):   # kept and new pieces merged in block order: the mesh
+            self._pieces = self._pieces.by_block()   # is then the one a full extraction makes
+        self.last_remeshed = int(len(remesh))
+        return to_mesh(self._pieces, weld)
+
+    def _meshed(self, grid: BlockGrid, slots: torch.Tensor) -> None:
+        """Mark ``slots`` as meshed at the values just copied."""
+        grid.pending[slots] = 0.0
         if self.threshold > 1e-6:
             if self._snapshot is None or len(self._snapshot) < grid.capacity:
                 grown = torch.ones_like(grid.tsdf, dtype=torch.float16)
                 if self._snapshot is not None:
                     grown[: len(self._snapshot)] = self._snapshot
                 self._snapshot = grown
-            self._snapshot[remesh] = grid.tsdf[remesh].to(torch.float16)
-        self.last_remeshed = int(len(remesh))
-        return to_mesh(self._pieces, weld)
+            self._snapshot[slots] = grid.tsdf[slots].to(torch.float16)
 
     def _changed(self, grid: BlockGrid) -> torch.Tensor:
         """Blocks to re-mesh: newly observed voxels, or TSDF moved past the tolerance since
