@@ -113,7 +113,7 @@ class Open3DFuser(Fuser):
         [0, 1]) only filters pixels (``min_confidence``): Open3D has no per-pixel weights.
         Frames with a non-rigid pose or no valid depth are skipped and counted.
         """
-        o3d, o3c, cfg = self._o3d, self._o3d.core, self.config
+        cfg = self.config
         checked = self.checker.depth_and_valid(depth, world_T_cam)
         if checked is None:
             return  # (Open3D also aborts on a depth map that touches no block)
