@@ -1,9 +1,15 @@
 # mvs=spa_checked: SPA-MVSNet (weights/spa.pt) with the photometric check of its depth, beyond
-# the paper: a 24-plane sweep in a +-20 % band around the network's depth refines each pixel and
-# keeps those the sweep's filters confirm (planesweep's ZNCC, peak-ratio and two-view checks).
-# The band and plane count were chosen on the validation seeds 500 and 501 only
-# (benchmarks/results/tables_mvs.md reports it on held-out seeds and the HoloLens frames).
+# the paper: a plane sweep in a +-20 % band around the network's depth refines each pixel and
+# keeps those the sweep's filters confirm (planesweep's ZNCC, peak-ratio and two-view checks),
+# coarse to fine: 8 planes over the band, then 5 over one coarse step either side of each
+# pixel's winner (13 planes; 24 uniform ones before).
+# The band and the planes were chosen on the validation seeds 500 and 501 only
+# (benchmarks/results/knobs.md: mean mesh F 0.800 against 0.782 with 24 planes, MVS ~20 % faster;
+# benchmarks/results/tables_mvs.md reports the check on held-out seeds and the HoloLens frames).
 defaults:
   - spa
   - _self_
 refine: sweep
+sweep:
+  num_planes: 8
+  refine_planes: 5
