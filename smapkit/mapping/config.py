@@ -67,7 +67,7 @@ class ThreadOptions:
     effective counts). None leaves the library's default (torch: ``OMP_NUM_THREADS`` or the
     cores; OpenCV and Open3D: the cores). GTSAM runs on the calling thread.
 
-    The defaults (1 each) were measured on 2 cores (benchmarks/results/threads.md): the run's
+    The defaults (1 each) were measured on 2 cores (benchmarks/results/depth_workers.md): the run's
     own three threads (tracking, depth, fusion) already fill them, the libraries' defaults
     (2 / 2 / 2) were the slowest setting there, and one torch thread keeps the default run's
     depth independent of the machine's core count. On a machine with more cores, give the
@@ -84,7 +84,8 @@ class PipelineOptions:
 
     parallel: bool = True          # tracking, MVS and fusion in their own threads
     queue_size: int = 4            # bound of each inter-stage queue (tracking waits when full)
-    depth_workers: int = 1         # depth-stage threads side by side (parallel mode; plugins must declare concurrent)
+    depth_workers: int = 2         # depth-stage threads side by side (parallel mode; plugins must declare concurrent);
+                                   # 2 on 2 cores: 1.6x real time against 1 (benchmarks/results/depth_workers.md)
     sparse_max_depth: float = 5.0  # landmarks deeper than this (m) are dropped from sparse depth
     sparse_max_reproj_error: float = 2.0  # landmarks with larger reprojection error (px) dropped
     mesh_every: int = 5            # extract the mesh every N fusions for observers (0: only at the end)
