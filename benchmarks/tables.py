@@ -161,13 +161,14 @@ def _shortfalls(rows: list[dict]) -> list[str]:
 def runtime_rows(quick: bool) -> list[RowSpec]:
     """The runtime table's rows: the default system (as shipped: ``completer=spa``,
     ``mvs=spa_checked``), a sweep over its MVS working resolution and number of sources
-    (default 256x192, 7 sources), the classical system without weights, and the paper's full
-    system."""
+    (default 256x192, 7 sources), one depth worker instead of two, the classical system
+    without weights, and the paper's full system."""
     if quick:
         tiny = ["completer.height=96", "mvs.height=96"]
         return [RowSpec("default", "default system", tiny, network=True),
                 RowSpec("default_2src", "default, 2 sources", [*tiny, "mvs.max_sources=2"], network=True)]
     return [RowSpec("default", "default system", [], network=True),
+            RowSpec("default_1worker", "default, one depth worker", ["pipeline.depth_workers=1"], network=True),
             RowSpec("default_128", "default, MVS 128x96", ["mvs.width=128", "mvs.height=96"], network=True),
             RowSpec("default_512", "default, MVS 512x384", ["mvs.width=512", "mvs.height=384"], network=True),
             RowSpec("default_3src", "default, 3 sources", ["mvs.max_sources=3"], network=True),

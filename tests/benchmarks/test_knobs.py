@@ -5,7 +5,7 @@ from __future__ import annotations
 
 
 def test_every_row_composes_into_the_setting_it_names(load_script):
-    from omegaconf import OmegaConf
+    from omegaconf import DictConfig, OmegaConf
 
     from smapkit.mapping.config import compose_config
 
@@ -13,7 +13,12 @@ def test_every_row_composes_into_the_setting_it_names(load_script):
         cfg = compose_config(overrides)
         for item in overrides:
             key, value = item.split("=")
-            assert str(OmegaConf.select(cfg, key)) == value, (row, item)
+            node = OmegaConf.select(cfg, key)
+            if isinstance(node, DictConfig):   # a stage-group choice: that plugin's settings
+                alone, default = OmegaConf.select(compose_config([item]), key), OmegaConf.select(compose_config([]), key)
+                assert set(node) == set(alone) != set(default), (row, item)
+            else:
+                assert str(node).lower() == value.lower(), (row, item)
 
 
 def test_the_check_uses_at_most_its_own_source_cap():
