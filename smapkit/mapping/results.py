@@ -67,8 +67,8 @@ class MappedKeyframe:
     ``gt_world_T_cam`` and ``gt_depth`` (None when the dataset has none), never handed to a
     stage. Once the keyframe is fused, only what the outputs and the scores need is kept: the
     image, ``sparse_depth``, ``prior`` and the prediction's confidence are dropped (None), so a
-    long run holds per mapped keyframe its predicted depth, pose, camera, observations and
-    ground truth. ``restored`` marks a keyframe read back from a checkpoint (``+resume``)
+    long run holds per mapped keyframe its predicted depth, pose (the one it was fused at: the
+    tracker's newest when fusion ran), camera, observations and ground truth. ``restored`` marks a keyframe read back from a checkpoint (``+resume``)
     rather than mapped in this run.
     """
 

@@ -256,8 +256,11 @@ class StageSteps:
             if not ok:
                 return
             self._note_latency(mapped)
-        mapped = replace(mapped, keyframe=replace(kf, image=None), sparse_depth=None, prior=None,
-                         prediction=replace(mapped.prediction, confidence=None))  # what outputs need
+        # what outputs need, at the pose it was fused at (the tracker may have refined it since
+        # its depth was predicted): keyframes/poses.txt and the fused-depth scores use it
+        mapped = replace(mapped, keyframe=replace(kf, image=None, world_T_cam=np.array(world_T_cam, np.float64)),
+                         sparse_depth=None, prior=None,
+                         prediction=replace(mapped.prediction, confidence=None))
         self.result.mapped.append(mapped)
         self._fusions += 1
         if self.on_keyframe is not None:

@@ -664,3 +664,30 @@ def test_keyframes_a_tracker_flushes_after_the_last_frame_are_mapped(parallel, r
     late = [m for m in res.mapped if m.keyframe.frame_index >= 30]
     assert late and all(m.gt_depth is not None for m in late)   # the scorer kept their truth
     assert res.recovered_frames == len(late) and all(res.tracking_ok)
+
+
+class _MovingSelector:
+    """penalty's windows, but each reference's pose in the map moves 1 cm after its window is
+    taken (a tracker refining it while its depth is predicted)."""
+
+    history = None
+
+    def __init__(self):
+        self.inner, self.moved = build("keyframes", "penalty"), {}
+
+    def select(self, keyframe_map, reference_id):
+        window = self.inner.select(keyframe_map, reference_id)
+        if window is not None:
+            pose = np.array(window.reference.world_T_cam)
+            pose[0, 3] += 0.01
+            keyframe_map.update_pose(reference_id, pose)
+            self.moved[reference_id] = pose
+        return window
+
+
+def test_a_mapped_keyframe_keeps_the_pose_it_was_fused_at():
+    selector = _MovingSelector()
+    res = _fast(False, n=30, keyframes=selector).run()
+    assert res.mapped and len(selector.moved) == len(res.mapped)
+    for m in res.mapped:
+        np.testing.assert_array_equal(m.keyframe.world_T_cam, selector.moved[m.keyframe.keyframe_id])
