@@ -189,13 +189,20 @@ def run_runtime(specs: list[RowSpec], quick: bool, work: Path) -> list[dict]:
             for s in track(specs, "runtime table")]
 
 
+def _round(x, digits: int = 4):
+    return None if x is None else round(float(x), digits)
+
+
 def runtime_report(rows: list[dict]) -> tuple[dict, list[str]]:
     """Per-stage milliseconds, per-frame time, FPS, real-time factor and peak memory per row."""
     timings = [r.get("metrics", {}).get("timing_ms", {}) for r in rows]
     stages = [s for s in RUNTIME_STAGES if any(s in t for t in timings)]
-    columns = [*stages, *RUNTIME_TOTALS, "peak_rss_mb"]
+    columns = [*stages, *RUNTIME_TOTALS, "peak_rss_mb", "latency_p95_s", "mesh_fscore"]
     values = [({k: t.get(k) for k in (*stages, *RUNTIME_TOTALS)}
-               | {"peak_rss_mb": r["metrics"].get("memory", {}).get("peak_rss_mb")}) if r["status"] == "ok" else None
+               | {"peak_rss_mb": r["metrics"].get("memory", {}).get("peak_rss_mb"),
+                  "latency_p95_s": (r["metrics"].get("latency") or {}).get("p95_s"),
+                  "mesh_fscore": _round((r["metrics"].get("mesh") or {}).get("fscore"))})
+              if r["status"] == "ok" else None
               for r, t in zip(rows, timings)]
     result = {"tables": {"runtime": {"title": "Runtime", "columns": columns,
                                      "rows": [{"row": r["row"], "dataset": r["dataset"], "status": r["status"],
@@ -206,9 +213,10 @@ def runtime_report(rows: list[dict]) -> tuple[dict, list[str]]:
           "The default system (ground-truth tracking, penalty selection, completer=spa, mvs=spa_checked: SPA-MVSNet "
           "and its photometric check, Open3D TSDF; parallel threads) on a held-out synthetic sequence, and variants of it. Stage columns are "
           "milliseconds per call as `metrics.json` reports them (tracking per frame; selection, completion, MVS, "
-          "fusion per keyframe; meshing per extraction).", ""]
+          "fusion per keyframe; meshing per extraction); latency is frame-to-map (a frame read to its keyframe "
+          "fused), mesh F at 5 cm.", ""]
     md += markdown_table(["row", *(f"{s} (ms)" for s in stages), "per frame (ms)", "FPS", "real-time factor",
-                          "peak RSS (MB)"],
+                          "peak RSS (MB)", "latency p95 (s)", "mesh F"],
                          [[r["row"], *v.values()] if v else [r["row"], f"{r['status']}: {r['reason']}",
                                                              *[None] * (len(columns) - 1)]
                           for r, v in zip(rows, values)])
