@@ -41,12 +41,13 @@ def test_live_mesh_beside_integration(name, monkeypatch):
     fuser, alone = build("fuser", name), build("fuser", name)
     fuser.integrate(*frames[0])
     during = {"waited": None}
-    march = meshing.march
+    march, marching = meshing.march, threading.Event()
 
     def slow_march(patch, min_weight=0.0):
         if during["waited"] is None:
             start = fuser.integrated
             during["waited"] = False
+            marching.set()
             for _ in range(600):
                 if fuser.integrated > start:
                     during["waited"] = True
@@ -54,10 +55,15 @@ def test_live_mesh_beside_integration(name, monkeypatch):
                 threading.Event().wait(0.05)
         return march(patch, min_weight)
 
+    def integrate_the_rest():   # starts once the first marching cubes run (no race with live_mesh)
+        marching.wait(60)
+        for f in frames[1:]:
+            fuser.integrate(*f)
+
     monkeypatch.setattr(meshing, "march", slow_march)
-    worker = threading.Thread(target=lambda: [fuser.integrate(*f) for f in frames[1:]])
-    meshes = 0
+    worker = threading.Thread(target=integrate_the_rest)
     worker.start()
+    meshes = int(fuser.live_mesh() is not None)    # its marching cubes wait for an integration
     while worker.is_alive():
         meshes += fuser.live_mesh() is not None
     worker.join()
