@@ -36,10 +36,6 @@ ROWS = {   # name -> overrides of the default run
     "planes8": ["mvs.sweep.num_planes=8"],
     "planes12_check4": ["mvs.sweep.num_planes=12", "mvs.sweep.max_sources=4"],
     "planes8_fine5": ["mvs.sweep.num_planes=8", "mvs.sweep.refine_planes=5"],   # coarse to fine: 13 planes
-    "planes8_fine3": ["mvs.sweep.num_planes=8", "mvs.sweep.refine_planes=3"],
-    "planes8_fine7": ["mvs.sweep.num_planes=8", "mvs.sweep.refine_planes=7"],
-    "planes6_fine5": ["mvs.sweep.num_planes=6", "mvs.sweep.refine_planes=5"],
-    "planes12_fine5": ["mvs.sweep.num_planes=12", "mvs.sweep.refine_planes=5"],
     "planes13": ["mvs.sweep.num_planes=13"],                # the cost of planes8_fine5 in uniform planes
     "torch_tsdf": ["fuser=torch_tsdf"],                     # the peer of the rows below
     "torch_conf": ["fuser=torch_tsdf", "fuser.confidence_weight=true"],

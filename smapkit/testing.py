@@ -68,6 +68,25 @@ def small_sequence(width: int = 160, height: int = 120,
     return tuple(ds), ds
 
 
+class SmallSequenceReplay:
+    """The first ``limit`` frames of :func:`small_sequence` as a dataset (all when None), for
+    pipeline tests that do not need a loader."""
+
+    def __init__(self, limit: int | None = None) -> None:
+        frames, self.ds = small_sequence()
+        self.frames = frames[:limit]
+
+    @property
+    def rig(self):
+        return self.ds.rig
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __iter__(self):
+        return iter(self.frames)
+
+
 def build(group: str, name: str):
     spec = default_registry().get(group, name)
     return default_registry().build(group, name, spec.config())

@@ -4,7 +4,8 @@
 # coarse to fine: 8 planes over the band, then 5 over one coarse step either side of each
 # pixel's winner (13 planes; 24 uniform ones before).
 # The band and the planes were chosen on the validation seeds 500 and 501 only
-# (benchmarks/results/knobs.md: mean mesh F 0.800 against 0.782 with 24 planes, MVS ~20 % faster;
+# (benchmarks/results/knobs_check.md: mean mesh F 0.800 against 0.782 with 24 planes;
+# MVS 521 against 644 ms per keyframe on the default room, knobs_check_room0.md, one run each;
 # benchmarks/results/tables_mvs.md reports the check on held-out seeds and the HoloLens frames).
 defaults:
   - spa

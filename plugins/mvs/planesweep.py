@@ -8,7 +8,7 @@ cross-correlation (ZNCC, box filters). Per pixel and plane the costs ``1 - ZNCC`
 the winner takes all, and a parabola through the winner and its two neighbours refines the
 depth between planes. With ``refine_planes`` a second, finer sweep of that many planes spans
 one coarse plane step either side of each pixel's coarse depth; its parabola gives the depth,
-and the lower of the two winning costs the confidence. Measured (``benchmarks/knobs.py``):
+and the lower of the two winning costs the confidence. Measured (``benchmarks/results/knobs_check.md``):
 8 + 5 planes confirm more pixels than 24 uniform ones (mesh recall up, precision kept) at the
 cost of 13; per pixel they are not more precise than 13 uniform planes (neighbouring pixels'
 fine planes differ, which the ZNCC window does not assume; a window-averaged centre was
@@ -326,14 +326,16 @@ class PlaneSweep(MVSNet):
         # Winner-take-all and a parabola through the winner and its neighbours.
         c1_hw, i_hw = cost_dhw.min(dim=0)
         interior = (i_hw > 0) & (i_hw < n_planes - 1)
-        depth_hw, fine_c1_hw = self._parabola(cost_dhw, i_hw, plane_depth, n_planes)
+        depth_hw = self._parabola(cost_dhw, i_hw, plane_depth, n_planes)
         if c.refine_planes:  # coarse to fine: a finer sweep one coarse step either side
             step = (hi_hw - lo_hw) / (n_planes - 1)
             fine_lo = self._coord(depth_hw) - step   # each pixel's own coarse depth
             fine_depth = lambda frac_hw: self._depth(fine_lo + 2 * step * frac_hw)  # noqa: E731
             fine_cost = self._costs(pairs, fine_depth, torch.linspace(0, 1, c.refine_planes,
                                                                       device=self.device)[:, None, None], n_src)
-            depth_hw, fine_c1_hw = self._parabola(fine_cost, fine_cost.argmin(dim=0), fine_depth, c.refine_planes)
+            fine_i = fine_cost.argmin(dim=0)
+            fine_c1_hw = fine_cost.gather(0, fine_i[None])[0]
+            depth_hw = self._parabola(fine_cost, fine_i, fine_depth, c.refine_planes)
             c1_hw = torch.minimum(c1_hw, fine_c1_hw)
 
         # Peak ratio against the best other local minimum of the cost curve.
@@ -366,13 +368,12 @@ class PlaneSweep(MVSNet):
     @staticmethod
     def _parabola(cost_dhw: torch.Tensor, i_hw: torch.Tensor, plane_depth, n_planes: int):
         """Depth (h, w) of a parabola through the winner ``i_hw`` and its neighbours (the end
-        planes use their inner neighbour's triple), and the winner's cost (h, w)."""
+        planes use their inner neighbour's triple)."""
         ii = i_hw.clamp(1, n_planes - 2)
         cm, c0, cp = (cost_dhw.gather(0, (ii + j)[None])[0] for j in (-1, 0, 1))
         curv = cm - 2 * c0 + cp
         offset = torch.where(curv > 1e-9, 0.5 * (cm - cp) / curv.clamp(min=1e-9), torch.zeros_like(curv))
-        depth_hw = plane_depth((ii.float() + offset.clamp(-0.5, 0.5)) / (n_planes - 1))
-        return depth_hw, cost_dhw.gather(0, i_hw[None])[0]
+        return plane_depth((ii.float() + offset.clamp(-0.5, 0.5)) / (n_planes - 1))
 
     def _forward_backward(self, ref: _View, srcs: list[_View], sweep: _Sweep) -> torch.Tensor:
         """(h, w) bool: reference depths confirmed by a sweep from the best-agreeing source."""

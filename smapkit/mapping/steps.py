@@ -179,7 +179,7 @@ class StageSteps:
         results = [without_ground_truth(r) for r in results]
         self._apply_recovered(results)
         self.result.keyframes_total += len(keyframes)
-        return [without_ground_truth(r).keyframe for r in results if r.keyframe is not None]
+        return [r.keyframe for r in results if r.keyframe is not None]
 
     def _keyframe_item(self, keyframe: Keyframe):
         """What goes down the queues for a new keyframe: its id, or a restored keyframe."""

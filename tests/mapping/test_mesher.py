@@ -9,23 +9,7 @@ import pytest
 from smapkit.core.interfaces import Fuser, MVSNet
 from smapkit.core.types import DepthPrediction
 from smapkit.mapping.pipeline import Pipeline
-from smapkit.testing import build, small_sequence
-
-
-class _Replay:
-    def __init__(self, limit=40):
-        self.frames, self.ds = small_sequence()
-        self.limit = limit
-
-    @property
-    def rig(self):
-        return self.ds.rig
-
-    def __len__(self):
-        return self.limit
-
-    def __iter__(self):
-        return iter(self.frames[:self.limit])
+from smapkit.testing import SmallSequenceReplay, build, small_sequence
 
 
 class _TruthMVS(MVSNet):
@@ -47,7 +31,7 @@ class _Meshes:
 
 
 def _run(fuser, parallel=True, observers=(), **kw):
-    return Pipeline(_Replay(), build("tracker", "groundtruth"), build("keyframes", "penalty"),
+    return Pipeline(SmallSequenceReplay(40), build("tracker", "groundtruth"), build("keyframes", "penalty"),
                     build("completer", "interp"), _TruthMVS(), fuser, parallel=parallel, queue_size=2,
                     observers=list(observers), **kw).run()
 

@@ -8,30 +8,12 @@ import pytest
 from smapkit.core.interfaces import MVSNet
 from smapkit.mapping.pipeline import Pipeline
 from smapkit.mapping.policy import StageError, StopRequest
-from smapkit.testing import build, small_sequence
+from smapkit.testing import SmallSequenceReplay, build, small_sequence
 from smapkit.core.types import DepthPrediction, DepthPrior
 
 
-class _Replay:
-    """A dataset over the cached small sequence's frames."""
-
-    def __init__(self, limit=None):
-        self.frames, self.ds = small_sequence()
-        self.limit = limit
-
-    @property
-    def rig(self):
-        return self.ds.rig
-
-    def __len__(self):
-        return len(self.frames)
-
-    def __iter__(self):
-        return iter(self.frames[:self.limit])
-
-
 def _pipeline(parallel, mvs=None, **kw):
-    return Pipeline(_Replay(40), build("tracker", "groundtruth"), build("keyframes", "penalty"),
+    return Pipeline(SmallSequenceReplay(40), build("tracker", "groundtruth"), build("keyframes", "penalty"),
                     build("completer", "interp"), mvs or build("mvs", "planesweep"),
                     build("fuser", "open3d"), parallel=parallel, queue_size=2, **kw)
 
@@ -236,7 +218,7 @@ def _fast(parallel=True, n=60, **stages_and_options):
               "completer": build("completer", "interp"), "mvs": _GroundTruthMVS(),
               "fuser": build("fuser", "open3d")}
     stages.update({k: stages_and_options.pop(k) for k in list(stages_and_options) if k in stages})
-    return Pipeline(_Replay(n), stages["tracker"], stages["keyframes"], stages["completer"], stages["mvs"],
+    return Pipeline(SmallSequenceReplay(n), stages["tracker"], stages["keyframes"], stages["completer"], stages["mvs"],
                     stages["fuser"], parallel=parallel, queue_size=2, **stages_and_options)
 
 

@@ -107,12 +107,12 @@ class RefineMixin:
         """After the last frame (:class:`~smapkit.core.capabilities.FlushingTracker`): keyframes
         still held for a refinement that never came (a run too short for ``refine_after_s``)
         go to the map at their latest poses, with results pending from a reset."""
-        if getattr(self, "deferred", None) and getattr(self, "backend", None) is not None:
+        deferred = getattr(self, "deferred", None)     # absent when start() disabled the tracker
+        if deferred:
             for k in self.backend.window_kfs:
                 if k in self.hist_frames:
                     self.hist_states[k] = self.backend.state(k)
-        out = list(getattr(self, "pending_recovered", [])) + (self._flush_deferred() if getattr(self, "deferred", None)
-                                                              else [])
+        out = list(getattr(self, "pending_recovered", [])) + (self._flush_deferred() if deferred else [])
         self.pending_recovered = []
         if out:
             log.info("tracker=%s: the run ended before the history refinement: %d held-back keyframes mapped "
