@@ -240,13 +240,15 @@ class IncrementalMesher:
 
         ``lock`` (held by whoever changes the grid) is taken only to read the grid: to choose
         the blocks, then to copy each chunk of them (:func:`gather_blocks`); the marching cubes
-        run outside it, so another thread may integrate meanwhile. A block changed after its
-        copy keeps its ``pending`` mark and is re-meshed by the next extraction."""
+        run outside it, so another thread may integrate meanwhile. A block changed after the
+        blocks were chosen keeps its ``pending`` mark and is re-meshed, with its neighbours, by
+        the next extraction."""
         lock = lock if lock is not None else nullcontext()
         with lock:
             dev = grid.device
             fresh = full or self._pieces is None
             remesh = torch.arange(len(grid), device=dev) if fresh else self._affected(grid, self._changed(grid))
+            seen = grid.pending[remesh].clone()   # a block updated after this keeps its mark (below)
             capacity = grid.capacity
         if fresh:
             parts = []
@@ -261,7 +263,7 @@ class IncrementalMesher:
             chunk = remesh[start:start + self.chunk_blocks]
             with lock:
                 patch = gather_blocks(grid, chunk)
-                self._meshed(grid, chunk)
+                self._meshed(grid, chunk, seen[start:start + self.chunk_blocks])
             parts.append(march(patch, self.min_weight))
         self._pieces = MeshPieces.cat(parts) if parts else MeshPieces.empty(dev)
         if not fresh and len(remesh):   # kept and new pieces merged in block order: the mesh
@@ -269,9 +271,12 @@ class IncrementalMesher:
         self.last_remeshed = int(len(remesh))
         return to_mesh(self._pieces, weld)
 
-    def _meshed(self, grid: BlockGrid, slots: torch.Tensor) -> None:
-        """Mark ``slots`` as meshed at the values just copied."""
-        grid.pending[slots] = 0.0
+    def _meshed(self, grid: BlockGrid, slots: torch.Tensor, seen: torch.Tensor) -> None:
+        """Mark ``slots`` as meshed at the values just copied, except those updated since the
+        blocks were chosen (their ``pending`` is no longer ``seen``): their neighbours, chosen
+        or copied before that update, must be re-meshed with them next time."""
+        now = grid.pending[slots]
+        grid.pending[slots] = torch.where(now != seen, now, torch.zeros_like(now))
         if self.threshold > 1e-6:
             if self._snapshot is None or len(self._snapshot) < grid.capacity:
                 grown = torch.ones_like(grid.tsdf, dtype=torch.float16)
