@@ -1,12 +1,13 @@
-"""What the speed knobs of the default run cost in mesh quality: keyframe rate and the check.
+"""What the speed knobs of the default run (ground-truth poses) cost in mesh quality: keyframe rate and the check.
 
     python benchmarks/knobs.py                                   # every row on the validation seeds
     python benchmarks/knobs.py --rows paper,planes12 --seeds 0 --name knobs_room0   # the default room
     python benchmarks/knobs.py --summarise results/knobs.json --note TEXT
 
-Each run is ``python -m smapkit`` (the default system) on a synthetic room
-``dataset.scene_seed=S dataset.trajectory_seed=S`` with a row's overrides, run as a user runs
-it (``benchmarks/threads.py``'s ``run_once``). Rows are taken in turn per seed, so the
+Each run is ``python -m smapkit tracker=groundtruth`` (the default system with ground-truth
+poses, whose ``tracker.keyframe_distance`` the ``kd*`` rows set; ``threads.BASE``) on a synthetic
+room ``dataset.scene_seed=S dataset.trajectory_seed=S`` with a row's overrides, run as a user
+runs it (``benchmarks/threads.py``'s ``run_once``). Rows are taken in turn per seed, so the
 machine's load reaches each alike; the report gives per row and seed the keyframes made, mesh
 F-score, accuracy and completeness, keyframe AbsRel, real-time factor, MVS milliseconds per
 keyframe and frame-to-map latency p95, and per row the mean F and real-time factor over the
@@ -24,9 +25,9 @@ from pathlib import Path
 
 from bench_common import (RESULTS, add_report_options, markdown_table, report_markdown, report_meta,
                           rewrite_report, track, write_results)
-from threads import run_once
+from threads import BASE, run_once
 
-ROWS = {   # name -> overrides of the default run
+ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
     "paper": [],                                            # the paper's keyframe rule (0.1) and check
     "kd015": ["tracker.keyframe_distance=0.15"],
     "kd020": ["tracker.keyframe_distance=0.2"],
@@ -58,8 +59,8 @@ def markdown(meta: dict, runs: dict, settings: dict, note: str = "") -> str:
         rtf = [r["realtime_factor"] for r in by_seed.values() if r.get("realtime_factor") is not None]
         table.append([f"**{name}**", "mean over seeds", "", "", round(statistics.mean(fs), 4) if fs else None,
                       "", "", "", round(statistics.mean(rtf), 3) if rtf else None, "", ""])
-    return report_markdown("Speed knobs of the default run and their mesh quality", meta,
-                           "Each run: `python -m smapkit progress.enabled=false dataset.scene_seed=S "
+    return report_markdown("Speed knobs of the default run (ground-truth poses) and their mesh quality", meta,
+                           f"Each run: `python -m smapkit {' '.join(BASE)} dataset.scene_seed=S "
                            "dataset.trajectory_seed=S OVERRIDES`; rows in turn per seed.",
                            markdown_table(["row", "overrides", "seed", *COLUMNS], table), note)
 

@@ -3,8 +3,8 @@
     python benchmarks/mesh_headroom.py                 # makes the runs below, then scores them
     python benchmarks/mesh_headroom.py RUN_DIR [...]   # any finished runs with ground-truth depth
 
-Without run folders it runs ``python -m smapkit mvs=spa`` (the network alone on the default
-synthetic room) and, when ``../shared/data/hololens_office`` exists, the same on the real
+Without run folders it runs ``python -m smapkit tracker=groundtruth mvs=spa`` (the network alone
+on the default synthetic room, with its ground-truth poses) and, when ``../shared/data/hololens_office`` exists, the same on the real
 HoloLens walk with its recorded poses. Each run's keyframe depth is fused again by the run's own
 fuser after one of these per-pixel masks, and the mesh is scored as the run was:
 
@@ -111,7 +111,8 @@ def score_masks(run_dir: Path, label: str) -> list[dict]:
 
 def make_runs(work: Path) -> list[tuple[str, Path]]:
     """The default runs: (label, run folder)."""
-    runs = [("synthetic default room, mvs=spa", work / "synthetic_spa", ["mvs=spa"])]
+    runs = [("synthetic default room (ground-truth poses), mvs=spa", work / "synthetic_spa",
+             ["tracker=groundtruth", "mvs=spa"])]
     if HOLOLENS.is_dir():
         runs.append(("real HoloLens walk (recorded poses), mvs=spa", work / "hololens_spa",
                      ["mvs=spa", "dataset=folder", f"dataset.path={HOLOLENS}", "tracker=groundtruth"]))

@@ -1,8 +1,8 @@
 """Where the time of a mapping run goes: a sampling profile of ``python -m smapkit`` with py-spy.
 
     pip install -e ".[bench]"                     # py-spy
-    python benchmarks/profile_run.py                  # the default run; writes results/profile.{json,md}
-    python benchmarks/profile_run.py --rows default,vio   # and a second row with +tracker=gtsam_vio
+    python benchmarks/profile_run.py                  # the default run on ground-truth poses; writes results/profile.{json,md}
+    python benchmarks/profile_run.py --rows default,vio   # and a second row with tracker=gtsam_vio (the shipped default)
     python benchmarks/profile_run.py --from-raw RAW.txt [RAW2.txt ...]   # summarise dumps again
 
 Each row runs the CLI as a user does, spawned under ``py-spy record --format raw --threads
@@ -41,7 +41,7 @@ from pathlib import Path
 from bench_common import (RESULTS, add_report_options, header_markdown, markdown_table, report_meta,
                           rewrite_report, write_results)
 
-ROWS = {"default": [], "vio": ["+tracker=gtsam_vio"]}
+ROWS = {"default": ["tracker=groundtruth"], "vio": ["+tracker=gtsam_vio"]}   # "default": as profile.md was measured
 STAGES = ("tracking", "depth", "fusion", "meshing", "main")
 
 # the outermost pipeline step in a stack names its stage: (function, file suffix) -> stage

@@ -1,8 +1,8 @@
 """Reliability of long runs: memory, backlog and the time from SIGTERM to exit.
 
-Three runs of ``python -m smapkit`` (subprocesses, as a user or a cluster runs it) on a
-long synthetic sequence (default 10 minutes at 10 fps, 160x120: 6000 frames, rendered once
-into the cache):
+Three runs of ``python -m smapkit tracker=groundtruth`` (the default system with ground-truth
+poses; subprocesses, as a user or a cluster runs it) on a long synthetic sequence (default 10
+minutes at 10 fps, 160x120: 6000 frames, rendered once into the cache):
 
 1. ``long``: the whole sequence with ``pipeline.backlog=drop_oldest`` (live use: mapping
    that falls behind drops the oldest queued keyframe instead of slowing tracking). The
@@ -159,7 +159,7 @@ def main() -> None:
     args = ap.parse_args()
     seconds = args.seconds or (60.0 if args.quick else 600.0)
     wait_frames = args.wait_frames or (100 if args.quick else 40)
-    seq = ["dataset.width=160", "dataset.height=120", "dataset.fps=10", f"dataset.duration_s={seconds:g}",
+    seq = ["tracker=groundtruth", "dataset.width=160", "dataset.height=120", "dataset.fps=10", f"dataset.duration_s={seconds:g}",
            "evaluation.mesh_samples=50000"]
 
     from smapkit.datasets.synthetic import SyntheticConfig, sequence_config

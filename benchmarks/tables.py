@@ -4,7 +4,7 @@ through ``smapkit.mapping.runner.run`` with a config composed by ``smapkit.mappi
 
     python benchmarks/tables.py mvs [--quick]        # "MVS depth" (Table 1) and "MVS mesh" (Table 2)
     python benchmarks/tables.py mapping [--quick]    # "Mapping system" (Tables 3-5): VIO/VO + MVS + fusion, 3 runs each
-    python benchmarks/tables.py runtime [--quick]    # "Runtime" (Table 7): per-stage ms of the default system
+    python benchmarks/tables.py runtime [--quick]    # "Runtime" (Table 7): per-stage ms of the default system (GT poses)
     python benchmarks/tables.py ablation [--quick]   # "Ablation" (Table 6): its Hydra multirun sweeps, collected
     python benchmarks/tables.py ablation --sweep multirun/DATE/TIME   # collect a sweep you ran (e.g. on SLURM)
     python benchmarks/tables.py all --quick          # every table on tiny inputs (CI)
@@ -59,6 +59,9 @@ SYNTHETIC_SEEDS = (1001, 1002, 1003)   # held out: scene and trajectory seed of 
 QUICK_SEEDS = (1001,)
 HOLOLENS = ROOT.parent / "shared" / "data" / "hololens_office"
 
+#: the runtime rows' tracker: ground-truth poses, as the rows labelled "default" were measured
+#: (a row's own ``tracker=`` comes later and wins: the paper system's gtsam_vio)
+RUNTIME_BASE = ["tracker=groundtruth"]
 RUNTIME_STAGES = ("tracking", "backend", "selection", "completion", "mvs", "fusion", "meshing")
 RUNTIME_TOTALS = ("per_frame", "fps", "realtime_factor")
 
@@ -159,32 +162,38 @@ def _shortfalls(rows: list[dict]) -> list[str]:
 
 
 def runtime_rows(quick: bool) -> list[RowSpec]:
-    """The runtime table's rows: the default system (as shipped: ``completer=spa``,
+    """The runtime table's rows, on ground-truth poses (``RUNTIME_BASE``) unless a row names
+    its tracker: the default system's depth and fusion (as shipped: ``completer=spa``,
     ``mvs=spa_checked``), a sweep over its MVS working resolution and number of sources
     (default 256x192, 7 sources), one depth worker instead of two, the classical system
-    without weights, and the paper's full system."""
+    without weights, and the paper's full system (``gtsam_vio``, the default tracker)."""
     if quick:
         tiny = ["completer.height=96", "mvs.height=96"]
-        return [RowSpec("default", "default system", tiny, network=True),
-                RowSpec("default_2src", "default, 2 sources", [*tiny, "mvs.max_sources=2"], network=True)]
-    return [RowSpec("default", "default system", [], network=True),
-            RowSpec("default_1worker", "default, one depth worker", ["pipeline.depth_workers=1"], network=True),
-            RowSpec("default_128", "default, MVS 128x96", ["mvs.width=128", "mvs.height=96"], network=True),
-            RowSpec("default_512", "default, MVS 512x384", ["mvs.width=512", "mvs.height=384"], network=True),
-            RowSpec("default_3src", "default, 3 sources", ["mvs.max_sources=3"], network=True),
-            RowSpec("default_5src", "default, 5 sources", ["mvs.max_sources=5"], network=True),
-            RowSpec("classical", "classical system (completer=interp mvs=planesweep, no weights)",
+        return [RowSpec("default", "default system, ground-truth poses", tiny, network=True),
+                RowSpec("default_2src", "default, ground-truth poses, 2 sources", [*tiny, "mvs.max_sources=2"],
+                        network=True)]
+    return [RowSpec("default", "default system, ground-truth poses", [], network=True),
+            RowSpec("default_1worker", "default, ground-truth poses, one depth worker", ["pipeline.depth_workers=1"],
+                    network=True),
+            RowSpec("default_128", "default, ground-truth poses, MVS 128x96", ["mvs.width=128", "mvs.height=96"],
+                    network=True),
+            RowSpec("default_512", "default, ground-truth poses, MVS 512x384", ["mvs.width=512", "mvs.height=384"],
+                    network=True),
+            RowSpec("default_3src", "default, ground-truth poses, 3 sources", ["mvs.max_sources=3"], network=True),
+            RowSpec("default_5src", "default, ground-truth poses, 5 sources", ["mvs.max_sources=5"], network=True),
+            RowSpec("classical", "classical system (ground-truth poses, completer=interp mvs=planesweep, no weights)",
                     ["completer=interp", "mvs=planesweep"]),
             RowSpec("paper", "paper system (gtsam_vio + completer=spa + mvs=spa)",
                     ["tracker=gtsam_vio", "completer=spa", "mvs=spa"], network=True)]
 
 
 def run_runtime(specs: list[RowSpec], quick: bool, work: Path) -> list[dict]:
-    """The default system (``python -m smapkit`` as shipped, parallel threads) on a held-out sequence."""
+    """The rows (``python -m smapkit tracker=groundtruth ...``, parallel threads) on a held-out sequence."""
     size = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "evaluation.mesh_samples=20000"] \
         if quick else []
     seed = SYNTHETIC_SEEDS[0]
-    base = [f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}", "progress.enabled=false", *size]
+    base = [*RUNTIME_BASE, f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}", "progress.enabled=false",
+            *size]
     return [run_row(s.label, f"synthetic seed {seed}", [*base, *s.overrides], work / "runtime" / s.key, key=s.key)
             for s in track(specs, "runtime table")]
 
@@ -210,8 +219,10 @@ def runtime_report(rows: list[dict]) -> tuple[dict, list[str]]:
                                               for r, v in zip(rows, values)]}},
               "runs": rows}
     md = ["## Runtime (Table 7 protocol)", "",
-          "The default system (ground-truth tracking, penalty selection, completer=spa, mvs=spa_checked: SPA-MVSNet "
-          "and its photometric check, Open3D TSDF; parallel threads) on a held-out synthetic sequence, and variants of it. Stage columns are "
+          "The default system with ground-truth poses (`tracker=groundtruth`, penalty selection, completer=spa, "
+          "mvs=spa_checked: SPA-MVSNet and its photometric check, Open3D TSDF; parallel threads; the shipped default "
+          "tracks with gtsam_vio, as the paper system row does) on a held-out synthetic sequence, and variants of it. "
+          "Stage columns are "
           "milliseconds per call as `metrics.json` reports them (tracking per frame; selection, completion, MVS, "
           "fusion per keyframe; meshing per extraction); latency is frame-to-map (a frame read to its keyframe "
           "fused), mesh F at 5 cm.", ""]

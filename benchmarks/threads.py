@@ -1,11 +1,12 @@
-"""Thread budget and live mode of the default run: ``pipeline.threads`` and depth workers side by side.
+"""Thread budget and live mode of the default run with ground-truth poses: ``pipeline.threads`` and depth workers side by side.
 
     python benchmarks/threads.py                    # every setting twice, interleaved, then live mode
     python benchmarks/threads.py --rows lib,all1 --repeats 1
     python benchmarks/threads.py --summarise results/threads.json --note TEXT   # the report again, with a reading
     python benchmarks/threads.py --rows viewer_inline,viewer_background --live-repeats 0 --name meshing
 
-Each row is ``python -m smapkit`` (the default system on the default sequence) with a
+Each row is ``python -m smapkit tracker=groundtruth`` (the default system with ground-truth
+poses, as the committed reports were measured, on the default sequence) with a
 ``pipeline.threads`` or ``pipeline.depth_workers`` setting, run as a user runs it (a subprocess; ``OMP_NUM_THREADS`` and
 ``MKL_NUM_THREADS`` are removed from its environment so that ``lib`` is the libraries' own
 default). The rows are run in turn, ``--repeats`` rounds, so a change in the machine's load
@@ -33,6 +34,8 @@ from pathlib import Path
 from bench_common import (RESULTS, add_report_options, markdown_table, report_markdown, report_meta,
                           rewrite_report, track, write_results)
 
+#: the overrides of every run: the default run with ground-truth poses (``BASE`` + a row's overrides)
+BASE = ["progress.enabled=false", "tracker=groundtruth"]
 ROWS = {   # name -> pipeline.threads / depth_workers overrides (null: the library's default)
     "lib": ["pipeline.threads.torch=null", "pipeline.threads.opencv=null", "pipeline.threads.open3d=null"],
     "all1": ["pipeline.threads.torch=1", "pipeline.threads.opencv=1", "pipeline.threads.open3d=1"],
@@ -54,7 +57,7 @@ STAGES = ("tracking", "selection", "completion", "mvs", "fusion", "meshing")
 
 def run_once(overrides: list[str], run_dir: Path, timeout_s: float) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    cmd = [sys.executable, "-m", "smapkit", "progress.enabled=false", *overrides, f"hydra.run.dir={run_dir}"]
+    cmd = [sys.executable, "-m", "smapkit", *BASE, *overrides, f"hydra.run.dir={run_dir}"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
@@ -102,8 +105,8 @@ def markdown(meta: dict, rows: dict, settings: dict, note: str = "") -> str:
               ", ".join(f"{f:.4f}" for f in r["mesh_fscore_all"] if f is not None),
               f"{r.get('mapped_keyframes')} / {r.get('keyframes')}", r.get("dropped_keyframes")]
              for name, r in rows.items()]
-    return report_markdown("Thread budget and live mode of the default run", meta,
-                           "Each run: `python -m smapkit progress.enabled=false OVERRIDES` without "
+    return report_markdown("Thread budget and live mode of the default run, ground-truth poses", meta,
+                           f"Each run: `python -m smapkit {' '.join(BASE)} OVERRIDES` without "
                            "`OMP_NUM_THREADS` / `MKL_NUM_THREADS` in its environment; rows taken in turn, "
                            "medians over the runs.", markdown_table(columns, table), note)
 

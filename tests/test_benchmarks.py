@@ -238,7 +238,8 @@ def test_rows_rerun_merges_into_the_committed_report(quick, tmp_path):
 def test_runtime_table_has_the_stage_timings(quick):
     result, md = _report(quick / "results", "runtime")
     row, two_sources = result["tables"]["runtime"]["rows"]
-    assert two_sources["row"] == "default, 2 sources" and "mvs.max_sources=2" in two_sources["overrides"]
+    assert two_sources["row"] == "default, ground-truth poses, 2 sources" and "mvs.max_sources=2" in two_sources["overrides"]
+    assert all("tracker=groundtruth" in r["overrides"] for r in (row, two_sources))   # the label's poses
     assert row["status"] == "ok"
     for key in ("tracking", "mvs", "fusion", "per_frame", "fps", "realtime_factor", "peak_rss_mb"):
         assert row["values"][key] > 0, key

@@ -1,5 +1,5 @@
-"""benchmarks/knobs.py: every row's overrides compose into the config they name (no runs here),
-and the check's source cap reaches the refining sweep."""
+"""benchmarks/knobs.py: every row's overrides compose, on the runs' base (ground-truth poses),
+into the config they name (no runs here), and the check's source cap reaches the refining sweep."""
 from __future__ import annotations
 
 
@@ -9,13 +9,16 @@ def test_every_row_composes_into_the_setting_it_names(load_script):
 
     from smapkit.mapping.config import compose_config
 
-    for row, overrides in load_script("knobs").ROWS.items():
-        cfg = compose_config(overrides)
+    knobs = load_script("knobs")
+    assert "tracker=groundtruth" in knobs.BASE   # the rows were measured with ground-truth poses
+    for row, overrides in knobs.ROWS.items():
+        cfg = compose_config([*knobs.BASE, *overrides])
         for item in overrides:
             key, value = item.split("=")
             node = OmegaConf.select(cfg, key)
             if isinstance(node, DictConfig):   # a stage-group choice: that plugin's settings
-                alone, default = OmegaConf.select(compose_config([item]), key), OmegaConf.select(compose_config([]), key)
+                alone = OmegaConf.select(compose_config([*knobs.BASE, item]), key)
+                default = OmegaConf.select(compose_config(knobs.BASE), key)
                 assert set(node) == set(alone) != set(default), (row, item)
             else:
                 assert str(node).lower() == value.lower(), (row, item)
