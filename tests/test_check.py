@@ -37,7 +37,8 @@ def test_a_checked_euroc_folder_maps(sequence, tmp_path):
     from smapkit.mapping.config import compose_config
     from smapkit.mapping.runner import run
 
-    cfg = compose_config(["dataset=euroc", f"dataset.path={sequence.mav0.parent}", "mvs=planesweep", "mvs.width=64",
+    cfg = compose_config(["dataset=euroc", f"dataset.path={sequence.mav0.parent}", "tracker=groundtruth",
+                          "mvs=planesweep", "mvs.width=64",
                           "mvs.height=48", "mvs.num_planes=16", "mvs.max_sources=3", "evaluation.mesh_samples=5000",
                           "pipeline.max_frames=20"])
     metrics = run(cfg, tmp_path / "run")

@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=4", "evaluation.mesh_samples=20000"]
+#: a 4 s sequence at 128x96, tracked with ground-truth poses (gtsam_vio, the default, needs about 4 s to start)
+TINY = ["tracker=groundtruth", "dataset.width=128", "dataset.height=96", "dataset.duration_s=4",
+        "evaluation.mesh_samples=20000"]
 
 
 def smapkit(*args, env=None, cwd=None):
@@ -110,7 +112,7 @@ def test_third_party_plugin_is_listed_and_usable(toy_site, tmp_path, tmp_path_fa
     env["PYTHONPATH"] = os.pathsep.join([str(toy_site), env.get("PYTHONPATH", "")])
     listing = smapkit("--plugins", env=env)
     assert listing.returncode == 0 and "toy tracker (tests)" in listing.stdout
-    out = smapkit("+tracker=toy", "tracker.every=4", *TINY, f"hydra.run.dir={tmp_path / 'run'}", env=env)
+    out = smapkit(*TINY, "+tracker=toy", "tracker.every=4", f"hydra.run.dir={tmp_path / 'run'}", env=env)  # toy last
     assert out.returncode == 0, out.stderr[-3000:]
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["plugins"]["tracker"] == "toy"
@@ -155,7 +157,7 @@ def _wait_for(condition, proc=None, deadline_s=600):
         time.sleep(0.1)
 
 
-SLOW_TOY = ["+mvs=toy_flaky", "mvs.delay_s=0.3", "dataset.width=128", "dataset.height=96",
+SLOW_TOY = ["tracker=groundtruth", "+mvs=toy_flaky", "mvs.delay_s=0.3", "dataset.width=128", "dataset.height=96",
             "dataset.duration_s=12", "evaluation.mesh_samples=20000"]
 
 

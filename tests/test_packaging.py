@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: the tiny run of the wheel test (20 frames at 128x96, a 64x48 plane sweep)
-QUICK = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.width=64",
+#: the tiny run of the wheel test (20 frames at 128x96 with ground-truth poses, a 64x48 plane sweep)
+QUICK = ["tracker=groundtruth", "dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.width=64",
          "mvs.height=48", "mvs.num_planes=16", "mvs.max_sources=3", "evaluation.mesh_samples=5000", "pipeline.max_frames=20"]
 
 

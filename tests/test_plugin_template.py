@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TEMPLATE = ROOT / "examples" / "smapkit-plugin-template"
-TINY = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "evaluation.mesh_samples=5000",
+TINY = ["tracker=groundtruth", "dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "evaluation.mesh_samples=5000",
         "pipeline.max_frames=20"]
 
 

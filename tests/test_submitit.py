@@ -7,7 +7,7 @@ import sys
 
 import hydra_plugins.hydra_submitit_launcher  # noqa: F401  the [test] extra installs it: missing is an error, not a skip
 
-QUICK = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.width=64", "mvs.height=48",
+QUICK = ["tracker=groundtruth", "dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.width=64", "mvs.height=48",
          "mvs.max_sources=3", "evaluation.mesh_samples=5000", "pipeline.max_frames=20"]
 
 

@@ -7,9 +7,9 @@ import pytest
 from smapkit.mapping.config import compose_config
 from smapkit.mapping.runner import run
 
-# planesweep (a real MVS) with few planes and a short sequence, so two runs stay cheap
-SMALL = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.num_planes=16",
-         "evaluation.mesh_samples=5000", "pipeline.parallel=false"]
+# planesweep (a real MVS) with few planes and a short sequence with ground-truth poses, so two runs stay cheap
+SMALL = ["tracker=groundtruth", "dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep",
+         "mvs.num_planes=16", "evaluation.mesh_samples=5000", "pipeline.parallel=false"]
 
 
 def _accuracy(metrics: dict) -> dict:

@@ -10,8 +10,8 @@ from smapkit.mapping.config import compose_config
 from smapkit.mapping.runner import run
 
 
-#: a short, small run (2 s, 64x48 plane sweep) of the default system
-QUICK = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.width=64",
+#: a short, small run (2 s, 64x48 plane sweep) of the default system with ground-truth poses
+QUICK = ["tracker=groundtruth", "dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.width=64",
          "mvs.height=48", "mvs.num_planes=16", "mvs.max_sources=3", "evaluation.mesh_samples=5000",
          "pipeline.mesh_every=2"]
 

@@ -16,7 +16,7 @@ from smapkit_plugins.networks.mvs import MVSNet
 
 from .conftest import SMALL_COMPLETION, small_mvs
 
-TINY = ["dataset.width=128", "dataset.height=96", "dataset.duration_s=3", "evaluation.mesh_samples=20000",
+TINY = ["tracker=groundtruth", "dataset.width=128", "dataset.height=96", "dataset.duration_s=3", "evaluation.mesh_samples=20000",
         "pipeline.parallel=false", "progress.enabled=false"]
 
 
