@@ -45,6 +45,23 @@ def test_missing_dataset_path_is_one_line(tmp_path):
     assert str(tmp_path / "nowhere") in out.stderr.strip().splitlines()[-1]
 
 
+def test_a_dataset_without_an_imu_under_the_default_tracker_is_one_line_naming_the_fix(tmp_path):
+    import cv2
+    import numpy as np
+
+    (tmp_path / "walk" / "images").mkdir(parents=True)   # a folder recording: images and K.txt, no IMU
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / "walk" / "images" / f"{i:04d}.png"), rng.integers(0, 255, (48, 64, 3), np.uint8))
+    np.savetxt(tmp_path / "walk" / "K.txt", [[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+    out = smapkit("dataset=folder", f"dataset.path={tmp_path / 'walk'}", f"hydra.run.dir={tmp_path / 'run'}")
+    assert out.returncode == 2, out.stderr[-3000:]
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert "tracker=gtsam_vio (the default tracker) needs an IMU" in lines[0]
+    assert all(fix in lines[0] for fix in ("tracker=gtsam_vo", "tracker=groundtruth", "+experiment=oracle"))
+
+
 def test_paper_command_runs_and_writes_the_contract_outputs(tmp_path, tmp_path_factory):
     run_dir = tmp_path / "run"
     out = smapkit("+tracker=groundtruth", "+mvs=planesweep", *TINY, f"hydra.run.dir={run_dir}",

@@ -160,7 +160,8 @@ def check_frames(report: Report, dataset, frames: list, max_pairs: int = 4) -> N
 def check_imu(report: Report, dataset, ts: np.ndarray) -> None:
     imu = getattr(dataset, "imu", None)
     if imu is None or len(imu) == 0:
-        report.add("OK", "imu", "no IMU (visual-inertial trackers need one)")
+        report.add("OK", "imu", "no IMU (tracker=gtsam_vio, the default, needs one: map with tracker=gtsam_vo, "
+                                "or with ground-truth poses tracker=groundtruth)")
         return
     rate = imu.rate_hz
     noise = dataset.rig.imu_noise

@@ -102,8 +102,10 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
         cam = rig.camera
         problem = calibration_problem(rig, self.inertial)
         if self.inertial and rig.imu_noise is None:
-            raise SmapkitError(f"tracker={self.name} needs an IMU but the dataset has none (no imu_noise "
-                               "in its SensorRig); use tracker=gtsam_vo (monocular, up to scale)")
+            raise SmapkitError(f"tracker={self.name} (the default tracker) needs an IMU but the dataset has "
+                               "none (no imu_noise in its SensorRig); map it with tracker=gtsam_vo (monocular, "
+                               "up to scale), or with its ground-truth poses: tracker=groundtruth "
+                               "(or +experiment=oracle)")
         if problem:
             self.disabled = True
             self.counts["bad_calibration"] = 1

@@ -86,11 +86,12 @@ def _assert_rigid(results):
     assert np.allclose(np.linalg.det(R), 1.0, atol=1e-6)
 
 
-def test_dataset_without_imu_is_one_line_suggesting_gtsam_vo():
+def test_dataset_without_imu_is_one_line_suggesting_gtsam_vo_or_ground_truth():
     _, ds = small_sequence()
     rig = dataclasses.replace(ds.rig, imu_noise=None)
-    with pytest.raises(SmapkitError, match="gtsam_vo"):
+    with pytest.raises(SmapkitError, match="gtsam_vo") as err:
         GtsamVioTracker(GtsamVioConfig()).start(rig, KeyframeMap())
+    assert "tracker=groundtruth" in str(err.value) and "\n" not in str(err.value)
 
 
 def test_non_positive_focal_length_keeps_the_run_alive():
