@@ -15,7 +15,7 @@ Outputs in ``adapt.out`` (default ``outputs/adapt/<date>/<time>``): ``adapted.pt
 (``metrics.json``, ``mesh.ply``, ...). Exit status as ``python -m smapkit``: 0, or 2 with one
 line for a user error.
 
-    python -m smapkit.adapt dataset=folder dataset.path=my_walk completer=spa mvs=spa adapt.steps=200
+    python -m smapkit.adapt dataset=euroc dataset.path=my_walk completer=spa mvs=spa adapt.steps=200
 """
 from __future__ import annotations
 

@@ -92,7 +92,7 @@ class GtsamVioConfig:
     [3.0] against [] (tuning seeds 0-2, 15 s, easy / medium; ATE se3 over the frames from the
     start on, the frames tracked without it): s0 3.9 / 2.9 -> 1.7 / 2.6 cm, s1 7.0 / 1.6 ->
     4.0 / 2.8 cm (medium worse), s2 1.7 / 1.5 -> 1.7 / 1.3 cm; frames posed 1313 -> 1693 of
-    1800. Default sequence (``python -m smapkit +tracker=gtsam_vio``): frames not ok 82 -> 0,
+    1800. Default sequence (``python -m smapkit``, the default run): frames not ok 82 -> 0,
     ATE 3.9 -> 2.0 cm, mesh F 0.362 -> 0.739. A second refinement at 10 s: s0 2.0 / 2.5,
     s1 4.0 / 2.8 cm over all frames (no better)."""
     refine_defer_map: bool = True
