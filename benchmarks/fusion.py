@@ -13,8 +13,8 @@ Sections (each writes its part of ``fusion.json`` / ``fusion.md`` in ``--out``):
 - agreement: the two fusers' meshes of the same depth agree at 1 cm (F-score); fused
   ground-truth depth against the synthetic world's true surface at 5 cm;
 - fused: with today's plane-sweep depth on ground-truth poses (one pipeline pass per dataset,
-  recorded and fused again by every fuser variant), AbsDiff of the depth rendered from the fused map against
-  the per-keyframe MVS depth, on the synthetic default and the HoloLens frames, and mesh
+  recorded and fused again by every fuser variant), AbsDiff of the depth rendered from the
+  fused map against the per-keyframe MVS depth, on the synthetic default and the HoloLens frames, and mesh
   scores (HoloLens against the reference fused from its sensor depth).
 
     python benchmarks/fusion.py [--quick] [--sections speed,long,agreement,fused] [--out DIR]
@@ -500,7 +500,8 @@ def main(argv: list[str] | None = None) -> int:
             ref = sensor_depth_reference(ds)
             return (ref.points, ref.description) if ref is not None else (None, None)
 
-        extra = ["tracker=groundtruth", "mvs=planesweep"] + (["dataset.max_frames=100"] if a.quick else [])   # the depth fusion.md was made with
+        # the poses and depth fusion.md was made with
+        extra = ["tracker=groundtruth", "mvs=planesweep"] + (["dataset.max_frames=100"] if a.quick else [])
         r["fused"] = [bench_fused("synthetic default", extra, synthetic_points)]
         if HOLOLENS.is_dir():
             r["fused"].append(bench_fused("HoloLens office (real)",

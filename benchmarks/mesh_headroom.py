@@ -4,8 +4,9 @@
     python benchmarks/mesh_headroom.py RUN_DIR [...]   # any finished runs with ground-truth depth
 
 Without run folders it runs ``python -m smapkit tracker=groundtruth mvs=spa`` (the network alone
-on the default synthetic room, with its ground-truth poses) and, when ``../shared/data/hololens_office`` exists, the same on the real
-HoloLens walk with its recorded poses. Each run's keyframe depth is fused again by the run's own
+on the default synthetic room, with its ground-truth poses) and, when
+``../shared/data/hololens_office`` exists, the same on the real HoloLens walk with its recorded
+poses. Each run's keyframe depth is fused again by the run's own
 fuser after one of these per-pixel masks, and the mesh is scored as the run was:
 
 - ``all``: every predicted pixel (the run itself, re-fused);

@@ -1,4 +1,4 @@
-"""Thread budget and live mode of the default run with ground-truth poses: ``pipeline.threads`` and depth workers side by side.
+"""Thread budget and live mode of the default run (ground-truth poses): ``pipeline.threads`` and depth workers.
 
     python benchmarks/threads.py                    # every setting twice, interleaved, then live mode
     python benchmarks/threads.py --rows lib,all1 --repeats 1
