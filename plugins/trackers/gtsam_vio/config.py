@@ -83,7 +83,7 @@ class GtsamVioConfig:
     recover_max_frames: int = 200
     """At most this many frames back are recovered (10 s at 20 Hz; the pipeline keeps the
     scorer's ground truth of as many frames)."""
-    refine_after_s: List[float] = field(default_factory=lambda: [3.0])
+    refine_after_s: List[float] = field(default_factory=lambda: [3.0, 6.0])
     """Seconds after the start at which the whole history of keyframes (the start window's
     included) is solved in one visual-inertial batch (:mod:`.history`: IMU factors, landmarks
     of every track, scale, gravity, biases and velocities all free) and the sliding window is
@@ -94,7 +94,12 @@ class GtsamVioConfig:
     4.0 / 2.8 cm (medium worse), s2 1.7 / 1.5 -> 1.7 / 1.3 cm; frames posed 1313 -> 1693 of
     1800. Default sequence (``python -m smapkit +tracker=gtsam_vio``): frames not ok 82 -> 0,
     ATE 3.9 -> 2.0 cm, mesh F 0.362 -> 0.739. A second refinement at 10 s: s0 2.0 / 2.5,
-    s1 4.0 / 2.8 cm over all frames (no better)."""
+    s1 4.0 / 2.8 cm over all frames (no better). A second one at 6 s (the default, [3.0, 6.0]
+    against [3.0]; tuning sequences s0 easy, s1 easy / medium, s2 easy / medium, 15 s): ATE
+    2.02 / 3.72 / 2.88 / 2.05 / 1.63 -> 1.59 / 3.73 / 2.52 / 1.94 / 1.23 cm, scale error
+    +0.83 / -2.02 / +0.92 / +0.79 / -0.92 -> -0.07 / -2.22 / +0.10 / +0.25 / -0.28 %; the
+    default room's mesh F 0.744 -> 0.736 (one run each: the keyframes fused before 6 s stay
+    where they were fused)."""
     refine_defer_map: bool = True
     """With ``refine_after_s``: keyframes made before the first refinement go to the map only
     then, at their refined poses (in the recovered results), so the map never holds the
