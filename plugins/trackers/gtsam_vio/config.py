@@ -70,8 +70,12 @@ class GtsamVioConfig:
     scale unobservable."""
     init_max_wait_s: float = 6.0
     """After this long of unobservable windows the best window solve is taken anyway (logged)."""
-    init_failed_solve_ratio: float = 1.5
-    """A window solve ending above this multiple of the lowest error counts as failed."""
+    init_failed_solve_ratio: float = 3.0
+    """A window solve ending above this multiple of the lowest error counts as failed (a failed
+    solve ends orders of magnitude above). 1.5 read a sharp scale minimum as failed solves
+    beside it: the shared handheld recording started at frame 369 (19.5 s) with it and at
+    frame 156 (6.8 s; 4.9 s with the frames the refinement poses) with 3.0; the tuning
+    sequences s0-s2 are unchanged (their windows never come near either ratio)."""
     recover_start: bool = False
     """Once a moving start initialises, the frames of its window are posed and reported in
     ``TrackingResult.recovered`` (keyframes at their optimised poses, and mapped; the frames
