@@ -125,9 +125,10 @@ def kept(metrics: dict) -> dict:
 
 def merge_runs(previous: list[dict], new: list[dict], identity=("dataset", "row", "run")) -> list[dict]:
     """``previous`` with each row of ``new`` replacing the row of the same identity (or
-    appended): a ``--rows`` re-run updates its rows in a committed report, keeps the rest."""
+    appended): a ``--rows`` re-run updates its rows in a committed report, keeps the rest.
+    A row's ``key`` (its spec's, stable when a label is reworded) stands for its label."""
     def ident(r):
-        return tuple(r.get(k) for k in identity)
+        return tuple(r.get("key") or r.get("row") if k == "row" else r.get(k) for k in identity)
     fresh = {ident(r): r for r in new}
     out = [fresh.pop(ident(r), r) for r in previous]
     return out + list(fresh.values())
@@ -139,21 +140,24 @@ def not_run_rows(rows: list[dict], specs: list[RowSpec], table_name: str) -> lis
     out = []
     for ds in dict.fromkeys(r["dataset"] for r in rows):
         sample = next(r for r in rows if r["dataset"] == ds)
-        have = {r["row"] for r in rows if r["dataset"] == ds}
+        have = {r.get("key") or r["row"] for r in rows if r["dataset"] == ds}
         context = {k: sample[k] for k in ("difficulty", "seed") if k in sample}
         out += [{"row": s.label, "key": s.key, "dataset": ds, **context, "run": 0 if "run" in sample else None,
                  "status": "not run", "overrides": s.overrides, "run_dir": "",
                  "reason": f"make it with `python benchmarks/tables.py {table_name} --rows {s.key}`"}
-                for s in specs if s.label not in have]
+                for s in specs if s.key not in have and s.label not in have]
     return out
 
 
 def order_like(rows: list[dict], specs: list[RowSpec]) -> list[dict]:
-    """``rows`` sorted by dataset (first appearance) then by the table's row order."""
+    """``rows`` sorted by dataset (first appearance) then by the table's row order; a row whose
+    ``key`` names a spec takes that spec's current label."""
+    label = {s.key: s.label for s in specs}
+    rows = [r | {"row": label[r["key"]]} if r.get("key") in label else r for r in rows]
     rank = {s.label: i for i, s in enumerate(specs)}
     datasets = list(dict.fromkeys(r["dataset"] for r in rows))
     return sorted(rows, key=lambda r: (datasets.index(r["dataset"]), rank.get(r["row"], len(rank)),
-                                       r.get("run", 0)))
+                                       r.get("run") or 0))
 
 
 # ---------------------------------------------------------------- tables

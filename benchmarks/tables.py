@@ -184,7 +184,9 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
             RowSpec("classical", "classical system (ground-truth poses, completer=interp mvs=planesweep, no weights)",
                     ["completer=interp", "mvs=planesweep"]),
             RowSpec("paper", "paper system (gtsam_vio + completer=spa + mvs=spa)",
-                    ["tracker=gtsam_vio", "completer=spa", "mvs=spa"], network=True)]
+                    ["tracker=gtsam_vio", "completer=spa", "mvs=spa"], network=True),
+            RowSpec("vio_default", "default system as shipped (gtsam_vio + completer=spa + mvs=spa_checked)",
+                    ["tracker=gtsam_vio"], network=True)]
 
 
 def run_runtime(specs: list[RowSpec], quick: bool, work: Path) -> list[dict]:

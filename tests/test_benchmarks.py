@@ -199,6 +199,19 @@ def test_rows_choice_and_merge(monkeypatch):
     assert missing[1]["reason"] == "make it with `python benchmarks/tables.py mapping --rows m`"
 
 
+def test_a_reworded_row_label_still_merges_by_its_key(monkeypatch):
+    """A committed row made under an older label is replaced by a re-run of the same key, and
+    a kept one takes its spec's current label (no duplicate, no "not run" beside it)."""
+    runs_mod = _module(monkeypatch, "table_runs")
+    specs = [runs_mod.RowSpec("a", "A, reworded"), runs_mod.RowSpec("b", "B, reworded")]
+    old = [{"dataset": "d", "key": "a", "row": "A", "v": 1, "status": "ok"},
+           {"dataset": "d", "key": "b", "row": "B", "v": 1, "status": "ok"}]
+    merged = runs_mod.merge_runs(old, [{"dataset": "d", "key": "a", "row": "A, reworded", "v": 2, "status": "ok"}])
+    assert [(r["key"], r["v"]) for r in merged] == [("a", 2), ("b", 1)]
+    assert runs_mod.not_run_rows(merged, specs, "runtime") == []
+    assert [r["row"] for r in runs_mod.order_like(merged, specs)] == ["A, reworded", "B, reworded"]
+
+
 def test_a_broken_weights_file_is_a_failed_row_and_a_missing_one_not_trained(monkeypatch, tmp_path):
     """Only a weights file that does not exist makes a row "unavailable"; a corrupt one (here
     the spa weights pointed at garbage) is "failed", which the quick tables' check rejects."""
