@@ -60,6 +60,7 @@ def test_a_dataset_without_an_imu_under_the_default_tracker_is_one_line_naming_t
     assert len(lines) == 1, lines
     assert "tracker=gtsam_vio (the default tracker) needs an IMU" in lines[0]
     assert all(fix in lines[0] for fix in ("tracker=gtsam_vo", "tracker=groundtruth", "+experiment=oracle"))
+    assert not (tmp_path / "run" / "metrics.json").exists()   # stopped before the run (and the networks)
 
 
 def test_paper_command_runs_and_writes_the_contract_outputs(tmp_path, tmp_path_factory):

@@ -54,6 +54,16 @@ class FlushingTracker(Protocol):
 
 
 @runtime_checkable
+class RigCheckingTracker(Protocol):
+    """A tracker that can tell before the run whether it works on a rig (``gtsam_vio`` needs an
+    IMU): ``rig_problem(rig)`` returns the one-line reason it cannot, or None. The runner asks
+    right after building the dataset and the tracker, before the networks load, and stops with
+    that line."""
+
+    def rig_problem(self, rig) -> str | None: ...
+
+
+@runtime_checkable
 class SavableFuser(Protocol):
     """A fuser whose whole map can be written and read back: checkpoints hold it in
     ``checkpoint/map/`` and ``+resume`` loads it. ``save`` writes into an existing, empty

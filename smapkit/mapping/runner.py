@@ -69,7 +69,11 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     output_dir.mkdir(parents=True, exist_ok=True)
     _seed_everything(int(cfg.seed))
     threads = _thread_budget(cfg)
-    built = {g: build_stage(cfg, g, registry) for g in GROUPS}
+    built = {}
+    for g in GROUPS:
+        built[g] = build_stage(cfg, g, registry)
+        if g == "tracker":
+            _check_rig(built["dataset"][1], built["tracker"][1])
     names = {g: name for g, (name, _) in built.items()}
     stages = {g: instance for g, (_, instance) in built.items()}
     log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
@@ -308,6 +312,17 @@ def evaluate_run_dir(run_dir: Path, registry: Registry | None = None) -> dict:
                "keyframes": len(records)}
     metrics.update(score(cfg, dataset, list(views.values()), trajectory, records, mesh))
     return metrics
+
+
+def _check_rig(dataset, tracker) -> None:
+    """Stop before the networks load when the tracker says it cannot work on the dataset's rig
+    (:class:`~smapkit.core.capabilities.RigCheckingTracker`)."""
+    from smapkit.core.capabilities import RigCheckingTracker
+
+    if isinstance(tracker, RigCheckingTracker):
+        problem = tracker.rig_problem(dataset.rig)
+        if problem:
+            raise SmapkitError(problem)
 
 
 def _thread_budget(cfg: DictConfig) -> dict:

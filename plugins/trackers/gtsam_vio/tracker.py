@@ -101,11 +101,8 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
         self.unposed: deque = deque(maxlen=max(1, self.recovers_frames))   # (index, ts, IMU t) before a start
         cam = rig.camera
         problem = calibration_problem(rig, self.inertial)
-        if self.inertial and rig.imu_noise is None:
-            raise SmapkitError(f"tracker={self.name} (the default tracker) needs an IMU but the dataset has "
-                               "none (no imu_noise in its SensorRig); map it with tracker=gtsam_vo (monocular, "
-                               "up to scale), or with its ground-truth poses: tracker=groundtruth "
-                               "(or +experiment=oracle)")
+        if self.rig_problem(rig):
+            raise SmapkitError(self.rig_problem(rig))
         if problem:
             self.disabled = True
             self.counts["bad_calibration"] = 1
@@ -133,6 +130,14 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
         self.last_map_pose: np.ndarray | None = None
         self.map_kfs: dict[int, int] = {}    # backend kf -> map id, while in the window
         self._reset_estimate()
+
+    def rig_problem(self, rig: SensorRig) -> str | None:
+        """Why this tracker cannot run on ``rig`` (:class:`~smapkit.core.capabilities.RigCheckingTracker`)."""
+        if self.inertial and rig.imu_noise is None:
+            return (f"tracker={self.name} (the default tracker) needs an IMU but the dataset has none (no "
+                    "imu_noise in its SensorRig); map it with tracker=gtsam_vo (monocular, up to scale), or "
+                    "with its ground-truth poses: tracker=groundtruth (or +experiment=oracle)")
+        return None
 
     def _reset_estimate(self) -> None:
         """Back to the uninitialised state (tracks and the pose anchor are kept)."""
