@@ -312,3 +312,15 @@ def test_the_real_split_trains_on_early_frames_and_scores_later_ones(tmp_path):
     tuned = [r for r in result["rows"] if "fine-tuned" in r["row"]]
     assert len(tuned) == 2 and all(any(o.startswith("mvs.weights=") for o in r["overrides"]) for r in tuned)
     assert "frames 90-end" in (tmp_path / "real_split_quick.md").read_text()
+
+
+def test_learning_curve_adds_the_budget_before_the_run(monkeypatch):
+    """Each validation's CPU-hours are the summed step seconds up to it (times the threads)
+    plus the offset; steps and samples are cumulative too."""
+    lc = _module(monkeypatch, "learning_curve")
+    history = {"train": [{"step": 10, "seconds": 1800.0}, {"step": 20, "seconds": 1800.0}, {"step": 30, "seconds": 3600.0}],
+               "val": [{"step": 20, "abs_diff": 0.2, "abs_rel": 0.1, "delta_1.25": 0.9},
+                       {"step": 0, "abs_diff": 0.3, "abs_rel": 0.2, "delta_1.25": 0.8}]}
+    rows = lc.curve(history, offset_steps=100, offset_cpu_hours=2.0, threads=2, batch=4)
+    assert [(r["run_step"], r["step"], r["samples"], r["cpu_hours"]) for r in rows] == [(0, 100, 400, 2.0),
+                                                                                       (20, 120, 480, 4.0)]
