@@ -103,6 +103,7 @@ class RunResult:
     backlog: dict = field(default_factory=dict)
     peak_rss_mb: float = 0.0
     latency_s: list[float] = field(default_factory=list)  # per fused keyframe: frame read -> integrated
+    latency_late_s: list[float] = field(default_factory=list)  # the same, of keyframes posed after their frame
     observer_meshes: dict = field(default_factory=dict)   # meshes made for observers during the run
     error: BaseException | None = None      # what ended the run early (also raised by run())
 

@@ -238,11 +238,10 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         timing["fps"] = round(result.frames / result.wall_s, 3)
         timing["realtime_factor"] = round(result.sensor_duration_s / result.wall_s, 4)
     metrics["timing_ms"] = timing
-    if result.latency_s:
-        latency = np.asarray(result.latency_s, np.float64)
-        metrics["latency"] = {"p50_s": round(float(np.percentile(latency, 50)), 4),
-                              "p95_s": round(float(np.percentile(latency, 95)), 4),
-                              "max_s": round(float(latency.max()), 4), "keyframes": int(latency.size)}
+    if result.latency_s or result.latency_late_s:
+        metrics["latency"] = _latency_summary(result.latency_s)
+        if result.latency_late_s:
+            metrics["latency"]["posed_late"] = _latency_summary(result.latency_late_s)
     if result.observer_meshes:
         metrics["observer_meshes"] = result.observer_meshes
     metrics["wall_s"] = round(result.wall_s, 3)
@@ -312,6 +311,15 @@ def evaluate_run_dir(run_dir: Path, registry: Registry | None = None) -> dict:
                "keyframes": len(records)}
     metrics.update(score(cfg, dataset, list(views.values()), trajectory, records, mesh))
     return metrics
+
+
+def _latency_summary(seconds: list[float]) -> dict:
+    """``p50_s``, ``p95_s``, ``max_s`` and ``keyframes`` of latencies (zeros when none)."""
+    x = np.asarray(seconds, np.float64)
+    if not x.size:
+        return {"p50_s": 0.0, "p95_s": 0.0, "max_s": 0.0, "keyframes": 0}
+    return {"p50_s": round(float(np.percentile(x, 50)), 4), "p95_s": round(float(np.percentile(x, 95)), 4),
+            "max_s": round(float(x.max()), 4), "keyframes": int(x.size)}
 
 
 def _check_rig(dataset, tracker) -> None:

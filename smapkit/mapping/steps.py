@@ -92,7 +92,7 @@ class StageSteps:
         # adds them; as far back as a recovered keyframe may reach), and for each keyframe sent
         # to the depth stage, in order, its frame's time
         self._read_at: deque[tuple[int, float]] = deque(maxlen=self._recent_truth.maxlen)
-        self._queued_at: deque[tuple[int, float]] = deque()
+        self._queued_at: deque[tuple[int, float | None, bool]] = deque()
 
     def _call(self, group: str, fn: Callable[[], Any], where: dict,
               check: Callable[[Any], str | None] | None = None) -> tuple[bool, Any]:
@@ -186,7 +186,8 @@ class StageSteps:
         prediction = self.restored.get(keyframe.timestamp_ns)
         if prediction is None:
             read_at = next((t for index, t in reversed(self._read_at) if index == keyframe.frame_index), None)
-            self._queued_at.append((keyframe.keyframe_id, read_at))
+            late = bool(self._read_at) and self._read_at[-1][0] != keyframe.frame_index   # recovered, flushed
+            self._queued_at.append((keyframe.keyframe_id, read_at, late))
             return keyframe.keyframe_id
         gt_pose, gt_depth = self._truth.pop(keyframe.keyframe_id, (None, None))
         return MappedKeyframe(keyframe, (), None, None, prediction, restored=True,
@@ -299,12 +300,14 @@ class StageSteps:
             ob.on_mesh(mesh)
 
     def _note_latency(self, mapped: MappedKeyframe) -> None:
-        """Seconds from reading a keyframe's frame to the end of its integration. Keyframes
+        """Seconds from reading a keyframe's frame to the end of its integration, apart for the
+        keyframes the tracker posed only after their frame (``latency_late_s``). Keyframes
         reach fusion in the order they were queued; the ones before it that did not (dropped,
         failed, no window) leave the queue here."""
         while self._queued_at and not mapped.restored:
-            keyframe_id, read_at = self._queued_at.popleft()
+            keyframe_id, read_at, late = self._queued_at.popleft()
             if keyframe_id == mapped.keyframe.keyframe_id:
                 if read_at is not None:
-                    self.result.latency_s.append(time.perf_counter() - read_at)
+                    (self.result.latency_late_s if late else self.result.latency_s).append(
+                        time.perf_counter() - read_at)
                 return

@@ -588,7 +588,10 @@ class _LateStart(_PlainTracker):
 def test_recovered_frames_replace_their_rows_and_their_keyframes_are_mapped(parallel, reference):
     res = _fast(parallel, tracker=_LateStart(20)).run()
     assert res.recovered_frames == 20 and res.recovered_ignored == 0
-    assert len(res.latency_s) == len(res.mapped)   # late keyframes' latency counts from their frame
+    # late keyframes' latency counts from their frame, apart from the keyframes posed with theirs
+    late = [m for m in res.mapped if m.keyframe.frame_index < 20]
+    assert late and len(res.latency_late_s) == len(late) and len(res.latency_s) == len(res.mapped) - len(late)
+    assert min(res.latency_late_s) >= 0 and max(res.latency_late_s) < res.wall_s
     assert all(res.tracking_ok) and res.frames == 60
     np.testing.assert_array_equal(np.stack(res.world_T_cam), np.stack(reference.world_T_cam))
     assert res.keyframes_total == reference.keyframes_total

@@ -63,6 +63,11 @@ def test_metrics_summarise_latency_and_carry_the_backlog_drops():
     assert metrics["backlog"]["dropped_keyframes"] == 3
     assert metrics["latency"] == {"p50_s": 0.3, "p95_s": 0.88, "max_s": 1.0, "keyframes": 5}
     assert "latency" not in _metrics(cfg, None, RunResult(), {}, {"dataset": "synthetic"})  # nothing fused
+    late = RunResult(timestamps_ns=[0, 10**9], world_T_cam=[np.eye(4)] * 2, tracking_ok=[True] * 2, wall_s=2.0,
+                     latency_s=[0.2], latency_late_s=[5.0, 7.0])   # keyframes the tracker posed after their frame
+    assert _metrics(cfg, None, late, {}, {"dataset": "synthetic"})["latency"] == {
+        "p50_s": 0.2, "p95_s": 0.2, "max_s": 0.2, "keyframes": 1,
+        "posed_late": {"p50_s": 6.0, "p95_s": 6.9, "max_s": 7.0, "keyframes": 2}}
 
 
 def test_an_mvs_needing_decoder_features_refuses_a_completer_without_them():

@@ -15,7 +15,9 @@ in one visual-inertial batch; then
    frames of the start window, never posed before, interpolated between keyframes);
 3. with ``refine_defer_map`` the keyframes made before the first refinement went to no map:
    they go now (at ``map_keyframe_distance``, their observations the batch's landmarks),
-   in the recovered results; keyframes already in the map have their poses updated.
+   in the recovered results; keyframes already in the map have their poses updated. With
+   ``refine_map_start``, the last refinement also maps the start window's keyframes (made
+   before the start, never mapped), oldest first, before the deferred ones.
 
 A failed batch (too few landmarks, a GTSAM error) changes nothing; deferred keyframes then go
 to the map at their current poses.
@@ -226,6 +228,11 @@ class RefineMixin:
         for k, st in res.states.items():   # keyframes already in the map follow
             if k in self.hist_map:
                 self.keyframe_map.update_pose(self.hist_map[k], st.world_T_body @ self.imu_T_cam)
+        if cfg.refine_map_start and self.refinements == len(cfg.refine_after_s):   # the last one
+            held = set(self.deferred)
+            start = [k.kf_id for k in kfs if k.kf_id not in self.hist_map and k.kf_id not in held
+                     and k.t_ns < self.start_t and k.kf_id in self.hist_frames]
+            self.deferred = start + self.deferred
         mapped = {r.frame_index: r for r in self._flush_deferred(res.states, res.points, res.views)}
         return self._recover_history(kfs, old_T, res.states, frame, mapped)
 
