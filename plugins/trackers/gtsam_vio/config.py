@@ -103,7 +103,9 @@ class GtsamVioConfig:
     2.02 / 3.72 / 2.88 / 2.05 / 1.63 -> 1.59 / 3.73 / 2.52 / 1.94 / 1.23 cm, scale error
     +0.83 / -2.02 / +0.92 / +0.79 / -0.92 -> -0.07 / -2.22 / +0.10 / +0.25 / -0.28 %; the
     default room's mesh F 0.744 -> 0.736 (one run each: the keyframes fused before 6 s stay
-    where they were fused)."""
+    where they were fused). A third at 12 s on 30 s tuning sequences: ATE 3.09 -> 3.07 cm,
+    |scale error| 0.60 -> 0.36 % (not kept: no better in ATE, a 15 s run never reaches it, and
+    ``refine_map_start`` would wait for it); a fourth at 20 s: ATE 3.32 cm."""
     refine_defer_map: bool = True
     """With ``refine_after_s``: keyframes made before the first refinement go to the map only
     then, at their refined poses (in the recovered results), so the map never holds the
