@@ -110,14 +110,16 @@ class GtsamVioConfig:
     """With ``refine_after_s``: keyframes made before the first refinement go to the map only
     then, at their refined poses (in the recovered results), so the map never holds the
     start's scale."""
-    refine_map_start: bool = True
+    refine_map_start: bool = False
     """The last refinement of ``refine_after_s`` (when applied) also maps the start window's
     keyframes, at its poses: the map then covers the seconds before the start. At the last one
     because the first batch's poses of the window are 1-2 % off in local scale (mapping them
-    at the first of [3.0, 6.0] lowered the default room's mesh F 0.744 -> 0.690). Against
-    False (tuning seeds s0 easy, s1 easy, s2 easy, s1 medium): mesh F 0.737 / 0.746 / 0.720 /
-    0.759 -> 0.762 / 0.720 / 0.737 / 0.779 (mean +0.009), 33 -> 48 map keyframes on s0,
-    frame-to-map latency p50 4.1 -> 5.0 s there (these keyframes wait about 10 s)."""
+    at the first of [3.0, 6.0] lowered the default room's mesh F 0.744 -> 0.690). On against
+    off, tuning seeds s0 easy, s1 easy, s2 easy, s1 medium: mesh F 0.737 / 0.746 / 0.720 /
+    0.759 -> 0.762 / 0.720 / 0.737 / 0.779 (mean +0.009), 33 -> 48 map keyframes on s0. Off by
+    default: on the runtime table's held-out room 1001 it lowered F 0.580 -> 0.539 and the
+    real-time factor 0.676 -> 0.576 (more keyframes to map; quiet machine, one run each), and
+    these keyframes reach the map 13-16 s after their frames (``latency.posed_late``)."""
     refine_min_history_s: float = 5.0
     """... and only once the history (start window included) spans this long: over 1.6-2 s of
     the tests' 3 s sequence the batch scaled the trajectory x2.6 / x1.4, the wrong way."""

@@ -140,8 +140,8 @@ def test_a_refinement_recovers_the_frames_since_the_start_window_and_maps_them_t
     assert kmap.ids() == made and len([r for r in at.recovered if r.keyframe is not None]) >= 2
     back = [r.frame_index for r in at.recovered]
     assert back == sorted(back) and back[0] < start.frame_index and back[-1] < at.frame_index
-    # the (last) refinement maps the start window's keyframes too (refine_map_start)
-    assert any(r.keyframe is not None and r.frame_index < start.frame_index for r in at.recovered)
+    # the start window's keyframes stay out of the map (refine_map_start off)
+    assert not any(r.keyframe is not None and r.frame_index < start.frame_index for r in at.recovered)
     assert tracker.recovers_frames == SHORT.recover_max_frames
     # every frame from the window's first keyframe on is posed in the end
     final = per_frame(results)
@@ -150,12 +150,14 @@ def test_a_refinement_recovers_the_frames_since_the_start_window_and_maps_them_t
     assert tracker.counts["frames_not_ok"] == len(frames) - len(ok)
 
 
-def test_the_start_window_stays_out_of_the_map_without_refine_map_start():
+def test_refine_map_start_maps_the_start_window_at_the_last_refinement():
     frames, ds = small_sequence()
-    tracker, results, kmap = _run(dataclasses.replace(SHORT, refine_map_start=False), frames, ds.rig)
+    tracker, results, kmap = _run(dataclasses.replace(SHORT, refine_map_start=True), frames, ds.rig)
     start = next(r for r in results if r.ok)
-    mapped = [r.frame_index for res in results for r in (res, *res.recovered) if r.keyframe is not None]
-    assert mapped and min(mapped) >= start.frame_index
+    at = next(r for r in results if r.recovered and r.frame_index > start.frame_index)
+    early = [r.keyframe.keyframe_id for r in at.recovered if r.keyframe is not None and r.frame_index < start.frame_index]
+    assert early and kmap.ids()[:len(early)] == early   # mapped first, oldest first
+    assert [kf.keyframe_id for r in results for kf in r.keyframes()] == kmap.ids()
 
 
 def test_without_refinement_nothing_is_recovered_or_deferred():
