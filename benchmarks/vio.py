@@ -80,7 +80,7 @@ def run_tracker(name: str, frames, rig, gt) -> dict:
         out["align"] = align
         sim = align_trajectories(ts[ok], poses[ok], gt[0], gt[1], "sim3", 0.01)
         out["scale_error"] = round(abs(1.0 / sim.scale - 1.0) if align == "se3" else float("nan"), 4)
-    out.update(sparse_point_stats(kmap))
+    out.update(sparse_point_stats(kmap, {f.index: f.gt_depth for f in frames}))
     return out
 
 
@@ -190,18 +190,21 @@ def write_memory(result: dict, command: str, stem: str) -> None:
     print(f"wrote {out_dir / stem}.json/.md")
 
 
-def sparse_point_stats(kmap) -> dict:
-    """Per map keyframe: points passing the paper's filter and their depth error vs GT."""
+def sparse_point_stats(kmap, gt_depths: dict) -> dict:
+    """Per map keyframe: points passing the paper's filter and their depth error against the
+    rendered depth of its frame (``gt_depths``: frame index -> HxW; a tracker's keyframes carry
+    no ground truth)."""
     counts, errs = [], []
     for kid in kmap.ids():
         kf = kmap.get(kid)
         o = kf.observations
         keep = (o.depth > 0) & (o.depth <= 5.0) & (o.reproj_error <= 2.0)
         counts.append(int(keep.sum()))
-        if kf.gt_depth is not None and keep.any():
-            u = np.clip(np.round(o.uv[keep, 0]).astype(int), 0, kf.gt_depth.shape[1] - 1)
-            v = np.clip(np.round(o.uv[keep, 1]).astype(int), 0, kf.gt_depth.shape[0] - 1)
-            g = kf.gt_depth[v, u]
+        gt_depth = kf.gt_depth if kf.gt_depth is not None else gt_depths.get(kf.frame_index)
+        if gt_depth is not None and keep.any():
+            u = np.clip(np.round(o.uv[keep, 0]).astype(int), 0, gt_depth.shape[1] - 1)
+            v = np.clip(np.round(o.uv[keep, 1]).astype(int), 0, gt_depth.shape[0] - 1)
+            g = gt_depth[v, u]
             valid = g > 0
             errs.extend(np.abs(o.depth[keep][valid] - g[valid]).tolist())
     if not counts:
