@@ -9,9 +9,11 @@ Blocks, as the paper's table has them, on the MVS-alone protocol (``+experiment=
 ground-truth poses, simulated sparse points, completion + SPA-MVSNet) on one held-out
 synthetic sequence (``ABLATION_SEED``, never trained or tuned on):
 
-* architecture: the shipped ``mvs=spa`` and each preset of ``conf/mvs/`` (DGCV vs plain CV,
-  the interval lambda, where and how many completion maps are fused); a preset whose weights
-  are not trained yet is a row saying so (its job's error line);
+* architecture: the shipped ``mvs=spa``, then SimpleRecon and SPA-MVSNet at the presets'
+  budget (``mvs=simplerecon_ablation``, ``mvs=spa_ablation``) and each preset of ``conf/mvs/``
+  (DGCV vs plain CV, the interval lambda, where and how many completion maps are fused), all
+  trained alike by ``benchmarks/ablation_weights.py``; a preset whose weights are not trained
+  yet is a row saying so (its job's error line);
 * sparse-point noise at inference: the paper's five noise settings (``tracker=groundtruth_noise1``
   .. ``5``) with the shipped weights (trained with setting 1).
 """
@@ -29,6 +31,7 @@ from table_runs import DEPTH_COLUMNS, MESH_COLUMNS, kept, short, table
 ABLATION_SEED = 1001   # held out: scene and trajectory seed of the sweeps' sequence
 ARCHITECTURE_PRESETS = ("spa_dgcv_l002", "spa_dgcv_l004", "spa_dgcv_l0075", "spa_cv_dec5", "spa_cv_enc5",
                         "spa_cv_both5", "spa_dgcv_enc4", "spa_dgcv_enc5", "spa_dgcv_dec4", "spa_dgcv_both5")
+BUDGET_REFERENCES = ("simplerecon_ablation", "spa_ablation")   # the baseline and SPA at the presets' budget
 PAPER_NOISE_ABSDIFF = (0.0696, 0.0763, 0.0825, 0.0850, 0.0897)   # the paper's Table 6, noise settings 1-5 (ScanNet)
 COLUMNS = DEPTH_COLUMNS[:4] + DEPTH_COLUMNS[6:7] + MESH_COLUMNS[2:3] + MESH_COLUMNS[5:]
 
@@ -38,8 +41,8 @@ def ablation_blocks(quick: bool) -> list[tuple[str, list[str]]]:
     if quick:
         return [("Quick sweep (code path only)", ["mvs.max_sources=2,3"])]
     noise = ",".join(f"groundtruth_noise{i}" for i in range(1, 6))
-    return [("Architecture (shipped mvs=spa and the presets of conf/mvs/)",
-             ["mvs=" + ",".join(("spa",) + ARCHITECTURE_PRESETS)]),
+    return [("Architecture (shipped mvs=spa; then every row trained at one budget, benchmarks/ablation_weights.py)",
+             ["mvs=" + ",".join(("spa",) + BUDGET_REFERENCES + ARCHITECTURE_PRESETS)]),
             ("Sparse-point noise at inference (networks trained with setting 1)", [f"tracker={noise}"])]
 
 

@@ -14,6 +14,7 @@ SPA-MVSNet (:mod:`.fine_stage`).
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +27,8 @@ from smapkit_plugins.networks.checkpoint import build_module, read_weights, reso
 from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConfig
 from smapkit_plugins.networks.losses import completion_loss, mvs_loss
 from smapkit_plugins.networks.mvs import MatchingSettings, MVSNet, MVSNetConfig, PriorSettings, settings_of
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -75,24 +78,36 @@ class _NetworkTask(TrainingTask):
     def export(self, path: Path, meta: dict) -> None:
         save_weights(path, self.modules(), meta)
 
-    def initialise(self, path: Path) -> list[str]:
+    def initialise(self, path: Path, partial: bool = False) -> list[str]:
         """Load the modules of ``path`` this task has; a file without a fine stage initialises
-        a network with one (the stage starts fresh)."""
+        a network with one (the stage starts fresh). ``partial``: load every tensor whose name
+        and shape fit and leave the others fresh (a preset warm-started from a related
+        network); the names returned then say how many tensors of each module it filled."""
         blob = read_weights(path)
         loaded = []
         for name, module in self.modules().items():
-            if name in blob["modules"]:
-                state = blob["modules"][name]["state_dict"]
-                fresh = [k for k in module.state_dict() if k.startswith("fine.") and k not in state]
-                try:
-                    missing, unexpected = module.load_state_dict(state, strict=False)
-                    if unexpected or set(missing) - set(fresh):
-                        raise RuntimeError(f"missing keys {sorted(set(missing) - set(fresh))[:3]}, "
-                                           f"unexpected keys {sorted(unexpected)[:3]}")
-                except RuntimeError as exc:
-                    raise SmapkitError(f"{path}: module '{name}' does not fit this model: "
-                                       f"{str(exc).strip().splitlines()[0]}") from None
-                loaded.append(name)
+            if name not in blob["modules"]:
+                continue
+            state = blob["modules"][name]["state_dict"]
+            if partial:
+                fitting, widened, fresh = partial_state(module.state_dict(), state)
+                module.load_state_dict({**fitting, **widened}, strict=False)
+                log.info("%s: module '%s' takes %d tensors from the file, %d widened (new input channels "
+                         "zero: %s), %d fresh (%s)", path, name, len(fitting), len(widened),
+                         ", ".join(sorted(widened)[:4]) or "none", len(fresh), ", ".join(fresh[:4]) or "none")
+                loaded.append(f"{name} ({len(fitting)} tensors, {len(widened)} widened, {len(fresh)} fresh)")
+                continue
+            fresh = [k for k in module.state_dict() if k.startswith("fine.") and k not in state]
+            try:
+                missing, unexpected = module.load_state_dict(state, strict=False)
+                if unexpected or set(missing) - set(fresh):
+                    raise RuntimeError(f"missing keys {sorted(set(missing) - set(fresh))[:3]}, "
+                                       f"unexpected keys {sorted(unexpected)[:3]}")
+            except RuntimeError as exc:
+                raise SmapkitError(f"{path}: module '{name}' does not fit this model: "
+                                   f"{str(exc).strip().splitlines()[0]}; train.init_partial=true loads "
+                                   "what fits") from None
+            loaded.append(name)
         if not loaded:
             raise SmapkitError(f"{path} holds {', '.join(blob['modules'])}, none of this model's "
                                f"modules ({', '.join(self.modules())})")
@@ -219,3 +234,27 @@ SPEC_SIMPLERECON = PluginSpec(name="simplerecon", config=SimpleReconTaskConfig, 
                               description="the SimpleRecon-style baseline MVS network")
 SPEC_SPA = PluginSpec(name="spa", config=SpaTaskConfig, target=SpaTask,
                       description="SPA-MVSNet (stage 2, completion frozen; stage 3 with finetune_completion)")
+
+
+def partial_state(own: dict[str, torch.Tensor], file: dict[str, torch.Tensor]
+                  ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], list[str]]:
+    """What of a weights file's ``file`` state fits a module whose state is ``own``:
+    ``(fitting, widened, fresh)``. Tensors of equal name and shape fit. A weight whose shape
+    differs only by more input channels (dim 1: a layer that now also reads the completion
+    features, which are concatenated last) is widened: the file's weights on its first
+    channels, zeros on the new ones, so the module computes what the file's did. The rest
+    (names of ``own``) keep their fresh initialisation."""
+    fitting, widened = {}, {}
+    for key, mine in own.items():
+        theirs = file.get(key)
+        if theirs is None:
+            continue
+        if theirs.shape == mine.shape:
+            fitting[key] = theirs
+        elif (mine.dim() >= 2 and theirs.dim() == mine.dim() and mine.shape[0] == theirs.shape[0]
+              and mine.shape[2:] == theirs.shape[2:] and mine.shape[1] > theirs.shape[1]):
+            grown = torch.zeros_like(mine)
+            grown[:, :theirs.shape[1]] = theirs.to(mine.dtype)
+            widened[key] = grown
+    fresh = sorted(set(own) - set(fitting) - set(widened))
+    return fitting, widened, fresh

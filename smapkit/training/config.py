@@ -80,6 +80,9 @@ class TrainOptions:
     resume: bool = True
     init: str = ""
     """Weights file whose modules initialise the model (e.g. stage 2 for stage 3)."""
+    init_partial: bool = False
+    """Load only the tensors of ``init`` whose names and shapes fit the model, the rest start
+    fresh (the log lists them): an ablation preset warm-started from a related network."""
     device: str = "auto"
     threads: int = 0
     """torch intra-op threads (0: torch's default)."""

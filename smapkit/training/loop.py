@@ -209,7 +209,8 @@ def train(cfg, out_dir: Path) -> dict:
     spec = default_registry().get("model", model_name)
     task: TrainingTask = default_registry().build("model", model_name, OmegaConf.to_object(cfg.model))
     if opts.init:
-        loaded = task.initialise(Path(opts.init).expanduser())
+        path = Path(opts.init).expanduser()
+        loaded = task.initialise(path, partial=True) if opts.init_partial else task.initialise(path)
         log.info("initialised %s from %s", ", ".join(loaded), opts.init)
     for m in task.modules().values():
         m.to(device)

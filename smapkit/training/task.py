@@ -47,8 +47,9 @@ class TrainingTask(ABC):
         """Write the weights file the run-time plugins load."""
 
     @abstractmethod
-    def initialise(self, path: Path) -> list[str]:
-        """Load the modules a weights file holds (by name); returns the names loaded."""
+    def initialise(self, path: Path, partial: bool = False) -> list[str]:
+        """Load the modules a weights file holds (by name); returns the names loaded.
+        ``partial`` (``train.init_partial``): load the tensors that fit, leave the rest fresh."""
 
     def set_training(self, training: bool) -> None:
         trainable = {id(m) for m in self.trainable()}

@@ -183,3 +183,39 @@ def test_freezing_the_coarse_network_needs_a_fine_stage(tiny_set, tmp_path):
     cfg = compose_train_config(["+model=simplerecon", "model.freeze_coarse=true", f"data.train={tiny_set / 'train'}"])
     with pytest.raises(SmapkitError, match="fine_hypotheses"):
         train(cfg, tmp_path)
+
+
+def test_a_preset_warm_starts_from_a_related_network_with_init_partial(tiny_set, tmp_path):
+    """An ablation preset (completion features in the decoder) from a SimpleRecon file: a strict
+    ``train.init`` refuses it in one line naming ``train.init_partial``; with it, every tensor of
+    the file is loaded and the decoder layers that now also read the completion features keep
+    the file's weights on their first input channels, zeros on the new ones."""
+    base = _mvs_run(tiny_set, tmp_path / "base", "train.steps=1")
+    stage1 = tmp_path / "stage1"
+    train(_cfg(tiny_set, stage1, "train.steps=1"), stage1)
+    preset = ["+model=spa_cv_dec5", f"model.completion_weights={stage1 / 'weights.pt'}", f"data.train={tiny_set / 'train'}",
+              "data.val=", "data.height=64", "data.width=96", "data.num_sources=2", "data.workers=0",
+              "train.batch_size=2", "train.threads=1", f"train.init={base}", "train.steps=0"]
+    with pytest.raises(SmapkitError, match="init_partial"):
+        train(compose_train_config([*preset, f"train.out_dir={tmp_path / 'strict'}"]), tmp_path / "strict")
+    out = tmp_path / "partial"
+    train(compose_train_config([*preset, "train.init_partial=true", f"train.out_dir={out}"]), out)
+    before, after = _mvs_state(base), _mvs_state(out / "weights.pt")
+    assert set(before) == set(after)
+    widened = [k for k in after if after[k].shape != before[k].shape]
+    assert widened and all(k.startswith("decoder.") for k in widened)
+    for k in after:
+        c = before[k].shape[1] if k in widened else None
+        assert torch.equal(after[k][:, :c] if c else after[k], before[k])
+        if c:
+            assert not after[k][:, c:].any()
+
+
+def test_partial_state_sorts_fitting_widened_and_fresh_tensors():
+    from smapkit_plugins.networks.training import partial_state
+
+    own = {"a": torch.zeros(2, 3), "b": torch.zeros(4, 5, 3, 3), "c": torch.zeros(4, 2, 3, 3), "d": torch.zeros(1)}
+    file = {"a": torch.ones(2, 3), "b": torch.ones(4, 3, 3, 3), "c": torch.ones(4, 3, 3, 3), "e": torch.ones(1)}
+    fitting, widened, fresh = partial_state(own, file)
+    assert list(fitting) == ["a"] and list(widened) == ["b"] and fresh == ["c", "d"]   # c narrower: not widened
+    assert widened["b"][:, :3].eq(1).all() and widened["b"][:, 3:].eq(0).all()
