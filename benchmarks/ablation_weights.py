@@ -31,9 +31,9 @@ from pathlib import Path
 
 import torch
 from bench_common import RESULTS, ROOT, markdown_table, report_markdown, report_meta, write_results
-from table_ablation import ARCHITECTURE_PRESETS
+from table_ablation import ARCHITECTURE_PRESETS, BEYOND_PAPER_PRESETS
 
-PRESETS = ("simplerecon", "spa", *ARCHITECTURE_PRESETS)
+PRESETS = ("simplerecon", "spa", *ARCHITECTURE_PRESETS, *BEYOND_PAPER_PRESETS)
 WEIGHTS = ROOT / "weights"
 
 

@@ -12,7 +12,8 @@ synthetic sequence (``ABLATION_SEED``, never trained or tuned on):
 * architecture: the shipped ``mvs=spa``, then SimpleRecon and SPA-MVSNet at the presets'
   budget (``mvs=simplerecon_ablation``, ``mvs=spa_ablation``) and each preset of ``conf/mvs/``
   (DGCV vs plain CV, the interval lambda, where and how many completion maps are fused), all
-  trained alike by ``benchmarks/ablation_weights.py``; a preset whose weights are not trained
+  trained alike by ``benchmarks/ablation_weights.py``, and beyond the paper ``mvs=spa_zncc``
+  (a ZNCC channel in the cost volume) at the same budget; a preset whose weights are not trained
   yet is a row saying so (its job's error line);
 * sparse-point noise at inference: the paper's five noise settings (``tracker=groundtruth_noise1``
   .. ``5``) with the shipped weights (trained with setting 1).
@@ -32,6 +33,7 @@ ABLATION_SEED = 1001   # held out: scene and trajectory seed of the sweeps' sequ
 ARCHITECTURE_PRESETS = ("spa_dgcv_l002", "spa_dgcv_l004", "spa_dgcv_l0075", "spa_cv_dec5", "spa_cv_enc5",
                         "spa_cv_both5", "spa_dgcv_enc4", "spa_dgcv_enc5", "spa_dgcv_dec4", "spa_dgcv_both5")
 BUDGET_REFERENCES = ("simplerecon_ablation", "spa_ablation")   # the baseline and SPA at the presets' budget
+BEYOND_PAPER_PRESETS = ("spa_zncc",)   # levers of the issue on learned depth, trained at the same budget
 PAPER_NOISE_ABSDIFF = (0.0696, 0.0763, 0.0825, 0.0850, 0.0897)   # the paper's Table 6, noise settings 1-5 (ScanNet)
 COLUMNS = DEPTH_COLUMNS[:4] + DEPTH_COLUMNS[6:7] + MESH_COLUMNS[2:3] + MESH_COLUMNS[5:]
 
@@ -42,7 +44,7 @@ def ablation_blocks(quick: bool) -> list[tuple[str, list[str]]]:
         return [("Quick sweep (code path only)", ["mvs.max_sources=2,3"])]
     noise = ",".join(f"groundtruth_noise{i}" for i in range(1, 6))
     return [("Architecture (shipped mvs=spa; then every row trained at one budget, benchmarks/ablation_weights.py)",
-             ["mvs=" + ",".join(("spa",) + BUDGET_REFERENCES + ARCHITECTURE_PRESETS)]),
+             ["mvs=" + ",".join(("spa",) + BUDGET_REFERENCES + ARCHITECTURE_PRESETS + BEYOND_PAPER_PRESETS)]),
             ("Sparse-point noise at inference (networks trained with setting 1)", [f"tracker={noise}"])]
 
 

@@ -16,6 +16,12 @@ a small MLP reduces them, with the hypothesis' log depth, to one matching score:
 is (B, D, h, w). Pooling before the MLP (SimpleRecon pools after it) runs the MLP once per
 hypothesis instead of once per source and hypothesis, which is what keeps 7 sources within
 the CPU budget. ``metadata="dot"`` keeps only the mean dot product (SimpleRecon's fast variant).
+
+Beyond the paper, ``zncc=True`` adds a tenth metadata channel that needs no training to be
+invariant to exposure, white balance and camera response: the zero-mean normalised cross
+correlation of the reference's gray image with each source's, warped by the hypothesis, over
+3x3 windows of the volume's resolution (each a 12x12 box-filtered patch of the input), averaged
+over the valid sources (issue on learned depth, "matching that is invariant without data").
 """
 from __future__ import annotations
 
@@ -28,6 +34,24 @@ import torch.nn.functional as F
 from smapkit.core.geometry import backproject_torch
 
 METADATA_CHANNELS = {"full": 9, "dot": 1}
+ZNCC_EPS = 1e-5   # variance floor (intensities in [0, 1]): flat patches correlate to about 0
+
+
+def window_stats(x_bchw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and variance over 3x3 windows (edge-replicated), same shape as ``x_bchw``."""
+    padded = F.pad(x_bchw, (1, 1, 1, 1), mode="replicate")
+    mean = F.avg_pool2d(padded, 3, 1)
+    return mean, (F.avg_pool2d(padded * padded, 3, 1) - mean * mean).clamp(min=0.0)
+
+
+def zncc(ref_b1hw: torch.Tensor, warped_bdhw: torch.Tensor) -> torch.Tensor:
+    """3x3-window ZNCC of a reference gray image (B, 1, h, w) with a source sampled at every
+    hypothesis (B, D, h, w); in [-1, 1], (B, D, h, w)."""
+    ref_mean, ref_var = window_stats(ref_b1hw)
+    mean, var = window_stats(warped_bdhw)
+    padded = F.pad(ref_b1hw * warped_bdhw, (1, 1, 1, 1), mode="replicate")
+    cov = F.avg_pool2d(padded, 3, 1) - ref_mean * mean
+    return cov * torch.rsqrt((ref_var + ZNCC_EPS) * (var + ZNCC_EPS))
 
 
 def fronto_parallel_hypotheses(num: int, min_depth: float, max_depth: float, b: int, h: int, w: int,
@@ -100,18 +124,22 @@ class CostVolume(nn.Module):
             (B, 2D, h, w) (the fine stage's input).
     """
 
-    def __init__(self, metadata: str = "full", mlp_channels: tuple = (16, 16), with_share: bool = False) -> None:
+    def __init__(self, metadata: str = "full", mlp_channels: tuple = (16, 16), with_share: bool = False,
+                 zncc: bool = False) -> None:
         super().__init__()
         if with_share and metadata != "dot":
             raise ValueError("cost volume: with_share needs metadata='dot'")
+        if zncc and metadata != "full":
+            raise ValueError("cost volume: zncc needs metadata='full'")
         self.with_share = with_share
+        self.zncc = zncc
         if metadata not in METADATA_CHANNELS:
             raise ValueError(f"cost volume metadata must be one of {sorted(METADATA_CHANNELS)}, not {metadata!r}")
         self.metadata = metadata
         self.log_depth_centre = math.log(1.2)
         if metadata == "full":
             layers: list[nn.Module] = []
-            c = METADATA_CHANNELS[metadata]
+            c = METADATA_CHANNELS[metadata] + int(zncc)
             for width in mlp_channels:
                 layers += [nn.Linear(c, width), nn.LeakyReLU(0.2, inplace=True)]
                 c = width
@@ -119,9 +147,13 @@ class CostVolume(nn.Module):
             self.mlp = nn.Sequential(*layers)
 
     def forward(self, ref_feat_bchw: torch.Tensor, src_feats_bschw: torch.Tensor, hyp_bdhw: torch.Tensor,
-                K_b44: torch.Tensor, invK_b44: torch.Tensor, src_T_ref_bs44: torch.Tensor) -> torch.Tensor:
+                K_b44: torch.Tensor, invK_b44: torch.Tensor, src_T_ref_bs44: torch.Tensor,
+                gray_bv1hw: torch.Tensor | None = None) -> torch.Tensor:
         """All features (B, C, h, w) at the same scale with intrinsics ``K_b44`` of that scale;
-        ``src_T_ref_bs44`` (B, S, 4, 4). Returns (B, D, h, w)."""
+        ``src_T_ref_bs44`` (B, S, 4, 4); ``gray_bv1hw`` the views' gray images at that scale
+        (view 0 the reference; needed with ``zncc``). Returns (B, D, h, w)."""
+        if self.zncc and gray_bv1hw is None:
+            raise ValueError("cost volume: zncc needs the views' gray images")
         b, s = src_feats_bschw.shape[:2]
         d, h, w = hyp_bdhw.shape[1:]
         ref_unit = F.normalize(ref_feat_bchw, dim=1)
@@ -134,6 +166,7 @@ class CostVolume(nn.Module):
             sum_rel, sum_cos, max_dot = zeros.clone(), zeros.clone(), torch.full_like(zeros, -1.0)
             sum_pose = hyp_bdhw.new_zeros(b, 3, d, h, w)
             safe_hyp = hyp_bdhw.clamp(min=1e-3)
+            sum_zncc = zeros.clone() if self.zncc else None
         for i in range(s):
             feats, valid, z_src, rays, _ = warp_source(src_unit[:, i], hyp_bdhw, invK_b44, K_b44,
                                                        src_T_ref_bs44[:, i])
@@ -148,6 +181,9 @@ class CostVolume(nn.Module):
                 sum_rel = sum_rel + torch.log(z_src.clamp(min=1e-3) / safe_hyp) * validf
                 sum_cos = sum_cos + ray_cosine(rays, hyp_bdhw, ref_T_src[:, i, :3, 3]) * validf
                 sum_pose = sum_pose + pose_terms(ref_T_src[:, i]).view(b, 3, 1, 1, 1) * validf.unsqueeze(1)
+                if self.zncc:
+                    warped = warp_source(gray_bv1hw[:, i + 1], hyp_bdhw, invK_b44, K_b44, src_T_ref_bs44[:, i])[0][:, 0]
+                    sum_zncc = sum_zncc + zncc(gray_bv1hw[:, 0], warped) * validf
         norm = 1.0 / count.clamp(min=1.0)
         if not full:
             return torch.cat([sum_dot * norm, count / s], 1) if self.with_share else sum_dot * norm
@@ -156,6 +192,8 @@ class CostVolume(nn.Module):
                                            sum_rel * norm, sum_cos * norm,
                                            torch.log(safe_hyp) - self.log_depth_centre], -1),
                               (sum_pose * norm.unsqueeze(1)).permute(0, 2, 3, 4, 1)], -1)   # (B, D, h, w, 9)
+        if self.zncc:                                                                   # appended last: channel 10
+            metadata = torch.cat([metadata, (sum_zncc * norm).unsqueeze(-1)], -1)
         return self.mlp(metadata).squeeze(-1)
 
 

@@ -56,6 +56,9 @@ class MatchingSettings:
     max_depth: float = 5.0
     metadata: str = "full"
     """Cost-volume metadata: "full" (MLP over SimpleRecon-style metadata) or "dot"."""
+    zncc: bool = False
+    """Add the gray images' 3x3 ZNCC to the "full" metadata (beyond the paper: matching that is
+    invariant to exposure without training, :mod:`.cost_volume`)."""
     fine_hypotheses: int = 0
     """Hypotheses of the fine matching stage at 1/2 (0: none, the paper's network; beyond
     the paper, :mod:`.fine_stage`)."""
@@ -137,7 +140,7 @@ class MVSNet(nn.Module):
         self.matching = nn.Sequential(conv_bn_act(3, 16, 5, 2), conv_bn_act(16, 32, 3, 2), conv_bn_act(32, 32, 3, 1),
                                       nn.Conv2d(32, m, 1))
         self.image_pyramid = PyramidEncoder(3, tuple(cfg.image_channels))
-        self.cost_volume = CostVolume(cfg.metadata, tuple(cfg.mlp_channels))
+        self.cost_volume = CostVolume(cfg.metadata, tuple(cfg.mlp_channels), zncc=cfg.zncc)
         img = tuple(cfg.image_channels)               # strides 2, 4, 8, 16, 32
         enc = tuple(cfg.encoder_channels)             # strides 4, 8, 16, 32
         pf = self._prior_channels_by_stride()        # stride -> channels of fused completion maps
@@ -217,7 +220,11 @@ class MVSNet(nn.Module):
                 log.warning("mvs: no valid prior depth; using the plain plane-sweep volume")
             hyp = fronto_parallel_hypotheses(cfg.num_hypotheses, cfg.min_depth, cfg.max_depth, b, h4, w4,
                                              images_bv3hw.device, images_bv3hw.dtype)
-        volume = self.cost_volume(match[:, 0], match[:, 1:], hyp, K4, invK4, src_T_ref)
+        gray4 = None
+        if cfg.zncc:   # the views' luminance at the volume's scale, (B, V, 1, h/4, w/4)
+            gray = images_bv3hw.reshape(b * v, 3, h, w).mul(images_bv3hw.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1))
+            gray4 = F.adaptive_avg_pool2d(gray.sum(1, keepdim=True), (h4, w4)).view(b, v, 1, h4, w4)
+        volume = self.cost_volume(match[:, 0], match[:, 1:], hyp, K4, invK4, src_T_ref, gray4)
         pyramid = self.image_pyramid(x.view(b, v, 3, h, w)[:, 0])                    # strides 2 .. 32
         feats = self._prior_maps(prior_features)
         enc_outs = []

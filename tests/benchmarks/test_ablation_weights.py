@@ -16,7 +16,7 @@ def _args(**kw) -> argparse.Namespace:
 def test_every_preset_trains_from_the_same_file_with_the_same_budget(load_script):
     mod = load_script("ablation_weights")
     commands = {p: mod.train_command(p, _args(), Path("/runs") / p) for p in mod.PRESETS}
-    assert {"simplerecon", "spa"} <= set(commands) and len(commands) == 12
+    assert {"simplerecon", "spa"} <= set(commands) and len(commands) == 13
     shared = [a for a in commands["spa"] if not a.startswith(("+model=", "model.", "train.out_dir=", "hydra.run.dir="))]
     for preset, cmd in commands.items():
         assert f"+model={preset}" in cmd and "train.init_partial=true" in cmd

@@ -8,7 +8,7 @@ import torch
 from smapkit.core.geometry import invert_pose, make_pose, project, so3_exp, transform_points
 from smapkit.core.types import PinholeCamera
 from smapkit_plugins.networks.cost_volume import (CostVolume, fronto_parallel_hypotheses, pose_terms,
-                                                  prior_guided_hypotheses, warp_source)
+                                                  prior_guided_hypotheses, warp_source, zncc)
 
 CAM = PinholeCamera(24, 16, 20.0, 21.0, 11.3, 7.6)
 
@@ -91,3 +91,38 @@ def test_pose_terms_match_deepvideomvs():
     assert abs(t - 0.5) < 1e-9
     assert abs(r - np.sqrt(2 * (1 - np.trace(rel[:3, :3]) / 3))) < 1e-9
     assert abs(c - np.hypot(t, r)) < 1e-9
+
+
+def test_zncc_ignores_gain_and_offset_and_peaks_at_the_true_depth():
+    """The ZNCC channel: an affine change of the source's intensities (exposure, response)
+    leaves it unchanged, and over planes the true one correlates best."""
+    torch.manual_seed(0)
+    ref = torch.rand(1, 1, CAM.height, CAM.width)
+    warped = torch.rand(1, 3, CAM.height, CAM.width)
+    assert torch.allclose(zncc(ref, warped), zncc(ref, 0.4 * warped + 0.3), atol=0.02)   # up to the variance floor
+    assert torch.allclose(zncc(ref, ref.expand(1, 3, -1, -1)), torch.ones(1, 3, CAM.height, CAM.width), atol=1e-2)
+    K = torch.eye(4)[None]
+    K[0, :3, :3] = torch.from_numpy(CAM.K).float()
+    src_T_ref = torch.from_numpy(make_pose(np.eye(3), [-0.3, 0.0, 0.0])).float()[None]   # a sideways baseline
+    planes = fronto_parallel_hypotheses(9, 1.0, 3.0, 1, CAM.height, CAM.width)
+    src = warp_source(ref, torch.full((1, 1, CAM.height, CAM.width), 2.0), torch.linalg.inv(K), K,
+                      torch.linalg.inv(src_T_ref))[0][:, 0]   # the source that sees the reference's plane at 2 m
+    score = zncc(ref, warp_source(0.5 * src + 0.2, planes, torch.linalg.inv(K), K, src_T_ref)[0][:, 0])
+    inner = score[0, :, 4:-4, 8:-8].mean((1, 2))
+    assert int(inner.argmax()) == int((planes[0, :, 0, 0] - 2.0).abs().argmin())
+
+
+def test_the_zncc_channel_is_the_last_metadata_input():
+    vol = CostVolume("full", zncc=True)
+    assert vol.mlp[0].in_features == 10
+    ref = torch.rand(1, 4, CAM.height, CAM.width)
+    K = torch.eye(4)[None]
+    K[0, :3, :3] = torch.from_numpy(CAM.K).float()
+    gray = torch.rand(1, 2, 1, CAM.height, CAM.width)
+    hyp = fronto_parallel_hypotheses(3, 1.0, 3.0, 1, CAM.height, CAM.width)
+    out = vol(ref, ref[:, None], hyp, K, torch.linalg.inv(K), torch.eye(4)[None, None], gray)
+    assert out.shape == (1, 3, CAM.height, CAM.width)
+    with pytest.raises(ValueError, match="gray"):
+        vol(ref, ref[:, None], hyp, K, torch.linalg.inv(K), torch.eye(4)[None, None])
+    with pytest.raises(ValueError, match="zncc"):
+        CostVolume("dot", zncc=True)
