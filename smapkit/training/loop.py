@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import json
+import inspect
 import logging
 import math
 import os
@@ -210,6 +211,9 @@ def train(cfg, out_dir: Path) -> dict:
     task: TrainingTask = default_registry().build("model", model_name, OmegaConf.to_object(cfg.model))
     if opts.init:
         path = Path(opts.init).expanduser()
+        if opts.init_partial and "partial" not in inspect.signature(task.initialise).parameters:
+            raise SmapkitError(f"train.init_partial: model={model_name}'s TrainingTask.initialise takes no "
+                               "'partial' argument (docs/architecture.md)")
         loaded = task.initialise(path, partial=True) if opts.init_partial else task.initialise(path)
         log.info("initialised %s from %s", ", ".join(loaded), opts.init)
     for m in task.modules().values():
