@@ -53,8 +53,9 @@ def resolve_weights(weights: str, shipped_name: str, who: str) -> Path:
             preset = Path(weights).stem
             raise MissingWeightsError(WEIGHTS_DIR / weights,
                                       f"{who}: weights file {WEIGHTS_DIR / weights} not found: this ablation preset is not "
-                                      f"trained yet (`python -m smapkit.train +model={preset} ...`, then copy its "
-                               f"weights.pt there or pass {group}.weights=PATH)")
+                                      f"trained yet (`python benchmarks/ablation_weights.py --presets {preset} ...` trains "
+                                      f"it at the shipped presets' budget; or `python -m smapkit.train +model={preset} ...`, "
+                                      f"then copy its weights.pt there or pass {group}.weights=PATH)")
         raise MissingWeightsError(path, f"{who}: weights file {path} not found (train it with `python -m smapkit.train`, "
                            f"then pass {group}.weights=PATH)")
     return path

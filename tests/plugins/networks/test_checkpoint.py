@@ -14,12 +14,16 @@ def test_shipped_and_relative_names_resolve_under_the_weights_folder(tmp_path):
     assert resolve_weights(str(own), "spa.pt", "mvs=spa") == own   # a user's file is taken as given
 
 
-def test_a_missing_ablation_preset_says_how_to_train_it():
+def test_a_missing_ablation_preset_says_how_to_train_it(tmp_path, monkeypatch):
+    from smapkit_plugins.networks import checkpoint
+
+    monkeypatch.setattr(checkpoint, "WEIGHTS_DIR", tmp_path)   # a checkout whose presets are not trained
     with pytest.raises(SmapkitError) as err:
         resolve_weights("ablations/spa_cv_dec5.pt", "spa.pt", "mvs=spa")
     message = str(err.value)
-    assert str(WEIGHTS_DIR / "ablations" / "spa_cv_dec5.pt") in message
-    assert "+model=spa_cv_dec5" in message and "mvs.weights=PATH" in message and "\n" not in message
+    assert str(tmp_path / "ablations" / "spa_cv_dec5.pt") in message
+    assert "ablation_weights.py --presets spa_cv_dec5" in message and "+model=spa_cv_dec5" in message
+    assert "mvs.weights=PATH" in message and "\n" not in message
 
 
 def test_a_missing_file_of_the_user_is_named(tmp_path):
