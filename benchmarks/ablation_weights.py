@@ -121,7 +121,7 @@ def main() -> None:
             f"`weights/{wanted['init']}` (`train.init_partial=true`) with the frozen completion network of "
             f"`weights/{wanted['completion']}`, on `{wanted['train']}`; the final weights, nothing chosen. "
             "Scored by `python benchmarks/tables.py ablation` (tables_ablation.md).",
-            markdown_table(["preset", "final training loss", "logged s", "MB", "warm start"], table))
+            markdown_table(["preset", "final training loss (its own loss: not comparable across models)", "logged s (shared cores)", "MB", "warm start"], table))
         write_results(a.out, "ablation_weights", result, body)
 
 
