@@ -8,8 +8,9 @@ has weights made the same way: each preset of ``conf/model/`` (and ``simplerecon
 themselves, the reference rows ``mvs=simplerecon_ablation`` and ``mvs=spa_ablation``) starts
 from ``weights/simplerecon.pt`` (plain cost volume, no completion features) with
 ``train.init_partial=true``, which widens the layers that also read the completion features
-with zeros on their new input channels, so every preset starts by computing what SimpleRecon
-computes; the completion network of ``weights/spa.pt`` is frozen. Each then trains
+with zeros on their new input channels (every SPA preset still has to learn its prior-residual
+output, which SimpleRecon lacks: weights/ablations/README.md); the completion network of
+``weights/spa.pt`` is frozen. Each then trains
 ``--steps`` steps of batch 4 (3 sources, 256x192, AdamW, cosine from ``--lr``) on the same
 export with the same seed, so every preset sees the same samples in the same order. The final
 weights are kept: nothing is chosen on validation data. A preset costs about ``--steps`` x 3 s

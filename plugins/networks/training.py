@@ -242,7 +242,7 @@ def partial_state(own: dict[str, torch.Tensor], file: dict[str, torch.Tensor]
     ``(fitting, widened, fresh)``. Tensors of equal name and shape fit. A weight whose shape
     differs only by more input channels (dim 1: a layer that now also reads the completion
     features, which are concatenated last) is widened: the file's weights on its first
-    channels, zeros on the new ones, so the module computes what the file's did. The rest
+    channels, zeros on the new ones, so those layers compute what the file's did. The rest
     (names of ``own``) keep their fresh initialisation."""
     fitting, widened = {}, {}
     for key, mine in own.items():
