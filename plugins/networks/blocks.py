@@ -20,6 +20,12 @@ def normalise_rgb(image_b3hw: torch.Tensor) -> torch.Tensor:
     return (image_b3hw - mean) / std
 
 
+def gray(image_b3hw: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) RGB -> (B, 1, H, W) luminance."""
+    w = image_b3hw.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)
+    return (image_b3hw * w).sum(1, keepdim=True)
+
+
 def conv_bn_act(c_in: int, c_out: int, kernel: int = 3, stride: int = 1, act: bool = True) -> nn.Sequential:
     """Conv (no bias) + BatchNorm + LeakyReLU(0.2)."""
     layers: list[nn.Module] = [nn.Conv2d(c_in, c_out, kernel, stride, kernel // 2, bias=False),

@@ -44,10 +44,12 @@ def window_stats(x_bchw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return mean, (F.avg_pool2d(padded * padded, 3, 1) - mean * mean).clamp(min=0.0)
 
 
-def zncc(ref_b1hw: torch.Tensor, warped_bdhw: torch.Tensor) -> torch.Tensor:
+def zncc(ref_b1hw: torch.Tensor, warped_bdhw: torch.Tensor,
+         ref_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """3x3-window ZNCC of a reference gray image (B, 1, h, w) with a source sampled at every
-    hypothesis (B, D, h, w); in [-1, 1], (B, D, h, w)."""
-    ref_mean, ref_var = window_stats(ref_b1hw)
+    hypothesis (B, D, h, w); in [-1, 1], (B, D, h, w). ``ref_stats``: the reference's
+    :func:`window_stats`, when already computed (one reference, several sources)."""
+    ref_mean, ref_var = ref_stats if ref_stats is not None else window_stats(ref_b1hw)
     mean, var = window_stats(warped_bdhw)
     padded = F.pad(ref_b1hw * warped_bdhw, (1, 1, 1, 1), mode="replicate")
     cov = F.avg_pool2d(padded, 3, 1) - ref_mean * mean
@@ -167,11 +169,13 @@ class CostVolume(nn.Module):
             sum_pose = hyp_bdhw.new_zeros(b, 3, d, h, w)
             safe_hyp = hyp_bdhw.clamp(min=1e-3)
             sum_zncc = zeros.clone() if self.zncc else None
+            ref_gray_stats = window_stats(gray_bv1hw[:, 0]) if self.zncc else None
+        channels = ref_unit.shape[1]
         for i in range(s):
-            feats, valid, z_src, rays, _ = warp_source(src_unit[:, i], hyp_bdhw, invK_b44, K_b44,
-                                                       src_T_ref_bs44[:, i])
+            sampled = torch.cat([src_unit[:, i], gray_bv1hw[:, i + 1]], 1) if self.zncc else src_unit[:, i]
+            feats, valid, z_src, rays, _ = warp_source(sampled, hyp_bdhw, invK_b44, K_b44, src_T_ref_bs44[:, i])
             dot = feats[:, 0] * ref_unit[:, :1]
-            for c in range(1, feats.shape[1]):                  # a channel loop: no (B, C, D, h, w) temporary
+            for c in range(1, channels):                        # a channel loop: no (B, C, D, h, w) temporary
                 dot = dot + feats[:, c] * ref_unit[:, c:c + 1]
             validf = valid.to(dot.dtype)
             count = count + validf
@@ -181,9 +185,8 @@ class CostVolume(nn.Module):
                 sum_rel = sum_rel + torch.log(z_src.clamp(min=1e-3) / safe_hyp) * validf
                 sum_cos = sum_cos + ray_cosine(rays, hyp_bdhw, ref_T_src[:, i, :3, 3]) * validf
                 sum_pose = sum_pose + pose_terms(ref_T_src[:, i]).view(b, 3, 1, 1, 1) * validf.unsqueeze(1)
-                if self.zncc:
-                    warped = warp_source(gray_bv1hw[:, i + 1], hyp_bdhw, invK_b44, K_b44, src_T_ref_bs44[:, i])[0][:, 0]
-                    sum_zncc = sum_zncc + zncc(gray_bv1hw[:, 0], warped) * validf
+                if self.zncc:                                   # the gray image rode along as the last channel
+                    sum_zncc = sum_zncc + zncc(gray_bv1hw[:, 0], feats[:, channels], ref_gray_stats) * validf
         norm = 1.0 / count.clamp(min=1.0)
         if not full:
             return torch.cat([sum_dot * norm, count / s], 1) if self.with_share else sum_dot * norm

@@ -6,16 +6,11 @@ import torch
 import torch.nn.functional as F
 
 from smapkit.core.geometry import backproject_torch, project_torch
+from smapkit_plugins.networks.blocks import gray
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (x * mask).sum() / mask.sum().clamp(min=1.0)
-
-
-def gray(image_b3hw: torch.Tensor) -> torch.Tensor:
-    """(B, 3, H, W) RGB -> (B, 1, H, W) luminance."""
-    w = image_b3hw.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)
-    return (image_b3hw * w).sum(1, keepdim=True)
 
 
 def edge_aware_smoothness(depth_b1hw: torch.Tensor, image_b3hw: torch.Tensor, mask_b1hw: torch.Tensor | None = None) -> torch.Tensor:

@@ -37,7 +37,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from smapkit_plugins.networks.blocks import BasicBlock, PyramidEncoder, VGGBlock, conv_bn_act, normalise_rgb, upsample_to
+from smapkit_plugins.networks.blocks import (BasicBlock, PyramidEncoder, VGGBlock, conv_bn_act, gray, normalise_rgb,
+                                             upsample_to)
 from smapkit_plugins.networks.cost_volume import CostVolume, fronto_parallel_hypotheses, prior_guided_hypotheses
 from smapkit_plugins.networks.fine_stage import FineStage
 
@@ -222,8 +223,7 @@ class MVSNet(nn.Module):
                                              images_bv3hw.device, images_bv3hw.dtype)
         gray4 = None
         if cfg.zncc:   # the views' luminance at the volume's scale, (B, V, 1, h/4, w/4)
-            gray = images_bv3hw.reshape(b * v, 3, h, w).mul(images_bv3hw.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1))
-            gray4 = F.adaptive_avg_pool2d(gray.sum(1, keepdim=True), (h4, w4)).view(b, v, 1, h4, w4)
+            gray4 = F.adaptive_avg_pool2d(gray(images_bv3hw.reshape(b * v, 3, h, w)), (h4, w4)).view(b, v, 1, h4, w4)
         volume = self.cost_volume(match[:, 0], match[:, 1:], hyp, K4, invK4, src_T_ref, gray4)
         pyramid = self.image_pyramid(x.view(b, v, 3, h, w)[:, 0])                    # strides 2 .. 32
         feats = self._prior_maps(prior_features)

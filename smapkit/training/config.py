@@ -81,8 +81,9 @@ class TrainOptions:
     init: str = ""
     """Weights file whose modules initialise the model (e.g. stage 2 for stage 3)."""
     init_partial: bool = False
-    """Load only the tensors of ``init`` whose names and shapes fit the model, the rest start
-    fresh (the log lists them): an ablation preset warm-started from a related network."""
+    """Load the tensors of ``init`` whose names and shapes fit the model, widen those that only
+    gain input channels (zeros on the new ones), leave the rest fresh (the log lists each):
+    an ablation preset warm-started from a related network."""
     device: str = "auto"
     threads: int = 0
     """torch intra-op threads (0: torch's default)."""

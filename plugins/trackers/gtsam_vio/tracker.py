@@ -101,8 +101,8 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
         self.unposed: deque = deque(maxlen=max(1, self.recovers_frames))   # (index, ts, IMU t) before a start
         cam = rig.camera
         problem = calibration_problem(rig, self.inertial)
-        if self.rig_problem(rig):
-            raise SmapkitError(self.rig_problem(rig))
+        if reason := self.rig_problem(rig):
+            raise SmapkitError(reason)
         if problem:
             self.disabled = True
             self.counts["bad_calibration"] = 1
