@@ -45,14 +45,16 @@ def budget(a) -> dict:
 
 
 def train_command(preset: str, a, out: Path) -> list[str]:
+    """The ``smapkit.train`` command of one preset: :func:`budget`'s settings, only the model differs."""
+    bud = budget(a)
     model = [f"+model={preset}"] + ([] if preset == "simplerecon" else
-                                    [f"model.completion_weights={WEIGHTS / 'spa.pt'}"])
-    return [sys.executable, "-m", "smapkit.train", *model, f"train.init={WEIGHTS / 'simplerecon.pt'}",
-            "train.init_partial=true", f"data.train={Path(a.train).expanduser()}", "data.val=", "data.train_sources=3",
-            f"train.steps={a.steps}", f"train.lr={a.lr}", "train.warmup_steps=10", "train.batch_size=4",
-            f"train.threads={a.threads}", "train.seed=0", "train.checkpoint_every=25", "train.log_every=10",
-            "train.bn_recalibration_batches=0", f"train.out_dir={out}", f"hydra.run.dir={out}",
-            "progress.enabled=false"]
+                                    [f"model.completion_weights={WEIGHTS / bud['completion']}"])
+    return [sys.executable, "-m", "smapkit.train", *model, f"train.init={WEIGHTS / bud['init']}",
+            "train.init_partial=true", f"data.train={bud['train']}", "data.val=", f"data.train_sources={bud['train_sources']}",
+            f"train.steps={bud['steps']}", f"train.lr={bud['lr']}", f"train.warmup_steps={bud['warmup_steps']}",
+            f"train.batch_size={bud['batch_size']}", f"train.threads={a.threads}", f"train.seed={bud['seed']}",
+            "train.checkpoint_every=25", "train.log_every=10", "train.bn_recalibration_batches=0",
+            f"train.out_dir={out}", f"hydra.run.dir={out}", "progress.enabled=false"]
 
 
 def half_precision_mvs(src: Path, dst: Path, meta: dict) -> None:
