@@ -19,11 +19,25 @@ matches.
    hypotheses; the depth is ``d * exp(sum_k softmax_k * spacing * (k - (D - 1) / 2))``.
 
 The last layer starts at zero, so an untrained stage returns the coarse depth unchanged.
+
+Variants (``MVSNetConfig``; the default is the first attempt's design):
+
+- ``fine_stride=1`` runs the stage at the full working size (256x192), where one pixel of
+  disparity is a quarter of the cost volume's. Its matching features are the stride-2 ones
+  upsampled plus a 3x3 convolution of the normalised image; the coarse depth (in log depth)
+  and a 1x1 projection of the decoder's features to 8 channels are upsampled bilinearly. The
+  output is the full-size depth.
+- ``fine_residual`` adds a bounded residual to the expectation:
+  ``log d = log c + sum_k p_k o_k + spacing * tanh(r)``, ``r`` an extra output channel, so a
+  match between two hypotheses needs no sharp softmax (at most one step either way).
+- ``fine_sources`` > 0 matches against only the first that many sources (the window's order),
+  which bounds the stage's cost at mapping time's 7 sources.
 """
 from __future__ import annotations
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from smapkit_plugins.networks.blocks import conv_bn_act
 from smapkit_plugins.networks.cost_volume import CostVolume
@@ -37,20 +51,33 @@ class FineStage(nn.Module):
         decoder_channels: channels of the decoder's stride-2 features.
         hypotheses: D, hypotheses per pixel.
         spacing: log-depth step between hypotheses (0.02: +-11 % for D = 12).
-        channels: matching feature channels at 1/2.
+        channels: matching feature channels.
         width: channels of the refinement CNN.
+        full_size: run at the input size (twice the stride-2 maps' size; ``fine_stride=1``).
+        residual: add the bounded residual (module docstring).
+        sources: match against at most this many sources (0: all).
     """
 
     def __init__(self, stem_channels: int, decoder_channels: int, hypotheses: int = 12, spacing: float = 0.02,
-                 channels: int = 8, width: int = 32) -> None:
+                 channels: int = 8, width: int = 32, full_size: bool = False, residual: bool = False,
+                 sources: int = 0) -> None:
         super().__init__()
         if hypotheses < 2 or spacing <= 0:
             raise ValueError("FineStage: hypotheses must be >= 2 and spacing > 0")
-        self.hypotheses, self.spacing = hypotheses, spacing
+        if sources < 0:
+            raise ValueError("FineStage: sources must be >= 0 (0: all)")
+        self.hypotheses, self.spacing, self.residual, self.sources = hypotheses, spacing, residual, sources
+        self.full_size = full_size
         self.matching = nn.Sequential(conv_bn_act(stem_channels, 16, 3, 1), nn.Conv2d(16, channels, 1))
+        context = decoder_channels
+        if full_size:   # image detail at full size, and a thin projection of the decoder's features to upsample
+            self.pixel = nn.Conv2d(3, channels, 3, 1, 1)
+            context = 8
+            self.context = nn.Conv2d(decoder_channels, context, 1)
         self.volume = CostVolume("dot", with_share=True)          # no parameters
-        self.refine = nn.Sequential(conv_bn_act(2 * hypotheses + decoder_channels, width, 3, 1),
-                                    conv_bn_act(width, width, 3, 1), nn.Conv2d(width, hypotheses, 3, 1, 1))
+        self.refine = nn.Sequential(conv_bn_act(2 * hypotheses + context, width, 3, 1),
+                                    conv_bn_act(width, width, 3, 1),
+                                    nn.Conv2d(width, hypotheses + int(residual), 3, 1, 1))
         nn.init.zeros_(self.refine[-1].weight)
         nn.init.zeros_(self.refine[-1].bias)
 
@@ -59,22 +86,47 @@ class FineStage(nn.Module):
         k = torch.arange(self.hypotheses, device=like.device, dtype=like.dtype) - (self.hypotheses - 1) / 2
         return (self.spacing * k).view(1, -1, 1, 1)
 
-    def cost(self, stem_bvchw: torch.Tensor, centre_b1hw: torch.Tensor, K_b44: torch.Tensor,
-             src_T_ref_bs44: torch.Tensor) -> torch.Tensor:
-        """Steps 1-3: (B, 2D, h, w), the mean normalised dot product per hypothesis, then the
-        share of sources that see it. ``stem_bvchw`` (B, V, C, h, w), view 0 the reference;
-        ``centre_b1hw`` metres; ``K_b44`` intrinsics at (h, w); ``src_T_ref_bs44`` (B, V-1, 4, 4)."""
+    def features(self, stem_bvchw: torch.Tensor, images_bv3hw: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, V, channels, h, w) matching features at the stage's size: the stem's, plus with
+        ``full_size`` the upsampled stem's and the normalised images' (B, V, 3, 2h, 2w)."""
         b, v, c, h, w = stem_bvchw.shape
         feats = self.matching(stem_bvchw.reshape(b * v, c, h, w))
-        feats = feats.view(b, v, *feats.shape[1:])
+        if self.full_size:
+            if images_bv3hw is None:
+                raise ValueError("FineStage: full_size needs the normalised images")
+            rgb = images_bv3hw.reshape(b * v, *images_bv3hw.shape[2:])
+            feats = F.interpolate(feats, size=rgb.shape[-2:], mode="bilinear", align_corners=False) + self.pixel(rgb)
+        return feats.view(b, v, *feats.shape[1:])
+
+    def cost(self, stem_bvchw: torch.Tensor, centre_b1hw: torch.Tensor, K_b44: torch.Tensor,
+             src_T_ref_bs44: torch.Tensor, images_bv3hw: torch.Tensor | None = None) -> torch.Tensor:
+        """Steps 1-3: (B, 2D, h, w), the mean normalised dot product per hypothesis, then the
+        share of sources that see it. ``stem_bvchw`` (B, V, C, h, w), view 0 the reference;
+        ``centre_b1hw`` metres at the stage's size; ``K_b44`` intrinsics at that size;
+        ``src_T_ref_bs44`` (B, V-1, 4, 4); ``images_bv3hw`` see :meth:`features`."""
+        if self.sources:
+            stem_bvchw, src_T_ref_bs44 = stem_bvchw[:, :1 + self.sources], src_T_ref_bs44[:, :self.sources]
+            images_bv3hw = None if images_bv3hw is None else images_bv3hw[:, :1 + self.sources]
+        feats = self.features(stem_bvchw, images_bv3hw)
         hyp = centre_b1hw * self.offsets(centre_b1hw).exp()                          # (B, D, h, w)
         return self.volume(feats[:, 0], feats[:, 1:], hyp, K_b44, torch.linalg.inv(K_b44), src_T_ref_bs44)
 
     def forward(self, stem_bvchw: torch.Tensor, coarse_b1hw: torch.Tensor, decoder_bchw: torch.Tensor,
-                K_b44: torch.Tensor, src_T_ref_bs44: torch.Tensor) -> torch.Tensor:
-        """As :meth:`cost`, with ``coarse_b1hw`` the depth to refine (not differentiated) and
-        ``decoder_bchw`` (B, C, h, w) the decoder's features; returns (B, 1, h, w) metres."""
+                K_b44: torch.Tensor, src_T_ref_bs44: torch.Tensor,
+                images_bv3hw: torch.Tensor | None = None) -> torch.Tensor:
+        """As :meth:`cost`, with ``coarse_b1hw`` the stride-2 depth to refine (not
+        differentiated; upsampled in log depth with ``full_size``) and ``decoder_bchw``
+        (B, C, h, w) the decoder's stride-2 features; returns (B, 1, H, W) metres at the
+        stage's size."""
         centre = coarse_b1hw.detach().clamp(min=1e-2)
-        volume = self.cost(stem_bvchw, centre, K_b44, src_T_ref_bs44)
-        weights = torch.softmax(self.refine(torch.cat([volume, decoder_bchw], 1)), dim=1)
-        return centre * torch.exp((weights * self.offsets(centre)).sum(1, keepdim=True))
+        if self.full_size:
+            size = images_bv3hw.shape[-2:]
+            centre = F.interpolate(centre.log(), size=size, mode="bilinear", align_corners=False).exp()
+            decoder_bchw = F.interpolate(self.context(decoder_bchw), size=size, mode="bilinear", align_corners=False)
+        volume = self.cost(stem_bvchw, centre, K_b44, src_T_ref_bs44, images_bv3hw)
+        logits = self.refine(torch.cat([volume, decoder_bchw], 1))
+        weights = torch.softmax(logits[:, :self.hypotheses], dim=1)
+        log_step = (weights * self.offsets(centre)).sum(1, keepdim=True)
+        if self.residual:
+            log_step = log_step + self.spacing * torch.tanh(logits[:, self.hypotheses:])
+        return centre * torch.exp(log_step)

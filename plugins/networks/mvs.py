@@ -22,7 +22,7 @@ absolute head.
 
 5. (beyond the paper, ``fine_hypotheses > 0``) a fine matching stage (:mod:`.fine_stage`)
    refines the stride-2 depth with a narrow cost volume at half resolution; its depth is the
-   last output. ``freeze_coarse`` (an attribute, not architecture) runs steps 1-4 without
+   last output (``fine_stride=1``: at the full working size). ``freeze_coarse`` (an attribute, not architecture) runs steps 1-4 without
    gradient, for training the fine stage alone on top of a trained network.
 """
 from __future__ import annotations
@@ -65,6 +65,14 @@ class MatchingSettings:
     the paper, :mod:`.fine_stage`)."""
     fine_spacing: float = 0.02
     """Log-depth step between the fine stage's hypotheses."""
+    fine_stride: int = 2
+    """Resolution of the fine stage: 2 (half the working size, the first attempt) or 1 (full)."""
+    fine_residual: bool = False
+    """Add the fine stage's bounded residual to its expectation over hypotheses."""
+    fine_sources: int = 0
+    """The fine stage matches against at most this many sources (0: all)."""
+    fine_width: int = 32
+    """Channels of the fine stage's refinement CNN."""
 
 
 @dataclass
@@ -168,8 +176,13 @@ class MVSNet(nn.Module):
         self.decoder = nn.ModuleList(VGGBlock(u + skip_c[s] + dec_prior[s], c, 1)
                                      for u, s, c in zip(ups, (16, 8, 4, 2), dec))
         self.heads = nn.ModuleList(nn.Conv2d(c, 1, 3, 1, 1) for c in dec)
-        self.fine = (FineStage(self.matching[0][0].out_channels, dec[-1], cfg.fine_hypotheses, cfg.fine_spacing)
-                     if cfg.fine_hypotheses > 0 else None)
+        self.fine = None
+        if cfg.fine_hypotheses > 0:
+            if cfg.fine_stride not in (1, 2):
+                raise ValueError("MVSNet: fine_stride must be 1 or 2")
+            self.fine = FineStage(self.matching[0][0].out_channels, dec[-1], cfg.fine_hypotheses, cfg.fine_spacing,
+                                  width=cfg.fine_width, full_size=cfg.fine_stride == 1, residual=cfg.fine_residual,
+                                  sources=cfg.fine_sources)
         self.freeze_coarse = False
 
     def _prior_channels_by_stride(self) -> dict[int, int]:
@@ -191,10 +204,17 @@ class MVSNet(nn.Module):
             depths, decoded, stem, src_T_ref = self._coarse(images_bv3hw, K_b44, world_T_cam_bv44,
                                                             prior_b1hw, prior_features)
         if self.fine is not None:
-            b, v = images_bv3hw.shape[:2]
-            stem = stem.view(b, v, *stem.shape[1:])
-            depths.append(self.fine(stem, depths[-1], decoded, scale_intrinsics(K_b44, 0.5), src_T_ref))
+            depths.append(self._fine(images_bv3hw, K_b44, depths[-1], decoded, stem, src_T_ref))
         return MVSOutput(depths)
+
+    def _fine(self, images_bv3hw, K_b44, depth2_b1hw, decoded, stem, src_T_ref) -> torch.Tensor:
+        """Step 5 at ``fine_stride``: (B, 1, H/s, W/s) metres."""
+        b, v, _, h, w = images_bv3hw.shape
+        stem = stem.view(b, v, *stem.shape[1:])
+        if self.cfg.fine_stride == 2:
+            return self.fine(stem, depth2_b1hw, decoded, scale_intrinsics(K_b44, 0.5), src_T_ref)
+        rgb = normalise_rgb(images_bv3hw.reshape(b * v, 3, h, w)).view(b, v, 3, h, w)
+        return self.fine(stem, depth2_b1hw, decoded, K_b44, src_T_ref, rgb)
 
     def _coarse(self, images_bv3hw, K_b44, world_T_cam_bv44, prior_b1hw, prior_features):
         """Steps 1-4: (depths at strides 16 .. 2, the stride-2 decoder features, the matching

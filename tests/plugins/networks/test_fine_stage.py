@@ -123,3 +123,39 @@ def test_a_frozen_coarse_network_gives_gradient_only_to_the_fine_stage(batch):
         if id(p) not in fine:
             assert not got
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.fine.parameters())
+
+
+def test_a_full_size_stage_starts_as_the_upsampled_coarse_depth_and_its_residual_is_bounded():
+    """``full_size``: the output has the images' size; untrained it is the coarse depth
+    upsampled in log depth; a residual of any size moves the depth at most one step."""
+    torch.manual_seed(0)
+    stage = FineStage(stem_channels=5, decoder_channels=6, hypotheses=6, spacing=0.03, full_size=True,
+                      residual=True, sources=1).eval()
+    images = torch.rand(1, 3, 3, 16, 24)          # 2 sources given, the stage matches against 1
+    stem, decoded = torch.rand(1, 3, 5, 8, 12), torch.rand(1, 6, 8, 12)
+    coarse = torch.rand(1, 1, 8, 12) + 1.0
+    K = torch.eye(4)[None]
+    K[0, 0, 0] = K[0, 1, 1] = 20.0
+    K[0, 0, 2], K[0, 1, 2] = 11.5, 7.5
+    src_T_ref = torch.eye(4).repeat(1, 2, 1, 1)
+    src_T_ref[0, :, 0, 3] = 0.1
+    upsampled = torch.nn.functional.interpolate(coarse.log(), size=(16, 24), mode="bilinear",
+                                                align_corners=False).exp()
+    with torch.no_grad():
+        out = stage(stem, coarse, decoded, K, src_T_ref, images)
+        assert out.shape == (1, 1, 16, 24) and torch.allclose(out, upsampled, atol=1e-5)
+        assert stage.cost(stem, upsampled, K, src_T_ref, images).shape == (1, 12, 16, 24)
+        stage.refine[-1].bias.fill_(50.0)      # every logit huge: softmax flat, residual tanh -> 1
+        out = stage(stem, coarse, decoded, K, src_T_ref, images)
+    step = torch.log(out / upsampled)
+    assert torch.allclose(step, torch.full_like(step, 0.03), atol=1e-4)   # expectation 0, residual +1 step
+
+
+def test_a_full_size_fine_stage_gives_the_network_a_full_size_depth(batch):
+    net = MVSNet(small_mvs(fine_hypotheses=4, fine_stride=1, fine_residual=True, fine_sources=2)).eval()
+    with torch.no_grad():
+        out = net(batch["images"], batch["K"], batch["world_T_cam"])
+    assert out.depths[-1].shape[-2:] == batch["images"].shape[-2:]
+    assert out.depths[-2].shape[-1] * 2 == out.depths[-1].shape[-1]
+    with pytest.raises(ValueError, match="fine_stride"):
+        MVSNet(small_mvs(fine_hypotheses=4, fine_stride=4))
