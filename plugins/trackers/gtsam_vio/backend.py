@@ -58,6 +58,9 @@ class BackendConfig:
     views (0: none)."""
     extra_iterations: int = 1
     """Extra iSAM2 iterations after each keyframe update."""
+    factorization: str = "cholesky"
+    """iSAM2's linear solver: "cholesky" or "qr" (slower, robust to nearly indeterminate
+    systems such as landmarks seen with little parallax)."""
     relinearize_threshold: float = 0.05
     """iSAM2 relinearisation threshold."""
     zero_velocity_sigma: float = 0.005
@@ -139,6 +142,9 @@ class Backend:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
         params.relinearizeSkip = 1
+        if self.cfg.factorization not in ("cholesky", "qr"):
+            raise ValueError(f"backend.factorization={self.cfg.factorization!r}; choose cholesky or qr")
+        params.setFactorization(self.cfg.factorization.upper())
         params.findUnusedFactorSlots = True   # reuse the slots of removed and marginalised factors: bounded memory
         self.smoother = gtsam.IncrementalFixedLagSmoother(float(max(1, self.cfg.window - 1)), params)
         self.seq = -1                     # sequence number of the newest keyframe

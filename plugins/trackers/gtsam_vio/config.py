@@ -157,6 +157,14 @@ class GtsamVioConfig:
     """Fewer landmarks tracked in a frame: it is reported ok=False (IMU only)."""
     max_visual_loss_s: float = 2.0
     """Re-initialise after this long without enough landmarks."""
+    warm_restart: bool = True
+    """After a GTSAM failure while tracking (a nearly indeterminate system), restart the window
+    from the last keyframe's state carried to the frame by the IMU (the map's frame and scale
+    kept, tracking goes on at once) instead of a new start from structure from motion. (After
+    a visual loss the carried state has run on the IMU alone for ``max_visual_loss_s``: there
+    a warm restart carried a wrong state on the shared handheld recording, so it re-initialises.)"""
+    warm_restart_velocity_sigma: float = 0.1
+    """m/s: the restarted window's velocity prior (the carried velocity's uncertainty)."""
     max_speed_mps: float = 6.0
     max_gyro_bias: float = 0.3
     max_accel_bias: float = 1.5

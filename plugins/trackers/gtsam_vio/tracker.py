@@ -31,7 +31,9 @@ Per frame:
 Failures (too few tracked landmarks for longer than ``max_visual_loss_s``, speed or biases
 beyond their bounds, a GTSAM exception, a timestamp gap, an IMU gap longer than
 ``max_imu_gap_s``) reset the backend and re-initialise; the new estimate is anchored at the
-last pose, and the frames until then are ``ok=False``. Nothing raises during tracking except
+last pose, and the frames until then are ``ok=False``. After a GTSAM exception while
+tracking, ``warm_restart`` instead starts a new window at once from the last keyframe's state
+carried to the frame by the IMU (counted in ``warm_restarts``). Nothing raises during tracking except
 a missing IMU (``gtsam_vio`` on a dataset without one: use ``gtsam_vo``).
 
 ``counts`` holds the state counts (``initialised_at_frame``, ``reinitialisations``,
@@ -89,7 +91,7 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
                        "timestamp_gaps": 0, "timestamp_backwards": 0, "imu_gaps": 0,
                        "bad_imu_samples": 0, "frames_without_imu": 0, "bad_images": 0,
                        "bad_calibration": 0, "static_initialisations": 0, "moving_initialisations": 0,
-                       "init_attempts": 0, "init_sfm_failures": 0, "recovered_frames": 0}
+                       "init_attempts": 0, "init_sfm_failures": 0, "recovered_frames": 0, "warm_restarts": 0}
         self.timing_ms = {"backend": [], "frontend": [], "initialisation": []}
         self.disabled = False
         self.initialised = False
@@ -223,8 +225,11 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
             raise
         except Exception as exc:  # GTSAM / OpenCV numerical failures: reset, keep the run alive
             self.counts["backend_failures"] += 1
-            log.warning("tracker=%s: frame %d: %s: %s; re-initialising", self.name, frame.index,
-                        type(exc).__name__, str(exc).splitlines()[0] if str(exc) else "")
+            first_line = next((line.strip() for line in str(exc).splitlines() if line.strip()), "")
+            log.warning("tracker=%s: frame %d: %s: %s", self.name, frame.index, type(exc).__name__, first_line)
+            restarted = self._warm_restart(frame, t, "a backend failure")
+            if restarted is not None:
+                return restarted
             self._lose("exception")
             return self._not_ok(frame)
 
@@ -262,6 +267,54 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
             self.counts["frames_not_ok"] += 1
         return TrackingResult(frame.index, frame.timestamp_ns, pose.copy(), ok=ok, keyframe=keyframe)
 
+    def _warm_restart(self, frame: Frame, t: int, why: str) -> TrackingResult | None:
+        """A new window at frame ``frame`` (IMU time ``t``) from the last keyframe's state
+        carried there by the IMU, with priors around it, and the old window's landmarks this
+        frame tracks at their last estimates (their weak priors and this view); None when ``warm_restart`` is off, the
+        tracker is visual-only or not tracking, or the carried state is not plausible."""
+        from .backend import State
+
+        cfg = self.config
+        tracks = getattr(self, "frame_tracks", None)
+        if not (cfg.warm_restart and self.inertial and self.initialised and self.kf_state is not None
+                and tracks is not None):
+            return None
+        try:
+            world_T_body, velocity = self._predict(t)
+        except Exception:       # the preintegration itself failed: a full re-initialisation
+            return None
+        if not (np.isfinite(world_T_body).all() and np.isfinite(velocity).all()) or \
+                np.linalg.norm(velocity) > cfg.max_speed_mps:
+            return None
+        bias = self.kf_state.bias
+        carried = {}              # the window's landmarks seen in this frame, at their last estimates
+        for tid, uv in zip(tracks.ids.tolist(), tracks.uv):
+            if self.backend.has_landmark(tid):
+                try:
+                    point = self.backend.landmark(tid)
+                except RuntimeError:   # queued in the update that failed: not in the estimate
+                    continue
+                if np.isfinite(point).all():
+                    carried[tid] = (point, uv)
+        self._reset_estimate()
+        self.counts["warm_restarts"] += 1
+        log.warning("tracker=%s: warm restart at frame %d after %s (the last state carried by the IMU; the map's "
+                    "frame and scale kept)", self.name, frame.index, why)
+        kf = KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy())
+        self.next_kf += 1
+        self.backend.add_keyframe(kf.kf_id, State(world_T_body, velocity, bias),
+                                  prior={"pose": np.array([0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3]),
+                                         "velocity": cfg.warm_restart_velocity_sigma, "bias": (0.1, 0.002)})
+        if carried:
+            self.backend.add_landmarks({tid: (point, {kf.kf_id: uv}) for tid, (point, uv) in carried.items()})
+        try:
+            self.backend.update()
+        except RuntimeError:     # the restarted window failed too: a full re-initialisation
+            self.backend.reset()
+            return None
+        self.refinements = len(cfg.refine_after_s)   # the scale is carried over: no deferral, no refinement
+        return self._start_tracking(frame, t, kf, tracks)
+
     def _lose(self, why: str) -> None:
         if self.initialised:
             self.counts["reinitialisations"] += 1
@@ -284,6 +337,7 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
         t0 = time.perf_counter()
         prev_R_cur = self._cam_rotation(prev_t, t) if prev_t is not None else None
         tracks = self.frontend.process(frame.image, prev_R_cur)
+        self.frame_tracks = tracks            # for a warm restart after a failure in this frame
         self.timing_ms["frontend"].append((time.perf_counter() - t0) * 1e3)
         self._update_still(tracks, t, prev_t)
         if not self.initialised:

@@ -187,3 +187,53 @@ def test_keyframes_posed_without_landmarks_stay_out_of_the_map():
     assert any(r.keyframe is not None for r in results[:45])
     assert all(r.keyframe is None for r in results[45:])          # IMU-only keyframes are not mapped
     assert max(kmap.get(i).frame_index for i in kmap.ids()) < 45
+
+
+def _failing_once(tracker, after_updates: int):
+    """Make the tracker's backend raise GTSAM's (multi-line, blank-first-line) error once, at its
+    ``after_updates``-th update after the start."""
+    backend, calls = tracker.backend, {"n": 0}
+    update = backend.update
+
+    def flaky(*args, **kwargs):
+        if tracker.initialised:
+            calls["n"] += 1
+            if calls["n"] == after_updates:
+                raise RuntimeError("\nIndeterminate linear system detected while working near variable\n"
+                                   "7782220156096218824 (Symbol: l1736).\n")
+        return update(*args, **kwargs)
+
+    backend.update = flaky
+
+
+@pytest.mark.parametrize("warm", [True, False])
+def test_a_backend_failure_while_tracking_restarts_warm_and_keeps_the_trajectory(warm, caplog):
+    """A GTSAM failure mid-run: with ``warm_restart`` the next window starts at that frame from
+    the carried state (no frame lost, the trajectory continuous); without, the tracker
+    re-initialises and frames are lost. The warning names the error's first non-empty line."""
+    from smapkit.core.types import per_frame
+    from smapkit.evaluation.trajectory import ate
+
+    frames, _ = small_sequence()
+    tracker = GtsamVioTracker(dataclasses.replace(SHORT_INIT, warm_restart=warm))
+    _, ds = small_sequence()
+    tracker.start(ds.rig, KeyframeMap())
+    _failing_once(tracker, 6)
+    with caplog.at_level("WARNING"):
+        results = [tracker.track(f) for f in frames]
+    tracker.finish()
+    stats = tracker.stats()
+    assert stats["backend_failures"] == 1
+    assert "RuntimeError: Indeterminate linear system detected" in caplog.text
+    final = per_frame(results)
+    ok = np.array([r.ok for r in final])
+    first = int(np.argmax(ok))
+    if not warm:
+        assert stats["reinitialisations"] == 1 and stats["warm_restarts"] == 0 and not ok[first:].all()
+        return
+    assert stats["warm_restarts"] == 1 and stats["reinitialisations"] == 0
+    assert ok[first:].all(), f"{int((~ok[first:]).sum())} frames lost after the start"
+    ts = np.array([r.timestamp_ns for r in final])[first:]
+    est = np.stack([r.world_T_cam for r in final])[first:]
+    gt = np.stack([f.gt_world_T_cam for f in frames])[first:]
+    assert ate(ts, est, ts, gt, align="se3")["ate_rmse_m"] < 0.05
