@@ -314,6 +314,23 @@ def test_the_real_split_trains_on_early_frames_and_scores_later_ones(tmp_path):
     assert "frames 90-end" in (tmp_path / "real_split_quick.md").read_text()
 
 
+@pytest.mark.skipif(not SHARED_HOLOLENS.is_dir(), reason="../shared/data is absent")
+def test_the_self_taught_real_split_adapts_on_early_frames_with_and_without_pseudo_labels(tmp_path):
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "real_split.py"), "--quick", "--levers", "self",
+                           "--work", str(tmp_path / "work"), "--out", str(tmp_path)], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    result = json.loads((tmp_path / "real_split_self_quick.json").read_text())
+    runs = result["adaptation_runs"]
+    assert [r["status"] for r in runs] == ["ok", "ok"]
+    assert all("dataset.start=90" not in r["overrides"] for r in runs)
+    assert ["adapt.w_pseudo=1.0" in r["overrides"] for r in runs] == [False, True]
+    assert [r["status"] for r in result["rows"]] == ["ok"] * 5
+    taught = [r for r in result["rows"] if "self-taught" in r["row"]]
+    assert len(taught) == 2 and all("dataset.start=90" in r["overrides"] for r in taught)
+    assert [f"mvs.weights={Path(r['run_dir']) / 'adapted.pt'}" in t["overrides"] for r, t in zip(runs, taught)] == [True, True]
+
+
 def test_learning_curve_adds_the_budget_before_the_run(monkeypatch):
     """Each validation's CPU-hours are the summed step seconds up to it (times the threads)
     plus the offset; steps and samples are cumulative too."""

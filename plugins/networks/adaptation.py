@@ -9,7 +9,10 @@ sparse points, never dense depth. The loss uses only those:
   where an unwarped source already matches better (no parallax, static camera) are masked;
 - the tracker's sparse points: ``|log D - log z|`` at the pixels they project to (metric
   scale, which the photometric term alone cannot fix);
-- edge-aware smoothness of the mean-normalised inverse depth (small weight).
+- edge-aware smoothness of the mean-normalised inverse depth (small weight);
+- with ``w_pseudo`` > 0, pseudo-labels: ``|log D - log P|`` where the photometric check
+  (``refine=sweep``'s plane sweep around the network's own depth, before adapting) confirmed a
+  depth ``P`` (the classical sweep teaches where it is sure; issue 24, lever 4).
 
 The completion network is kept frozen by default (its prior and features are computed once
 per window); batch-norm statistics stay frozen (one window per step).
@@ -44,6 +47,8 @@ class AdaptOptions:
     w_photo: float = 1.0
     w_sparse: float = 0.5
     w_smooth: float = 1e-3
+    w_pseudo: float = 0.0
+    """Weight of the pseudo-labels from the photometric check's confirmed pixels (0: none)."""
     finetune_completion: bool = False
     seed: int = 0
     log_every: int = 20
@@ -83,10 +88,10 @@ def warp_into_reference(src_b3hw: torch.Tensor, depth_b1hw: torch.Tensor, K_b44:
 
 def self_supervised_loss(depth_b1hw: torch.Tensor, images_bv3hw: torch.Tensor, K_b44: torch.Tensor,
                          world_T_cam_bv44: torch.Tensor, sparse_b1hw: torch.Tensor,
-                         options: AdaptOptions) -> dict[str, torch.Tensor]:
+                         options: AdaptOptions, pseudo_b1hw: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The adaptation loss of a predicted reference depth. ``images`` at the depth's size,
-    ``K_b44`` at that size, poses camera-to-world relative to the reference, ``sparse`` metres
-    (0 = none) at that size."""
+    ``K_b44`` at that size, poses camera-to-world relative to the reference, ``sparse`` and
+    ``pseudo`` (the check's confirmed depth) metres (0 = none) at that size."""
     ref = images_bv3hw[:, 0]
     cam_T_world = torch.linalg.inv(world_T_cam_bv44)
     errors, identity = [], []
@@ -108,8 +113,15 @@ def self_supervised_loss(depth_b1hw: torch.Tensor, images_bv3hw: torch.Tensor, K
     gy = (disp[..., 1:, :] - disp[..., :-1, :]).abs() * torch.exp(-(ref[..., 1:, :] - ref[..., :-1, :]).abs().mean(1, True))
     smooth = gx.mean() + gy.mean()
     loss = options.w_photo * photo + options.w_sparse * sparse + options.w_smooth * smooth
-    return {"loss": loss, "photometric": photo.detach(), "sparse": sparse.detach(), "smooth": smooth.detach(),
-            "masked_share": mask.float().mean().detach()}
+    out = {"photometric": photo.detach(), "sparse": sparse.detach(), "smooth": smooth.detach(),
+           "masked_share": mask.float().mean().detach()}
+    if pseudo_b1hw is not None:
+        has_label = pseudo_b1hw > 0
+        pseudo = ((depth_b1hw.clamp(min=1e-3).log() - pseudo_b1hw.clamp(min=1e-3).log()).abs() * has_label).sum() \
+            / has_label.sum().clamp(min=1)
+        loss = loss + options.w_pseudo * pseudo
+        out["pseudo"] = pseudo.detach()
+    return {"loss": loss, **out}
 
 
 @dataclass
@@ -120,10 +132,13 @@ class _Sample:
     sparse: torch.Tensor        # (1, 1, H, W)
     images_half: torch.Tensor   # (1, V, 3, H/2, W/2): the loss runs at the MVS output's size
     sparse_half: torch.Tensor   # (1, 1, H/2, W/2)
+    pseudo_half: torch.Tensor | None = None   # (1, 1, H/2, W/2): the check's confirmed depth, 0 = none
 
 
-def window_sample(window: KeyframeWindow, height: int, width: int, max_sources: int) -> _Sample:
-    """Tensors of one window at the working size; sparse depth from the tracker's landmarks."""
+def window_sample(window: KeyframeWindow, height: int, width: int, max_sources: int,
+                  pseudo: np.ndarray | None = None) -> _Sample:
+    """Tensors of one window at the working size; sparse depth from the tracker's landmarks;
+    ``pseudo`` an HxW pseudo-label of the reference at its camera's size (0 = none)."""
     ref = window.reference
     views = (ref,) + tuple(window.sources)[:max_sources]
     h, w = working_size(ref.camera, height, width)
@@ -132,8 +147,11 @@ def window_sample(window: KeyframeWindow, height: int, width: int, max_sources: 
     rel = (torch.linalg.inv(poses[:1]) @ poses).float()[None]
     sparse = resize_sparse_depth(sparse_depth_map(ref.observations, ref.camera), h, w)
     half = F.interpolate(images.flatten(0, 1), size=(h // 2, w // 2), mode="area").view(1, len(views), 3, h // 2, w // 2)
+    labels = None
+    if pseudo is not None:
+        labels = torch.from_numpy(resize_sparse_depth(np.asarray(pseudo, np.float32), h // 2, w // 2))[None, None]
     return _Sample(images, K_tensor(ref.camera, h, w)[None], rel, torch.from_numpy(sparse)[None, None], half,
-                   torch.from_numpy(resize_sparse_depth(sparse, h // 2, w // 2))[None, None])
+                   torch.from_numpy(resize_sparse_depth(sparse, h // 2, w // 2))[None, None], labels)
 
 
 def _completion_prior(completion, sample: _Sample, device) -> tuple:
@@ -152,8 +170,9 @@ def _sample_loss(completion, mvs, sample: _Sample, options: AdaptOptions, device
     if depth.shape[-2:] != small.shape[-2:]:
         raise ValueError(f"adaptation: the MVS network predicts {tuple(depth.shape[-2:])}, expected half the "
                          f"working size {tuple(small.shape[-2:])}")
+    pseudo = None if sample.pseudo_half is None or options.w_pseudo <= 0 else sample.pseudo_half.to(device)
     return self_supervised_loss(depth, small, scale_intrinsics(K, small.shape[-1] / images.shape[-1]), poses,
-                                sparse_small, options)
+                                sparse_small, options, pseudo)
 
 
 def mean_loss(completion, mvs, samples: list[_Sample], options: AdaptOptions, device) -> dict[str, float]:
@@ -169,13 +188,18 @@ def mean_loss(completion, mvs, samples: list[_Sample], options: AdaptOptions, de
 
 
 def adapt_networks(completion: torch.nn.Module, mvs: torch.nn.Module, windows: list[KeyframeWindow],
-                   height: int, width: int, options: AdaptOptions, device: torch.device) -> dict:
+                   height: int, width: int, options: AdaptOptions, device: torch.device,
+                   pseudo: list[np.ndarray] | None = None) -> dict:
     """Fine-tune ``mvs`` (and ``completion`` with ``options.finetune_completion``) in place on
-    ``windows``. Returns ``{"before": terms, "after": terms, "history": [...]}``: the loss
+    ``windows``; ``pseudo`` one pseudo-label per window (HxW metres, 0 = none) for
+    ``options.w_pseudo``. Returns ``{"before": terms, "after": terms, "history": [...]}``: the loss
     over all windows before and after, and the logged steps."""
     if not windows:
         raise ValueError("adaptation needs at least one keyframe window with sources")
-    samples = [window_sample(w, height, width, options.max_sources) for w in windows]
+    if options.w_pseudo > 0 and (pseudo is None or len(pseudo) != len(windows)):
+        raise ValueError("adaptation: w_pseudo > 0 needs one pseudo-label per window")
+    samples = [window_sample(w, height, width, options.max_sources, None if pseudo is None else pseudo[i])
+               for i, w in enumerate(windows)]
     before = mean_loss(completion, mvs, samples, options, device)
     params = list(mvs.parameters()) + (list(completion.parameters()) if options.finetune_completion else [])
     opt = torch.optim.Adam(params, lr=options.lr)  # both stay in eval mode (set by mean_loss):

@@ -24,6 +24,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from smapkit.core.devices import resolve_device
+from smapkit.core.geometry import sparse_depth_map
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import DepthCompleter, MVSNet, PluginSpec
 from smapkit.core.types import DepthPrediction, DepthPrior, KeyframeWindow, PinholeCamera
@@ -159,6 +160,26 @@ class _NetworkMVS(MVSNet):
             raise SmapkitError(f"mvs={self.name}: {exc}") from None
 
     def predict(self, window: KeyframeWindow, prior: DepthPrior | None = None) -> DepthPrediction:
+        depth = self.network_depth(window, prior)
+        if self.config.refine == "none":
+            return DepthPrediction(depth=depth)
+        checked = self.checked(window, depth)
+        if self.config.refine_keep:
+            confirmed = checked.depth > 0
+            return DepthPrediction(depth=np.where(confirmed, checked.depth, depth).astype(np.float32),
+                                   confidence=np.where(confirmed, checked.confidence,
+                                                       np.float32(self.config.unconfirmed_confidence)))
+        return checked
+
+    def checked(self, window: KeyframeWindow, depth: np.ndarray) -> DepthPrediction:
+        """The photometric check (``sweep``) of ``depth`` (HxW metres of the reference): depth 0
+        where it does not confirm it."""
+        ref = window.reference
+        h, w = working_size(ref.camera, self.config.height, self.config.width)
+        return self._check(w, h).predict(window, DepthPrior(depth=depth))
+
+    def network_depth(self, window: KeyframeWindow, prior: DepthPrior | None = None) -> np.ndarray:
+        """The network's dense depth of the window's reference, HxW float32 metres."""
         ref = window.reference
         sources = tuple(window.sources)[: self.config.max_sources]
         if not sources:
@@ -178,16 +199,7 @@ class _NetworkMVS(MVSNet):
         prior_t, feats = self._prior(prior, ref, h, w)
         with torch.no_grad():
             out = self.fast(images, K, rel.float()[None].to(self.device), prior_t, feats)
-        depth = upsample_depth(out.depth_b1hw, ref.camera.height, ref.camera.width)
-        if self.config.refine == "none":
-            return DepthPrediction(depth=depth)
-        checked = self._check(w, h).predict(window, DepthPrior(depth=depth))   # the photometric check
-        if self.config.refine_keep:
-            confirmed = checked.depth > 0
-            return DepthPrediction(depth=np.where(confirmed, checked.depth, depth).astype(np.float32),
-                                   confidence=np.where(confirmed, checked.confidence,
-                                                       np.float32(self.config.unconfirmed_confidence)))
-        return checked
+        return upsample_depth(out.depth_b1hw, ref.camera.height, ref.camera.width)
 
     def _prior(self, prior, ref, h, w):
         return None, None
@@ -214,6 +226,14 @@ class SpaMVS(_NetworkMVS):
     def __init__(self, config: SpaMVSConfig | None = None) -> None:
         super().__init__(config or SpaMVSConfig())
 
+    def pseudo_label(self, window: KeyframeWindow, completer: DepthCompleter) -> np.ndarray:
+        """Adaptation's pseudo-label of a window (``adapt.w_pseudo``): the network's depth where
+        the photometric check confirms it (HxW metres, 0 elsewhere), from the weights as they
+        are before adapting."""
+        ref = window.reference
+        prior = completer.complete(ref.image, sparse_depth_map(ref.observations, ref.camera), ref.camera)
+        return self.checked(window, self.network_depth(window, prior)).depth
+
     def adapt(self, windows: list[KeyframeWindow], completer: DepthCompleter, options: dict[str, str],
               out_path: Path) -> dict:
         """Self-supervised fine-tuning on a recording's windows (``python -m smapkit.adapt``);
@@ -232,8 +252,9 @@ class SpaMVS(_NetworkMVS):
                                                        OmegaConf.from_dotlist([f"{k}={v}" for k, v in options.items()])))
         except OmegaConfBaseException as exc:
             raise SmapkitError(f"adaptation options: {str(exc).splitlines()[0]}") from None
+        pseudo = [self.pseudo_label(w, completer) for w in windows] if opts.w_pseudo > 0 else None
         result = adapt_networks(completer.net, self.net, windows, self.config.height, self.config.width,
-                                opts, self.device)
+                                opts, self.device, pseudo)
         completer.fast, self.fast = folded_for_inference(completer.net), folded_for_inference(self.net)
         save_weights(out_path, {"completion": completer.net, "mvs": self.net},
                      {"adapted": {"options": dataclasses.asdict(opts), "windows": len(windows),

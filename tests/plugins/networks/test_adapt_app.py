@@ -2,13 +2,17 @@
 from __future__ import annotations
 
 import json
+import tempfile
+from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from smapkit import adapt
 from smapkit.mapping.config import compose_config
 from smapkit.core.errors import SmapkitError
+from smapkit.core.geometry import sparse_depth_map
 from smapkit.mapping.runner import run
 from smapkit_plugins.networks.checkpoint import read_weights, save_weights
 from smapkit_plugins.networks.completion import CompletionNet
@@ -86,3 +90,22 @@ def test_unknown_adaptation_option_is_one_line(small_weights, capsys, tmp_path):
     assert adapt.main([*_run_args(small_weights), "adapt.stepz=3", f"adapt.out={tmp_path}"]) == 2
     err = capsys.readouterr().err.strip()
     assert "adapt.stepz" in err and len(err.splitlines()) == 1
+
+
+def test_pseudo_labels_are_the_checks_confirmed_depth_of_the_network(small_weights):
+    """``SpaMVS.pseudo_label``: the network's depth where the photometric check confirms it,
+    0 elsewhere; ``adapt.w_pseudo`` trains on it (its term is in the report)."""
+    from smapkit.mapping.runner import build_stage
+
+    cfg = compose_config([*_run_args(small_weights), "mvs.refine=sweep"])
+    _, mvs = build_stage(cfg, "mvs")
+    _, completer = build_stage(cfg, "completer")
+    windows = adapt.collect_windows(compose_config(_run_args(small_weights)))
+    window = windows[len(windows) // 2]
+    label = mvs.pseudo_label(window, completer)
+    assert label.shape == (96, 128) and 0.001 < (label > 0).mean() < 1.0   # untrained: a few pixels confirmed, not all
+    assert label.dtype == np.float32 and np.array_equal(label, mvs.predict(window, completer.complete(
+        window.reference.image, sparse_depth_map(window.reference.observations, window.reference.camera),
+        window.reference.camera)).depth)
+    result = mvs.adapt(windows[:3], completer, {"steps": "2", "w_pseudo": "1.0"}, Path(tempfile.mkdtemp()) / "a.pt")
+    assert "pseudo" in result["before"] and "pseudo" in result["after"]

@@ -43,6 +43,22 @@ def test_sparse_term_is_zero_where_depth_matches_the_points(batch):
                                 AdaptOptions())["sparse"] > 0.15
 
 
+def test_pseudo_labels_pull_the_depth_to_the_confirmed_pixels_only(batch):
+    """``w_pseudo``: zero where the depth equals the labels, the log error where it does not,
+    and pixels without a label (0) add nothing."""
+    gt = batch["depth"][:, 0].clamp(min=0.5)
+    labels = torch.where(torch.rand_like(gt) < 0.3, gt, torch.zeros_like(gt))
+    args = (batch["images"], batch["K"], batch["world_T_cam"], torch.zeros_like(gt))
+    opts = AdaptOptions(w_pseudo=1.0)
+    assert self_supervised_loss(gt, *args, opts, labels)["pseudo"] < 1e-6
+    off = self_supervised_loss(gt * 1.2, *args, opts, labels)
+    assert off["pseudo"] == pytest.approx(np.log(1.2), rel=1e-4)
+    unlabelled = torch.where(labels > 0, gt, gt * 3.0)                 # wrong only where there is no label
+    assert self_supervised_loss(unlabelled, *args, opts, labels)["pseudo"] < 1e-6
+    without = self_supervised_loss(gt * 1.2, *args, AdaptOptions(w_pseudo=0.0))
+    assert "pseudo" not in without and off["loss"] == pytest.approx(float(without["loss"]) + np.log(1.2), rel=1e-4)
+
+
 @pytest.fixture(scope="module")
 def windows():
     """The small sequence's keyframe windows in time order (as a mapping run makes them)."""
@@ -87,3 +103,12 @@ def test_adaptation_improves_depth_on_later_frames_it_did_not_see(windows):
     assert [h["step"] for h in result["history"]] == [1, 5, 10, 15]
     # measured held-out AbsRel 0.696 -> 0.224 (x0.32; 0.620 -> 0.184 with init seed 1); limit x0.6
     assert after < 0.6 * before, (before, after)
+
+
+def test_adapting_with_pseudo_labels_needs_one_per_window(windows):
+    completion = CompletionNet(SMALL_COMPLETION)
+    mvs = MVSNet(small_mvs(volume="prior", fuse="decoder", prior_residual=True,
+                           prior_feature_channels=completion.feature_channels))
+    with pytest.raises(ValueError, match="pseudo-label per window"):
+        adapt_networks(completion, mvs, [without_ground_truth(w) for w in windows[:2]], 64, 96,
+                       AdaptOptions(steps=1, w_pseudo=1.0), torch.device("cpu"), pseudo=[np.zeros((120, 160))])
