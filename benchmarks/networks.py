@@ -5,7 +5,8 @@ For the working resolution (default 256x192, 7 sources) it times, side by side i
 features), completion + ``spa`` together (as the plugins run them, BatchNorm folded into the
 convolutions, and unfolded beside it) (the paper's 138 ms on an RTX 3070 at 512x384;
 the CPU target here is 150 ms), plane sweep as the classical peer, the photometric check that
-``mvs=spa_checked`` adds (its band sweep), and one training step of
+``mvs=spa_checked`` adds (its band sweep), SPA with the full-size fine stage of
+``+model=spa_fine_full`` (issue 24, lever 1), and one training step of
 each stage (batch 4, 3 training sources, as the CPU runs train). Parameter counts too.
 Networks are built with freshly initialised weights (speed does not depend on them).
 
@@ -39,6 +40,17 @@ def _params(module: torch.nn.Module) -> int:
     return int(sum(p.numel() for p in module.parameters()))
 
 
+FINE_ROW = "completer=spa + mvs=spa with the full-size fine stage (+model=spa_fine_full)"
+
+
+def fine_stage_settings() -> dict:
+    """The ``MVSNetConfig`` fields that ``conf/model/spa_fine_full.yaml`` sets (the fine stage)."""
+    import yaml
+
+    preset = yaml.safe_load((Path(__file__).resolve().parents[1] / "conf" / "model" / "spa_fine_full.yaml").read_text())
+    return {k: v for k, v in preset.items() if k.startswith("fine_")}
+
+
 def run(height: int, width: int, sources: int, repeats: int, device: str) -> dict:
     from smapkit_plugins.networks.blocks import folded_for_inference
     from smapkit_plugins.networks.completion import CompletionNet
@@ -52,9 +64,10 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     torch.manual_seed(0)
     completion = CompletionNet().eval().to(dev)
     chans = completion.feature_channels
+    spa = dict(volume="prior", fuse="decoder", prior_residual=True, prior_feature_channels=chans)
     nets = {"simplerecon": MVSNet(MVSNetConfig()).eval().to(dev),
-            "spa": MVSNet(MVSNetConfig(volume="prior", fuse="decoder", prior_residual=True,
-                                       prior_feature_channels=chans)).eval().to(dev)}
+            "spa": MVSNet(MVSNetConfig(**spa)).eval().to(dev)}
+    fine = MVSNet(MVSNetConfig(**spa, **fine_stage_settings())).eval().to(dev)
     v = 1 + sources
     images = torch.rand(1, v, 3, height, width, device=dev)
     K = torch.eye(4, device=dev)[None]
@@ -69,6 +82,7 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     # the plugins run copies with BatchNorm folded into the convolutions; the unfolded pair is the peer
     fast_completion = folded_for_inference(completion)
     fast = {name: folded_for_inference(net) for name, net in nets.items()}
+    fast_fine = folded_for_inference(fine)
     with torch.no_grad():
         prior = fast_completion(images[:, 0], sparse)
         rows["completer=spa"] = _time(lambda: fast_completion(images[:, 0], sparse), repeats)
@@ -81,6 +95,7 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
         rows["completer=spa + mvs=spa"] = _time(both, repeats)
         rows["completer=spa + mvs=spa, BatchNorm not folded"] = _time(
             lambda: both(completion, nets["spa"]), repeats)
+        rows[FINE_ROW] = _time(lambda: both(fast_completion, fast_fine), repeats)
     # plane sweep through its plugin, on keyframes of the same size (CPU reference peer)
     cam = PinholeCamera(width, height, 0.61 * width, 0.61 * width, (width - 1) / 2, (height - 1) / 2)
     rng = np.random.default_rng(0)
@@ -126,7 +141,7 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
         r["steps_per_s"] = round(1e3 / r["median_ms"], 3)
     return {"inference": rows, "training_batch4": train_rows,
             "parameters": {"completion": _params(completion), "simplerecon": _params(nets["simplerecon"]),
-                           "spa": _params(nets["spa"])}}
+                           "spa": _params(nets["spa"]), "spa fine stage (full size)": _params(fine.fine)}}
 
 
 def markdown(res: dict) -> str:
@@ -143,7 +158,9 @@ def markdown(res: dict) -> str:
     check = res["inference"]["photometric check of mvs=spa_checked (band sweep)"]["median_ms"]
     lines += ["", f"Target: completion + SPA at most 150 ms per keyframe on this CPU: "
               f"{'met' if both <= 150 else 'NOT met'} ({both} ms). The default run's MVS "
-              f"(mvs=spa_checked) adds its photometric check: {round(both + check, 1)} ms in all.", "",
+              f"(mvs=spa_checked) adds its photometric check: {round(both + check, 1)} ms in all. "
+              f"With the full-size fine stage: {res['inference'][FINE_ROW]['median_ms']} ms (issue 24's target "
+              "for completion + MVS, fine stage included: 200 ms).", "",
               "| training step (batch 4, 3 sources) | median ms | steps/s |", "|---|---|---|"]
     for k, r in res["training_batch4"].items():
         lines.append(f"| {k} | {r['median_ms']} | {r['steps_per_s']} |")
