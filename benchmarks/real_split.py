@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--levers", choices=("supervised", "self"), default="supervised",
                    help="supervised: smapkit.train on sensor depth; self: smapkit.adapt without it")
+    p.add_argument("--name", default="", help="results name (default real_split[_self][_quick])")
     p.add_argument("--quick", action="store_true", help="test mode: 2 steps, 12 scored frames")
     a = p.parse_args(argv)
     if not (a.data / "images").is_dir():
@@ -115,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
              "table's protocol (ground-truth poses, simulated sparse points, `completer=spa`); mesh at 5 cm "
              "against a 1 cm fusion of those frames' sensor depth.", "",
              *markdown_table(["row"] + [c for _, _, c in COLUMNS], table)]
-    name = "real_split" + ("_self" if a.levers == "self" else "") + ("_quick" if a.quick else "")
+    name = a.name or "real_split" + ("_self" if a.levers == "self" else "") + ("_quick" if a.quick else "")
     write_results(a.out, name, result, "\n".join(lines))
     print(f"[real_split] wrote {a.out / (name + '.md')}")
     return 0 if all(r["status"] == "ok" for r in rows + adapted) else 1
