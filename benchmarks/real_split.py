@@ -18,7 +18,8 @@ sensor's depth instead (issue 24, lever 4): ``python -m smapkit.adapt`` on frame
 ``[0, train_frames)`` (``dataset.max_frames``; the tracker's poses and sparse points, no dense
 depth), once with the photometric and sparse terms alone and once adding pseudo-labels from the
 photometric check's confirmed pixels (``adapt.w_pseudo=1``; ``mvs=spa_checked``'s check, so
-the classical sweep teaches where it is sure); each adapted file is then scored as above.
+the classical sweep teaches where it is sure); each adapted file is then scored as above,
+with ``mvs=spa`` (the network alone) and with ``mvs=spa_checked`` (the default's depth).
 
 ``--quick`` is the test mode (a few steps and frames; its numbers mean nothing).
 """
@@ -97,6 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     verb = "fine-tuned" if a.levers == "supervised" else "self-taught"
     rows_spec += [(f"spa {verb} on frames 0-{a.train_frames - 1}, {name}",
                    ["mvs=spa", f"mvs.weights={path}", f"completer.weights={path}"]) for name, path in files.items()]
+    if a.levers == "self":   # the default's depth (the network and its check) with the self-taught files
+        rows_spec += [(f"spa + photometric check (mvs=spa_checked) {verb} on frames 0-{a.train_frames - 1}, {name}",
+                       ["mvs=spa_checked", f"mvs.weights={path}", f"completer.weights={path}"])
+                      for name, path in files.items()]
     rows = [run_row(label, a.data.name, base + extra, a.work / f"row{i}")
             for i, (label, extra) in enumerate(track(rows_spec, "real split rows"))]
     result = {**meta, "quick": a.quick, "levers": a.levers, "train_frames": a.train_frames, "steps": steps,

@@ -63,7 +63,8 @@ def test_mvs_tables_have_every_row_on_every_dataset(quick):
     depth, mesh = result["tables"]["mvs_depth"], result["tables"]["mvs_mesh"]
     assert depth["columns"][:4] == ["AbsDiff", "AbsRel", "SqRel", "RMSE"] and "F-score" in mesh["columns"]
     labels = ["planesweep", "prior alone (completer=interp)", "prior alone (completer=spa)", "simplerecon",
-              "spa (completer=spa mvs=spa)", "spa + photometric check (mvs=spa_checked, the default)",
+              "spa (completer=spa mvs=spa)", "spa + full-size fine stage (mvs=spa_fine)",
+              "spa + photometric check (mvs=spa_checked, the default)",
               "spa adapted (python -m smapkit.adapt, 5 steps)"]
     datasets = list(dict.fromkeys(r["dataset"] for r in depth["rows"]))
     assert datasets[0] == "synthetic seed 1001"
@@ -325,9 +326,10 @@ def test_the_self_taught_real_split_adapts_on_early_frames_with_and_without_pseu
     assert [r["status"] for r in runs] == ["ok", "ok"]
     assert all("dataset.start=90" not in r["overrides"] for r in runs)
     assert ["adapt.w_pseudo=1.0" in r["overrides"] for r in runs] == [False, True]
-    assert [r["status"] for r in result["rows"]] == ["ok"] * 5
-    taught = [r for r in result["rows"] if "self-taught" in r["row"]]
-    assert len(taught) == 2 and all("dataset.start=90" in r["overrides"] for r in taught)
+    assert [r["status"] for r in result["rows"]] == ["ok"] * 7
+    taught = [r for r in result["rows"] if "self-taught" in r["row"] and "mvs=spa" in r["overrides"]]
+    checked = [r for r in result["rows"] if "self-taught" in r["row"] and "mvs=spa_checked" in r["overrides"]]
+    assert len(taught) == len(checked) == 2 and all("dataset.start=90" in r["overrides"] for r in taught + checked)
     assert [f"mvs.weights={Path(r['run_dir']) / 'adapted.pt'}" in t["overrides"] for r, t in zip(runs, taught)] == [True, True]
 
 
