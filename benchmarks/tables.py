@@ -85,6 +85,8 @@ def mvs_rows(quick: bool) -> list[RowSpec]:
             RowSpec("prior_spa", "prior alone (completer=spa)", ["completer=spa", "mvs=prior", *comp], network=True),
             RowSpec("simplerecon", "simplerecon", ["completer=none", "mvs=simplerecon", *net], network=True),
             RowSpec("spa", "spa (completer=spa mvs=spa)", ["completer=spa", "mvs=spa", *comp, *net], network=True),
+            RowSpec("spa_fine", "spa + full-size fine stage (mvs=spa_fine)",
+                    ["completer=spa", "mvs=spa_fine", *comp, *net], network=True),
             RowSpec("spa_checked", "spa + photometric check (mvs=spa_checked, the default)",
                     ["completer=spa", "mvs=spa_checked", *comp, *net], network=True),
             RowSpec("spa_adapted", f"spa adapted (python -m smapkit.adapt, {adapt_steps} steps)",

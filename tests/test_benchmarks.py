@@ -19,7 +19,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLES = ROOT / "benchmarks" / "tables.py"
-SHIPPED = ("spa.pt", "simplerecon.pt")   # weights/ ships these (and weights/ablations/*.pt, benchmarks/ablation_weights.py)
+SHIPPED = ("spa.pt", "simplerecon.pt", "spa_fine_full.pt")   # weights/ ships these (and weights/ablations/*.pt, benchmarks/ablation_weights.py)
 
 
 def assert_ran(row: dict) -> None:
