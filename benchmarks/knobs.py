@@ -45,6 +45,8 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
                "mvs.unconfirmed_confidence=0.1"],
     "fill03": ["fuser=torch_tsdf", "fuser.confidence_weight=true", "mvs.refine_keep=true",
                "mvs.unconfirmed_confidence=0.03"],
+    # the check on the network with the full-size fine stage (issue 24, lever 1; weights/README.md)
+    "fine": ["mvs.weights=spa_fine_full.pt"],
 }
 COLUMNS = ("keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
            "realtime_factor", "mvs_ms", "latency_p95_s")
