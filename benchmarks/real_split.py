@@ -95,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         base.append("dataset.max_frames=12")
     rows_spec = [("planesweep", ["mvs=planesweep"]), ("spa (shipped)", ["mvs=spa"]),
                  ("spa + photometric check (shipped, mvs=spa_checked)", ["mvs=spa_checked"])]
+    if a.quick and a.levers == "self":   # the supervised quick run covers the shipped rows: keep CI lean
+        rows_spec = []
     verb = "fine-tuned" if a.levers == "supervised" else "self-taught"
     rows_spec += [(f"spa {verb} on frames 0-{a.train_frames - 1}, {name}",
                    ["mvs=spa", f"mvs.weights={path}", f"completer.weights={path}"]) for name, path in files.items()]

@@ -326,7 +326,7 @@ def test_the_self_taught_real_split_adapts_on_early_frames_with_and_without_pseu
     assert [r["status"] for r in runs] == ["ok", "ok"]
     assert all("dataset.start=90" not in r["overrides"] for r in runs)
     assert ["adapt.w_pseudo=1.0" in r["overrides"] for r in runs] == [False, True]
-    assert [r["status"] for r in result["rows"]] == ["ok"] * 7
+    assert [r["status"] for r in result["rows"]] == ["ok"] * 4     # quick: the self-taught rows only
     taught = [r for r in result["rows"] if "self-taught" in r["row"] and "mvs=spa" in r["overrides"]]
     checked = [r for r in result["rows"] if "self-taught" in r["row"] and "mvs=spa_checked" in r["overrides"]]
     assert len(taught) == len(checked) == 2 and all("dataset.start=90" in r["overrides"] for r in taught + checked)
