@@ -93,10 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     base = [*common, f"dataset.start={a.train_frames}"]
     if a.quick:
         base.append("dataset.max_frames=12")
-    rows_spec = [("planesweep", ["mvs=planesweep"]), ("spa (shipped)", ["mvs=spa"]),
-                 ("spa + photometric check (shipped, mvs=spa_checked)", ["mvs=spa_checked"])]
-    if a.quick and a.levers == "self":   # the supervised quick run covers the shipped rows: keep CI lean
-        rows_spec = []
+    shipped = [("planesweep", ["mvs=planesweep"]), ("spa (shipped)", ["mvs=spa"]),
+               ("spa + photometric check (shipped, mvs=spa_checked)", ["mvs=spa_checked"])]
+    # quick: the supervised quick run covers the shipped rows, the self-taught one skips them (a lean CI)
+    rows_spec = [] if a.quick and a.levers == "self" else shipped
     verb = "fine-tuned" if a.levers == "supervised" else "self-taught"
     rows_spec += [(f"spa {verb} on frames 0-{a.train_frames - 1}, {name}",
                    ["mvs=spa", f"mvs.weights={path}", f"completer.weights={path}"]) for name, path in files.items()]

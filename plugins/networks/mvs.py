@@ -201,24 +201,25 @@ class MVSNet(nn.Module):
         ``prior_features`` the completion decoder maps, finest first (strides 1 .. 16)."""
         frozen = self.fine is not None and self.freeze_coarse
         with torch.no_grad() if frozen else contextlib.nullcontext():
-            depths, decoded, stem, src_T_ref = self._coarse(images_bv3hw, K_b44, world_T_cam_bv44,
-                                                            prior_b1hw, prior_features)
+            depths, decoded, stem, src_T_ref, rgb = self._coarse(images_bv3hw, K_b44, world_T_cam_bv44,
+                                                                 prior_b1hw, prior_features)
         if self.fine is not None:
-            depths.append(self._fine(images_bv3hw, K_b44, depths[-1], decoded, stem, src_T_ref))
+            depths.append(self._fine(images_bv3hw.shape, K_b44, depths[-1], decoded, stem, src_T_ref, rgb))
         return MVSOutput(depths)
 
-    def _fine(self, images_bv3hw, K_b44, depth2_b1hw, decoded, stem, src_T_ref) -> torch.Tensor:
-        """Step 5 at ``fine_stride``: (B, 1, H/s, W/s) metres."""
-        b, v, _, h, w = images_bv3hw.shape
+    def _fine(self, shape, K_b44, depth2_b1hw, decoded, stem, src_T_ref, rgb) -> torch.Tensor:
+        """Step 5 at ``fine_stride`` on :meth:`_coarse`'s outputs (``shape`` the images' (B, V,
+        3, H, W)): (B, 1, H/s, W/s) metres."""
+        b, v, _, h, w = shape
         stem = stem.view(b, v, *stem.shape[1:])
         if self.cfg.fine_stride == 2:
             return self.fine(stem, depth2_b1hw, decoded, scale_intrinsics(K_b44, 0.5), src_T_ref)
-        rgb = normalise_rgb(images_bv3hw.reshape(b * v, 3, h, w)).view(b, v, 3, h, w)
-        return self.fine(stem, depth2_b1hw, decoded, K_b44, src_T_ref, rgb)
+        return self.fine(stem, depth2_b1hw, decoded, K_b44, src_T_ref, rgb.view(b, v, 3, h, w))
 
     def _coarse(self, images_bv3hw, K_b44, world_T_cam_bv44, prior_b1hw, prior_features):
         """Steps 1-4: (depths at strides 16 .. 2, the stride-2 decoder features, the matching
-        encoder's stride-2 map of every view (B*V, C, H/2, W/2), src_T_ref (B, S, 4, 4))."""
+        encoder's stride-2 map of every view (B*V, C, H/2, W/2), src_T_ref (B, S, 4, 4), the
+        normalised images (B*V, 3, H, W))."""
         cfg = self.cfg
         b, v, _, h, w = images_bv3hw.shape
         x = normalise_rgb(images_bv3hw.reshape(b * v, 3, h, w))
@@ -282,7 +283,7 @@ class MVSNet(nn.Module):
             else:
                 log_depth = base + half * torch.tanh(out)
             depths.append(log_depth.exp())
-        return depths, z, stem, src_T_ref
+        return depths, z, stem, src_T_ref, x
 
     def _prior_maps(self, prior_features) -> dict[int, torch.Tensor]:
         """The fused completion maps by stride (empty when not fusing or not given)."""

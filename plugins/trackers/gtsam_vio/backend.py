@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from smapkit.core.errors import SmapkitError
+
 log = logging.getLogger(__name__)
 
 
@@ -120,6 +122,8 @@ class Backend:
     def __init__(self, config: BackendConfig, camera, imu_T_cam: np.ndarray, inertial: bool = True) -> None:
         import gtsam
 
+        if config.factorization not in ("cholesky", "qr"):
+            raise SmapkitError(f"tracker.backend.factorization={config.factorization!r}; choose cholesky or qr")
         self.cfg = config
         self.inertial = inertial
         self.K = gtsam.Cal3_S2(camera.fx, camera.fy, 0.0, camera.cx, camera.cy)
@@ -142,8 +146,6 @@ class Backend:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
         params.relinearizeSkip = 1
-        if self.cfg.factorization not in ("cholesky", "qr"):
-            raise ValueError(f"backend.factorization={self.cfg.factorization!r}; choose cholesky or qr")
         params.setFactorization(self.cfg.factorization.upper())
         params.findUnusedFactorSlots = True   # reuse the slots of removed and marginalised factors: bounded memory
         self.smoother = gtsam.IncrementalFixedLagSmoother(float(max(1, self.cfg.window - 1)), params)

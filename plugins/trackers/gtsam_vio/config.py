@@ -161,8 +161,9 @@ class GtsamVioConfig:
     """After a GTSAM failure while tracking (a nearly indeterminate system), restart the window
     from the last keyframe's state carried to the frame by the IMU (the map's frame and scale
     kept, tracking goes on at once) instead of a new start from structure from motion. (After
-    a visual loss the carried state has run on the IMU alone for ``max_visual_loss_s``: there
-    a warm restart carried a wrong state on the shared handheld recording, so it re-initialises.)"""
+    a visual loss the carried state has run on the IMU alone for ``max_visual_loss_s``, so that
+    re-initialises: tried on the shared handheld recording, a warm restart there carried on from
+    a window whose new landmarks reprojected 6-40 px off and was lost again.)"""
     warm_restart_velocity_sigma: float = 0.1
     """m/s: the restarted window's velocity prior (the carried velocity's uncertainty)."""
     max_speed_mps: float = 6.0

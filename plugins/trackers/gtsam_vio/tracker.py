@@ -227,7 +227,7 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
             self.counts["backend_failures"] += 1
             first_line = next((line.strip() for line in str(exc).splitlines() if line.strip()), "")
             log.warning("tracker=%s: frame %d: %s: %s", self.name, frame.index, type(exc).__name__, first_line)
-            restarted = self._warm_restart(frame, t, "a backend failure")
+            restarted = self._warm_restart(frame, t)
             if restarted is not None:
                 return restarted
             self._lose("exception")
@@ -267,11 +267,13 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
             self.counts["frames_not_ok"] += 1
         return TrackingResult(frame.index, frame.timestamp_ns, pose.copy(), ok=ok, keyframe=keyframe)
 
-    def _warm_restart(self, frame: Frame, t: int, why: str) -> TrackingResult | None:
-        """A new window at frame ``frame`` (IMU time ``t``) from the last keyframe's state
-        carried there by the IMU, with priors around it, and the old window's landmarks this
-        frame tracks at their last estimates (their weak priors and this view); None when ``warm_restart`` is off, the
-        tracker is visual-only or not tracking, or the carried state is not plausible."""
+    def _warm_restart(self, frame: Frame, t: int) -> TrackingResult | None:
+        """After a backend failure: a new window at frame ``frame`` (IMU time ``t``) from the
+        last keyframe's state carried there by the IMU, with priors around it, and the old
+        window's landmarks this frame tracks at their last estimates (their weak priors and this
+        view). None when ``warm_restart`` is off, the tracker is visual-only or not tracking, or
+        the carried state is not plausible (the caller re-initialises); also None, counted as a
+        re-initialisation, when the restarted window fails too."""
         from .backend import State
 
         cfg = self.config
@@ -297,9 +299,6 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
                 if np.isfinite(point).all():
                     carried[tid] = (point, uv)
         self._reset_estimate()
-        self.counts["warm_restarts"] += 1
-        log.warning("tracker=%s: warm restart at frame %d after %s (the last state carried by the IMU; the map's "
-                    "frame and scale kept)", self.name, frame.index, why)
         kf = KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy())
         self.next_kf += 1
         self.backend.add_keyframe(kf.kf_id, State(world_T_body, velocity, bias),
@@ -311,7 +310,12 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
             self.backend.update()
         except RuntimeError:     # the restarted window failed too: a full re-initialisation
             self.backend.reset()
+            self.counts["reinitialisations"] += 1
+            log.warning("tracker=%s: tracking lost (the warm restart failed too); re-initialising", self.name)
             return None
+        self.counts["warm_restarts"] += 1
+        log.warning("tracker=%s: warm restart at frame %d after a backend failure (the last state carried by the "
+                    "IMU; the map's frame and scale kept)", self.name, frame.index)
         self.refinements = len(cfg.refine_after_s)   # the scale is carried over: no deferral, no refinement
         return self._start_tracking(frame, t, kf, tracks)
 
@@ -336,6 +340,7 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
     def _track(self, frame: Frame, t: int, prev_t: int | None) -> TrackingResult:
         t0 = time.perf_counter()
         prev_R_cur = self._cam_rotation(prev_t, t) if prev_t is not None else None
+        self.frame_tracks = None              # no warm restart from a frame the frontend failed on
         tracks = self.frontend.process(frame.image, prev_R_cur)
         self.frame_tracks = tracks            # for a warm restart after a failure in this frame
         self.timing_ms["frontend"].append((time.perf_counter() - t0) * 1e3)

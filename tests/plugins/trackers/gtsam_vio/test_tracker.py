@@ -237,3 +237,12 @@ def test_a_backend_failure_while_tracking_restarts_warm_and_keeps_the_trajectory
     est = np.stack([r.world_T_cam for r in final])[first:]
     gt = np.stack([f.gt_world_T_cam for f in frames])[first:]
     assert ate(ts, est, ts, gt, align="se3")["ate_rmse_m"] < 0.05
+
+
+def test_an_unknown_backend_factorization_is_one_line():
+    from smapkit_plugins.trackers.gtsam_vio.backend import Backend, BackendConfig
+
+    _, ds = small_sequence()
+    with pytest.raises(SmapkitError, match="factorization='lu'; choose cholesky or qr"):
+        Backend(BackendConfig(factorization="lu"), ds.rig.camera, ds.rig.imu_T_cam)
+    assert Backend(BackendConfig(factorization="qr"), ds.rig.camera, ds.rig.imu_T_cam).smoother is not None
