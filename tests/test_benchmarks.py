@@ -343,3 +343,34 @@ def test_learning_curve_adds_the_budget_before_the_run(monkeypatch):
     rows = lc.curve(history, offset_steps=100, offset_cpu_hours=2.0, threads=2, batch=4)
     assert [(r["run_step"], r["step"], r["samples"], r["cpu_hours"]) for r in rows] == [(0, 100, 400, 2.0),
                                                                                        (20, 120, 480, 4.0)]
+
+
+def test_learning_budget_extrapolates_the_gain_per_doubling(monkeypatch):
+    """A curve losing 0.01 m per doubling of CPU-hours reaches a target 0.03 m below its last
+    point three doublings later; a curve that got worse never does; one at the target needs
+    what it spent; the step-0 row (no CPU-hours) is left out of the fit."""
+    lb = _module(monkeypatch, "learning_budget")
+    improving = [{"cpu_hours": 0.0, "abs_diff": 0.5}] + [{"cpu_hours": h, "abs_diff": 0.2 - 0.01 * k}
+                                                         for k, h in enumerate([1.0, 2.0, 4.0])]
+    fit = lb.extrapolate(improving, target=0.15)
+    assert fit["points"] == 3 and fit["gain_per_doubling"] == 0.01 and fit["fit_at_last"] == 0.18
+    assert fit["doublings"] == 3.0 and abs(fit["cpu_hours_to_target"] - 32.0) < 1e-6
+    worse = [{"cpu_hours": h, "abs_diff": 0.1 + 0.01 * k} for k, h in enumerate([1.0, 2.0, 4.0])]
+    assert lb.extrapolate(worse, target=0.05)["cpu_hours_to_target"] is None
+    assert lb.extrapolate(worse, target=0.5)["cpu_hours_to_target"] == 4.0
+    assert lb.fmt_hours(None).startswith("never") and lb.fmt_hours(None, points=1).startswith("too few")
+
+
+def test_learning_budget_target_is_the_hardest_seed(monkeypatch):
+    """The target ratio is plane sweep over the network on the synthetic seed where it is smallest."""
+    lb = _module(monkeypatch, "learning_budget")
+
+    def row(name, dataset, abs_diff):
+        return {"row": name, "dataset": dataset, "status": "ok", "values": {"abs_diff": abs_diff}}
+
+    table = {"tables": {"mvs_depth": {"rows": [
+        row(lb.SWEEP_ROW, "synthetic seed 1", 0.06), row(lb.NETWORK_ROW, "synthetic seed 1", 0.10),
+        row(lb.SWEEP_ROW, "synthetic seed 2", 0.07), row(lb.NETWORK_ROW, "synthetic seed 2", 0.14),
+        row(lb.SWEEP_ROW, "hololens", 0.2), row(lb.NETWORK_ROW, "hololens", 0.8)]}}}
+    ratio, ratios = lb.target_ratio(table)
+    assert ratio == 0.5 and set(ratios) == {"synthetic seed 1", "synthetic seed 2"}

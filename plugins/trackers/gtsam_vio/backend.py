@@ -65,6 +65,10 @@ class BackendConfig:
     systems such as landmarks seen with little parallax)."""
     relinearize_threshold: float = 0.05
     """iSAM2 relinearisation threshold."""
+    relinearize_skip: int = 1
+    """iSAM2 checks which variables to relinearise every this many updates. 10 against 1 (the
+    five tuning sequences, tracker alone): about 5 % less CPU, mean ATE 2.27 against 2.20 cm,
+    |scale error| 0.91 against 0.58 %: kept at 1."""
     zero_velocity_sigma: float = 0.005
     """m/s, prior on the velocity of a keyframe at rest."""
     zero_motion_rot_sigma: float = 0.002
@@ -145,7 +149,7 @@ class Backend:
 
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
-        params.relinearizeSkip = 1
+        params.relinearizeSkip = int(self.cfg.relinearize_skip)
         params.setFactorization(self.cfg.factorization.upper())
         params.findUnusedFactorSlots = True   # reuse the slots of removed and marginalised factors: bounded memory
         self.smoother = gtsam.IncrementalFixedLagSmoother(float(max(1, self.cfg.window - 1)), params)

@@ -64,6 +64,11 @@ class GtsamVioConfig:
     """Multiples of the linear alignment's scale the window is solved from (the best is kept)."""
     init_absolute_scales: List[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.4, 0.8, 1.6])
     """Metres of the reference pair's baseline the window is also solved from."""
+    init_solve_iterations: int = 30
+    """Levenberg-Marquardt iterations of each window solve of the scale search. 10 against 30
+    (tuning sequences s0 easy, s1 easy / medium, s2 easy / medium, tracker alone): mean ATE
+    2.10 against 2.20 cm, |scale error| 0.60 against 0.58 %, the same start frames, about half
+    the start's time; but s0 easy (the default sequence) 1.78 against 1.59 cm: kept at 30."""
     init_scale_min_rise: float = 0.5
     """The window error (chi^2 / 2) at half and at twice the chosen scale must exceed its
     minimum by this much (0.5: one sigma), else the window slides on: slow motion leaves the

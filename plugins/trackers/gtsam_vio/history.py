@@ -91,6 +91,27 @@ def triangulate_tracks(kfs, cam_poses: dict[int, np.ndarray], K: np.ndarray, *, 
     return points, kept
 
 
+def _inlier_views(views, points, cam_T_world: dict[int, np.ndarray], K: np.ndarray, max_px: float,
+                  min_depth: float) -> dict[int, dict[int, np.ndarray]]:
+    """The views of each track within ``max_px`` of its point's projection and in front
+    (``min_depth``); tracks left with fewer than two views are dropped."""
+    rows = [(tid, k, uv) for tid, vs in views.items() for k, uv in vs.items()]
+    if not rows:
+        return {}
+    T = np.stack([cam_T_world[k] for _, k, _ in rows])                  # (N, 4, 4)
+    P = np.stack([np.asarray(points[tid], np.float64) for tid, _, _ in rows])
+    uv = np.stack([np.asarray(uv, np.float64) for _, _, uv in rows])
+    p = np.einsum("nij,nj->ni", T[:, :3, :3], P) + T[:, :3, 3]
+    z = p[:, 2]
+    proj = (p[:, :2] / np.where(z > min_depth, z, 1.0)[:, None]) @ K[:2, :2].T + K[:2, 2]
+    good = (z > min_depth) & (np.linalg.norm(proj - uv, axis=1) <= max_px)
+    kept: dict[int, dict[int, np.ndarray]] = {}
+    for (tid, k, uv_i), g in zip(rows, good):
+        if g:
+            kept.setdefault(tid, {})[k] = uv_i
+    return {tid: vs for tid, vs in kept.items() if len(vs) >= 2}
+
+
 def refine_history(kfs, states: dict[int, State], imu, pim_params, K: np.ndarray, imu_T_cam: np.ndarray,
                    pixel_noise, *, min_views: int = 3, min_ray_deg: float = 1.2, outlier_px: float = 3.0,
                    accel_bias_sigma: float = 0.1, gyro_bias_sigma: float = 0.01, iterations: int = 50,
@@ -176,16 +197,7 @@ def refine_history(kfs, states: dict[int, State], imu, pim_params, K: np.ndarray
         # drop the views beyond outlier_px, solve again
         st = from_values(vals)
         pts = {tid: np.asarray(vals.atPoint3(L(tid))) for tid in points}
-        kept = {}
-        for tid, vs in views.items():
-            good = {}
-            for k, uv in vs.items():
-                c = np.linalg.inv(st[k].world_T_body @ imu_T_cam)
-                p = c[:3, :3] @ pts[tid] + c[:3, 3]
-                if p[2] > min_depth and np.linalg.norm(K[:2, :2] @ (p[:2] / p[2]) + K[:2, 2] - uv) <= outlier_px:
-                    good[k] = uv
-            if len(good) >= 2:
-                kept[tid] = good
+        kept = _inlier_views(views, pts, {k: np.linalg.inv(T) for k, T in cams(st).items()}, K, outlier_px, min_depth)
         pts = {tid: pts[tid] for tid in kept}
         if len(pts) < 20:
             continue

@@ -230,7 +230,7 @@ class StartMixin:
         def window_error(scale: float) -> float:
             if scale not in tried:
                 build(scale)
-                tried[scale] = self.backend.solve_queued(30)
+                tried[scale] = self.backend.solve_queued(cfg.init_solve_iterations)
             return tried[scale]
 
         def converged() -> dict[float, float]:   # a solve that failed ends far above the others

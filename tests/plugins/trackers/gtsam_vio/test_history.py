@@ -187,3 +187,21 @@ def test_an_implausible_scale_change_is_not_applied_and_the_keyframes_are_mapped
     tracker, results, kmap = _run(dataclasses.replace(SHORT, refine_max_scale_change=1.01), frames, ds.rig)
     assert tracker.counts.get("refinement_rejected") == 1 and "refinements" not in tracker.counts
     assert len(kmap) > 0 and [kf.keyframe_id for r in results for kf in r.keyframes()] == kmap.ids()
+
+
+def test_inlier_views_keeps_views_near_the_projection_and_in_front():
+    """A view within max_px of its point's projection is kept; one far off, or of a point
+    behind the camera, is dropped; a track left with one view goes."""
+    from smapkit_plugins.trackers.gtsam_vio.history import _inlier_views
+
+    K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
+    cams = {0: np.eye(4), 1: np.eye(4)}
+    cams[1][0, 3] = -0.5                                   # camera 1 at x = +0.5: cam_T_world shifts x by -0.5
+    points = {7: np.array([0.2, 0.1, 2.0]), 8: np.array([0.0, 0.0, -1.0])}
+    uv0 = K[:2, :2] @ (points[7][:2] / 2.0) + K[:2, 2]       # exact in camera 0
+    uv1 = K[:2, :2] @ (np.array([-0.3, 0.1]) / 2.0) + K[:2, 2]
+    views = {7: {0: uv0, 1: uv1 + [2.0, 0.0]}, 8: {0: np.array([50.0, 40.0]), 1: np.array([50.0, 40.0])}}
+    kept = _inlier_views(views, points, cams, K, max_px=3.0, min_depth=0.1)
+    assert list(kept) == [7] and set(kept[7]) == {0, 1}
+    views[7][1] = uv1 + [5.0, 0.0]                          # beyond 3 px: track 7 keeps one view and goes
+    assert _inlier_views(views, points, cams, K, max_px=3.0, min_depth=0.1) == {}
