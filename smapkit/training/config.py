@@ -98,6 +98,10 @@ class TrainOptions:
     spent, so a time-limited run is not bit-reproducible."""
     max_bad_steps: int = 20
     """Consecutive non-finite losses that stop the run."""
+    ema_decay: float = 0.0
+    """Validate and export an exponential moving average of the trained weights (parameters
+    and BatchNorm statistics), ``shadow = d * shadow + (1 - d) * weights`` after every step;
+    0 = off (the live weights). The horizon is about ``1 / (1 - d)`` steps (0.998: 500)."""
     bn_recalibration_batches: int = 50
     """At each validation, also re-estimate the BatchNorm running statistics of the trainable
     modules on this many fixed training batches and keep whichever statistics (moving

@@ -9,6 +9,7 @@ bucketing); rank 0 validates and writes files. A resumed run reproduces the unin
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import inspect
@@ -26,6 +27,7 @@ import torch
 from smapkit.core.errors import SmapkitError
 from smapkit.core.progress import Progress, ProgressOptions
 from smapkit.io.atomic import atomic_path, atomic_write_text
+from smapkit.training.averaging import WeightAverage
 
 if TYPE_CHECKING:
     from smapkit.training.config import TrainOptions
@@ -227,6 +229,7 @@ def train(cfg, out_dir: Path) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / "checkpoint.pt"
     step, history, best = 0, {"train": [], "val": []}, math.inf
+    average = WeightAverage(task.trainable(), opts.ema_decay) if opts.ema_decay > 0 else None
     if opts.resume and ckpt_path.is_file():
         ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         if ckpt.get("model") != model_name:
@@ -239,6 +242,10 @@ def train(cfg, out_dir: Path) -> dict:
         set_rng_state(ckpt["rng"])
         step, history, best = int(ckpt["step"]), ckpt["history"], float(ckpt["best"])
         clock["trained_s"] = float(ckpt.get("trained_s", 0.0))
+        if average is not None and ckpt.get("ema") is not None:
+            average.load_state_dict(ckpt["ema"])
+        elif average is not None:
+            log.warning("%s holds no weight average: train.ema_decay starts one from the resumed weights", ckpt_path)
         log.info("resumed %s at step %d from %s", model_name, step, ckpt_path)
 
     def save_checkpoint() -> None:
@@ -247,10 +254,12 @@ def train(cfg, out_dir: Path) -> dict:
                 torch.save({"model": model_name, "step": step, "best": best, "history": history,
                             "modules": {n: m.state_dict() for n, m in task.modules().items()},
                             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                            "rng": rng_state(), "trained_s": clock["trained_s"]}, tmp)
+                            "rng": rng_state(), "trained_s": clock["trained_s"],
+                            "ema": None if average is None else average.state_dict()}, tmp)
 
     def meta() -> dict:
         return {"model": model_name, "step": step, "config": OmegaConf.to_container(cfg, resolve=True),
+                "weight_average_decay": opts.ema_decay,
                 "validation": history["val"][-1] if history["val"] else None,
                 "train_scenes": len(train_set.scenes), "train_tuples": len(train_set),
                 "wall_s": round(sum(h.get("seconds", 0.0) for h in history["train"]), 1),
@@ -274,10 +283,18 @@ def train(cfg, out_dir: Path) -> dict:
             m.load_state_dict(state)
         return metrics | {"batchnorm": "moving averages", "abs_rel_re_estimated": again["abs_rel"]}
 
+    def averaged():
+        """The weights to validate and export: the average with ``train.ema_decay``."""
+        return average.applied() if average is not None else contextlib.nullcontext()
+
     def run_validation() -> None:
-        nonlocal best
         if rank != 0 or val_set is None or len(val_set) == 0:
             return
+        with averaged():
+            validate_and_export()
+
+    def validate_and_export() -> None:
+        nonlocal best
         metrics = validate_both_statistics()
         metrics["step"] = step
         history["val"].append(metrics)
@@ -329,6 +346,8 @@ def train(cfg, out_dir: Path) -> dict:
         if opts.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(params, opts.grad_clip)
         optimizer.step()
+        if average is not None:
+            average.update()
         scheduler.step()
         step += 1
         for k, v in losses.items():
@@ -364,7 +383,8 @@ def train(cfg, out_dir: Path) -> dict:
     if rank == 0:
         save_checkpoint()
         if not history["val"] or history["val"][-1]["step"] != step:
-            task.export(out_dir / "weights.pt", meta())
+            with averaged():
+                task.export(out_dir / "weights.pt", meta())
         write_history(out_dir, history)
     if world > 1:
         dist.destroy_process_group()

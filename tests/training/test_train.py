@@ -219,3 +219,22 @@ def test_partial_state_sorts_fitting_widened_and_fresh_tensors():
     fitting, widened, fresh = partial_state(own, file)
     assert list(fitting) == ["a"] and list(widened) == ["b"] and fresh == ["c", "d"]   # c narrower: not widened
     assert widened["b"][:, :3].eq(1).all() and widened["b"][:, 3:].eq(0).all()
+
+
+def test_with_a_weight_average_the_exports_are_the_average_and_a_resume_keeps_it(tiny_set, tmp_path):
+    """train.ema_decay: weights.pt holds the average, not the live weights of the checkpoint,
+    and a run resumed half-way ends with the uninterrupted run's average."""
+    straight, sliced = tmp_path / "straight", tmp_path / "sliced"
+    train(_cfg(tiny_set, straight, "train.steps=4", "train.ema_decay=0.5"), straight)
+    train(_cfg(tiny_set, sliced, "train.steps=4", "train.ema_decay=0.5", "train.stop_at_step=2"), sliced)
+    train(_cfg(tiny_set, sliced, "train.steps=4", "train.ema_decay=0.5"), sliced)
+    ckpt = torch.load(straight / "checkpoint.pt", weights_only=False)
+    exported = torch.load(straight / "weights.pt", weights_only=False)
+    name = next(iter(exported["modules"]))
+    weights, live, shadow = exported["modules"][name]["state_dict"], ckpt["modules"][name], ckpt["ema"][0]
+    floating = [k for k in weights if weights[k].is_floating_point()]
+    assert all(torch.equal(weights[k], shadow[k]) for k in floating)
+    assert any(not torch.equal(weights[k], live[k]) for k in floating)
+    assert exported["meta"]["weight_average_decay"] == 0.5
+    resumed = torch.load(sliced / "checkpoint.pt", weights_only=False)["ema"][0]
+    assert all(torch.equal(resumed[k], shadow[k]) for k in shadow)
