@@ -115,6 +115,16 @@ class GtsamVioConfig:
     """With ``refine_after_s``: keyframes made before the first refinement go to the map only
     then, at their refined poses (in the recovered results), so the map never holds the
     start's scale."""
+    refine_defer_map_to_last: bool = False
+    """With ``refine_defer_map``: defer to the last refinement of ``refine_after_s`` instead of
+    the first, so that no keyframe is fused at a pose a later refinement moves (the second
+    batch moved the keyframes mapped at the first by 2-5 cm as a block on the tuning sequence
+    s2 easy, against 2-3 mm for the final poses of the rest). On against off (full runs, mesh F):
+    tuning sequences s1 easy 0.658 / 0.745, s1 medium 0.764 / 0.762, s2 easy 0.741 / 0.718,
+    s2 medium 0.790 / 0.792 (mean 0.738 / 0.754: worse, s1 easy's precision fell 0.845 -> 0.710),
+    so off by default; on the default sequence (s0 easy) 0.800 against 0.736. Re-fusing every
+    keyframe's depth at the final poses instead lowered s2 easy's F (0.613 -> 0.550 with 250
+    features): the depth was computed at the old poses."""
     refine_map_start: bool = False
     """The last refinement of ``refine_after_s`` (when applied) also maps the start window's
     keyframes, at its poses: the map then covers the seconds before the start. At the last one

@@ -55,8 +55,9 @@ class RefineMixin:
         return self.inertial and bool(self.config.refine_after_s)
 
     def _defer_map(self) -> bool:
-        return self._refining and self.config.refine_defer_map and self.refinements == 0 and \
-            self.refinements < len(self.config.refine_after_s)
+        cfg = self.config
+        until = len(cfg.refine_after_s) if cfg.refine_defer_map_to_last else 1
+        return self._refining and cfg.refine_defer_map and self.refinements < min(until, len(cfg.refine_after_s))
 
     def _history_start(self, window: list, t: int) -> None:
         """The start's keyframes ``[(KeyframeTracks, Frame), ...]`` (oldest first, its last one
@@ -233,7 +234,8 @@ class RefineMixin:
             start = [k.kf_id for k in kfs if k.kf_id not in self.hist_map and k.kf_id not in held
                      and k.t_ns < self.start_t and k.kf_id in self.hist_frames]
             self.deferred = start + self.deferred
-        mapped = {r.frame_index: r for r in self._flush_deferred(res.states, res.points, res.views)}
+        mapped = {} if self._defer_map() else \
+            {r.frame_index: r for r in self._flush_deferred(res.states, res.points, res.views)}
         return self._recover_history(kfs, old_T, res.states, frame, mapped)
 
     def _reseed_window(self, res, window: list[int], newest) -> None:

@@ -160,6 +160,19 @@ def test_refine_map_start_maps_the_start_window_at_the_last_refinement():
     assert [kf.keyframe_id for r in results for kf in r.keyframes()] == kmap.ids()
 
 
+def test_refine_defer_map_to_last_maps_nothing_before_the_last_refinement():
+    frames, ds = small_sequence()
+    cfg = dataclasses.replace(SHORT, refine_after_s=[0.4, 0.8], refine_defer_map_to_last=True)
+    tracker, results, kmap = _run(cfg, frames, ds.rig)
+    assert tracker.counts.get("refinements") == 2, tracker.counts
+    start = next(r for r in results if r.ok)
+    first, last = [r for r in results if r.recovered and r.frame_index > start.frame_index][:2]
+    assert not any(r.keyframes() for r in results if r.frame_index < last.frame_index)
+    assert not any(r.keyframe is not None for r in first.recovered)
+    assert any(r.keyframe is not None for r in last.recovered)
+    assert [kf.keyframe_id for r in results for kf in r.keyframes()] == kmap.ids()
+
+
 def test_without_refinement_nothing_is_recovered_or_deferred():
     frames, ds = small_sequence()
     tracker, results, kmap = _run(dataclasses.replace(SHORT, refine_after_s=[]), frames, ds.rig)
