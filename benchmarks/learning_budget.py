@@ -1,7 +1,7 @@
 """How many CPU-hours would each learned-depth lever need to reach the MVS targets?
 
-    python benchmarks/learning_budget.py --curves spa_campaign,spa_fine_full,spa_zncc \
-        --reference-curve spa_zncc
+    python benchmarks/learning_budget.py --curves spa_campaign,spa_fine_full,spa_ema \
+        --reference-curve spa_ema --reference-step 500
 
 Reads the committed learning curves (``benchmarks/results/learning_curve_<name>.json``, made
 by ``benchmarks/learning_curve.py``) and the MVS table (``tables_mvs.json``), and writes
@@ -10,7 +10,7 @@ by ``benchmarks/learning_curve.py``) and the MVS table (``tables_mvs.json``), an
 - the target: the network alone must reach plane sweep's AbsDiff on every held-out synthetic
   seed of the MVS table, so its error must shrink to ``min over seeds (plane sweep / spa)``
   of today's; applied to the shipped ``spa.pt``'s held-out AbsDiff (the reference curve's
-  first validation) it is a held-out AbsDiff to reach;
+  validation of that file, ``--reference-step``) it is a held-out AbsDiff to reach;
 - per curve, the least-squares line of held-out AbsDiff against log2(cumulative CPU-hours)
   (its rows with CPU-hours > 0): the gain per doubling of the budget, and the CPU-hours at
   which that line reaches the target (none when the curve did not improve);
@@ -114,7 +114,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--curves", required=True, help="comma-separated learning-curve names (learning_curve_<name>.json)")
     ap.add_argument("--reference-curve", required=True,
-                    help="a curve whose first validation is the shipped spa.pt (the target's reference)")
+                    help="a curve with a validation of the shipped spa.pt (the target's reference)")
+    ap.add_argument("--reference-step", type=int, default=0,
+                    help="the run step of that validation (the file the MVS table's network rows ran)")
     ap.add_argument("--peer-samples", type=int, default=1_760_000, help="the peer's training samples (SimpleRecon)")
     ap.add_argument("--note", default="", help="what the table says, in words")
     ap.add_argument("--results", type=Path, default=RESULTS, help="where the curves and tables_mvs.json are")
@@ -129,7 +131,10 @@ def main() -> None:
         return json.loads(path.read_text())["rows"]
 
     curves = {n: load(n) for n in names}
-    reference = float(load(a.reference_curve)[0]["abs_diff"])
+    matches = [r for r in load(a.reference_curve) if int(r["run_step"]) == a.reference_step]
+    if not matches:
+        raise SystemExit(f"learning_curve_{a.reference_curve}: no validation at run step {a.reference_step}")
+    reference = float(matches[0]["abs_diff"])
     ratio, ratios = target_ratio(json.loads((a.results / "tables_mvs.json").read_text()))
     target = reference * ratio
     rows = []
@@ -148,8 +153,8 @@ def main() -> None:
     table = markdown_table(columns, [[r[c] for c in columns] for r in rows])
     how = (f"Target: plane sweep's AbsDiff on every held-out synthetic seed of `tables_mvs.json` "
            f"(plane sweep / network: {', '.join(f'{d} {v:.3f}' for d, v in ratios.items())}; the smallest, "
-           f"{ratio:.3f}, binds) times the shipped spa.pt's held-out AbsDiff ({reference:.4f}, first validation of "
-           f"`{a.reference_curve}`) = {target:.4f} m on the held-out tuples. Per curve: least squares of AbsDiff on "
+           f"{ratio:.3f}, binds) times the shipped spa.pt's held-out AbsDiff ({reference:.4f}, `{a.reference_curve}` "
+           f"at run step {a.reference_step}) = {target:.4f} m on the held-out tuples. Per curve: least squares of AbsDiff on "
            f"log2(cumulative CPU-hours) over its validations with CPU-hours > 0; `doublings` of the budget from its "
            f"last point to the target at that gain. `peer_budget_cpu_hours`: {a.peer_samples:,} samples at the run's "
            f"samples per CPU-hour. Plot: `learning_budget.png`.")
