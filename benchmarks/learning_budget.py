@@ -52,9 +52,8 @@ def extrapolate(rows: list[dict], target: float) -> dict:
     """Fit ``abs_diff = a + b log2(cpu_hours)`` to ``rows`` (those with cpu_hours > 0).
 
     Returns ``gain_per_doubling`` (-b, m), ``fit_at_last`` (m, at the last row's CPU-hours),
-    ``doublings`` and ``cpu_hours_to_target`` (None when the gain is not positive; 0 when the
-    fit is already at the target), and ``points`` used.
-    """
+    ``doublings`` and ``cpu_hours_to_target`` (None when the gain is not positive; 0 doublings
+    and the last row's CPU-hours when the fit is already at the target), and ``points`` used."""
     pts = [(float(r["cpu_hours"]), float(r["abs_diff"])) for r in rows if float(r["cpu_hours"]) > 0]
     if len(pts) < 2:
         return {"points": len(pts), "gain_per_doubling": None, "fit_at_last": None, "doublings": None,
