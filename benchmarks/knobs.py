@@ -47,6 +47,10 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
                "mvs.unconfirmed_confidence=0.03"],
     # the check on the network with the full-size fine stage (issue 24, lever 1; weights/README.md)
     "fine": ["mvs.weights=spa_fine_full.pt"],
+    # no depth for keyframes whose view the last 8 keyframes with depth cover (issue 26)
+    "cover95": ["keyframes.skip_covered=0.95"],
+    "cover90": ["keyframes.skip_covered=0.9"],
+    "cover80": ["keyframes.skip_covered=0.8"],
 }
 COLUMNS = ("keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
            "realtime_factor", "mvs_ms", "latency_p95_s")

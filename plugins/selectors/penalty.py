@@ -20,9 +20,16 @@ Fewer candidates than ``num_sources``: ``fallback="last"`` (official) takes the
 ``num_sources`` newest earlier keyframes instead, ``"fill"`` tops the candidates up with the
 newest others, ``"none"`` waits (returns None). With fewer than ``min_sources`` sources the
 window is None (MVS waits).
+
+Beyond the paper, ``skip_covered`` (off by default) gives no window to a reference whose view
+the last ``coverage_window`` references with a window already cover
+(:func:`smapkit_plugins.selectors.coverage.view_coverage`): the keyframe stays a source for
+later windows but gets no depth of its own. ``stats()`` counts the windows and the skips
+(``metrics.json``'s ``keyframe_selection``).
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +38,7 @@ from smapkit.core.errors import SmapkitError
 from smapkit.core.geometry import invert_pose, pose_distance
 from smapkit.core.interfaces import KeyframeMap, KeyframeSelector, PluginSpec
 from smapkit.core.types import KeyframeWindow
+from smapkit_plugins.selectors.coverage import view_coverage
 
 _FALLBACKS = ("last", "fill", "none")
 
@@ -57,6 +65,13 @@ class PenaltySelectorConfig:
     """Penalty added for weak covisibility."""
     fallback: str = "last"
     """Too few candidates: "last" (newest keyframes), "fill" (top up), "none" (wait)."""
+    skip_covered: float = 0.0
+    """No window (no depth) for a reference whose view coverage by the last ``coverage_window``
+    references with a window is at least this share; 0 maps every keyframe (the paper)."""
+    coverage_window: int = 8
+    """How many of the latest references with a window the coverage test looks at."""
+    coverage_min_views: int = 2
+    """A point of the reference's view is covered when this many of them see it."""
 
 
 def penalty(ref_T_src: np.ndarray, t_th: float = 0.25) -> float:
@@ -79,6 +94,13 @@ class PenaltySelector(KeyframeSelector):
         if not 1 <= cfg.min_sources <= cfg.num_sources:
             raise SmapkitError(f"keyframes=penalty: need 1 <= min_sources <= num_sources, got "
                                f"{cfg.min_sources} and {cfg.num_sources}")
+        if not 0.0 <= cfg.skip_covered <= 1.0 or cfg.coverage_window < 1 or cfg.coverage_min_views < 1:
+            raise SmapkitError(f"keyframes=penalty: need 0 <= skip_covered <= 1, coverage_window >= 1 and "
+                               f"coverage_min_views >= 1, got {cfg.skip_covered}, {cfg.coverage_window} "
+                               f"and {cfg.coverage_min_views}")
+        self._with_window: deque[int] = deque(maxlen=cfg.coverage_window)
+        self._windows = 0
+        self._skipped_covered = 0
 
     @property
     def history(self) -> int:
@@ -131,8 +153,21 @@ class PenaltySelector(KeyframeSelector):
                 return None
         if len(sources) < cfg.min_sources:
             return None
-        return KeyframeWindow(keyframe_map.get(reference_id),
-                              tuple(keyframe_map.get(k) for k in sources))
+        reference = keyframe_map.get(reference_id)
+        if cfg.skip_covered > 0:
+            recent = [keyframe_map.get(k) for k in self._with_window]
+            if len(recent) >= cfg.coverage_min_views and view_coverage(
+                    reference, recent, min_views=cfg.coverage_min_views) >= cfg.skip_covered:
+                self._skipped_covered += 1
+                return None
+            self._with_window.append(reference_id)
+        self._windows += 1
+        return KeyframeWindow(reference, tuple(keyframe_map.get(k) for k in sources))
+
+    def stats(self) -> dict:
+        """``{"windows": references given a window, "skipped_covered": references skipped
+        because earlier windows covered their view}`` (``metrics.json``: ``keyframe_selection``)."""
+        return {"windows": self._windows, "skipped_covered": self._skipped_covered}
 
 
 SPEC = PluginSpec(name="penalty", config=PenaltySelectorConfig,

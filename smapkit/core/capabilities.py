@@ -11,7 +11,7 @@ The contract is docs/architecture.md ("Optional capabilities"). Two kinds:
   the core reads them with :func:`declared`, which takes the default from the interface's
   declaration (so a plugin that does not subclass its interface gets the same default).
 - Optional methods, as the runtime-checkable protocols below, which the core tests with
-  ``isinstance``: :class:`StageTiming`, :class:`TrackerStats`, :class:`FlushingTracker`
+  ``isinstance``: :class:`StageTiming`, :class:`PluginStats`, :class:`FlushingTracker`
   (trackers), :class:`SavableFuser`, :class:`LiveMeshing` (fusers), :class:`AdaptableMVS` (MVS).
 """
 from __future__ import annotations
@@ -36,8 +36,9 @@ class StageTiming(Protocol):
 
 
 @runtime_checkable
-class TrackerStats(Protocol):
-    """A tracker reporting its state counts, written to ``metrics.json`` under ``"tracker"``."""
+class PluginStats(Protocol):
+    """A tracker or keyframe selector reporting its counts, written to ``metrics.json`` under
+    ``"tracker"`` or ``"keyframe_selection"``."""
 
     def stats(self) -> dict: ...
 

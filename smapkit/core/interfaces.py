@@ -191,7 +191,7 @@ class Tracker(ABC):
     """Estimates a metric pose per frame and decides which frames become keyframes.
 
     Optional methods the framework calls when present: ``stats()`` and ``stage_timing_ms()``
-    (:class:`~smapkit.core.capabilities.TrackerStats`, :class:`~smapkit.core.capabilities.StageTiming`).
+    (:class:`~smapkit.core.capabilities.PluginStats`, :class:`~smapkit.core.capabilities.StageTiming`).
     """
 
     reads_ground_truth: bool = False

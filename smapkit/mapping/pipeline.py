@@ -22,6 +22,11 @@ Reliability rules (``pipeline.*`` options, counted in the result and in ``metric
 - Backlog (``backlog``): when mapping falls behind tracking and the depth queue is full,
   ``wait`` makes tracking wait (no keyframe lost; waits counted), ``drop_oldest`` drops the
   oldest queued keyframe (for live use; drops counted).
+- Playback (``playback_rate``): 0 reads the frames as fast as tracking takes them (offline);
+  ``R > 0`` hands frame ``i`` over no earlier than ``(t_i - t_0) / R`` seconds after the first,
+  as a live camera would at ``R = 1``. A frame is then captured at that time (frame-to-map
+  latency counts from it, so it includes the time tracking falls behind); no frame is skipped,
+  and the lag behind the camera is counted (``RunResult.playback``).
 - Stops: a :class:`StopRequest` (the CLI's signal handlers) or a KeyboardInterrupt stops
   reading frames; the queued keyframes are mapped within ``grace_s`` seconds, then dropped.
   A second request drops them at once. Every worker thread is joined before
@@ -63,6 +68,7 @@ from smapkit.mapping.steps import StageSteps
 log = logging.getLogger(__name__)
 
 _DONE = object()
+LATE_S = 0.05   # with playback_rate: a frame handed over more than this after its capture is late
 
 
 class Pipeline(StageSteps):
@@ -93,6 +99,8 @@ class Pipeline(StageSteps):
             map was loaded); otherwise their depth is fused again.
         depth_workers: depth-stage threads in parallel mode (:mod:`smapkit.mapping.depth_pool`);
             more than one only when the completer and the MVS declare ``concurrent``.
+        playback_rate: 0 (as fast as tracking goes) or the rate of the simulated live camera
+            relative to the timestamps (see the module docstring).
     """
 
     def __init__(self, dataset: Dataset, tracker: Tracker, selector: KeyframeSelector,
@@ -106,9 +114,11 @@ class Pipeline(StageSteps):
                  names: dict[str, str] | None = None, checkpoint_every: int = 0,
                  on_checkpoint: Callable[[RunResult], None] | None = None,
                  restored: dict[int, DepthPrediction] | None = None, fuser_loaded: bool = False,
-                 depth_workers: int = 1) -> None:
+                 depth_workers: int = 1, playback_rate: float = 0.0) -> None:
         if backlog not in ("wait", "drop_oldest"):
             raise ValueError(f"backlog must be 'wait' or 'drop_oldest', got {backlog!r}")
+        if not playback_rate >= 0:
+            raise ValueError(f"playback_rate must be >= 0, got {playback_rate!r}")
         super().__init__(tracker, selector, completer, mvs, fuser, sparse_max_depth=sparse_max_depth,
                          sparse_max_reproj_error=sparse_max_reproj_error, mesh_every=mesh_every,
                          mesh_every_s=mesh_every_s, mesh_in_background=mesh_in_background,
@@ -121,6 +131,7 @@ class Pipeline(StageSteps):
         self.parallel, self.queue_size = parallel, max(1, queue_size)
         self.depth_workers = self._usable_depth_workers(int(depth_workers))
         self.max_frames = max_frames
+        self.playback_rate = float(playback_rate)
         self.backlog_policy, self.grace_s = backlog, float(grace_s)
         self.stop = stop if stop is not None else StopRequest()
         self._stop = threading.Event()       # drop whatever is queued (second request, grace over)
@@ -179,14 +190,41 @@ class Pipeline(StageSteps):
 
     # --- drivers ---------------------------------------------------------------------
     def _frames(self):
+        start = None          # (wall clock, timestamp) of the first frame, with playback_rate
         for i, frame in enumerate(self.dataset):
             if self.stop.stop_reading:
                 self._notice()
                 return
             if self._stop.is_set() or (self.max_frames is not None and i >= self.max_frames):
                 return
-            self._read_at.append((frame.index, time.perf_counter()))  # frame-to-map latency
+            captured = time.perf_counter()
+            if self.playback_rate > 0:
+                start = start or (captured, frame.timestamp_ns)
+                captured = start[0] + (frame.timestamp_ns - start[1]) * 1e-9 / self.playback_rate
+                if not self._wait_until(captured):
+                    return
+                self._note_lag(time.perf_counter() - captured)
+            self._read_at.append((frame.index, captured))  # frame-to-map latency
             yield frame
+
+    def _wait_until(self, due: float) -> bool:
+        """Sleep until ``due`` (perf_counter seconds) in short steps; False when a stop came."""
+        while (left := due - time.perf_counter()) > 0:
+            time.sleep(min(left, 0.05))
+            if self.stop.stop_reading or self._stop.is_set():
+                self._notice()
+                return False
+        return True
+
+    def _note_lag(self, lag_s: float) -> None:
+        """How far behind the simulated camera a frame was handed over (``RunResult.playback``)."""
+        p = self.result.playback
+        if not p:
+            p.update(rate=self.playback_rate, frames=0, frames_late=0, max_lag_s=0.0, lag_sum_s=0.0)
+        p["frames"] += 1
+        p["frames_late"] += int(lag_s > LATE_S)
+        p["max_lag_s"] = max(p["max_lag_s"], lag_s)
+        p["lag_sum_s"] += lag_s
 
     def run(self) -> RunResult:
         """Process the whole dataset; returns :attr:`result`.
@@ -239,6 +277,11 @@ class Pipeline(StageSteps):
         self.result.backlog = {"policy": self.backlog_policy,
                                **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in self._backlog.items()}}
         self.result.peak_rss_mb = round(peak_rss_mb(), 1)
+        if self.result.playback:
+            p = self.result.playback
+            self.result.playback = {"rate": p["rate"], "frames": p["frames"], "frames_late": p["frames_late"],
+                                    "mean_lag_s": round(p["lag_sum_s"] / p["frames"], 4),
+                                    "max_lag_s": round(p["max_lag_s"], 4)}
 
     def _run_sequential(self) -> None:
         def map_keyframes(keyframes):

@@ -105,6 +105,7 @@ class RunResult:
     latency_s: list[float] = field(default_factory=list)  # per fused keyframe: frame read -> integrated
     latency_late_s: list[float] = field(default_factory=list)  # the same, of keyframes posed after their frame
     observer_meshes: dict = field(default_factory=dict)   # meshes made for observers during the run
+    playback: dict = field(default_factory=dict)  # with pipeline.playback_rate: rate, frames late, lag
     error: BaseException | None = None      # what ended the run early (also raised by run())
 
     @property

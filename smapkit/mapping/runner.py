@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from smapkit.core.capabilities import StageTiming, TrackerStats, declared
+from smapkit.core.capabilities import StageTiming, PluginStats, declared
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import Dataset, DepthCompleter, MVSNet, Tracker
 from smapkit.core.registry import GROUPS, Registry, resolve_target, default_registry
@@ -106,7 +106,8 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
                         max_consecutive_failures=int(opts.max_consecutive_failures),
                         backlog=str(opts.backlog), grace_s=float(opts.grace_s), stop=stop, names=names,
                         checkpoint_every=int(opts.checkpoint_every), on_checkpoint=checkpointer,
-                        restored=resume.restored if resume else None, fuser_loaded=fuser_loaded)
+                        restored=resume.restored if resume else None, fuser_loaded=fuser_loaded,
+                        playback_rate=float(opts.playback_rate))
     if stop is not None:
         stop.phase = "running"
     crash: BaseException | None = None
@@ -132,6 +133,8 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     if checkpointer is not None:
         extra["checkpoints"] = checkpointer.count
     extra["threads"] = threads
+    if isinstance(stages["keyframes"], PluginStats):
+        extra["keyframe_selection"] = stages["keyframes"].stats()
     if crash is not None:
         extra["error"] = f"{type(crash).__name__}: {crash}"
     # counts and timing first (cheap), so a second kill during scoring still leaves a metrics.json
@@ -198,7 +201,7 @@ def trajectory_alignment(cfg: DictConfig, tracker=None) -> str:
 def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[int, np.ndarray],
              names: dict[str, str], score_it: bool = True, tracker=None) -> dict:
     """The metrics of a run. A tracker may add ``stats()`` (its state counts, under
-    ``"tracker"``; :class:`~smapkit.core.capabilities.TrackerStats`) and ``stage_timing_ms()``
+    ``"tracker"``; :class:`~smapkit.core.capabilities.PluginStats`) and ``stage_timing_ms()``
     (e.g. ``backend`` per keyframe, into ``timing_ms``; :class:`~smapkit.core.capabilities.StageTiming`).
     The trajectory is scored on the frames tracked ``ok``; a tracker that declares
     ``scale_observable = False`` is scored with Sim3 unless another alignment than the default
@@ -214,6 +217,8 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         metrics["signal"] = result.stop_reason
     metrics["faults"] = result.faults
     metrics["backlog"] = result.backlog
+    if result.playback:
+        metrics["playback"] = result.playback
     metrics["memory"] = {"peak_rss_mb": result.peak_rss_mb}
     if cfg.evaluation.enabled and score_it:
         kfs = [m.keyframe for m in result.mapped]
@@ -231,7 +236,7 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
     timing = {k: round(v, 3) for k, v in result.timings_ms.items()}
     if isinstance(tracker, StageTiming):
         timing.update({k: round(v, 3) for k, v in tracker.stage_timing_ms().items() if k not in timing})
-    if isinstance(tracker, TrackerStats):
+    if isinstance(tracker, PluginStats):
         metrics["tracker"] = tracker.stats()
     if result.frames and result.wall_s > 0:
         timing["per_frame"] = round(result.wall_s * 1e3 / result.frames, 3)

@@ -3,7 +3,7 @@ runtime-checkable protocols) and the core reads them through those declarations.
 import numpy as np
 import pytest
 
-from smapkit.core.capabilities import (AdaptableMVS, SavableFuser, StageTiming, TrackerStats, declared,
+from smapkit.core.capabilities import (AdaptableMVS, SavableFuser, StageTiming, PluginStats, declared,
                                        handed_to)
 from smapkit.core.interfaces import DepthCompleter, KeyframeMap, KeyframeSelector, MVSNet, Tracker
 from smapkit.core.types import (DepthPrior, Frame, Keyframe, KeyframeWindow, Observations, PinholeCamera,
@@ -60,9 +60,9 @@ def test_built_in_plugins_declare_what_they_offer():
 
     assert issubclass(SpaMVS, AdaptableMVS) and SpaMVS.requires_decoder_features
     assert SpaCompleter.provides_decoder_features
-    assert issubclass(GtsamVioTracker, StageTiming) and issubclass(GtsamVioTracker, TrackerStats)
+    assert issubclass(GtsamVioTracker, StageTiming) and issubclass(GtsamVioTracker, PluginStats)
     tracker = build("tracker", "groundtruth")
-    assert not isinstance(tracker, StageTiming) and not isinstance(tracker, TrackerStats)
+    assert not isinstance(tracker, StageTiming) and not isinstance(tracker, PluginStats)
 
 
 def test_the_registry_names_the_plugins_declaring_a_capability():

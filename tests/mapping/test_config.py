@@ -69,3 +69,10 @@ def test_a_long_override_list_makes_a_short_unique_sweep_folder_name():
     for name in ("smapkit.yaml", "train.yaml"):                          # both apps' sweeps use it
         subdir = OmegaConf.load(ROOT / "conf" / name).hydra.sweep._get_node("subdir")._value()
         assert "smapkit_dirname" in subdir
+
+
+def test_the_live_preset_paces_the_frames_and_drops_the_oldest_keyframe():
+    live, default = compose_config(["+experiment=live"]), compose_config([])
+    assert (live.pipeline.playback_rate, live.pipeline.backlog) == (1.0, "drop_oldest")
+    assert (default.pipeline.playback_rate, default.pipeline.backlog) == (0.0, "wait")
+    assert live.tracker == default.tracker and live.mvs == default.mvs      # only the pipeline differs

@@ -676,3 +676,33 @@ def test_a_mapped_keyframe_keeps_the_pose_it_was_fused_at():
     assert res.mapped and len(selector.moved) == len(res.mapped)
     for m in res.mapped:
         np.testing.assert_array_equal(m.keyframe.world_T_cam, selector.moved[m.keyframe.keyframe_id])
+
+
+class _SlowTracker:
+    """groundtruth, ``seconds`` slower on each of the listed frames."""
+
+    def __init__(self, frames, seconds):
+        self.inner, self.frames, self.seconds = build("tracker", "groundtruth"), set(frames), seconds
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def track(self, frame):
+        if frame.index in self.frames:
+            time.sleep(self.seconds)
+        return self.inner.track(frame)
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_playback_hands_frames_over_at_the_camera_rate_and_counts_the_lag(parallel, reference):
+    rate = 8.0
+    res = _fast(parallel, playback_rate=rate).run()
+    assert res.wall_s >= res.sensor_duration_s / rate          # never ahead of the simulated camera
+    assert [m.keyframe.timestamp_ns for m in res.mapped] == [m.keyframe.timestamp_ns for m in reference.mapped]
+    assert res.playback["rate"] == rate and res.playback["frames"] == res.frames == 60
+    slow = _fast(parallel, playback_rate=rate, tracker=_SlowTracker([10], 0.5)).run()
+    assert slow.frames == 60 and slow.playback["max_lag_s"] >= 0.4   # late frames are not skipped
+    assert slow.playback["frames_late"] >= 1 and slow.playback["max_lag_s"] >= slow.playback["mean_lag_s"]
+    assert _fast(parallel).run().playback == {}                        # off by default
+    with pytest.raises(ValueError, match="playback_rate"):
+        _fast(parallel, playback_rate=-1.0)

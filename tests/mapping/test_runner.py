@@ -48,6 +48,8 @@ def test_metrics_give_the_frame_to_map_latency_and_the_thread_counts(two_runs):
         assert 0 <= lat["p50_s"] <= lat["p95_s"] <= lat["max_s"] < m["wall_s"]
         assert set(m["threads"]) == {"torch", "opencv", "open3d", "cpus"}
         assert all(isinstance(n, int) and n >= 1 for n in m["threads"].values())
+        assert m["keyframe_selection"] == {"windows": m["mapped_keyframes"], "skipped_covered": 0}
+        assert "playback" not in m                       # frames read as fast as tracking goes
 
 
 def test_metrics_summarise_latency_and_carry_the_backlog_drops():
@@ -63,6 +65,9 @@ def test_metrics_summarise_latency_and_carry_the_backlog_drops():
     assert metrics["backlog"]["dropped_keyframes"] == 3
     assert metrics["latency"] == {"p50_s": 0.3, "p95_s": 0.88, "max_s": 1.0, "keyframes": 5}
     assert "latency" not in _metrics(cfg, None, RunResult(), {}, {"dataset": "synthetic"})  # nothing fused
+    paced = {"rate": 1.0, "frames": 2, "frames_late": 1, "mean_lag_s": 0.03, "max_lag_s": 0.06}
+    assert _metrics(cfg, None, RunResult(timestamps_ns=[0, 10**9], world_T_cam=[np.eye(4)] * 2, wall_s=1.0,
+                                         playback=paced), {}, {"dataset": "synthetic"})["playback"] == paced
     late = RunResult(timestamps_ns=[0, 10**9], world_T_cam=[np.eye(4)] * 2, tracking_ok=[True] * 2, wall_s=2.0,
                      latency_s=[0.2], latency_late_s=[5.0, 7.0])   # keyframes the tracker posed after their frame
     assert _metrics(cfg, None, late, {}, {"dataset": "synthetic"})["latency"] == {
@@ -102,7 +107,7 @@ def test_an_mvs_needing_decoder_features_refuses_a_completer_without_them():
 
 
 def test_the_metrics_read_a_trackers_declared_stats_and_stage_timing():
-    from smapkit.core.capabilities import StageTiming, TrackerStats
+    from smapkit.core.capabilities import StageTiming, PluginStats
     from smapkit.mapping.results import RunResult
     from smapkit.mapping.runner import _metrics
 
@@ -114,10 +119,10 @@ def test_the_metrics_read_a_trackers_declared_stats_and_stage_timing():
             return {"initialisations": 1}
 
     class Plain:
-        stats = None                                     # not a TrackerStats
+        stats = None                                     # not a PluginStats
 
-    assert isinstance(Timed(), StageTiming) and isinstance(Timed(), TrackerStats)
-    assert not isinstance(Plain(), TrackerStats)
+    assert isinstance(Timed(), StageTiming) and isinstance(Timed(), PluginStats)
+    assert not isinstance(Plain(), PluginStats)
     cfg = compose_config(["evaluation.enabled=false"])
     result = RunResult(timestamps_ns=[0, 10**9], world_T_cam=[np.eye(4)] * 2, tracking_ok=[True] * 2,
                        timings_ms={"tracking": 1.0}, wall_s=1.0)
