@@ -51,6 +51,9 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
     "cover95": ["keyframes.skip_covered=0.95"],
     "cover90": ["keyframes.skip_covered=0.9"],
     "cover80": ["keyframes.skip_covered=0.8"],
+    "cover90v3": ["keyframes.skip_covered=0.9", "keyframes.coverage_min_views=3"],
+    "cover80v3": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
+    "cover80v4": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=4"],
 }
 COLUMNS = ("keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
            "realtime_factor", "mvs_ms", "latency_p95_s")

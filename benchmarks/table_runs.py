@@ -116,7 +116,8 @@ def _write_hydra_files(run_dir: Path, cfg, overrides: list[str]) -> None:
 def kept(metrics: dict) -> dict:
     """The ``metrics.json`` groups a table keeps (faults reduced to their counts)."""
     keep = ("dataset", "plugins", "frames", "keyframes", "mapped_keyframes", "depth", "depth_fused", "mesh",
-            "trajectory", "timing_ms", "latency", "memory", "wall_s", "faults")
+            "trajectory", "timing_ms", "latency", "memory", "wall_s", "faults", "backlog", "playback",
+            "keyframe_selection")
     out = {k: metrics[k] for k in keep if k in metrics}
     if isinstance(out.get("faults"), dict):
         out["faults"] = {"total": out["faults"].get("total", 0), "counts": out["faults"].get("counts", {})}

@@ -163,12 +163,18 @@ def _shortfalls(rows: list[dict]) -> list[str]:
 # ---------------------------------------------------------------- runtime (Table 7)
 
 
+COVERED = ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"]   # chosen on rooms 500, 501 (knobs.py)
+
+
 def runtime_rows(quick: bool) -> list[RowSpec]:
     """The runtime table's rows, on ground-truth poses (``RUNTIME_BASE``) unless a row names
     its tracker: the default system's depth and fusion (as shipped: ``completer=spa``,
     ``mvs=spa_checked``), a sweep over its MVS working resolution and number of sources
-    (default 256x192, 7 sources), one depth worker instead of two, the classical system
-    without weights, and the paper's full system (``gtsam_vio``, the default tracker)."""
+    (default 256x192, 7 sources), one depth worker instead of two, no depth for keyframes whose
+    view is covered (``keyframes.skip_covered``), live use (``+experiment=live``: frames at the
+    camera's rate, the oldest queued keyframe dropped when mapping falls behind; its real-time
+    factor is at most 1 by construction), the classical system without weights, and the paper's
+    full system (``gtsam_vio``, the default tracker), as shipped, covered and live."""
     if quick:
         tiny = ["completer.height=96", "mvs.height=96"]
         return [RowSpec("default", "default system, ground-truth poses", tiny, network=True),
@@ -183,12 +189,22 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
                     network=True),
             RowSpec("default_3src", "default, ground-truth poses, 3 sources", ["mvs.max_sources=3"], network=True),
             RowSpec("default_5src", "default, ground-truth poses, 5 sources", ["mvs.max_sources=5"], network=True),
+            RowSpec("default_covered", "default, ground-truth poses, no depth for covered keyframes (skip_covered 0.8, "
+                    "3 views)", COVERED, network=True),
+            RowSpec("default_live", "default, ground-truth poses, live (+experiment=live)", ["+experiment=live"],
+                    network=True),
+            RowSpec("default_live_covered", "default, ground-truth poses, live, no depth for covered keyframes",
+                    ["+experiment=live", *COVERED], network=True),
             RowSpec("classical", "classical system (ground-truth poses, completer=interp mvs=planesweep, no weights)",
                     ["completer=interp", "mvs=planesweep"]),
             RowSpec("paper", "paper system (gtsam_vio + completer=spa + mvs=spa)",
                     ["tracker=gtsam_vio", "completer=spa", "mvs=spa"], network=True),
             RowSpec("vio_default", "default system as shipped (gtsam_vio + completer=spa + mvs=spa_checked)",
-                    ["tracker=gtsam_vio"], network=True)]
+                    ["tracker=gtsam_vio"], network=True),
+            RowSpec("vio_covered", "default system as shipped, no depth for covered keyframes",
+                    ["tracker=gtsam_vio", *COVERED], network=True),
+            RowSpec("vio_live", "default system as shipped, live (+experiment=live)",
+                    ["tracker=gtsam_vio", "+experiment=live"], network=True)]
 
 
 def run_runtime(specs: list[RowSpec], quick: bool, work: Path) -> list[dict]:
@@ -210,10 +226,13 @@ def runtime_report(rows: list[dict]) -> tuple[dict, list[str]]:
     """Per-stage milliseconds, per-frame time, FPS, real-time factor and peak memory per row."""
     timings = [r.get("metrics", {}).get("timing_ms", {}) for r in rows]
     stages = [s for s in RUNTIME_STAGES if any(s in t for t in timings)]
-    columns = [*stages, *RUNTIME_TOTALS, "peak_rss_mb", "latency_p95_s", "mesh_fscore"]
+    columns = [*stages, *RUNTIME_TOTALS, "peak_rss_mb", "latency_p95_s", "keyframes", "mapped_keyframes",
+               "dropped_keyframes", "mesh_fscore"]
     values = [({k: t.get(k) for k in (*stages, *RUNTIME_TOTALS)}
                | {"peak_rss_mb": r["metrics"].get("memory", {}).get("peak_rss_mb"),
                   "latency_p95_s": (r["metrics"].get("latency") or {}).get("p95_s"),
+                  "keyframes": r["metrics"].get("keyframes"), "mapped_keyframes": r["metrics"].get("mapped_keyframes"),
+                  "dropped_keyframes": (r["metrics"].get("backlog") or {}).get("dropped_keyframes"),
                   "mesh_fscore": _round((r["metrics"].get("mesh") or {}).get("fscore"))})
               if r["status"] == "ok" else None
               for r, t in zip(rows, timings)]
@@ -228,10 +247,12 @@ def runtime_report(rows: list[dict]) -> tuple[dict, list[str]]:
           "tracks with gtsam_vio, as the paper system row does) on a held-out synthetic sequence, and variants of it. "
           "Stage columns are "
           "milliseconds per call as `metrics.json` reports them (tracking per frame; selection, completion, MVS, "
-          "fusion per keyframe; meshing per extraction); latency is frame-to-map (a frame read to its keyframe "
-          "fused), mesh F at 5 cm.", ""]
+          "fusion per keyframe; meshing per extraction); latency is frame-to-map (a frame read, or in the live rows "
+          "captured, to its keyframe fused); keyframes made, mapped and dropped (live rows); mesh F at 5 cm, scored "
+          "against the ground truth the mapped keyframes saw, so rows that map fewer keyframes are scored on less of "
+          "the room.", ""]
     md += markdown_table(["row", *(f"{s} (ms)" for s in stages), "per frame (ms)", "FPS", "real-time factor",
-                          "peak RSS (MB)", "latency p95 (s)", "mesh F"],
+                          "peak RSS (MB)", "latency p95 (s)", "keyframes", "mapped", "dropped", "mesh F"],
                          [[r["row"], *v.values()] if v else [r["row"], f"{r['status']}: {r['reason']}",
                                                              *[None] * (len(columns) - 1)]
                           for r, v in zip(rows, values)])
