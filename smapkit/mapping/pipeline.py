@@ -118,7 +118,8 @@ class Pipeline(StageSteps):
         if backlog not in ("wait", "drop_oldest"):
             raise ValueError(f"backlog must be 'wait' or 'drop_oldest', got {backlog!r}")
         if not playback_rate >= 0:
-            raise ValueError(f"playback_rate must be >= 0, got {playback_rate!r}")
+            raise SmapkitError(f"pipeline.playback_rate must be 0 (as fast as tracking goes) or above "
+                               f"(1.0: the camera's rate), got {playback_rate!r}")
         super().__init__(tracker, selector, completer, mvs, fuser, sparse_max_depth=sparse_max_depth,
                          sparse_max_reproj_error=sparse_max_reproj_error, mesh_every=mesh_every,
                          mesh_every_s=mesh_every_s, mesh_in_background=mesh_in_background,

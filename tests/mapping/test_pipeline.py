@@ -5,6 +5,7 @@ import time
 import numpy as np
 import pytest
 
+from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import MVSNet
 from smapkit.mapping.pipeline import Pipeline
 from smapkit.mapping.policy import StageError, StopRequest
@@ -704,5 +705,5 @@ def test_playback_hands_frames_over_at_the_camera_rate_and_counts_the_lag(parall
     assert slow.frames == 60 and slow.playback["max_lag_s"] >= 0.4   # late frames are not skipped
     assert slow.playback["frames_late"] >= 1 and slow.playback["max_lag_s"] >= slow.playback["mean_lag_s"]
     assert _fast(parallel).run().playback == {}                        # off by default
-    with pytest.raises(ValueError, match="playback_rate"):
+    with pytest.raises(SmapkitError, match="pipeline.playback_rate must be 0"):
         _fast(parallel, playback_rate=-1.0)
