@@ -55,7 +55,7 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
     "cover80v3": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
     "cover80v4": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=4"],
 }
-COLUMNS = ("keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
+COLUMNS = ("keyframes", "mapped_keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
            "realtime_factor", "mvs_ms", "latency_p95_s")
 
 
@@ -66,7 +66,7 @@ def markdown(meta: dict, runs: dict, settings: dict, note: str = "") -> str:
             table.append([name, " ".join(settings[name]) or "(default)", seed, *[r.get(c) for c in COLUMNS]])
         fs = [r["mesh_fscore"] for r in by_seed.values() if r.get("mesh_fscore") is not None]
         rtf = [r["realtime_factor"] for r in by_seed.values() if r.get("realtime_factor") is not None]
-        table.append([f"**{name}**", "mean over seeds", "", "", round(statistics.mean(fs), 4) if fs else None,
+        table.append([f"**{name}**", "mean over seeds", "", "", "", round(statistics.mean(fs), 4) if fs else None,
                       "", "", "", round(statistics.mean(rtf), 3) if rtf else None, "", ""])
     return report_markdown("Speed knobs of the default run (ground-truth poses) and their mesh quality", meta,
                            f"Each run: `python -m smapkit {' '.join(BASE)} dataset.scene_seed=S "
