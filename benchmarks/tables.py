@@ -174,7 +174,8 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
     view is covered (``keyframes.skip_covered``), live use (``+experiment=live``: frames at the
     camera's rate, the oldest queued keyframe dropped when mapping falls behind; its real-time
     factor is at most 1 by construction), the classical system without weights, and the paper's
-    full system (``gtsam_vio``, the default tracker), as shipped, covered and live."""
+    full system (``gtsam_vio``, the default tracker), as shipped (its tracker in a process of
+    its own), with the tracker in the pipeline's process, covered and live."""
     if quick:
         tiny = ["completer.height=96", "mvs.height=96"]
         return [RowSpec("default", "default system, ground-truth poses", tiny, network=True),
@@ -201,6 +202,9 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
                     ["tracker=gtsam_vio", "completer=spa", "mvs=spa"], network=True),
             RowSpec("vio_default", "default system as shipped (gtsam_vio + completer=spa + mvs=spa_checked)",
                     ["tracker=gtsam_vio"], network=True),
+            RowSpec("vio_inprocess", "default system as shipped, tracker in the pipeline's process "
+                    "(pipeline.tracker_process=false)", ["tracker=gtsam_vio", "pipeline.tracker_process=false"],
+                    network=True),
             RowSpec("vio_covered", "default system as shipped, no depth for covered keyframes",
                     ["tracker=gtsam_vio", *COVERED], network=True),
             RowSpec("vio_live", "default system as shipped, live (+experiment=live)",

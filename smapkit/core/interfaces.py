@@ -214,6 +214,11 @@ class Tracker(ABC):
     """How many frames back a result's ``TrackingResult.recovered`` may reach (0: it never
     recovers frames). The pipeline keeps the scorer's ground truth of that many frames."""
 
+    own_process: bool = False
+    """True: with ``pipeline.tracker_process=auto`` (the default) the pipeline runs the tracker
+    in a child process (:mod:`smapkit.mapping.tracker_process`), for a tracker whose library
+    holds the interpreter lock while it computes (GTSAM's bindings do)."""
+
     def start(self, rig: SensorRig, keyframe_map: KeyframeMap) -> None:
         """Called once before the first frame; keyframes go into ``keyframe_map``."""
         self.rig = rig

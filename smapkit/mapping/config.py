@@ -96,6 +96,8 @@ class PipelineOptions:
     on_stage_error: str = "skip"   # skip: log and skip a failing keyframe/frame; raise: stop the run
     max_consecutive_failures: int = 10  # failures in a row of one stage that stop the run (0: never)
     backlog: str = "wait"          # depth queue full: wait (tracking waits) or drop_oldest (live use)
+    tracker_process: str = "auto"  # the tracker in a process of its own: auto (when it declares own_process:
+                                   # gtsam_vio, gtsam_vo), true, false (smapkit/mapping/tracker_process.py)
     playback_rate: float = 0.0     # 0: read frames as fast as tracking goes; R > 0: at R x the camera's
                                    # rate, as a live camera gives them (1.0; +experiment=live)
     grace_s: float = 20.0          # after SIGINT/SIGTERM/SIGHUP, seconds to map the queued keyframes

@@ -76,6 +76,10 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
             _check_rig(built["dataset"][1], built["tracker"][1])
     names = {g: name for g, (name, _) in built.items()}
     stages = {g: instance for g, (_, instance) in built.items()}
+    if _tracker_process(cfg, stages["tracker"]):
+        from smapkit.mapping.tracker_process import process_tracker
+        stages["tracker"] = process_tracker(names["tracker"], OmegaConf.to_object(cfg.tracker), stages["tracker"],
+                                           opencv_threads=threads.get("opencv"))
     log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
     _check_prior_features(stages, names, registry)
 
@@ -336,6 +340,14 @@ def _check_rig(dataset, tracker) -> None:
         problem = tracker.rig_problem(dataset.rig)
         if problem:
             raise SmapkitError(problem)
+
+
+def _tracker_process(cfg: DictConfig, tracker: Tracker) -> bool:
+    """``pipeline.tracker_process``: auto (the tracker's ``own_process``), true or false."""
+    choice = str(cfg.pipeline.get("tracker_process", "auto")).lower()
+    if choice not in ("auto", "true", "false"):
+        raise SmapkitError(f"pipeline.tracker_process must be auto, true or false, got {choice!r}")
+    return declared(tracker, Tracker, "own_process") if choice == "auto" else choice == "true"
 
 
 def _thread_budget(cfg: DictConfig) -> dict:

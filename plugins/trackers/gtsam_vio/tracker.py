@@ -68,6 +68,7 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
 
     trajectory_align = "se3"
     scale_observable = True
+    own_process = True   # GTSAM holds the interpreter lock while it solves
 
     def __init__(self, config: GtsamVioConfig | None = None) -> None:
         self.config = config or GtsamVioConfig()

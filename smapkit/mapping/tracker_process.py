@@ -1,0 +1,226 @@
+"""The tracker in a process of its own (``pipeline.tracker_process``).
+
+GTSAM's Python bindings hold the interpreter lock while they solve, so with the tracker in
+the pipeline's process the depth threads cannot run Python (nor start a torch call) during
+the visual-inertial start, the sliding-window updates and the history refinements: the
+default run then uses little more than one core of two. :class:`ProcessTracker` runs the
+configured tracker plugin in a child process (``spawn``) and stands in for it in the
+pipeline, so tracking and depth run on both cores.
+
+Protocol, one request and one reply at a time over a pipe: the parent sends a frame (as
+:func:`~smapkit.core.capabilities.handed_to` gives it) and waits; the child tracks it and
+replies with the :class:`~smapkit.core.types.TrackingResult`, the changes its tracker made
+to the child's :class:`~smapkit.core.interfaces.KeyframeMap` (added keyframes, updated poses,
+covisibility), which the parent applies to the pipeline's map in the same order, and the log
+records the child made, which the parent logs. An exception in the child is raised in the
+parent (the same type when it pickles, else a :class:`RuntimeError` with its text), so the
+pipeline's fault policy treats it as it would in-process. The child's map keeps no images
+(the tracker plugins read none back from it). ``stats()`` and ``stage_timing_ms()`` are
+fetched at :meth:`ProcessTracker.finish`, when the child ends.
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import pickle
+import traceback
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from smapkit.core.errors import SmapkitError
+from smapkit.core.interfaces import KeyframeMap, Tracker
+
+log = logging.getLogger(__name__)
+
+_ATTRIBUTES = ("reads_ground_truth", "scale_observable", "trajectory_align", "claims_accuracy", "recovers_frames",
+               "own_process")
+_OPTIONAL = ("flush", "stats", "stage_timing_ms", "rig_problem")
+
+
+class _RecordingMap(KeyframeMap):
+    """The child's map: records each change for the parent; keeps keyframes without images."""
+
+    def __init__(self) -> None:
+        super().__init__(keep_ground_truth=True)
+        self.changes: list[tuple] = []
+
+    def add(self, keyframe) -> None:
+        self.changes.append(("add", keyframe))
+        super().add(replace(keyframe, image=None, gt_depth=None))
+
+    def update_pose(self, keyframe_id: int, world_T_cam: np.ndarray) -> None:
+        self.changes.append(("pose", keyframe_id, np.array(world_T_cam, np.float64)))
+        super().update_pose(keyframe_id, world_T_cam)
+
+    def set_covisibility(self, a: int, b: int, weight: int) -> None:
+        self.changes.append(("covisibility", a, b, weight))
+        super().set_covisibility(a, b, weight)
+
+    def take(self) -> list[tuple]:
+        changes, self.changes = self.changes, []
+        return changes
+
+
+class _Records(logging.Handler):
+    """Collects the child's log records (message formatted) to ship with the next reply."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        record.msg, record.args, record.exc_info, record.exc_text = record.getMessage(), None, None, None
+        self.records.append(record)
+
+    def take(self) -> list[logging.LogRecord]:
+        records, self.records = self.records, []
+        return records
+
+
+def _picklable(exc: BaseException) -> BaseException:
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+def _serve(conn, name: str, config: Any, rig, opencv_threads: int | None, log_level: int) -> None:
+    """The child: build tracker ``name`` from ``config``, start it on ``rig``, answer requests."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:      # stops are the parent's (its handlers, its grace time); the child
+            signal.signal(sig, signal.SIG_IGN)   # ends when the parent closes it or goes away
+    records = _Records()
+    root = logging.getLogger()
+    root.handlers[:] = [records]
+    root.setLevel(log_level)
+    try:
+        if opencv_threads is not None:
+            import cv2
+            cv2.setNumThreads(int(opencv_threads))
+        from smapkit.core.registry import default_registry
+        tracker = default_registry().build("tracker", name, config)
+        kmap = _RecordingMap()
+        tracker.start(rig, kmap)
+    except BaseException as exc:
+        conn.send(("error", _picklable(exc), [], records.take(), traceback.format_exc()))
+        return
+    conn.send(("ok", None, kmap.take(), records.take(), ""))
+    while True:
+        try:
+            op, *args = conn.recv()
+        except EOFError:         # the parent is gone
+            return
+        try:
+            if op == "track":
+                out = tracker.track(args[0])
+            elif op == "flush":
+                out = tuple(tracker.flush())
+            elif op == "finish":
+                tracker.finish()
+                out = {m: getattr(tracker, m)() for m in ("stats", "stage_timing_ms") if callable(getattr(tracker, m, None))}
+            else:   # "close"
+                conn.send(("ok", None, [], records.take(), ""))
+                return
+            conn.send(("ok", out, kmap.take(), records.take(), ""))
+        except BaseException as exc:
+            conn.send(("error", _picklable(exc), kmap.take(), records.take(), traceback.format_exc()))
+
+
+def process_tracker(name: str, config: Any, local: Tracker, opencv_threads: int | None = None) -> "ProcessTracker":
+    """A :class:`ProcessTracker` for plugin ``name`` that declares the optional methods
+    (``flush``, ``stats``, ...; :mod:`smapkit.core.capabilities`) ``local`` has, and no others."""
+    missing = {m: None for m in _OPTIONAL if not callable(getattr(local, m, None))}   # None: not implemented
+    cls = type(f"ProcessTracker[{name}]", (ProcessTracker,), missing) if missing else ProcessTracker
+    return cls(name, config, local, opencv_threads)
+
+
+class ProcessTracker(Tracker):
+    """Stands in for tracker plugin ``name`` (built from ``config``) run in a child process;
+    build it with :func:`process_tracker`.
+
+    ``local`` is an instance of the same plugin built in this process: its capability
+    attributes (``reads_ground_truth``, ``recovers_frames``, ...) are what this stand-in
+    declares, and ``rig_problem`` runs on it.
+    """
+
+    def __init__(self, name: str, config: Any, local: Tracker, opencv_threads: int | None = None) -> None:
+        self.name, self.config, self.opencv_threads = name, config, opencv_threads
+        for attr in _ATTRIBUTES:
+            setattr(self, attr, getattr(local, attr, getattr(Tracker, attr)))
+        self._local = local
+        self._process = None
+        self._conn = None
+        self._finished: dict = {}
+
+    def rig_problem(self, rig):
+        return self._local.rig_problem(rig)
+
+    def start(self, rig, keyframe_map: KeyframeMap) -> None:
+        super().start(rig, keyframe_map)
+        context = mp.get_context("spawn")
+        self._conn, child = context.Pipe()
+        self._process = context.Process(target=_serve, name=f"smapkit-tracker-{self.name}", daemon=True,
+                                        args=(child, self.name, self.config, rig, self.opencv_threads,
+                                              logging.getLogger().getEffectiveLevel()))
+        self._process.start()
+        child.close()
+        self._reply()
+
+    def track(self, frame):
+        return self._call("track", frame)
+
+    def flush(self) -> tuple:
+        return self._call("flush")
+
+    def finish(self) -> None:
+        if self._process is None:
+            return
+        try:
+            self._finished = self._call("finish") or {}
+            self._call("close")
+        except SmapkitError as exc:   # the child is gone: the run keeps what it tracked
+            log.error("%s", exc)
+        finally:
+            self._process.join(timeout=10)
+            if self._process.is_alive():
+                self._process.kill()
+            self._process = None
+
+    def stats(self) -> dict:
+        return self._finished.get("stats", {})
+
+    def stage_timing_ms(self) -> dict:
+        return self._finished.get("stage_timing_ms", {})
+
+    def _call(self, op: str, *args):
+        if self._process is None:
+            raise SmapkitError(f"tracker={self.name} in its own process: {op} after the process ended")
+        self._conn.send((op, *args))
+        return self._reply()
+
+    def _reply(self):
+        try:
+            status, out, changes, records, trace = self._conn.recv()
+        except EOFError:
+            code = self._process.exitcode if self._process is not None else None
+            raise SmapkitError(f"tracker={self.name}: its process ended unexpectedly (exit code {code}); "
+                               "run with pipeline.tracker_process=false to see the error in this process") from None
+        for record in records:
+            logging.getLogger(record.name).handle(record)
+        for change in changes:
+            kind, *rest = change
+            if kind == "add":
+                self.keyframe_map.add(rest[0])
+            elif kind == "pose":
+                self.keyframe_map.update_pose(*rest)
+            else:
+                self.keyframe_map.set_covisibility(*rest)
+        if status == "error":
+            log.debug("tracker=%s failed in its process:\n%s", self.name, trace)
+            raise out
+        return out
