@@ -63,6 +63,17 @@ class _RecordingMap(KeyframeMap):
         return changes
 
 
+def apply_changes(keyframe_map: KeyframeMap, changes: list[tuple]) -> None:
+    """Make on ``keyframe_map``, in order, the changes a :class:`_RecordingMap` recorded."""
+    for kind, *rest in changes:
+        if kind == "add":
+            keyframe_map.add(rest[0])
+        elif kind == "pose":
+            keyframe_map.update_pose(*rest)
+        else:
+            keyframe_map.set_covisibility(*rest)
+
+
 class _Records(logging.Handler):
     """Collects the child's log records (message formatted) to ship with the next reply."""
 
@@ -212,14 +223,7 @@ class ProcessTracker(Tracker):
                                "run with pipeline.tracker_process=false to see the error in this process") from None
         for record in records:
             logging.getLogger(record.name).handle(record)
-        for change in changes:
-            kind, *rest = change
-            if kind == "add":
-                self.keyframe_map.add(rest[0])
-            elif kind == "pose":
-                self.keyframe_map.update_pose(*rest)
-            else:
-                self.keyframe_map.set_covisibility(*rest)
+        apply_changes(self.keyframe_map, changes)
         if status == "error":
             log.debug("tracker=%s failed in its process:\n%s", self.name, trace)
             raise out

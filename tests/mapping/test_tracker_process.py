@@ -64,3 +64,23 @@ def test_auto_runs_a_tracker_in_a_process_when_it_declares_own_process():
     assert not _tracker_process(compose_config(["pipeline.tracker_process=false"]), vio)
     with pytest.raises(SmapkitError, match="pipeline.tracker_process must be auto, true or false"):
         _tracker_process(compose_config(["pipeline.tracker_process=sometimes"]), vio)
+
+
+def test_the_childs_map_changes_replayed_give_the_same_map():
+    from smapkit.mapping.tracker_process import _RecordingMap, apply_changes
+    from smapkit.testing import tracked_map
+
+    source, ids = tracked_map(30)
+    child, parent = _RecordingMap(), KeyframeMap()
+    for kid in ids:
+        child.add(source.get(kid))
+    moved = source.get(ids[1]).world_T_cam.copy()
+    moved[:3, 3] += 0.05
+    child.update_pose(ids[1], moved)                      # a refinement
+    child.set_covisibility(ids[0], ids[-1], 7)
+    apply_changes(parent, child.take())
+    assert child.take() == [] and parent.ids() == ids
+    assert child.get(ids[0]).image is None and parent.get(ids[0]).image is not None   # the child keeps no images
+    np.testing.assert_array_equal(parent.get(ids[1]).world_T_cam, moved)
+    for kid in ids:
+        assert parent.covisibility(kid) == child.covisibility(kid)
