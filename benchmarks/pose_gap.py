@@ -31,14 +31,17 @@ MESH_KEYS = ("precision", "recall", "fscore")
 
 def pose_errors(records, gt_in_run) -> np.ndarray:
     """(K, 2): position (m) and rotation (degrees) of each keyframe's pose against the truth's."""
+    from smapkit.core.geometry import rotation_angle_deg
+
     out = []
     for r in records:
         E = np.linalg.inv(gt_in_run(r)) @ r.world_T_cam
-        out.append((np.linalg.norm(E[:3, 3]), np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1)))))
+        out.append((np.linalg.norm(E[:3, 3]), float(rotation_angle_deg(E[:3, :3]))))
     return np.array(out, np.float64).reshape(-1, 2)
 
 
-def refuse(run: Path, work: Path) -> dict:
+def fuse_again(run: Path, work: Path) -> dict:
+    """The row of ``run``: pose errors at fusion, and mesh P / R / F fused again at its own and the true poses."""
     from omegaconf import OmegaConf
 
     from smapkit.evaluation.trajectory import align_trajectories
@@ -86,7 +89,7 @@ def main() -> None:
     args = ap.parse_args()
     meta = report_meta(args.note)
     work = args.work or Path(tempfile.mkdtemp(prefix="smapkit_pose_gap_"))
-    rows = [refuse(run, work) for run in args.runs]
+    rows = [fuse_again(run, work) for run in args.runs]
     table = markdown_table(
         ["run", "keyframes", "position error median / p90 (m)", "rotation error median / p90 (deg)",
          "own poses P / R / F", "true poses P / R / F"],

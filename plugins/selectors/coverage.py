@@ -13,6 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
+from smapkit.core.geometry import invert_pose, project, transform_points
 from smapkit.core.types import Keyframe
 
 MIN_OBSERVATIONS = 8
@@ -33,8 +34,7 @@ def grid_points(keyframe: Keyframe, grid: tuple[int, int]) -> np.ndarray | None:
     nearest = np.argmin(((uv[:, None, :] - uv_obs[None, :, :]) ** 2).sum(-1), axis=1)
     z = depth_obs[nearest]
     cam_points = np.stack([(uv[:, 0] - cam.cx) / cam.fx * z, (uv[:, 1] - cam.cy) / cam.fy * z, z], axis=1)
-    T = np.asarray(keyframe.world_T_cam, np.float64)
-    return cam_points @ T[:3, :3].T + T[:3, 3]
+    return transform_points(np.asarray(keyframe.world_T_cam, np.float64), cam_points)
 
 
 def view_coverage(reference: Keyframe, mapped: Sequence[Keyframe], grid: tuple[int, int] = (12, 9),
@@ -45,19 +45,12 @@ def view_coverage(reference: Keyframe, mapped: Sequence[Keyframe], grid: tuple[i
     world = grid_points(reference, grid)
     if world is None or not mapped:
         return 0.0
-    T_ref = np.asarray(reference.world_T_cam, np.float64)
-    z_ref = (world - T_ref[:3, 3]) @ T_ref[:3, 2]                              # depth along the optical axis
+    z_ref = transform_points(invert_pose(np.asarray(reference.world_T_cam, np.float64)), world)[:, 2]
     views = np.zeros(len(world), np.int64)
     for kf in mapped:
-        T = np.asarray(kf.world_T_cam, np.float64)
-        p = (world - T[:3, 3]) @ T[:3, :3]                                     # world -> that camera
-        z = p[:, 2]
         cam = kf.camera
-        in_front = z > 1e-6
-        zs = np.where(in_front, z, 1.0)
-        u = cam.fx * p[:, 0] / zs + cam.cx
-        v = cam.fy * p[:, 1] / zs + cam.cy
-        inside = in_front & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-        similar = (zs < max_depth_ratio * z_ref) & (zs * max_depth_ratio > z_ref)
+        uv, z = project(transform_points(invert_pose(np.asarray(kf.world_T_cam, np.float64)), world), cam)
+        inside = (z > 1e-6) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        similar = (z < max_depth_ratio * z_ref) & (z * max_depth_ratio > z_ref)
         views += inside & similar
     return float(np.mean(views >= min_views))

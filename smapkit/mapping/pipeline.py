@@ -133,6 +133,7 @@ class Pipeline(StageSteps):
         self.depth_workers = self._usable_depth_workers(int(depth_workers))
         self.max_frames = max_frames
         self.playback_rate = float(playback_rate)
+        self._lags_s: list[float] = []       # per frame handed over, with playback_rate
         self.backlog_policy, self.grace_s = backlog, float(grace_s)
         self.stop = stop if stop is not None else StopRequest()
         self._stop = threading.Event()       # drop whatever is queued (second request, grace over)
@@ -204,7 +205,7 @@ class Pipeline(StageSteps):
                 captured = start[0] + (frame.timestamp_ns - start[1]) * 1e-9 / self.playback_rate
                 if not self._wait_until(captured):
                     return
-                self._note_lag(time.perf_counter() - captured)
+                self._lags_s.append(time.perf_counter() - captured)
             self._read_at.append((frame.index, captured))  # frame-to-map latency
             yield frame
 
@@ -216,16 +217,6 @@ class Pipeline(StageSteps):
                 self._notice()
                 return False
         return True
-
-    def _note_lag(self, lag_s: float) -> None:
-        """How far behind the simulated camera a frame was handed over (``RunResult.playback``)."""
-        p = self.result.playback
-        if not p:
-            p.update(rate=self.playback_rate, frames=0, frames_late=0, max_lag_s=0.0, lag_sum_s=0.0)
-        p["frames"] += 1
-        p["frames_late"] += int(lag_s > LATE_S)
-        p["max_lag_s"] = max(p["max_lag_s"], lag_s)
-        p["lag_sum_s"] += lag_s
 
     def run(self) -> RunResult:
         """Process the whole dataset; returns :attr:`result`.
@@ -278,11 +269,11 @@ class Pipeline(StageSteps):
         self.result.backlog = {"policy": self.backlog_policy,
                                **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in self._backlog.items()}}
         self.result.peak_rss_mb = round(peak_rss_mb(), 1)
-        if self.result.playback:
-            p = self.result.playback
-            self.result.playback = {"rate": p["rate"], "frames": p["frames"], "frames_late": p["frames_late"],
-                                    "mean_lag_s": round(p["lag_sum_s"] / p["frames"], 4),
-                                    "max_lag_s": round(p["max_lag_s"], 4)}
+        if self._lags_s:   # with playback_rate: how far behind the simulated camera frames were handed over
+            lags = self._lags_s
+            self.result.playback = {"rate": self.playback_rate, "frames": len(lags),
+                                    "frames_late": sum(lag > LATE_S for lag in lags),
+                                    "mean_lag_s": round(sum(lags) / len(lags), 4), "max_lag_s": round(max(lags), 4)}
 
     def _run_sequential(self) -> None:
         def map_keyframes(keyframes):

@@ -72,14 +72,15 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     built = {}
     for g in GROUPS:
         built[g] = build_stage(cfg, g, registry)
-        if g == "tracker":
-            _check_rig(built["dataset"][1], built["tracker"][1])
+        if g == "tracker":   # before the networks load: a bad rig or option stops at once
+            name, tracker = built["tracker"]
+            _check_rig(built["dataset"][1], tracker)
+            if _tracker_process(cfg, tracker):
+                from smapkit.mapping.tracker_process import process_tracker
+                built["tracker"] = name, process_tracker(name, OmegaConf.to_object(cfg.tracker), tracker,
+                                                         opencv_threads=threads.get("opencv"))
     names = {g: name for g, (name, _) in built.items()}
     stages = {g: instance for g, (_, instance) in built.items()}
-    if _tracker_process(cfg, stages["tracker"]):
-        from smapkit.mapping.tracker_process import process_tracker
-        stages["tracker"] = process_tracker(names["tracker"], OmegaConf.to_object(cfg.tracker), stages["tracker"],
-                                           opencv_threads=threads.get("opencv"))
     log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
     _check_prior_features(stages, names, registry)
 

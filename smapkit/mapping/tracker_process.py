@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from smapkit.core.capabilities import declared
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import KeyframeMap, Tracker
 
@@ -36,7 +37,7 @@ log = logging.getLogger(__name__)
 
 _ATTRIBUTES = ("reads_ground_truth", "scale_observable", "trajectory_align", "claims_accuracy", "recovers_frames",
                "own_process")
-_OPTIONAL = ("flush", "stats", "stage_timing_ms", "rig_problem")
+_OPTIONAL = ("flush", "stats", "stage_timing_ms")   # rig_problem: the runner asks the local instance
 
 
 class _RecordingMap(KeyframeMap):
@@ -156,20 +157,16 @@ class ProcessTracker(Tracker):
 
     ``local`` is an instance of the same plugin built in this process: its capability
     attributes (``reads_ground_truth``, ``recovers_frames``, ...) are what this stand-in
-    declares, and ``rig_problem`` runs on it.
+    declares (the runner checks the rig on it before the stand-in replaces it).
     """
 
     def __init__(self, name: str, config: Any, local: Tracker, opencv_threads: int | None = None) -> None:
         self.name, self.config, self.opencv_threads = name, config, opencv_threads
         for attr in _ATTRIBUTES:
-            setattr(self, attr, getattr(local, attr, getattr(Tracker, attr)))
-        self._local = local
+            setattr(self, attr, declared(local, Tracker, attr))
         self._process = None
         self._conn = None
         self._finished: dict = {}
-
-    def rig_problem(self, rig):
-        return self._local.rig_problem(rig)
 
     def start(self, rig, keyframe_map: KeyframeMap) -> None:
         super().start(rig, keyframe_map)
