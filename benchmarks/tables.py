@@ -113,14 +113,24 @@ def common_overrides(quick: bool) -> list[str]:
     return ["tracker=groundtruth", "pipeline.parallel=false", "progress.enabled=false", *quick_eval]
 
 
+#: quick mode runs only these rows on the real frames (the classical peer and the default):
+#: the synthetic seed runs every row, so the quick table still shows that each row's code runs
+QUICK_REAL_ROWS = ("planesweep", "spa_checked")
+
+
+def mvs_runs(specs: list[RowSpec], sets: list[tuple[str, list[str]]], quick: bool) -> list[tuple[str, list[str], RowSpec]]:
+    """``(dataset label, dataset overrides, row)`` of every run of the MVS tables, dataset by dataset."""
+    return [(label, over, spec) for label, over in sets for spec in specs
+            if not (quick and label == "hololens_office" and spec.key not in QUICK_REAL_ROWS)]
+
+
 def run_mvs(specs: list[RowSpec], quick: bool, work: Path, duration_s: float | None = None) -> list[dict]:
-    rows, sets = [], datasets(quick, duration_s)
-    with progress(len(sets) * len(specs), "MVS table") as shown:
-        for ds_label, ds_over in sets:
-            for spec in specs:
-                rows.append(run_row(spec.label, ds_label, [*ds_over, *common_overrides(quick), *spec.overrides],
-                                    work / slug(ds_label) / spec.key, key=spec.key))
-                shown.update()
+    rows, runs = [], mvs_runs(specs, datasets(quick, duration_s), quick)
+    with progress(len(runs), "MVS table") as shown:
+        for ds_label, ds_over, spec in runs:
+            rows.append(run_row(spec.label, ds_label, [*ds_over, *common_overrides(quick), *spec.overrides],
+                                work / slug(ds_label) / spec.key, key=spec.key))
+            shown.update()
     return rows
 
 

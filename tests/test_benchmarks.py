@@ -42,6 +42,9 @@ def tables(*args: str, cwd: Path) -> subprocess.CompletedProcess:
                           timeout=1500)
 
 
+SHARED_HOLOLENS = ROOT.parent / "shared" / "data" / "hololens_office"
+
+
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("tables")
@@ -68,7 +71,9 @@ def test_mvs_tables_have_every_row_on_every_dataset(quick):
               "spa adapted (python -m smapkit.adapt, 5 steps)"]
     datasets = list(dict.fromkeys(r["dataset"] for r in depth["rows"]))
     assert datasets[0] == "synthetic seed 1001"
-    assert [r["row"] for r in depth["rows"]] == labels * len(datasets)
+    real = [labels[0], labels[6]]     # quick: the real frames get the classical peer and the default only
+    assert [r["row"] for r in depth["rows"]] == labels + (real if "hololens_office" in datasets else [])
+    assert datasets[1:] == (["hololens_office"] if SHARED_HOLOLENS.is_dir() else [])
     for row in depth["rows"] + mesh["rows"]:
         assert_ran(row)   # every quick row uses shipped weights: all are "ok"
         assert "tracker=groundtruth" in row["overrides"]
@@ -233,6 +238,7 @@ def test_a_broken_weights_file_is_a_failed_row_and_a_missing_one_not_trained(mon
     assert_ran(untrained)
 
 
+@pytest.mark.slow
 def test_rows_rerun_merges_into_the_committed_report(quick, tmp_path):
     """`--rows prior_interp` re-runs one row into a copy of the quick results; the others stay."""
     out = tmp_path / "results"
@@ -297,10 +303,9 @@ def test_ablation_of_a_folder_with_failed_jobs_reports_them(quick, tmp_path):
     assert empty.returncode == 2 and "no job folders" in empty.stderr
 
 
-SHARED_HOLOLENS = ROOT.parent / "shared" / "data" / "hololens_office"
-
 
 @pytest.mark.skipif(not SHARED_HOLOLENS.is_dir(), reason="../shared/data is absent")
+@pytest.mark.slow
 def test_the_real_split_trains_on_early_frames_and_scores_later_ones(tmp_path):
     done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "real_split.py"), "--quick", "--work",
                            str(tmp_path / "work"), "--out", str(tmp_path)], cwd=tmp_path, capture_output=True,
@@ -316,6 +321,7 @@ def test_the_real_split_trains_on_early_frames_and_scores_later_ones(tmp_path):
 
 
 @pytest.mark.skipif(not SHARED_HOLOLENS.is_dir(), reason="../shared/data is absent")
+@pytest.mark.slow
 def test_the_self_taught_real_split_adapts_on_early_frames_with_and_without_pseudo_labels(tmp_path):
     done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "real_split.py"), "--quick", "--levers", "self",
                            "--work", str(tmp_path / "work"), "--out", str(tmp_path)], cwd=tmp_path,

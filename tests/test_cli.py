@@ -179,7 +179,8 @@ SLOW_TOY = ["tracker=groundtruth", "+mvs=toy_flaky", "mvs.delay_s=0.3", "dataset
             "dataset.duration_s=12", "evaluation.mesh_samples=20000"]
 
 
-@pytest.mark.parametrize("sig,code,twice", [("SIGINT", 130, False), ("SIGTERM", 143, False), ("SIGINT", 130, True)])
+@pytest.mark.parametrize("sig,code,twice", [("SIGINT", 130, False), pytest.param("SIGTERM", 143, False, marks=pytest.mark.slow),
+                                             ("SIGINT", 130, True)])   # SIGTERM takes the same path as SIGINT
 def test_a_stop_signal_writes_every_output_and_exits_128_plus_its_number(sig, code, twice, toy_site, tmp_path,
                                                                         tmp_path_factory):
     import signal
