@@ -18,6 +18,8 @@ import queue
 import threading
 from typing import Callable
 
+from smapkit.core.os_threads import name_this_thread
+
 _NOTHING = object()   # a keyframe that produced nothing to fuse (dropped, no window, failed)
 
 
@@ -51,6 +53,7 @@ class DepthPool:
             thread.start()
 
     def _loop(self, name: str) -> None:
+        name_this_thread(f"smapkit-{name}")
         try:
             while True:
                 with self._take:

@@ -22,26 +22,14 @@ The run's final mesh is always the fuser's full ``extract_mesh()`` after the thr
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from typing import Callable
 
+from smapkit.core.os_threads import lower_priority, name_this_thread
 from smapkit.core.types import Mesh
 
 log = logging.getLogger(__name__)
-
-
-def lower_priority(increment: int) -> None:
-    """Add ``increment`` to the calling thread's niceness (Linux: per thread; elsewhere, and
-    when not allowed, nothing)."""
-    if increment <= 0 or not hasattr(os, "setpriority"):
-        return
-    try:
-        tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + int(increment)))
-    except OSError as exc:
-        log.debug("could not lower the mesher's priority: %s", exc)
 
 
 class BackgroundMesher:
@@ -83,6 +71,7 @@ class BackgroundMesher:
             self._thread.join()
 
     def _loop(self) -> None:
+        name_this_thread("smapkit-mesher")
         lower_priority(self.nice)
         due = time.monotonic() + self.every_s
         while True:

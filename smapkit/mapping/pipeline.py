@@ -58,6 +58,7 @@ from typing import Callable
 from smapkit.core.capabilities import declared
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeSelector, MVSNet, Tracker
+from smapkit.core.os_threads import name_this_thread
 from smapkit.core.types import DepthPrediction
 from smapkit.mapping.depth_pool import DepthPool
 from smapkit.mapping.mesher import BackgroundMesher
@@ -290,6 +291,7 @@ class Pipeline(StageSteps):
 
     def _worker(self, name: str, inbox: queue.Queue, step, outbox: queue.Queue | None) -> threading.Thread:
         def loop():
+            name_this_thread(f"smapkit-{name}")
             try:
                 while True:
                     item = inbox.get()

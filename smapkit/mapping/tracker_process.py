@@ -31,6 +31,7 @@ import numpy as np
 
 from smapkit.core.capabilities import declared
 from smapkit.core.errors import SmapkitError
+from smapkit.core.os_threads import name_this_thread
 from smapkit.core.interfaces import KeyframeMap, Tracker
 
 log = logging.getLogger(__name__)
@@ -106,6 +107,7 @@ def _serve(conn, name: str, config: Any, rig, opencv_threads: int | None, log_le
     for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):
         if sig is not None:      # stops are the parent's (its handlers, its grace time); the child
             signal.signal(sig, signal.SIG_IGN)   # ends when the parent closes it or goes away
+    name_this_thread("smapkit-tracker")
     records = _Records()
     root = logging.getLogger()
     root.handlers[:] = [records]

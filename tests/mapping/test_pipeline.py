@@ -1,6 +1,8 @@
 import dataclasses
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,6 +37,12 @@ def test_parallel_and_sequential_give_the_same_map():
         assert all(0 <= s < res.wall_s for s in res.latency_s)
 
 
+def _os_thread_name() -> str | None:
+    """The calling thread's name as Linux shows it (None elsewhere)."""
+    path = Path(f"/proc/self/task/{threading.get_native_id()}/comm")
+    return path.read_text().strip() if path.is_file() else None
+
+
 class _Shuffling(MVSNet):
     """planesweep, but slow on every other keyframe, so two workers finish out of order;
     records the threads it ran on and the most calls it saw at once."""
@@ -43,11 +51,12 @@ class _Shuffling(MVSNet):
 
     def __init__(self):
         self.inner, self.lock = build("mvs", "planesweep"), threading.Lock()
-        self.threads, self.running, self.most_at_once = set(), 0, 0
+        self.threads, self.os_names, self.running, self.most_at_once = set(), set(), 0, 0
 
     def predict(self, window, prior):
         with self.lock:
             self.threads.add(threading.current_thread().name)
+            self.os_names.add(_os_thread_name())
             self.running += 1
             self.most_at_once = max(self.most_at_once, self.running)
         try:
@@ -64,6 +73,8 @@ def test_two_depth_workers_map_side_by_side_and_give_the_sequential_map():
     mvs = _Shuffling()
     pool = _pipeline(True, mvs=mvs, depth_workers=2).run()
     assert mvs.threads == {"smapkit-depth-0", "smapkit-depth-1"} and mvs.most_at_once == 2
+    if sys.platform.startswith("linux"):   # top -H, ps -L and benchmarks/cpu_timeline.py see the same names
+        assert mvs.os_names == mvs.threads
     assert [m.keyframe.timestamp_ns for m in seq.mapped] == [m.keyframe.timestamp_ns for m in pool.mapped]
     for a, b in zip(seq.mapped, pool.mapped):
         np.testing.assert_array_equal(a.prediction.depth, b.prediction.depth)
@@ -79,6 +90,8 @@ def test_depth_workers_need_plugins_that_declare_concurrent_calls(caplog):
     assert pipeline.depth_workers == 1 and "do(es) not declare concurrent" in caplog.text
     pipeline.run()
     assert mvs.threads == {"smapkit-depth"}
+    if sys.platform.startswith("linux"):
+        assert mvs.os_names == {"smapkit-depth"}
 
 
 class _Exploding(MVSNet):
