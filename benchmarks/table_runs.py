@@ -135,9 +135,11 @@ def merge_runs(previous: list[dict], new: list[dict], identity=("dataset", "row"
     return out + list(fresh.values())
 
 
-def not_run_rows(rows: list[dict], specs: list[RowSpec], table_name: str) -> list[dict]:
+def not_run_rows(rows: list[dict], specs: list[RowSpec], table_name: str,
+                 runs_on=lambda dataset, spec: True) -> list[dict]:
     """Placeholder rows for each (dataset, spec) that ``rows`` lack (a ``--rows`` run into a
-    report that does not have them yet): they say how to make them instead of disappearing."""
+    report that does not have them yet): they say how to make them instead of disappearing.
+    ``runs_on(dataset, spec)`` False: the table never runs that row there (no placeholder)."""
     out = []
     for ds in dict.fromkeys(r["dataset"] for r in rows):
         sample = next(r for r in rows if r["dataset"] == ds)
@@ -146,7 +148,7 @@ def not_run_rows(rows: list[dict], specs: list[RowSpec], table_name: str) -> lis
         out += [{"row": s.label, "key": s.key, "dataset": ds, **context, "run": 0 if "run" in sample else None,
                  "status": "not run", "overrides": s.overrides, "run_dir": "",
                  "reason": f"make it with `python benchmarks/tables.py {table_name} --rows {s.key}`"}
-                for s in specs if s.key not in have and s.label not in have]
+                for s in specs if s.key not in have and s.label not in have and runs_on(ds, s)]
     return out
 
 

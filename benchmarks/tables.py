@@ -118,10 +118,15 @@ def common_overrides(quick: bool) -> list[str]:
 QUICK_REAL_ROWS = ("planesweep", "spa_checked")
 
 
+def mvs_runs_on(dataset: str, spec: RowSpec, quick: bool) -> bool:
+    """Whether the MVS tables run row ``spec`` on ``dataset`` (quick: the real frames only
+    ``QUICK_REAL_ROWS``)."""
+    return not (quick and dataset == "hololens_office" and spec.key not in QUICK_REAL_ROWS)
+
+
 def mvs_runs(specs: list[RowSpec], sets: list[tuple[str, list[str]]], quick: bool) -> list[tuple[str, list[str], RowSpec]]:
     """``(dataset label, dataset overrides, row)`` of every run of the MVS tables, dataset by dataset."""
-    return [(label, over, spec) for label, over in sets for spec in specs
-            if not (quick and label == "hololens_office" and spec.key not in QUICK_REAL_ROWS)]
+    return [(label, over, spec) for label, over in sets for spec in specs if mvs_runs_on(label, spec, quick)]
 
 
 def run_mvs(specs: list[RowSpec], quick: bool, work: Path, duration_s: float | None = None) -> list[dict]:
@@ -303,9 +308,11 @@ def _settings_check(previous: dict, settings: dict, stem: str) -> None:
 
 
 def _one_table(name: str, title: str, specs_all: list[RowSpec], run_fn, report_fn, a, meta: dict,
-               settings: dict, trajectories: bool, picture_rows=lambda rows: rows) -> None:
+               settings: dict, trajectories: bool, picture_rows=lambda rows: rows,
+               runs_on=lambda dataset, spec: True) -> None:
     """Run the chosen rows of one table, merge them into the committed report with ``--rows``,
-    draw the pictures of the runs made now and write the report."""
+    draw the pictures of the runs made now and write the report (``runs_on``: see
+    :func:`table_runs.not_run_rows`)."""
     stem = f"tables_{name}{'_quick' if a.quick else ''}"
     previous = json.loads((a.out / f"{stem}.json").read_text()) if (a.rows and (a.out / f"{stem}.json").is_file()) else {}
     if a.rows:
@@ -322,7 +329,7 @@ def _one_table(name: str, title: str, specs_all: list[RowSpec], run_fn, report_f
         kept_rows = [r if r.get("made_by") else r | {"made_by": before}
                      for r in previous.get("runs", []) if r["status"] != "not run"]
         rows = merge_runs(kept_rows, rows)
-        rows = order_like(rows + not_run_rows(rows, specs_all, name + _flags(a)), specs_all)
+        rows = order_like(rows + not_run_rows(rows, specs_all, name + _flags(a), runs_on), specs_all)
         gt_meshes = {**previous.get("pictures", {}), **gt_meshes}
     result, body = report_fn(rows)
     result |= {"settings": settings, "pictures": gt_meshes, "rows_run": a.rows or "all"}
@@ -392,7 +399,8 @@ def main(argv: list[str] | None = None) -> int:
             _one_table("mvs", "MVS depth and mesh tables", mvs_rows(a.quick),
                        lambda specs: run_mvs(specs, a.quick, work / "mvs", None if a.quick else a.duration),
                        lambda rows: mvs_report(rows, a.quick), a, meta,
-                       {"duration_s": None if a.quick else a.duration}, trajectories=False)
+                       {"duration_s": None if a.quick else a.duration}, trajectories=False,
+                       runs_on=lambda dataset, spec: mvs_runs_on(dataset, spec, a.quick))
         if a.table in ("mapping", "all"):
             cap = a.depth_cap or None
             settings = {**size, "seeds": list(size["seeds"]), "difficulties": list(size["difficulties"]),

@@ -203,6 +203,8 @@ def test_rows_choice_and_merge(monkeypatch):
     assert [(r["row"], r["status"], r["difficulty"], r["run"]) for r in missing] == [("N", "not run", "easy", 0),
                                                                                     ("M", "not run", "easy", 0)]
     assert missing[1]["reason"] == "make it with `python benchmarks/tables.py mapping --rows m`"
+    never_m = runs_mod.not_run_rows(rows, specs, "mvs", runs_on=lambda dataset, spec: spec.key != "m")
+    assert [r["row"] for r in never_m] == ["N"]     # a row the table never runs on a dataset gets no placeholder
 
 
 def test_a_reworded_row_label_still_merges_by_its_key(monkeypatch):
