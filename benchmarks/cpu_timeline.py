@@ -148,12 +148,11 @@ def summarise(bins: list[dict], events: list[dict], metrics: dict) -> dict:
     if period:
         inside = [b for b in bins if period[0] <= b["t"] + 0.5 <= period[1]]
         used = [sum(b[r] for r in ROLES) for b in inside]
-        idle_depth = [b for b, u in zip(inside, used) if b["depth"] < 0.1]
+        idle_used = [u for b, u in zip(inside, used) if b["depth"] < 0.1]
         out.update(mapping_cores_mean=round(sum(used) / max(1, len(used)), 2),
                    mapping_cpu_s={r: round(sum(b[r] for b in inside), 2) for r in ROLES},
-                   depth_idle_s=len(idle_depth),
-                   depth_idle_cores_mean=round(sum(sum(b[r] for r in ROLES) for b in idle_depth)
-                                               / max(1, len(idle_depth)), 2),
+                   depth_idle_s=len(idle_used),
+                   depth_idle_cores_mean=round(sum(idle_used) / max(1, len(idle_used)), 2),
                    first_depth_s=next((round(b["t"] - period[0], 1) for b in inside if b["depth"] >= 0.1), None))
     return out
 

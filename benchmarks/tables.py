@@ -58,6 +58,7 @@ from table_runs import (DEPTH_COLUMNS, MESH_COLUMNS, RowSpec, kept, merge_runs, 
 SYNTHETIC_SEEDS = (1001, 1002, 1003)   # held out: scene and trajectory seed of each sequence
 QUICK_SEEDS = (1001,)
 HOLOLENS = ROOT.parent / "shared" / "data" / "hololens_office"
+HOLOLENS_LABEL = "hololens_office"   # its dataset label in the MVS tables
 
 #: the runtime rows' tracker: ground-truth poses, as the rows labelled "default" were measured
 #: (a row's own ``tracker=`` comes later and wins: the paper system's gtsam_vio)
@@ -101,7 +102,7 @@ def datasets(quick: bool, duration_s: float | None = None) -> list[tuple[str, li
                                     f"dataset.trajectory_seed={s}", *size])
            for s in (QUICK_SEEDS if quick else SYNTHETIC_SEEDS)]
     if HOLOLENS.is_dir():
-        out.append(("hololens_office", ["dataset=folder", f"dataset.path={HOLOLENS}",
+        out.append((HOLOLENS_LABEL, ["dataset=folder", f"dataset.path={HOLOLENS}",
                                         *(["dataset.max_frames=20"] if quick else [])]))
     else:
         print(f"skipping the HoloLens rows: {HOLOLENS} is absent (the shared data folder)")
@@ -121,7 +122,7 @@ QUICK_REAL_ROWS = ("planesweep", "spa_checked")
 def mvs_runs_on(dataset: str, spec: RowSpec, quick: bool) -> bool:
     """Whether the MVS tables run row ``spec`` on ``dataset`` (quick: the real frames only
     ``QUICK_REAL_ROWS``)."""
-    return not (quick and dataset == "hololens_office" and spec.key not in QUICK_REAL_ROWS)
+    return not (quick and dataset == HOLOLENS_LABEL and spec.key not in QUICK_REAL_ROWS)
 
 
 def mvs_runs(specs: list[RowSpec], sets: list[tuple[str, list[str]]], quick: bool) -> list[tuple[str, list[str], RowSpec]]:

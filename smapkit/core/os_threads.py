@@ -8,7 +8,7 @@ them). Elsewhere, and where the call is refused, both functions do nothing.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
+import functools
 import logging
 import os
 import sys
@@ -20,6 +20,12 @@ _PR_SET_NAME = 15        # prctl option (linux/prctl.h)
 _NAME_BYTES = 15         # the kernel keeps 15 bytes and the terminating zero
 
 
+@functools.lru_cache(maxsize=1)
+def _libc() -> ctypes.CDLL:
+    """The C library already loaded into the process (no library search, loaded once)."""
+    return ctypes.CDLL(None, use_errno=True)
+
+
 def name_this_thread(name: str) -> str | None:
     """Give the calling thread ``name`` (cut to 15 bytes) as the OS sees it; returns the name
     set, or None where it cannot be set (not Linux, no libc, refused)."""
@@ -27,8 +33,7 @@ def name_this_thread(name: str) -> str | None:
         return None
     short = name.encode("ascii", "replace")[:_NAME_BYTES]
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        if libc.prctl(_PR_SET_NAME, ctypes.c_char_p(short), 0, 0, 0) != 0:
+        if _libc().prctl(_PR_SET_NAME, ctypes.c_char_p(short), 0, 0, 0) != 0:
             return None
     except (OSError, AttributeError) as exc:
         log.debug("could not name thread %s: %s", name, exc)
