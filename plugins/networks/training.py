@@ -49,6 +49,9 @@ class SimpleReconTaskConfig(MatchingSettings):
     w_multiview: float = 0.2
     freeze_coarse: bool = False
     """Train only the fine stage; the rest of the MVS network keeps ``train.init``'s weights."""
+    w_coarse: float = 0.0
+    """With a fine stage trained jointly: the coarse outputs' own loss (as if trained without the
+    fine stage: gradient, normals and multi-view terms on the stride-2 depth) added with this weight."""
 
 
 @dataclass
@@ -165,8 +168,14 @@ class SimpleReconTask(_NetworkTask):
     def _mvs_loss(self, depths, batch) -> dict:
         c = self.cfg
         exact = batch.get("gt_world_T_cam", batch["world_T_cam"])     # the network may see a tracker's error
-        return mvs_loss(depths, batch["depth"][:, 0], batch["K"], batch["depth"][:, 1:], exact,
-                        c.w_grad, c.w_normals, c.w_multiview)
+        terms = mvs_loss(depths, batch["depth"][:, 0], batch["K"], batch["depth"][:, 1:], exact,
+                         c.w_grad, c.w_normals, c.w_multiview)
+        if c.w_coarse > 0 and self.net.fine is not None and not c.freeze_coarse:
+            coarse = mvs_loss(depths[:-1], batch["depth"][:, 0], batch["K"], batch["depth"][:, 1:], exact,
+                              c.w_grad, c.w_normals, c.w_multiview)
+            terms["coarse"] = coarse["loss"].detach()
+            terms["loss"] = terms["loss"] + c.w_coarse * coarse["loss"]
+        return terms
 
     def loss(self, batch) -> dict:
         out = self.net(batch["images"], batch["K"], batch["world_T_cam"])
