@@ -12,7 +12,7 @@ The contract is docs/architecture.md ("Optional capabilities"). Two kinds:
   declaration (so a plugin that does not subclass its interface gets the same default).
 - Optional methods, as the runtime-checkable protocols below, which the core tests with
   ``isinstance``: :class:`StageTiming`, :class:`PluginStats`, :class:`FlushingTracker`
-  (trackers), :class:`SavableFuser`, :class:`LiveMeshing` (fusers), :class:`AdaptableMVS` (MVS).
+  (trackers), :class:`SavableFuser`, :class:`ResettableFuser`, :class:`LiveMeshing` (fusers), :class:`AdaptableMVS` (MVS).
 """
 from __future__ import annotations
 
@@ -75,6 +75,14 @@ class SavableFuser(Protocol):
     def save(self, folder: Path) -> Any: ...
 
     def load(self, folder: Path) -> None: ...
+
+
+@runtime_checkable
+class ResettableFuser(Protocol):
+    """A fuser that can empty its map, keeping its settings: ``pipeline.refuse_moved`` then
+    fuses every keyframe again at its final pose (:mod:`smapkit.mapping.refusion`)."""
+
+    def reset(self) -> None: ...
 
 
 @runtime_checkable

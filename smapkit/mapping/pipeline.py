@@ -53,6 +53,7 @@ import logging
 import queue
 import threading
 import time
+from dataclasses import replace
 from typing import Callable
 
 from smapkit.core.capabilities import declared
@@ -63,6 +64,7 @@ from smapkit.core.types import DepthPrediction
 from smapkit.mapping.depth_pool import DepthPool
 from smapkit.mapping.mesher import BackgroundMesher
 from smapkit.mapping.policy import StopRequest, canonical_mesh, peak_rss_mb
+from smapkit.mapping.refusion import RefusionSettings, refuse_at_final_poses
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 from smapkit.mapping.steps import StageSteps
 
@@ -115,7 +117,8 @@ class Pipeline(StageSteps):
                  names: dict[str, str] | None = None, checkpoint_every: int = 0,
                  on_checkpoint: Callable[[RunResult], None] | None = None,
                  restored: dict[int, DepthPrediction] | None = None, fuser_loaded: bool = False,
-                 depth_workers: int = 1, playback_rate: float = 0.0) -> None:
+                 depth_workers: int = 1, playback_rate: float = 0.0,
+                 refusion: RefusionSettings | None = None) -> None:
         if backlog not in ("wait", "drop_oldest"):
             raise ValueError(f"backlog must be 'wait' or 'drop_oldest', got {backlog!r}")
         if not playback_rate >= 0:
@@ -127,7 +130,11 @@ class Pipeline(StageSteps):
                          observers=observers, on_keyframe=on_keyframe, on_stage_error=on_stage_error,
                          max_consecutive_failures=max_consecutive_failures, names=names,
                          checkpoint_every=checkpoint_every, on_checkpoint=on_checkpoint,
-                         restored=restored, fuser_loaded=fuser_loaded)
+                         restored=restored, fuser_loaded=fuser_loaded, refuse_moved=refusion is not None)
+        self.refusion = refusion
+        if refusion is not None and not self.refuse_moved:
+            log.warning("pipeline.refuse_moved: %s cannot empty its map (no reset()): keyframes stay where "
+                        "they were fused", self.names["fuser"])
         self.dataset = dataset
         self.mesh_nice = int(mesh_nice)
         self.parallel, self.queue_size = parallel, max(1, queue_size)
@@ -255,6 +262,8 @@ class Pipeline(StageSteps):
                 "mean_ms": round(float(sum(made) / len(made)), 3) if made else None}
             if self.mesher is not None:
                 self.result.observer_meshes.update(requests=self.mesher.requests, unchanged=self.mesher.unchanged)
+        if self.refuse_moved and self.result.error is None:
+            self._refuse()
         with self.timer.time("meshing"):
             try:
                 self.result.mesh = canonical_mesh(self.fuser.extract_mesh())
@@ -275,6 +284,27 @@ class Pipeline(StageSteps):
             self.result.playback = {"rate": self.playback_rate, "frames": len(lags),
                                     "frames_late": sum(lag > LATE_S for lag in lags),
                                     "mean_lag_s": round(sum(lags) / len(lags), 4), "max_lag_s": round(max(lags), 4)}
+
+    def _refuse(self) -> None:
+        """Every mapped keyframe fused again at its final pose if any moved (:mod:`.refusion`)."""
+        if any(m.restored for m in self.result.mapped):
+            self.result.refusion = {"skipped": "resumed run"}
+            return
+        def pose_of(keyframe_id):
+            try:
+                return self.keyframe_map.get(keyframe_id).world_T_cam
+            except KeyError:
+                return None
+        try:
+            with self.timer.time("refusion"):
+                self.result.mapped, self.result.refusion = refuse_at_final_poses(
+                    self.result.mapped, self.fuser, pose_of, self.refusion)
+        except Exception as exc:
+            log.error("%s failed to fuse the keyframes again at their final poses: %s: %s", self.names["fuser"],
+                      type(exc).__name__, exc)
+            self.result.error = exc
+        self.result.mapped = [replace(m, keyframe=replace(m.keyframe, image=None),
+                                      prediction=replace(m.prediction, confidence=None)) for m in self.result.mapped]
 
     def _run_sequential(self) -> None:
         def map_keyframes(keyframes):

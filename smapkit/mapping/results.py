@@ -68,8 +68,10 @@ class MappedKeyframe:
     stage. Once the keyframe is fused, only what the outputs and the scores need is kept: the
     image, ``sparse_depth``, ``prior`` and the prediction's confidence are dropped (None), so a
     long run holds per mapped keyframe its predicted depth, pose (the one it was fused at: the
-    tracker's newest when fusion ran), camera, observations and ground truth. ``restored`` marks a keyframe read back from a checkpoint (``+resume``)
-    rather than mapped in this run.
+    tracker's newest when fusion ran), camera, observations and ground truth; with
+    ``pipeline.refuse_moved`` also the image and the confidence, until the final re-fusion
+    (:mod:`smapkit.mapping.refusion`). ``restored`` marks a keyframe read back from a
+    checkpoint (``+resume``) rather than mapped in this run.
     """
 
     keyframe: Keyframe
@@ -80,6 +82,9 @@ class MappedKeyframe:
     restored: bool = False
     gt_world_T_cam: np.ndarray | None = None
     gt_depth: np.ndarray | None = None
+    window_poses: np.ndarray | None = None
+    """(V, 4, 4) world_T_cam of the reference and its sources (``source_ids``' order) as the
+    depth was predicted with them; None for a restored keyframe."""
 
 
 @dataclass
@@ -90,6 +95,8 @@ class RunResult:
     world_T_cam: list[np.ndarray] = field(default_factory=list)
     tracking_ok: list[bool] = field(default_factory=list)
     mapped: list[MappedKeyframe] = field(default_factory=list)
+    refusion: dict = field(default_factory=dict)
+    """``pipeline.refuse_moved``'s summary (:func:`smapkit.mapping.refusion.refuse_at_final_poses`)."""
     keyframes_total: int = 0
     frames_read: int = 0
     recovered_frames: int = 0               # rows a later TrackingResult.recovered replaced

@@ -20,6 +20,7 @@ from smapkit.core.interfaces import Dataset, DepthCompleter, MVSNet, Tracker
 from smapkit.core.registry import GROUPS, Registry, resolve_target, default_registry
 from smapkit.mapping.pipeline import Pipeline
 from smapkit.mapping.policy import StopRequest
+from smapkit.mapping.refusion import RefusionSettings
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 
 log = logging.getLogger(__name__)
@@ -112,7 +113,9 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
                         backlog=str(opts.backlog), grace_s=float(opts.grace_s), stop=stop, names=names,
                         checkpoint_every=int(opts.checkpoint_every), on_checkpoint=checkpointer,
                         restored=resume.restored if resume else None, fuser_loaded=fuser_loaded,
-                        playback_rate=float(opts.playback_rate))
+                        playback_rate=float(opts.playback_rate),
+                        refusion=RefusionSettings(min_move_m=float(opts.refuse_min_move_m))
+                        if opts.refuse_moved else None)
     if stop is not None:
         stop.phase = "running"
     crash: BaseException | None = None
@@ -129,6 +132,10 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     if result.faults.get("total"):
         log.warning("stage failures: %s", ", ".join(f"{g}: {n}" for g, n in result.faults["counts"].items()))
 
+    if result.refusion.get("moved"):   # keyframes/ as fused again: final poses, scaled depth
+        (keyframes_dir / "poses.txt").unlink(missing_ok=True)
+        for mapped in result.mapped:
+            write_keyframe(mapped)
     write_tum_trajectory(output_dir / "trajectory.txt", *result.tracked_trajectory())
     if result.mesh is not None:
         write_mesh_ply(output_dir / "mesh.ply", result.mesh)
@@ -254,6 +261,8 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
             metrics["latency"]["posed_late"] = _latency_summary(result.latency_late_s)
     if result.observer_meshes:
         metrics["observer_meshes"] = result.observer_meshes
+    if result.refusion:
+        metrics["refusion"] = result.refusion
     metrics["wall_s"] = round(result.wall_s, 3)
     return metrics
 

@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from smapkit.core.capabilities import FlushingTracker, LiveMeshing, declared, handed_to
+from smapkit.core.capabilities import FlushingTracker, LiveMeshing, ResettableFuser, declared, handed_to
 from smapkit.core.errors import SmapkitError
 from smapkit.core.geometry import sparse_depth_map
 from smapkit.core.interfaces import (DepthCompleter, Fuser, KeyframeMap, KeyframeSelector, MVSNet,
@@ -60,8 +60,9 @@ class StageSteps:
                  on_keyframe: Callable[[MappedKeyframe], None] | None, on_stage_error: str,
                  max_consecutive_failures: int, names: dict[str, str] | None, checkpoint_every: int,
                  on_checkpoint: Callable[[RunResult], None] | None,
-                 restored: dict[int, DepthPrediction] | None, fuser_loaded: bool) -> None:
+                 restored: dict[int, DepthPrediction] | None, fuser_loaded: bool, refuse_moved: bool) -> None:
         self.tracker, self.selector = tracker, selector
+        self.refuse_moved = bool(refuse_moved) and isinstance(fuser, ResettableFuser)
         self.completer, self.mvs, self.fuser = completer, mvs, fuser
         self.sparse_max_depth, self.sparse_max_reproj_error = sparse_max_depth, sparse_max_reproj_error
         self.mesh_every, self.mesh_every_s = int(mesh_every), max(0.0, float(mesh_every_s))
@@ -239,8 +240,9 @@ class StageSteps:
             return None
         for ob in self.observers:
             ob.on_depth(ref, prediction)
+        poses = np.stack([np.asarray(k.world_T_cam, np.float64) for k in (ref, *window.sources)])
         return MappedKeyframe(ref, tuple(s.keyframe_id for s in window.sources), sparse, prior, prediction,
-                              gt_world_T_cam=selected.gt_pose, gt_depth=selected.gt_depth)
+                              gt_world_T_cam=selected.gt_pose, gt_depth=selected.gt_depth, window_poses=poses)
 
     def _fuse(self, mapped: MappedKeyframe) -> None:
         kf = mapped.keyframe
@@ -259,9 +261,11 @@ class StageSteps:
             self._note_latency(mapped)
         # what outputs need, at the pose it was fused at (the tracker may have refined it since
         # its depth was predicted): keyframes/poses.txt and the fused-depth scores use it
-        mapped = replace(mapped, keyframe=replace(kf, image=None, world_T_cam=np.array(world_T_cam, np.float64)),
+        keep = self.refuse_moved     # the final re-fusion needs the image and the confidence
+        mapped = replace(mapped, keyframe=replace(kf, image=kf.image if keep else None,
+                                                  world_T_cam=np.array(world_T_cam, np.float64)),
                          sparse_depth=None, prior=None,
-                         prediction=replace(mapped.prediction, confidence=None))
+                         prediction=mapped.prediction if keep else replace(mapped.prediction, confidence=None))
         self.result.mapped.append(mapped)
         self._fusions += 1
         if self.on_keyframe is not None:

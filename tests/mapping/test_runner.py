@@ -1,4 +1,5 @@
 """The runner's write path: sequential runs are reproducible bit for bit."""
+import dataclasses
 import json
 
 import numpy as np
@@ -131,3 +132,55 @@ def test_the_metrics_read_a_trackers_declared_stats_and_stage_timing():
     assert metrics["tracker"] == {"initialisations": 1}
     assert metrics["timing_ms"]["backend"] == 2.5 and metrics["timing_ms"]["tracking"] == 1.0
     assert "tracker" not in _metrics(cfg, None, result, {}, names, tracker=Plain())
+
+
+# --- pipeline.refuse_moved ---------------------------------------------------------------------
+from smapkit_plugins.trackers.groundtruth import SPEC as GROUND_TRUTH, GroundTruthTracker  # noqa: E402
+
+
+class GrowsAtTheEnd(GroundTruthTracker):
+    """Ground-truth tracking whose flush moves every map keyframe 10 % away from the first."""
+
+    def flush(self):
+        ids = self.keyframe_map.ids()
+        origin = self.keyframe_map.get(ids[0]).world_T_cam[:3, 3].copy()
+        for k in ids:
+            T = self.keyframe_map.get(k).world_T_cam.copy()
+            T[:3, 3] = origin + 1.1 * (T[:3, 3] - origin)
+            self.keyframe_map.update_pose(k, T)
+        return ()
+
+
+GROWS = dataclasses.replace(GROUND_TRUTH, target=GrowsAtTheEnd)
+
+
+def _with_growing_tracker():
+    from importlib.metadata import EntryPoint, entry_points
+
+    from smapkit.core.registry import Registry
+
+    def discover(group):
+        found = list(entry_points(group=group))
+        if group == "smapkit.trackers":
+            found = [e for e in found if e.name != "groundtruth"] + \
+                    [EntryPoint(name="groundtruth", value=f"{__name__}:GROWS", group=group)]
+        return found
+    return Registry(discover)
+
+
+def test_keyframes_moved_after_fusion_are_fused_again_and_written_as_fused(tmp_path):
+    from smapkit.io.depth import read_keyframes
+
+    cfg = compose_config([*SMALL, f"dataset.cache_dir={tmp_path / 'cache'}", "pipeline.refuse_moved=true"])
+    metrics = run(cfg, tmp_path / "run", registry=_with_growing_tracker())
+    again = metrics["refusion"]
+    assert again["moved"] == again["keyframes"] == metrics["mapped_keyframes"] >= 2
+    assert again["scale_min"] == pytest.approx(1.1, abs=0.01) and metrics["timing_ms"]["refusion"] > 0
+    rows = (tmp_path / "run" / "keyframes" / "poses.txt").read_text().splitlines()
+    assert len(rows) == metrics["mapped_keyframes"]           # written again: one row per keyframe
+    plain = run(compose_config([*SMALL, f"dataset.cache_dir={tmp_path / 'cache'}"]), tmp_path / "plain")
+    assert "refusion" not in plain
+    moved = {r.timestamp_ns: r for r in read_keyframes(tmp_path / "run" / "keyframes")}
+    for r in read_keyframes(tmp_path / "plain" / "keyframes"):
+        valid = r.depth > 0
+        np.testing.assert_allclose(moved[r.timestamp_ns].depth[valid], 1.1 * r.depth[valid], rtol=0.012, atol=2e-3)

@@ -107,6 +107,11 @@ class TorchTSDFFuser(Fuser):
         """Counts of skipped frames and dropped pixels by reason."""
         return dict(self.checker.skipped)
 
+    def reset(self) -> None:
+        """Empty the map, keeping the settings (:class:`~smapkit.core.capabilities.ResettableFuser`);
+        the skip counts start again too. Not while another thread integrates or meshes."""
+        self.__init__(self.config)
+
     def integrate(self, depth: np.ndarray, image: np.ndarray, camera: PinholeCamera,
                   world_T_cam: np.ndarray, confidence: np.ndarray | None = None) -> None:
         """Fuse HxW float32 ``depth`` (0 = skip) with colours from ``image``.

@@ -1,0 +1,125 @@
+"""Re-fusion at the final poses (``pipeline.refuse_moved``).
+
+A visual-inertial tracker keeps refining keyframe poses after their depth was predicted and fused: its
+history batches correct the start's scale by several per cent and move early keyframes by
+centimetres (``tracker=gtsam_vio``'s ``refine_after_s``). The fused map keeps them where they
+were. At the end of a run, when a keyframe's pose in the :class:`~smapkit.core.interfaces.KeyframeMap`
+has moved since it was fused or since its depth was predicted, the fuser is emptied (:class:`~smapkit.core.capabilities.ResettableFuser`)
+and every mapped keyframe is fused again at its final pose, its depth multiplied by its
+window's scale change.
+
+Depth predicted from a window of posed views (plane sweep, the networks' cost volumes, the
+sparse landmarks they complete) scales with the window's baselines: a window whose poses were
+all a factor ``s`` too small gives depth ``s`` too small. The scale change of a keyframe is the
+median over its MVS sources of ``|t(ref -> src)|`` at the final poses over the same at the
+poses its depth was predicted with (:func:`window_scale`); a keyframe without sources keeps
+its depth.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from smapkit.core.geometry import rotation_angle_deg
+from smapkit.core.interfaces import Fuser
+from smapkit.mapping.results import MappedKeyframe
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RefusionSettings:
+    """``pipeline.refuse_*``: what counts as a move, and the largest scale change applied."""
+
+    min_move_m: float = 0.005
+    min_move_deg: float = 0.2
+    max_scale_change: float = 1.5
+
+
+def window_scale(window_poses: np.ndarray | None, final_poses: np.ndarray | None, min_baseline_m: float = 0.01) -> float:
+    """Median ratio of the reference-to-source baselines, final over predicted (1.0 without
+    sources). ``window_poses``, ``final_poses``: (V, 4, 4) world_T_cam, reference first;
+    sources whose predicted baseline is below ``min_baseline_m`` carry no scale."""
+    if window_poses is None or final_poses is None or len(window_poses) < 2:
+        return 1.0
+    ratios = []
+    for old, new in zip(window_poses[1:], final_poses[1:]):
+        before = np.linalg.norm((np.linalg.inv(window_poses[0]) @ old)[:3, 3])
+        after = np.linalg.norm((np.linalg.inv(final_poses[0]) @ new)[:3, 3])
+        if before >= min_baseline_m:
+            ratios.append(after / before)
+    return float(np.median(ratios)) if ratios else 1.0
+
+
+def pose_change(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(metres, degrees) between two world_T_cam poses."""
+    delta = np.linalg.inv(a) @ b
+    return float(np.linalg.norm(b[:3, 3] - a[:3, 3])), float(rotation_angle_deg(delta[:3, :3]))
+
+
+def refuse_at_final_poses(mapped: list[MappedKeyframe], fuser: Fuser, pose_of: Callable[[int], np.ndarray | None],
+                          settings: RefusionSettings = RefusionSettings()) -> tuple[list[MappedKeyframe], dict]:
+    """Fuse ``mapped`` again into the emptied ``fuser`` when any keyframe moved.
+
+    Args:
+        mapped: the fused keyframes, in fusion order, each with its image, its confidence and
+            ``window_poses`` kept (the pipeline keeps them while ``refuse_moved`` is on).
+        pose_of: a keyframe id's final pose (None when the map no longer has it: kept).
+        settings: a move from the fused pose of ``min_move_m`` or ``min_move_deg`` counts;
+            scale changes beyond ``[1 / max_scale_change, max_scale_change]`` are not applied
+            (kept at 1, counted: a source posed by another start, not a refinement).
+
+    Returns:
+        the keyframes as fused now (final pose, scaled depth) and the ``metrics.json`` group
+        ``refusion``: ``keyframes``, ``moved``, ``max_move_m``, ``scale_min``, ``scale_max``,
+        ``scale_rejected``, ``ms`` (``moved: 0`` and nothing fused again when none moved).
+    """
+    t0 = time.perf_counter()
+    finals, moves = [], []
+    for m in mapped:
+        final = pose_of(m.keyframe.keyframe_id)
+        final = m.keyframe.world_T_cam if final is None else np.asarray(final, np.float64)
+        finals.append(final)
+        since = [m.keyframe.world_T_cam] + ([m.window_poses[0]] if m.window_poses is not None else [])
+        changes = [pose_change(T, final) for T in since]      # since fusion, and since its depth was predicted
+        moves.append((max(d for d, _ in changes), max(a for _, a in changes)))
+    moved = sum(d >= settings.min_move_m or a >= settings.min_move_deg for d, a in moves)
+    stats = {"keyframes": len(mapped), "moved": int(moved),
+             "max_move_m": round(max((d for d, _ in moves), default=0.0), 4)}
+    if not moved:
+        return mapped, {**stats, "ms": round((time.perf_counter() - t0) * 1e3, 1)}
+    ids = {m.keyframe.keyframe_id: i for i, m in enumerate(mapped)}
+    scales, rejected = [], 0
+    for m in mapped:
+        final_window = None
+        if m.window_poses is not None:
+            own = [m.keyframe.keyframe_id, *m.source_ids]
+            final_window = np.stack([_final(k, ids, finals, pose_of, m.window_poses[j]) for j, k in enumerate(own)])
+        s = window_scale(m.window_poses, final_window)
+        if not 1 / settings.max_scale_change <= s <= settings.max_scale_change:
+            s, rejected = 1.0, rejected + 1
+        scales.append(s)
+    fuser.reset()
+    out = []
+    for m, final, s in zip(mapped, finals, scales):
+        kf, pred = m.keyframe, m.prediction
+        depth = (pred.depth * np.float32(s)).astype(np.float32)
+        image = kf.image if kf.image is not None else np.full((*depth.shape, 3), 128, np.uint8)
+        fuser.integrate(depth, image, kf.camera, final, confidence=pred.confidence)
+        out.append(replace(m, keyframe=replace(kf, world_T_cam=final), prediction=replace(pred, depth=depth)))
+    stats.update(scale_min=round(min(scales), 4), scale_max=round(max(scales), 4), scale_rejected=rejected,
+                 ms=round((time.perf_counter() - t0) * 1e3, 1))
+    log.info("fused %d keyframes again at their final poses (%d moved, up to %.3f m; depth scaled x%.3f-x%.3f)",
+             len(mapped), moved, stats["max_move_m"], stats["scale_min"], stats["scale_max"])
+    return out, stats
+
+
+def _final(keyframe_id: int, ids: dict, finals: list, pose_of, fallback: np.ndarray) -> np.ndarray:
+    if keyframe_id in ids:
+        return finals[ids[keyframe_id]]
+    pose = pose_of(keyframe_id)
+    return fallback if pose is None else np.asarray(pose, np.float64)
