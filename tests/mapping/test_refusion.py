@@ -11,7 +11,8 @@ from smapkit.mapping.pipeline import Pipeline
 from smapkit.mapping.refusion import RefusionSettings, pose_change, refuse_at_final_poses, window_scale
 from smapkit.mapping.results import MappedKeyframe
 from smapkit.testing import SmallSequenceReplay, build
-from smapkit_plugins.trackers.groundtruth import GroundTruthTracker
+
+from .conftest import GrowsAtTheEnd
 
 CAM = PinholeCamera(64, 48, 50.0, 50.0, 31.5, 23.5)
 
@@ -74,23 +75,9 @@ def test_nothing_moved_nothing_fused_again_and_a_wild_scale_is_not_applied():
     assert fuser.integrated == 3 and all(float(m.prediction.depth.mean()) == 2.0 for m in out)
 
 
-class _ScalesAtTheEnd(GroundTruthTracker):
-    """Ground-truth tracking whose flush (after the last frame) moves every map keyframe away
-    from the first by 10 %, as a history refinement correcting the scale would."""
-
-    def flush(self):
-        ids = self.keyframe_map.ids()
-        origin = self.keyframe_map.get(ids[0]).world_T_cam[:3, 3].copy()
-        for k in ids:
-            T = self.keyframe_map.get(k).world_T_cam.copy()
-            T[:3, 3] = origin + 1.1 * (T[:3, 3] - origin)
-            self.keyframe_map.update_pose(k, T)
-        return ()
-
-
 def test_the_pipeline_fuses_again_what_moved_after_fusion():
     """Sequential, so that every keyframe is fused before the tracker's flush moves it."""
-    tracker = _ScalesAtTheEnd(build("tracker", "groundtruth").config)
+    tracker = GrowsAtTheEnd(build("tracker", "groundtruth").config)
     fusers = {}
 
     def run(refusion):

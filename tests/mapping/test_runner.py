@@ -135,20 +135,9 @@ def test_the_metrics_read_a_trackers_declared_stats_and_stage_timing():
 
 
 # --- pipeline.refuse_moved ---------------------------------------------------------------------
-from smapkit_plugins.trackers.groundtruth import SPEC as GROUND_TRUTH, GroundTruthTracker  # noqa: E402
+from smapkit_plugins.trackers.groundtruth import SPEC as GROUND_TRUTH  # noqa: E402
 
-
-class GrowsAtTheEnd(GroundTruthTracker):
-    """Ground-truth tracking whose flush moves every map keyframe 10 % away from the first."""
-
-    def flush(self):
-        ids = self.keyframe_map.ids()
-        origin = self.keyframe_map.get(ids[0]).world_T_cam[:3, 3].copy()
-        for k in ids:
-            T = self.keyframe_map.get(k).world_T_cam.copy()
-            T[:3, 3] = origin + 1.1 * (T[:3, 3] - origin)
-            self.keyframe_map.update_pose(k, T)
-        return ()
+from .conftest import GrowsAtTheEnd  # noqa: E402
 
 
 GROWS = dataclasses.replace(GROUND_TRUTH, target=GrowsAtTheEnd)

@@ -1,0 +1,18 @@
+"""Test stages shared by the mapping tests."""
+from __future__ import annotations
+
+from smapkit_plugins.trackers.groundtruth import GroundTruthTracker
+
+
+class GrowsAtTheEnd(GroundTruthTracker):
+    """Ground-truth tracking whose flush (after the last frame) moves every map keyframe 10 %
+    away from the first, as a history refinement correcting the scale would."""
+
+    def flush(self):
+        ids = self.keyframe_map.ids()
+        origin = self.keyframe_map.get(ids[0]).world_T_cam[:3, 3].copy()
+        for k in ids:
+            T = self.keyframe_map.get(k).world_T_cam.copy()
+            T[:3, 3] = origin + 1.1 * (T[:3, 3] - origin)
+            self.keyframe_map.update_pose(k, T)
+        return ()
