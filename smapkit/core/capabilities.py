@@ -80,7 +80,7 @@ class SavableFuser(Protocol):
 @runtime_checkable
 class ResettableFuser(Protocol):
     """A fuser that can empty its map, keeping its settings: ``pipeline.refuse_moved`` then
-    fuses every keyframe again at its final pose (:mod:`smapkit.mapping.refusion`)."""
+    fuses every keyframe again at its final pose (:mod:`smapkit.mapping.final_poses`)."""
 
     def reset(self) -> None: ...
 

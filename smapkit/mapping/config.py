@@ -100,8 +100,12 @@ class PipelineOptions:
                                    # gtsam_vio, gtsam_vo), true, false (smapkit/mapping/tracker_process.py)
     playback_rate: float = 0.0     # 0: read frames as fast as tracking goes; R > 0: at R x the camera's
                                    # rate, as a live camera gives them (1.0; +experiment=live)
+    final_trajectory: bool = False  # trajectory.txt's rows between the first and the last keyframe moved with the
+                                   # keyframes' corrections in the map since they were tracked (mapping/final_poses.py;
+                                   # gtsam_vio tuning sequences: ATE 2.35 -> 1.52 cm, mesh F 0.754 -> 0.750 through
+                                   # the mesh's alignment, which follows the trajectory: off by default)
     refuse_moved: bool = False     # at the end, fuse every keyframe again at its final pose (depth scaled by its
-                                   # window's scale change) when any moved since it was fused (mapping/refusion.py)
+                                   # window's scale change) when any moved since it was fused (mapping/final_poses.py)
     refuse_min_move_m: float = 0.005  # ... a move of this much (or 0.2 degrees) counts
     grace_s: float = 20.0          # after SIGINT/SIGTERM/SIGHUP, seconds to map the queued keyframes
     checkpoint_every: int = 0      # checkpoint map and trajectory every N fused keyframes (0: off)

@@ -64,7 +64,7 @@ from smapkit.core.types import DepthPrediction
 from smapkit.mapping.depth_pool import DepthPool
 from smapkit.mapping.mesher import BackgroundMesher
 from smapkit.mapping.policy import StopRequest, canonical_mesh, peak_rss_mb
-from smapkit.mapping.refusion import RefusionSettings, refuse_at_final_poses
+from smapkit.mapping.final_poses import RefusionSettings, correct_trajectory, refuse_at_final_poses
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 from smapkit.mapping.steps import StageSteps
 
@@ -118,7 +118,7 @@ class Pipeline(StageSteps):
                  on_checkpoint: Callable[[RunResult], None] | None = None,
                  restored: dict[int, DepthPrediction] | None = None, fuser_loaded: bool = False,
                  depth_workers: int = 1, playback_rate: float = 0.0,
-                 refusion: RefusionSettings | None = None) -> None:
+                 refusion: RefusionSettings | None = None, final_trajectory: bool = False) -> None:
         if backlog not in ("wait", "drop_oldest"):
             raise ValueError(f"backlog must be 'wait' or 'drop_oldest', got {backlog!r}")
         if not playback_rate >= 0:
@@ -132,6 +132,7 @@ class Pipeline(StageSteps):
                          checkpoint_every=checkpoint_every, on_checkpoint=on_checkpoint,
                          restored=restored, fuser_loaded=fuser_loaded, refuse_moved=refusion is not None)
         self.refusion = refusion
+        self.final_trajectory = bool(final_trajectory)
         if refusion is not None and not self.refuse_moved:
             log.warning("pipeline.refuse_moved: %s cannot empty its map (no reset()): keyframes stay where "
                         "they were fused", self.names["fuser"])
@@ -262,6 +263,10 @@ class Pipeline(StageSteps):
                 "mean_ms": round(float(sum(made) / len(made)), 3) if made else None}
             if self.mesher is not None:
                 self.result.observer_meshes.update(requests=self.mesher.requests, unchanged=self.mesher.unchanged)
+        if self.final_trajectory:
+            keyframes = [(k.timestamp_ns, k.world_T_cam) for k in map(self.keyframe_map.get, self.keyframe_map.ids())]
+            self.result.frames_corrected = correct_trajectory(self.result.timestamps_ns, self.result.world_T_cam,
+                                                              self.result.tracking_ok, keyframes)
         if self.refuse_moved and self.result.error is None:
             self._refuse()
         with self.timer.time("meshing"):
@@ -286,7 +291,7 @@ class Pipeline(StageSteps):
                                     "mean_lag_s": round(sum(lags) / len(lags), 4), "max_lag_s": round(max(lags), 4)}
 
     def _refuse(self) -> None:
-        """Every mapped keyframe fused again at its final pose if any moved (:mod:`.refusion`)."""
+        """Every mapped keyframe fused again at its final pose if any moved (:mod:`.final_poses`)."""
         if any(m.restored for m in self.result.mapped):
             self.result.refusion = {"skipped": "resumed run"}
             return

@@ -70,7 +70,7 @@ class MappedKeyframe:
     long run holds per mapped keyframe its predicted depth, pose (the one it was fused at: the
     tracker's newest when fusion ran), camera, observations and ground truth; with
     ``pipeline.refuse_moved`` also the image and the confidence, until the final re-fusion
-    (:mod:`smapkit.mapping.refusion`). ``restored`` marks a keyframe read back from a
+    (:mod:`smapkit.mapping.final_poses`). ``restored`` marks a keyframe read back from a
     checkpoint (``+resume``) rather than mapped in this run.
     """
 
@@ -95,8 +95,10 @@ class RunResult:
     world_T_cam: list[np.ndarray] = field(default_factory=list)
     tracking_ok: list[bool] = field(default_factory=list)
     mapped: list[MappedKeyframe] = field(default_factory=list)
+    frames_corrected: int = 0
+    """Rows moved with the keyframes' corrections (``pipeline.final_trajectory``)."""
     refusion: dict = field(default_factory=dict)
-    """``pipeline.refuse_moved``'s summary (:func:`smapkit.mapping.refusion.refuse_at_final_poses`)."""
+    """``pipeline.refuse_moved``'s summary (:func:`smapkit.mapping.final_poses.refuse_at_final_poses`)."""
     keyframes_total: int = 0
     frames_read: int = 0
     recovered_frames: int = 0               # rows a later TrackingResult.recovered replaced

@@ -20,7 +20,7 @@ from smapkit.core.interfaces import Dataset, DepthCompleter, MVSNet, Tracker
 from smapkit.core.registry import GROUPS, Registry, resolve_target, default_registry
 from smapkit.mapping.pipeline import Pipeline
 from smapkit.mapping.policy import StopRequest
-from smapkit.mapping.refusion import RefusionSettings
+from smapkit.mapping.final_poses import RefusionSettings
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 
 log = logging.getLogger(__name__)
@@ -115,7 +115,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
                         restored=resume.restored if resume else None, fuser_loaded=fuser_loaded,
                         playback_rate=float(opts.playback_rate),
                         refusion=RefusionSettings(min_move_m=float(opts.refuse_min_move_m))
-                        if opts.refuse_moved else None)
+                        if opts.refuse_moved else None, final_trajectory=bool(opts.final_trajectory))
     if stop is not None:
         stop.phase = "running"
     crash: BaseException | None = None
@@ -245,6 +245,7 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         if "trajectory" in metrics:
             metrics["trajectory"]["frames_not_ok"] = int(not_ok)
             metrics["trajectory"]["frames_recovered"] = int(result.recovered_frames)
+            metrics["trajectory"]["frames_corrected"] = int(result.frames_corrected)
     timing = {k: round(v, 3) for k, v in result.timings_ms.items()}
     if isinstance(tracker, StageTiming):
         timing.update({k: round(v, 3) for k, v in tracker.stage_timing_ms().items() if k not in timing})

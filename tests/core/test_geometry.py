@@ -105,3 +105,14 @@ def test_nearest_rotation_projects_onto_rotations():
     # any matrix maps to a proper rotation (det +1), even a reflection
     Q = nearest_rotation(np.diag([1.0, 1.0, -1.0]) + rng.normal(scale=0.01, size=(3, 3)))
     assert orthonormality_error(Q) < 1e-12 and np.linalg.det(Q) == pytest.approx(1.0)
+
+
+def test_corrections_are_interpolated_in_time_and_held_past_the_ends():
+    from smapkit.core.geometry import interpolate_corrections, make_pose, rotation_angle_deg, so3_exp
+
+    anchors = np.array([0, 100], np.int64)
+    corrections = np.stack([np.eye(4), make_pose(so3_exp([0.0, 0.0, np.deg2rad(10.0)]), [0.2, 0.0, 0.0])])
+    out = interpolate_corrections(np.array([-50, 0, 25, 100, 180]), anchors, corrections)
+    np.testing.assert_allclose(out[[0, 1]], np.stack([np.eye(4)] * 2), atol=1e-12)
+    np.testing.assert_allclose(out[[3, 4]], np.stack([corrections[1]] * 2), atol=1e-12)
+    assert out[2, 0, 3] == pytest.approx(0.05) and rotation_angle_deg(out[2, :3, :3]) == pytest.approx(2.5)

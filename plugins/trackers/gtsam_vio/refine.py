@@ -285,8 +285,7 @@ class RefineMixin:
 
     def _recover_history(self, kfs, old_T: dict, new: dict, frame: Frame, mapped: dict) -> list[TrackingResult]:
         """Every posed frame since the history's first keyframe, moved (see the module docstring)."""
-        from scipy.spatial.transform import Rotation, Slerp
-
+        from smapkit.core.geometry import interpolate_corrections
         from smapkit.datasets.poses import interpolate_poses
 
         times = np.array([k.t_ns for k in kfs], np.int64)
@@ -299,20 +298,12 @@ class RefineMixin:
             return list(mapped.values())
         q = np.array([t for _, _, t, _ in todo], np.int64)
         plain = interpolate_poses(q, times, cam_new, max_gap_ns=2 ** 62)
-        hi = np.clip(np.searchsorted(times, q, side="right"), 1, len(times) - 1)
-        lo = hi - 1
+        moved = interpolate_corrections(q, times, corr)
         for j, (index, ts, t, old_pose) in enumerate(todo):
             if old_pose is None:
                 pose = plain[j]
             else:
-                a, b = lo[j], hi[j]
-                w = float(t - times[a]) / max(float(times[b] - times[a]), 1.0)
-                rots = Rotation.from_matrix(np.stack([corr[a][:3, :3], corr[b][:3, :3]]))
-                R = Slerp([0.0, 1.0], rots)([w]).as_matrix()[0]
-                C = np.eye(4)
-                C[:3, :3] = R
-                C[:3, 3] = (1 - w) * corr[a][:3, 3] + w * corr[b][:3, 3]
-                pose = C @ np.asarray(old_pose)   # C acts on world_T_body, hence on world_T_cam
+                pose = moved[j] @ np.asarray(old_pose)   # the correction acts on world_T_body, hence on world_T_cam
             if pose is None or not np.isfinite(pose).all():
                 continue
             r = mapped.pop(index, None)

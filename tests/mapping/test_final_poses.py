@@ -1,4 +1,4 @@
-"""Re-fusion at the final poses (smapkit/mapping/refusion.py): the window's scale change, the
+"""Re-fusion at the final poses (smapkit/mapping/final_poses.py): the window's scale change, the
 map fused again with scaled depth, and the pipeline's ``refusion`` option end to end."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from smapkit.core.geometry import make_pose, so3_exp
 from smapkit.core.types import DepthPrediction, Keyframe, Observations, PinholeCamera
 from smapkit.mapping.pipeline import Pipeline
-from smapkit.mapping.refusion import RefusionSettings, pose_change, refuse_at_final_poses, window_scale
+from smapkit.mapping.final_poses import RefusionSettings, pose_change, refuse_at_final_poses, window_scale
 from smapkit.mapping.results import MappedKeyframe
 from smapkit.testing import SmallSequenceReplay, build
 
@@ -100,3 +100,36 @@ def test_the_pipeline_fuses_again_what_moved_after_fusion():
     both = (seen > 0) & (grown > 0) & (seen < 4.0)
     assert both.mean() > 0.3
     assert np.median(grown[both] / seen[both]) == pytest.approx(1.1, abs=0.02)    # the map grew with the poses
+
+
+def test_the_trajectory_moves_with_its_keyframes_corrections_between_the_first_and_the_last():
+    from smapkit.mapping.final_poses import correct_trajectory
+
+    ts = [100 * i for i in range(7)]
+    rows = [make_pose(np.eye(3), [0.1 * i, 0.0, 0.0]) for i in range(7)]
+    ok = [True] * 6 + [False]
+    before = [r.copy() for r in rows]
+    keyframes = [(100, make_pose(np.eye(3), [0.1, 0.02, 0.0])), (500, make_pose(np.eye(3), [0.5, 0.06, 0.0])),
+                 (600, make_pose(np.eye(3), [9.0, 9.0, 9.0]))]    # its frame is not ok: no anchor
+    assert correct_trajectory(ts, rows, ok, keyframes) == 5        # rows 1-5
+    np.testing.assert_allclose(rows[1], keyframes[0][1])           # a keyframe's row is its map pose
+    np.testing.assert_allclose(rows[5], keyframes[1][1])
+    assert rows[3][1, 3] == pytest.approx(0.04)                    # half way: half of each correction
+    for i in (0, 6):                                               # outside the keyframes: as tracked
+        np.testing.assert_array_equal(rows[i], before[i])
+    still = [r.copy() for r in before]
+    assert correct_trajectory(ts, still, ok, [(100, before[1]), (500, before[5])]) == 0
+    assert all(np.array_equal(a, b) for a, b in zip(still, before))
+
+
+def test_the_pipeline_writes_the_keyframes_final_poses_into_the_trajectory():
+    tracker = GrowsAtTheEnd(build("tracker", "groundtruth").config)
+    result = Pipeline(SmallSequenceReplay(40), tracker, build("keyframes", "penalty"), build("completer", "interp"),
+                      build("mvs", "planesweep"), build("fuser", "open3d"), parallel=False,
+                      final_trajectory=True).run()
+    kmap = tracker.keyframe_map
+    row_of = {t: i for i, t in enumerate(result.timestamps_ns)}
+    finals = [kmap.get(k) for k in kmap.ids()]
+    assert result.frames_corrected == row_of[finals[-1].timestamp_ns] - row_of[finals[0].timestamp_ns] + 1
+    for kf in finals:
+        np.testing.assert_allclose(result.world_T_cam[row_of[kf.timestamp_ns]], kf.world_T_cam, atol=1e-9)

@@ -1,5 +1,13 @@
-"""Re-fusion at the final poses (``pipeline.refuse_moved``).
+"""The end of a run at the final poses: the trajectory's rows (``pipeline.final_trajectory``)
+and the map fused again (``pipeline.refuse_moved``).
 
+Trajectory: a keyframe's row in ``trajectory.txt`` is the pose it was tracked at, while the
+tracker's sliding window and history batches go on refining it in the
+:class:`~smapkit.core.interfaces.KeyframeMap`; :func:`correct_trajectory` moves the rows with
+the keyframes' corrections since (on the default sequence with ``gtsam_vio`` the map keyframes'
+poses were 0.97 cm from the truth against 1.54 cm for their rows).
+
+Re-fusion:
 A visual-inertial tracker keeps refining keyframe poses after their depth was predicted and fused: its
 history batches correct the start's scale by several per cent and move early keyframes by
 centimetres (``tracker=gtsam_vio``'s ``refine_after_s``). The fused map keeps them where they
@@ -123,3 +131,37 @@ def _final(keyframe_id: int, ids: dict, finals: list, pose_of, fallback: np.ndar
         return finals[ids[keyframe_id]]
     pose = pose_of(keyframe_id)
     return fallback if pose is None else np.asarray(pose, np.float64)
+
+
+def correct_trajectory(timestamps_ns: list[int], world_T_cam: list[np.ndarray], tracking_ok: list[bool],
+                       keyframes: list[tuple[int, np.ndarray]], tolerance: float = 1e-9) -> int:
+    """Move the trajectory's rows (in place) with the corrections of the keyframes since they
+    were tracked (``pipeline.final_trajectory``).
+
+    A keyframe's correction is ``final @ inv(row)``, its pose in the map now over the row its
+    frame got when tracked (or recovered). The rows tracked ``ok`` from the first keyframe's
+    frame to the last's are moved by the corrections interpolated in time
+    (:func:`~smapkit.core.geometry.interpolate_corrections`), so a keyframe's row becomes its
+    map pose; rows before the first and after the last keyframe stay (a correction carried
+    over seconds would be a guess). Returns how many rows moved (0 when no keyframe moved by
+    more than ``tolerance``).
+
+    Args:
+        keyframes: ``(timestamp_ns, final world_T_cam)`` of the map's keyframes.
+    """
+    from smapkit.core.geometry import interpolate_corrections
+
+    row_of = {int(t): i for i, t in enumerate(timestamps_ns)}
+    anchors = sorted((int(t), np.asarray(T, np.float64)) for t, T in keyframes
+                     if int(t) in row_of and tracking_ok[row_of[int(t)]])
+    if len(anchors) < 2:
+        return 0
+    times = np.array([t for t, _ in anchors], np.int64)
+    corrections = np.stack([T @ np.linalg.inv(world_T_cam[row_of[t]]) for t, T in anchors])
+    if np.abs(corrections - np.eye(4)).max() <= tolerance:
+        return 0
+    rows = [i for i, t in enumerate(timestamps_ns) if tracking_ok[i] and times[0] <= int(t) <= times[-1]]
+    moved = interpolate_corrections(np.array([timestamps_ns[i] for i in rows], np.int64), times, corrections)
+    for i, C in zip(rows, moved):
+        world_T_cam[i] = C @ world_T_cam[i]
+    return len(rows)
