@@ -107,6 +107,7 @@ class PipelineOptions:
     refuse_moved: bool = False     # at the end, fuse every keyframe again at its final pose (depth scaled by its
                                    # window's scale change) when any moved since it was fused (mapping/final_poses.py)
     refuse_min_move_m: float = 0.005  # ... a move of this much (or 0.2 degrees) counts
+    refuse_scale_depth: bool = True  # ... each depth times its window's scale change (false: as predicted)
     grace_s: float = 20.0          # after SIGINT/SIGTERM/SIGHUP, seconds to map the queued keyframes
     checkpoint_every: int = 0      # checkpoint map and trajectory every N fused keyframes (0: off)
     threads: ThreadOptions = field(default_factory=ThreadOptions)  # thread pools per library

@@ -46,6 +46,8 @@ class RefusionSettings:
     min_move_m: float = 0.005
     min_move_deg: float = 0.2
     max_scale_change: float = 1.5
+    scale_depth: bool = True
+    """Multiply each keyframe's depth by its window's scale change (False: fused as predicted)."""
 
 
 def window_scale(window_poses: np.ndarray | None, final_poses: np.ndarray | None, min_baseline_m: float = 0.01) -> float:
@@ -107,7 +109,7 @@ def refuse_at_final_poses(mapped: list[MappedKeyframe], fuser: Fuser, pose_of: C
         if m.window_poses is not None:
             own = [m.keyframe.keyframe_id, *m.source_ids]
             final_window = np.stack([_final(k, ids, finals, pose_of, m.window_poses[j]) for j, k in enumerate(own)])
-        s = window_scale(m.window_poses, final_window)
+        s = window_scale(m.window_poses, final_window) if settings.scale_depth else 1.0
         if not 1 / settings.max_scale_change <= s <= settings.max_scale_change:
             s, rejected = 1.0, rejected + 1
         scales.append(s)

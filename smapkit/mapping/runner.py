@@ -114,7 +114,8 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
                         checkpoint_every=int(opts.checkpoint_every), on_checkpoint=checkpointer,
                         restored=resume.restored if resume else None, fuser_loaded=fuser_loaded,
                         playback_rate=float(opts.playback_rate),
-                        refusion=RefusionSettings(min_move_m=float(opts.refuse_min_move_m))
+                        refusion=RefusionSettings(min_move_m=float(opts.refuse_min_move_m),
+                                                  scale_depth=bool(opts.refuse_scale_depth))
                         if opts.refuse_moved else None, final_trajectory=bool(opts.final_trajectory))
     if stop is not None:
         stop.phase = "running"

@@ -1,0 +1,119 @@
+"""What the end-of-run options of the VIO system do to its trajectory and its mesh, on the tracker's tuning sequences.
+
+    python benchmarks/vio_mapping.py                                      # every row, tuning sequences
+    python benchmarks/vio_mapping.py --rows base,refuse --sequences 0e   # the default sequence (reported, not tuned on)
+
+Each run is the shipped default, ``python -m smapkit progress.enabled=false`` (``gtsam_vio``),
+on the synthetic sequence ``dataset.scene_seed=S dataset.trajectory_seed=S
+dataset.difficulty=D`` (a sequence ``1m`` is seed 1, medium) with a row's overrides. The
+tuning sequences are 1e, 1m, 2e, 2m (the tracker's, as in its config docstrings); 0e is the
+default sequence, which the README reports. Rows run in turn per sequence. The report gives per
+run the trajectory ATE, mesh precision / recall / F, mapped keyframes, real-time factor and, with
+``pipeline.refuse_moved``, the range of depth scales applied; per row the means over the
+sequences. Run folders with a ``metrics.json`` in ``--work`` are read, not run again.
+
+Writes ``NAME.json`` and ``NAME.md`` (``--name``, default ``vio_mapping``) into ``--out``
+(default ``benchmarks/results``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from bench_common import RESULTS, markdown_table, report_markdown, report_meta, track, write_results
+
+ROWS = {   # name -> overrides of the shipped default
+    "base": [],
+    "refuse": ["pipeline.refuse_moved=true"],
+    "refuse_unscaled": ["pipeline.refuse_moved=true", "pipeline.refuse_scale_depth=false"],
+    "final": ["pipeline.final_trajectory=true"],
+    "final_refuse": ["pipeline.final_trajectory=true", "pipeline.refuse_moved=true"],
+    "early_refuse": ["tracker.refine_defer_map=false", "pipeline.refuse_moved=true"],
+}
+DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
+KEYS = ("ate_cm", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor")
+
+
+def sequence_overrides(name: str) -> list[str]:
+    """``"1m"`` -> the dataset overrides of seed 1, medium."""
+    seed, difficulty = name[:-1], DIFFICULTY.get(name[-1:])
+    if not seed.isdigit() or difficulty is None:
+        raise SystemExit(f"sequence {name!r}: a seed and e / m / d, e.g. 1m")
+    return [f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}", f"dataset.difficulty={difficulty}"]
+
+
+def scores(metrics: dict) -> dict:
+    """The report's numbers of one run's ``metrics.json``."""
+    mesh, refusion = metrics.get("mesh") or {}, metrics.get("refusion") or {}
+    return {"ate_cm": round(100 * metrics["trajectory"]["ate_rmse_m"], 2),
+            **{k: round(mesh[k], 4) for k in ("precision", "recall", "fscore") if k in mesh},
+            "mapped_keyframes": metrics["mapped_keyframes"],
+            "realtime_factor": metrics["timing_ms"].get("realtime_factor"),
+            "depth_scales": [refusion["scale_min"], refusion["scale_max"]] if "scale_min" in refusion else None}
+
+
+def row_means(runs: dict[str, dict]) -> dict:
+    """Means of ``KEYS`` over a row's runs (per sequence)."""
+    return {k: round(sum(r[k] for r in runs.values()) / len(runs), 4) for k in KEYS
+            if runs and all(r.get(k) is not None for r in runs.values())}
+
+
+def run_sequence(overrides: list[str], run_dir: Path, timeout_s: float) -> dict:
+    if not (run_dir / "metrics.json").is_file():
+        cmd = [sys.executable, "-m", "smapkit", "progress.enabled=false", *overrides, f"hydra.run.dir={run_dir}"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+        if proc.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return scores(json.loads((run_dir / "metrics.json").read_text()))
+
+
+def markdown(meta: dict, runs: dict, note: str) -> str:
+    rows = []
+    for name, per_seq in runs.items():
+        for seq, r in per_seq.items():
+            rows.append([name, seq, r["ate_cm"], r.get("precision"), r.get("recall"), r.get("fscore"),
+                         r["mapped_keyframes"], r["realtime_factor"], r["depth_scales"] or ""])
+        mean = row_means(per_seq)
+        rows.append([f"**{name}**", "mean", mean.get("ate_cm"), mean.get("precision"), mean.get("recall"),
+                     mean.get("fscore"), "", mean.get("realtime_factor"), ""])
+    table = markdown_table(["row", "sequence", "ATE cm", "mesh P", "mesh R", "mesh F", "mapped keyframes",
+                            "real-time factor", "depth scales"], rows)
+    how = ("Each run: `python -m smapkit progress.enabled=false dataset.scene_seed=S dataset.trajectory_seed=S "
+           "dataset.difficulty=D OVERRIDES` (the shipped default, gtsam_vio). Rows: " +
+           "; ".join(f"{n}: {' '.join(o) or '(default)'}" for n, o in ROWS.items() if n in runs) + ".")
+    return report_markdown("The VIO system's end-of-run options", meta, how, table, note)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", default=",".join(ROWS), help=f"comma-separated, of {', '.join(ROWS)}")
+    ap.add_argument("--sequences", default="1e,1m,2e,2m", help="seed + e / m / d (tuning: 1e,1m,2e,2m)")
+    ap.add_argument("--work", type=Path, default=None, help="run folders (default: a temporary folder)")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--timeout-s", type=float, default=1800.0, help="per run")
+    ap.add_argument("--name", default="vio_mapping")
+    ap.add_argument("--note", default="")
+    args = ap.parse_args()
+    names = [n for n in args.rows.split(",") if n]
+    unknown = [n for n in names if n not in ROWS]
+    if unknown:
+        raise SystemExit(f"unknown rows {unknown}; rows: {', '.join(ROWS)}")
+    sequences = [s for s in args.sequences.split(",") if s]
+    data = {s: sequence_overrides(s) for s in sequences}
+    meta = report_meta(args.note)
+    work = args.work or Path(tempfile.mkdtemp(prefix="smapkit_vio_mapping_"))
+    runs: dict[str, dict[str, dict]] = {n: {} for n in names}
+    for seq, name in track([(s, n) for s in sequences for n in names], "vio_mapping"):
+        runs[name][seq] = run_sequence(data[seq] + ROWS[name], work / name / seq, args.timeout_s)
+    write_results(args.out, args.name, {**meta, "rows": {n: ROWS[n] for n in names}, "runs": runs,
+                                        "means": {n: row_means(r) for n, r in runs.items()}},
+                  markdown(meta, runs, args.note))
+    print(f"wrote {args.out / (args.name + '.md')}")
+
+
+if __name__ == "__main__":
+    main()

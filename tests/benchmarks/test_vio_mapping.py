@@ -1,0 +1,32 @@
+"""benchmarks/vio_mapping.py: sequence names, a run's numbers, the row means, and the report."""
+from __future__ import annotations
+
+import pytest
+
+
+def _metrics(ate_m, f, refusion=None):
+    m = {"trajectory": {"ate_rmse_m": ate_m}, "mesh": {"precision": f + 0.05, "recall": f - 0.05, "fscore": f},
+         "mapped_keyframes": 30, "timing_ms": {"realtime_factor": 0.6}}
+    if refusion:
+        m["refusion"] = refusion
+    return m
+
+
+def test_a_sequence_name_is_a_seed_and_a_difficulty(load_script):
+    vm = load_script("vio_mapping")
+    assert vm.sequence_overrides("12m") == ["dataset.scene_seed=12", "dataset.trajectory_seed=12",
+                                            "dataset.difficulty=medium"]
+    for bad in ("m", "1x", "e1"):
+        with pytest.raises(SystemExit, match="a seed and e / m / d"):
+            vm.sequence_overrides(bad)
+
+
+def test_runs_are_scored_and_averaged_per_row(load_script):
+    vm = load_script("vio_mapping")
+    a = vm.scores(_metrics(0.0212, 0.70, {"keyframes": 30, "moved": 3, "scale_min": 0.98, "scale_max": 1.02}))
+    b = vm.scores(_metrics(0.0100, 0.80))
+    assert a["ate_cm"] == 2.12 and a["depth_scales"] == [0.98, 1.02] and b["depth_scales"] is None
+    mean = vm.row_means({"1e": a, "2e": b})
+    assert mean["fscore"] == pytest.approx(0.75) and mean["ate_cm"] == pytest.approx(1.56)
+    text = vm.markdown(vm.report_meta(""), {"refuse": {"1e": a, "2e": b}}, "")
+    assert "| **refuse** | mean |" in text and "pipeline.refuse_moved=true" in text
