@@ -33,6 +33,8 @@ ROWS = {   # name -> overrides of the shipped default
     "final": ["pipeline.final_trajectory=true"],
     "final_refuse": ["pipeline.final_trajectory=true", "pipeline.refuse_moved=true"],
     "early_refuse": ["tracker.refine_defer_map=false", "pipeline.refuse_moved=true"],
+    "spa": ["+mvs=spa"],                                     # the user's command: the network's depth alone
+    "spa_refuse": ["+mvs=spa", "pipeline.refuse_moved=true"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor")
