@@ -33,8 +33,8 @@ from typing import Callable
 import numpy as np
 
 from smapkit.core.geometry import rotation_angle_deg
-from smapkit.core.interfaces import Fuser
-from smapkit.mapping.results import MappedKeyframe
+from smapkit.core.interfaces import Fuser, KeyframeMap
+from smapkit.mapping.results import MappedKeyframe, RunResult
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +126,33 @@ def refuse_at_final_poses(mapped: list[MappedKeyframe], fuser: Fuser, pose_of: C
     log.info("fused %d keyframes again at their final poses (%d moved, up to %.3f m; depth scaled x%.3f-x%.3f)",
              len(mapped), moved, stats["max_move_m"], stats["scale_min"], stats["scale_max"])
     return out, stats
+
+
+def refuse_run(result: RunResult, fuser: Fuser, keyframe_map: KeyframeMap, settings: RefusionSettings,
+               fuser_name: str) -> BaseException | None:
+    """:func:`refuse_at_final_poses` on a finished run's keyframes (``result.mapped`` and
+    ``result.refusion`` replaced), at their poses in ``keyframe_map``; then their images and
+    confidences are dropped. A resumed run (restored keyframes) is left as it is. Returns the
+    fuser's error, logged, or None."""
+    if any(m.restored for m in result.mapped):
+        result.refusion = {"skipped": "resumed run"}
+        return None
+
+    def pose_of(keyframe_id):
+        try:
+            return keyframe_map.get(keyframe_id).world_T_cam
+        except KeyError:
+            return None
+    error = None
+    try:
+        result.mapped, result.refusion = refuse_at_final_poses(result.mapped, fuser, pose_of, settings)
+    except Exception as exc:
+        log.error("%s failed to fuse the keyframes again at their final poses: %s: %s", fuser_name,
+                  type(exc).__name__, exc)
+        error = exc
+    result.mapped = [replace(m, keyframe=replace(m.keyframe, image=None), prediction=replace(m.prediction, confidence=None))
+                     for m in result.mapped]
+    return error
 
 
 def _final(keyframe_id: int, ids: dict, finals: list, pose_of, fallback: np.ndarray) -> np.ndarray:

@@ -53,7 +53,6 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import replace
 from typing import Callable
 
 from smapkit.core.capabilities import declared
@@ -64,7 +63,7 @@ from smapkit.core.types import DepthPrediction
 from smapkit.mapping.depth_pool import DepthPool
 from smapkit.mapping.mesher import BackgroundMesher
 from smapkit.mapping.policy import StopRequest, canonical_mesh, peak_rss_mb
-from smapkit.mapping.final_poses import RefusionSettings, correct_trajectory, refuse_at_final_poses
+from smapkit.mapping.final_poses import RefusionSettings, correct_trajectory, refuse_run
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult
 from smapkit.mapping.steps import StageSteps
 
@@ -292,24 +291,10 @@ class Pipeline(StageSteps):
 
     def _refuse(self) -> None:
         """Every mapped keyframe fused again at its final pose if any moved (:mod:`.final_poses`)."""
-        if any(m.restored for m in self.result.mapped):
-            self.result.refusion = {"skipped": "resumed run"}
-            return
-        def pose_of(keyframe_id):
-            try:
-                return self.keyframe_map.get(keyframe_id).world_T_cam
-            except KeyError:
-                return None
-        try:
-            with self.timer.time("refusion"):
-                self.result.mapped, self.result.refusion = refuse_at_final_poses(
-                    self.result.mapped, self.fuser, pose_of, self.refusion)
-        except Exception as exc:
-            log.error("%s failed to fuse the keyframes again at their final poses: %s: %s", self.names["fuser"],
-                      type(exc).__name__, exc)
-            self.result.error = exc
-        self.result.mapped = [replace(m, keyframe=replace(m.keyframe, image=None),
-                                      prediction=replace(m.prediction, confidence=None)) for m in self.result.mapped]
+        with self.timer.time("refusion"):
+            error = refuse_run(self.result, self.fuser, self.keyframe_map, self.refusion, self.names["fuser"])
+        if error is not None:
+            self.result.error = error
 
     def _run_sequential(self) -> None:
         def map_keyframes(keyframes):
