@@ -2,6 +2,7 @@
 
     python benchmarks/vio_mapping.py                                      # every row, tuning sequences
     python benchmarks/vio_mapping.py --rows base,refuse --sequences 0e   # the default sequence (reported, not tuned on)
+    python benchmarks/vio_mapping.py --summarise results/vio_mapping.json --note TEXT
 
 Each run is the shipped default, ``python -m smapkit progress.enabled=false`` (``gtsam_vio``),
 on the synthetic sequence ``dataset.scene_seed=S dataset.trajectory_seed=S
@@ -24,7 +25,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench_common import RESULTS, markdown_table, report_markdown, report_meta, track, write_results
+from bench_common import (RESULTS, add_report_options, markdown_table, report_markdown, report_meta,
+                          rewrite_report, track, write_results)
 
 ROWS = {   # name -> overrides of the shipped default
     "base": [],
@@ -98,8 +100,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--timeout-s", type=float, default=1800.0, help="per run")
     ap.add_argument("--name", default="vio_mapping")
-    ap.add_argument("--note", default="")
+    add_report_options(ap, "vio_mapping")
     args = ap.parse_args()
+    if args.summarise:
+        rewrite_report(args.summarise, args.out, args.name, args.note,
+                       lambda saved: markdown(saved, saved["runs"], saved["note"]))
+        return
     names = [n for n in args.rows.split(",") if n]
     unknown = [n for n in names if n not in ROWS]
     if unknown:

@@ -105,7 +105,7 @@ class PipelineOptions:
                                    # gtsam_vio tuning sequences: ATE 2.35 -> 1.52 cm, mesh F 0.754 -> 0.750 through
                                    # the mesh's alignment, which follows the trajectory: off by default)
     refuse_moved: bool = False     # at the end, fuse every keyframe again at its final pose (depth scaled by its
-                                   # window's scale change) when any moved since it was fused (mapping/final_poses.py)
+                                   # window's scale change) when any moved since it was predicted or fused (mapping/final_poses.py)
     refuse_min_move_m: float = 0.005  # ... a move of this much (or 0.2 degrees) counts
     refuse_scale_depth: bool = True  # ... each depth times its window's scale change (false: as predicted)
     grace_s: float = 20.0          # after SIGINT/SIGTERM/SIGHUP, seconds to map the queued keyframes

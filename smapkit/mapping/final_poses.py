@@ -32,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-from smapkit.core.geometry import rotation_angle_deg
+from smapkit.core.geometry import interpolate_corrections, rotation_angle_deg
 from smapkit.core.interfaces import Fuser, KeyframeMap
 from smapkit.mapping.results import MappedKeyframe, RunResult
 
@@ -90,9 +90,12 @@ def refuse_at_final_poses(mapped: list[MappedKeyframe], fuser: Fuser, pose_of: C
     """
     t0 = time.perf_counter()
     finals, moves = [], []
+    def final_of(keyframe_id: int, fallback: np.ndarray) -> np.ndarray:
+        pose = pose_of(keyframe_id)
+        return fallback if pose is None else np.asarray(pose, np.float64)
+
     for m in mapped:
-        final = pose_of(m.keyframe.keyframe_id)
-        final = m.keyframe.world_T_cam if final is None else np.asarray(final, np.float64)
+        final = final_of(m.keyframe.keyframe_id, m.keyframe.world_T_cam)
         finals.append(final)
         since = [m.keyframe.world_T_cam] + ([m.window_poses[0]] if m.window_poses is not None else [])
         changes = [pose_change(T, final) for T in since]      # since fusion, and since its depth was predicted
@@ -102,13 +105,11 @@ def refuse_at_final_poses(mapped: list[MappedKeyframe], fuser: Fuser, pose_of: C
              "max_move_m": round(max((d for d, _ in moves), default=0.0), 4)}
     if not moved:
         return mapped, {**stats, "ms": round((time.perf_counter() - t0) * 1e3, 1)}
-    ids = {m.keyframe.keyframe_id: i for i, m in enumerate(mapped)}
     scales, rejected = [], 0
-    for m in mapped:
+    for m, final in zip(mapped, finals):
         final_window = None
         if m.window_poses is not None:
-            own = [m.keyframe.keyframe_id, *m.source_ids]
-            final_window = np.stack([_final(k, ids, finals, pose_of, m.window_poses[j]) for j, k in enumerate(own)])
+            final_window = np.stack([final] + [final_of(k, old) for k, old in zip(m.source_ids, m.window_poses[1:])])
         s = window_scale(m.window_poses, final_window) if settings.scale_depth else 1.0
         if not 1 / settings.max_scale_change <= s <= settings.max_scale_change:
             s, rejected = 1.0, rejected + 1
@@ -155,13 +156,6 @@ def refuse_run(result: RunResult, fuser: Fuser, keyframe_map: KeyframeMap, setti
     return error
 
 
-def _final(keyframe_id: int, ids: dict, finals: list, pose_of, fallback: np.ndarray) -> np.ndarray:
-    if keyframe_id in ids:
-        return finals[ids[keyframe_id]]
-    pose = pose_of(keyframe_id)
-    return fallback if pose is None else np.asarray(pose, np.float64)
-
-
 def correct_trajectory(timestamps_ns: list[int], world_T_cam: list[np.ndarray], tracking_ok: list[bool],
                        keyframes: list[tuple[int, np.ndarray]], tolerance: float = 1e-9) -> int:
     """Move the trajectory's rows (in place) with the corrections of the keyframes since they
@@ -178,8 +172,6 @@ def correct_trajectory(timestamps_ns: list[int], world_T_cam: list[np.ndarray], 
     Args:
         keyframes: ``(timestamp_ns, final world_T_cam)`` of the map's keyframes.
     """
-    from smapkit.core.geometry import interpolate_corrections
-
     row_of = {int(t): i for i, t in enumerate(timestamps_ns)}
     anchors = sorted((int(t), np.asarray(T, np.float64)) for t, T in keyframes
                      if int(t) in row_of and tracking_ok[row_of[int(t)]])
