@@ -1,4 +1,4 @@
-"""What the end-of-run options of the VIO system do to its trajectory and its mesh, on the tracker's tuning sequences.
+"""What options of the VIO system (end-of-run steps, tracker settings) do to its trajectory and its mesh, on the tracker's tuning sequences.
 
     python benchmarks/vio_mapping.py                                      # every row, tuning sequences
     python benchmarks/vio_mapping.py --rows base,refuse --sequences 0e   # the default sequence (reported, not tuned on)
@@ -37,6 +37,11 @@ ROWS = {   # name -> overrides of the shipped default
     "early_refuse": ["tracker.refine_defer_map=false", "pipeline.refuse_moved=true"],
     "spa": ["+mvs=spa"],                                     # the user's command: the network's depth alone
     "spa_refuse": ["+mvs=spa", "pipeline.refuse_moved=true"],
+    # tracker settings that cost less CPU or start sooner (benchmarks/results/vio_mapping_tracker.md)
+    "tri": ["tracker.triangulate_after_solve=false"],        # one window solve a keyframe
+    "it10": ["tracker.init_solve_iterations=10"],            # shorter solves in the start's scale search
+    "tri_it10": ["tracker.triangulate_after_solve=false", "tracker.init_solve_iterations=10"],
+    "start2s": ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10"],   # a 2 s start window
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor")
@@ -89,7 +94,7 @@ def markdown(meta: dict, runs: dict, note: str) -> str:
     how = ("Each run: `python -m smapkit progress.enabled=false dataset.scene_seed=S dataset.trajectory_seed=S "
            "dataset.difficulty=D OVERRIDES` (the shipped default, gtsam_vio). Rows: " +
            "; ".join(f"{n}: {' '.join(o) or '(default)'}" for n, o in ROWS.items() if n in runs) + ".")
-    return report_markdown("The VIO system's end-of-run options", meta, how, table, note)
+    return report_markdown("Options of the VIO system", meta, how, table, note)
 
 
 def main() -> None:

@@ -28,6 +28,12 @@ class GtsamVioConfig:
     map_keyframe_distance: float = 0.1
     """Keyframes go to the map at this pose distance (t + R, as tracker=groundtruth; 0 = all)."""
     # landmarks
+    triangulate_after_solve: bool = True
+    """A keyframe's new landmarks are triangulated at its solved pose, a second window solve
+    (False: at its IMU-predicted pose, one solve). False, full default runs on the tuning
+    sequences (benchmarks/results/vio_mapping_tracker.md): ATE 2.20 against 2.36 cm, but mesh
+    F 0.709 against 0.754 (1e 0.536 against 0.747; the other three 0.000 to +0.028 better): kept.
+    The tracker alone spends about 15 % less CPU."""
     min_ray_angle_deg: float = 1.2
     """Triangulate a track once two of its window views see it at this angle."""
     max_triangulation_px: float = 2.0
@@ -65,10 +71,13 @@ class GtsamVioConfig:
     init_absolute_scales: List[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.4, 0.8, 1.6])
     """Metres of the reference pair's baseline the window is also solved from."""
     init_solve_iterations: int = 30
-    """Levenberg-Marquardt iterations of each window solve of the scale search. 10 against 30
-    (tuning sequences s0 easy, s1 easy / medium, s2 easy / medium, tracker alone): mean ATE
-    2.10 against 2.20 cm, |scale error| 0.60 against 0.58 %, the same start frames, about half
-    the start's time; but s0 easy (the default sequence) 1.78 against 1.59 cm: kept at 30."""
+    """Levenberg-Marquardt iterations of each window solve of the scale search (the chosen
+    scale's window is then solved with 100). 10 against 30, full default runs on the tuning
+    sequences 1e / 1m / 2e / 2m (benchmarks/results/vio_mapping_tracker.md): mean mesh F 0.756
+    against 0.754, ATE 2.18 against 2.36 cm, the start's scale search about half the CPU
+    (tracker alone, 1e 4.8 -> 2.6 s, 1m 8.1 -> 5.7 s); but on the shared handheld recording the
+    start came at frame 392 (20.9 s) against 156 (6.8 s): solves stopped early read as failed
+    beside the minimum (``init_failed_solve_ratio``), so the window slid on. Kept at 30."""
     init_scale_min_rise: float = 0.5
     """The window error (chi^2 / 2) at half and at twice the chosen scale must exceed its
     minimum by this much (0.5: one sigma), else the window slides on: slow motion leaves the

@@ -449,12 +449,17 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
             motion = (np.linalg.inv(self.kf_state.world_T_body) @ world_T_body, 0.3, 1.0)
         self.backend.add_keyframe(kf.kf_id, guess, pim=self.pim if self.inertial else None, observations=obs,
                                   at_rest=at_rest, motion_prior=motion)
-        self.backend.update()
-        if not at_rest:   # new landmarks from the optimised window poses, then solve again
-            new = self._triangulate(kf, self.backend.state(kf.kf_id).world_T_body, tracks, is_lm)
+        solve_first = cfg.triangulate_after_solve
+        if solve_first:
+            self.backend.update()
+        new = {}
+        if not at_rest:   # new landmarks at the solved pose (or the IMU prediction), then solve
+            pose = self.backend.state(kf.kf_id).world_T_body if solve_first else world_T_body
+            new = self._triangulate(kf, pose, tracks, is_lm)
             if new:
                 self.backend.add_landmarks(new)
-                self.backend.update()
+        if new or not solve_first:
+            self.backend.update()
         dropped = self.backend.reject_outliers()
         if dropped:
             self.frontend.drop(dropped)

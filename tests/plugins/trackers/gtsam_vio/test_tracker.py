@@ -246,3 +246,41 @@ def test_an_unknown_backend_factorization_is_one_line():
     with pytest.raises(SmapkitError, match="factorization='lu'; choose cholesky or qr"):
         Backend(BackendConfig(factorization="lu"), ds.rig.camera, ds.rig.imu_T_cam)
     assert Backend(BackendConfig(factorization="qr"), ds.rig.camera, ds.rig.imu_T_cam).smoother is not None
+
+
+@pytest.mark.parametrize("after_solve", [True, False])
+def test_a_keyframe_is_solved_once_when_its_landmarks_come_from_the_prediction(after_solve):
+    """``triangulate_after_solve=False``: a tracked keyframe's new landmarks are triangulated at
+    its IMU-predicted pose and the window is solved once (True: solved, triangulated, solved
+    again); both track the suite's sequence within 5 cm."""
+    from smapkit.core.types import per_frame
+    from smapkit.evaluation.trajectory import ate
+
+    frames, _ = small_sequence()
+    tracker = GtsamVioTracker(dataclasses.replace(SHORT_INIT, triangulate_after_solve=after_solve))
+    _, ds = small_sequence()
+    tracker.start(ds.rig, KeyframeMap())
+    solves = {"n": 0}
+    update = tracker.backend.update
+
+    def counted(*args, **kwargs):
+        solves["n"] += 1
+        return update(*args, **kwargs)
+
+    tracker.backend.update = counted
+    results = [tracker.track(f) for f in frames]
+    start_solves = solves["n"]
+    tracker.finish()
+    stats = tracker.stats()
+    tracked_kfs = stats["keyframes"] - 1     # the start's keyframe came from the window solve
+    assert stats["initialisations"] == 1 and tracked_kfs > 5
+    window_solves = start_solves - 1         # the start solves its window once with update()
+    if after_solve:
+        assert window_solves > tracked_kfs
+    else:
+        assert window_solves == tracked_kfs
+    final = [r for r in per_frame(results) if r.ok]
+    ts = np.array([r.timestamp_ns for r in final])
+    est = np.stack([r.world_T_cam for r in final])
+    gt = np.stack([frames[r.frame_index].gt_world_T_cam for r in final])
+    assert ate(ts, est, ts, gt, align="se3")["ate_rmse_m"] < 0.05
