@@ -90,6 +90,7 @@ def refuse_at_final_poses(mapped: list[MappedKeyframe], fuser: Fuser, pose_of: C
     """
     t0 = time.perf_counter()
     finals, moves = [], []
+
     def final_of(keyframe_id: int, fallback: np.ndarray) -> np.ndarray:
         pose = pose_of(keyframe_id)
         return fallback if pose is None else np.asarray(pose, np.float64)

@@ -33,8 +33,9 @@ class GtsamVioConfig:
     (False: at its IMU-predicted pose, one solve). False, full default runs on the tuning
     sequences (benchmarks/results/vio_mapping_tracker.md): ATE 2.20 against 2.36 cm, but mesh
     F 0.709 against 0.754 (1e 0.536 against 0.747; the other three 0.000 to +0.028 better): kept.
-    It saves a window update for most keyframes: by cProfile of the tracker alone on the default
-    sequence, 67 of its 154 updates, about 1.9 of its 17.5 CPU seconds."""
+    It saves a window update for most keyframes: a cProfile of the tracker alone on the default
+    sequence counts 154 updates (28 ms each) for 87 keyframes, so one a keyframe would save
+    about 1.9 of its 17.5 CPU seconds."""
     min_ray_angle_deg: float = 1.2
     """Triangulate a track once two of its window views see it at this angle."""
     max_triangulation_px: float = 2.0

@@ -256,9 +256,8 @@ def test_a_keyframe_is_solved_once_when_its_landmarks_come_from_the_prediction(a
     from smapkit.core.types import per_frame
     from smapkit.evaluation.trajectory import ate
 
-    frames, _ = small_sequence()
+    frames, ds = small_sequence()
     tracker = GtsamVioTracker(dataclasses.replace(SHORT_INIT, triangulate_after_solve=after_solve))
-    _, ds = small_sequence()
     tracker.start(ds.rig, KeyframeMap())
     solves = {"n": 0}
     update = tracker.backend.update
@@ -269,12 +268,11 @@ def test_a_keyframe_is_solved_once_when_its_landmarks_come_from_the_prediction(a
 
     tracker.backend.update = counted
     results = [tracker.track(f) for f in frames]
-    start_solves = solves["n"]
     tracker.finish()
     stats = tracker.stats()
     tracked_kfs = stats["keyframes"] - 1     # the start's keyframe came from the window solve
     assert stats["initialisations"] == 1 and tracked_kfs > 5
-    window_solves = start_solves - 1         # the start solves its window once with update()
+    window_solves = solves["n"] - 1          # the start solves its window once with update()
     if after_solve:
         assert window_solves > tracked_kfs
     else:
