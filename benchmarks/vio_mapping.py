@@ -42,6 +42,7 @@ ROWS = {   # name -> overrides of the shipped default
     "it10": ["tracker.init_solve_iterations=10"],            # shorter solves in the start's scale search
     "tri_it10": ["tracker.triangulate_after_solve=false", "tracker.init_solve_iterations=10"],
     "start2s": ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10"],   # a 2 s start window
+    "refine1": ["tracker.refine_after_s=[3.0]"],             # one history refinement, not two
     # no depth for a keyframe whose view earlier depth keyframes already see (benchmarks/results/vio_mapping_covered.md)
     "covered": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
     "covered90": ["keyframes.skip_covered=0.9", "keyframes.coverage_min_views=3"],

@@ -332,18 +332,22 @@ class Backend:
         self._prune()
 
     def _prune(self) -> None:
-        """Forget marginalised keyframes and landmarks (no longer in the estimate)."""
+        """Forget marginalised keyframes and landmarks (no longer in the estimate). A
+        landmark's views and ``obs`` only ever name window keyframes, so only the keyframes
+        that left the window (and the landmarks that left the estimate) are looked for."""
         est = self.estimate
-        self.window_kfs = [k for k in self.window_kfs if est.exists(X(k))]
-        live = set(self.window_kfs)
-        for lid in list(self.landmarks):
-            if not est.exists(L(lid)):
-                del self.landmarks[lid]
-            else:
-                kfs = self.landmarks[lid]["kfs"]
-                for k in [k for k in kfs if k not in live]:
-                    del kfs[k]
-        self.obs = [(k, l, uv) for k, l, uv in self.obs if k in live and l in self.landmarks]
+        kept = [k for k in self.window_kfs if est.exists(X(k))]
+        gone = set(self.window_kfs).difference(kept)
+        self.window_kfs = kept
+        lost = {lid for lid in self.landmarks if not est.exists(L(lid))}
+        for lid in lost:
+            del self.landmarks[lid]
+        if gone:
+            for lm in self.landmarks.values():
+                for k in gone.intersection(lm["kfs"]):
+                    del lm["kfs"][k]
+        if gone or lost:
+            self.obs = [o for o in self.obs if o[0] not in gone and o[1] not in lost]
 
     def residuals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Active observations after the last update: ``kf (N,), lid (N,), reproj px (N,), depth m (N,)``."""
@@ -351,13 +355,15 @@ class Backend:
             z = np.zeros(0)
             return z.astype(np.int64), z.astype(np.int64), z, z
         est = self.estimate
-        kfs = np.array([o[0] for o in self.obs], np.int64)
-        lids = np.array([o[1] for o in self.obs], np.int64)
+        n = len(self.obs)
+        kfs = np.fromiter((o[0] for o in self.obs), np.int64, n)
+        lids = np.fromiter((o[1] for o in self.obs), np.int64, n)
         uv = np.array([o[2] for o in self.obs])
-        cam_T_world = {k: np.linalg.inv(est.atPose3(X(k)).matrix() @ self.imu_T_cam) for k in np.unique(kfs)}
-        pts = {l: np.asarray(est.atPoint3(L(l))) for l in np.unique(lids)}
-        T = np.stack([cam_T_world[k] for k in kfs])
-        P = np.stack([pts[l] for l in lids])
+        kf_ids, kf_of = np.unique(kfs, return_inverse=True)
+        lm_ids, lm_of = np.unique(lids, return_inverse=True)
+        cam_T_world = np.stack([np.linalg.inv(est.atPose3(X(k)).matrix() @ self.imu_T_cam) for k in kf_ids])
+        points = np.stack([np.asarray(est.atPoint3(L(l))) for l in lm_ids])
+        T, P = cam_T_world[kf_of], points[lm_of]
         pc = np.einsum("nij,nj->ni", T[:, :3, :3], P) + T[:, :3, 3]
         z = pc[:, 2]
         zs = np.where(np.abs(z) < 1e-9, 1e-9, z)
