@@ -5,12 +5,15 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 import hydra_plugins.hydra_submitit_launcher  # noqa: F401  the [test] extra installs it: missing is an error, not a skip
 
 QUICK = ["tracker=groundtruth", "dataset.width=128", "dataset.height=96", "dataset.duration_s=2", "mvs=planesweep", "mvs.width=64", "mvs.height=48",
          "mvs.max_sources=3", "evaluation.mesh_samples=5000", "pipeline.max_frames=20"]
 
 
+@pytest.mark.slow   # a launcher beside joblib's (tests/test_cli.py sweeps in the default suite)
 def test_two_job_sweep_through_submitit_local(tmp_path, tmp_path_factory):
     env = dict(os.environ, SMAPKIT_CACHE=str(tmp_path_factory.getbasetemp() / "cache"))
     out = subprocess.run([sys.executable, "-m", "smapkit", "-m", "mvs.num_planes=12,16",

@@ -76,7 +76,8 @@ def _stalling(base):
     return Stalling
 
 
-@pytest.mark.parametrize("fuser", ["open3d", "torch_tsdf"])
+# the mesher does not depend on the fuser; torch_tsdf meshing beside integration: tests/plugins/fusers/test_live_mesh.py
+@pytest.mark.parametrize("fuser", ["open3d", pytest.param("torch_tsdf", marks=pytest.mark.slow)])
 def test_a_slow_extraction_does_not_hold_integration_back(fuser):
     base = type(build("fuser", fuser))
     reference = _run(base(), parallel=False)               # no observer: no meshing during the run
