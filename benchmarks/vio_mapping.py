@@ -28,6 +28,12 @@ from pathlib import Path
 from bench_common import (RESULTS, add_report_options, markdown_table, report_markdown, report_meta,
                           rewrite_report, track, write_results)
 
+# a start that needs neither 4 s nor much parallax (slow handheld motion): a 1.5 s / 6 keyframe window at half
+# the parallax, started at once when the scale is flat, refinements held to 7 s of history and free to change
+# the scale x2
+EARLY_START = ["tracker.init_min_span_s=1.5", "tracker.init_keyframes=6", "tracker.init_ref_parallax_deg=1.5",
+               "tracker.init_kf_parallax_deg=1.0", "tracker.init_max_wait_s=0.0",
+               "tracker.refine_max_scale_change=2.0", "tracker.refine_min_history_s=7.0"]
 ROWS = {   # name -> overrides of the shipped default
     "base": [],
     "refuse": ["pipeline.refuse_moved=true"],
@@ -42,15 +48,11 @@ ROWS = {   # name -> overrides of the shipped default
     "it10": ["tracker.init_solve_iterations=10"],            # shorter solves in the start's scale search
     "tri_it10": ["tracker.triangulate_after_solve=false", "tracker.init_solve_iterations=10"],
     "start2s": ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10"],   # a 2 s start window
-    "refine1": ["tracker.refine_after_s=[3.0]"],
+    "refine1": ["tracker.refine_after_s=[3.0]"],             # one history refinement, not two
     # the 2 s start, its first refinement (and so the map) held until 7 s of history, as the 4 s start's
     "start2s_h7": ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10", "tracker.refine_min_history_s=7.0"],
-    # a start that needs neither 4 s nor much parallax (slow handheld motion): a 1.5 s / 6 keyframe window at
-    # half the parallax, started at once when the scale is flat, refinements held to 7 s of history and free
-    # to change the scale x2
-    "early": ["tracker.init_min_span_s=1.5", "tracker.init_keyframes=6", "tracker.init_ref_parallax_deg=1.5",
-              "tracker.init_kf_parallax_deg=1.0", "tracker.init_max_wait_s=0.0", "tracker.refine_max_scale_change=2.0",
-              "tracker.refine_min_history_s=7.0"],             # one history refinement, not two
+    "early": EARLY_START,
+    "early_refused": [*EARLY_START, "pipeline.refuse_moved=true"],   # early, fused again at the final poses
     # no depth for a keyframe whose view earlier depth keyframes already see (benchmarks/results/vio_mapping_covered.md)
     "covered": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
     "covered90": ["keyframes.skip_covered=0.9", "keyframes.coverage_min_views=3"],

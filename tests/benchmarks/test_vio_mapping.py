@@ -30,3 +30,20 @@ def test_runs_are_scored_and_averaged_per_row(load_script):
     assert mean["fscore"] == pytest.approx(0.75) and mean["ate_cm"] == pytest.approx(1.56)
     text = vm.markdown(vm.report_meta(""), {"refuse": {"1e": a, "2e": b}}, "")
     assert "| **refuse** | mean |" in text and "pipeline.refuse_moved=true" in text
+
+
+def test_every_row_composes_into_the_setting_it_names(load_script):
+    from omegaconf import DictConfig, OmegaConf
+
+    from smapkit.mapping.config import compose_config
+
+    vm = load_script("vio_mapping")
+    assert vm.ROWS["base"] == [] and vm.ROWS["early_refused"][:-1] == vm.ROWS["early"]
+    for row, overrides in vm.ROWS.items():
+        cfg = compose_config(overrides)
+        assert OmegaConf.get_type(cfg.tracker).__name__ == "GtsamVioConfig", row   # the shipped tracker in every row
+        for item in overrides:
+            key, value = item.lstrip("+").split("=")
+            node = OmegaConf.select(cfg, key)
+            if not isinstance(node, DictConfig):   # a stage-group choice composes; a setting reads back
+                assert str(node).lower() == value.lower(), (row, item)
