@@ -43,6 +43,7 @@ ROWS = {   # name -> overrides of the shipped default
     "early_refuse": ["tracker.refine_defer_map=false", "pipeline.refuse_moved=true"],
     "spa": ["+mvs=spa"],                                     # the user's command: the network's depth alone
     "spa_refuse": ["+mvs=spa", "pipeline.refuse_moved=true"],
+    "spa_filtered": ["+mvs=spa", "fuser=open3d_filtered"],    # depth-edge pixels dropped, two observations a voxel
     # tracker settings that cost less CPU or start sooner (benchmarks/results/vio_mapping_tracker.md)
     "tri": ["tracker.triangulate_after_solve=false"],        # one window solve a keyframe
     "it10": ["tracker.init_solve_iterations=10"],            # shorter solves in the start's scale search
