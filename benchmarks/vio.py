@@ -218,12 +218,17 @@ def sparse_point_stats(kmap, gt_depths: dict) -> dict:
 VARIANTS = {"plain": (False, ""), "blur+distortion": (True, DISTORTION)}
 
 
-def sequences(quick: bool, variants: list[str] | None = None, scenes: list[int] | None = None):
+DIFFICULTIES = ("easy", "medium", "difficult")
+
+
+def sequences(quick: bool, variants: list[str] | None = None, scenes: list[int] | None = None,
+              difficulties: list[str] | None = None):
     """``(difficulty, scene seed, trajectory seed, variant, blur, distortion)`` of each run;
-    ``scenes``: scene seeds of ``HELD_OUT`` (default all; quick: the first)."""
+    ``scenes``: scene seeds of ``HELD_OUT`` (default all; quick: the first); ``difficulties``
+    a subset of ``DIFFICULTIES`` (default all)."""
     seeds = HELD_OUT[:1] if quick else [s for s in HELD_OUT if scenes is None or s[0] in scenes]
     variants = variants or (["plain"] if quick else list(VARIANTS))
-    for difficulty in ("easy", "medium", "difficult"):
+    for difficulty in difficulties or DIFFICULTIES:
         for scene, traj in seeds:
             for label in variants:
                 yield (difficulty, scene, traj, label) + VARIANTS[label]
@@ -240,6 +245,8 @@ def main() -> None:
                     help="add to the committed table (runs of the same sequence and tracker are replaced)")
     ap.add_argument("--variants", default=None,
                     help=f"comma-separated subset of {','.join(VARIANTS)} (default: all; quick: plain)")
+    ap.add_argument("--difficulties", default=None,
+                    help=f"comma-separated subset of {','.join(DIFFICULTIES)} (default: all)")
     ap.add_argument("--memory", action="store_true",
                     help="gtsam_vio's memory over one long sequence (default 600 s at 376x240) instead of the table")
     args = ap.parse_args()
@@ -265,9 +272,12 @@ def main() -> None:
     unknown = set(variants or ()) - set(VARIANTS)
     if unknown:
         ap.error(f"--variants: unknown {', '.join(sorted(unknown))}; choose from {', '.join(VARIANTS)}")
+    difficulties = args.difficulties.split(",") if args.difficulties else None
+    if not set(difficulties or ()) <= set(DIFFICULTIES):
+        ap.error(f"--difficulties: choose from {', '.join(DIFFICULTIES)}")
     started = report_meta(command_line(args))
     made_by = f"{started['command']} ({started['date']}, commit {started['commit']})"   # each row says its run
-    runs, trackers = list(sequences(args.quick, variants, scenes)), args.trackers.split(",")
+    runs, trackers = list(sequences(args.quick, variants, scenes, difficulties)), args.trackers.split(",")
     shown = progress(len(runs) * len(trackers), "vio")
     for difficulty, scene, traj, label, blur, dist in runs:
         t0 = time.perf_counter()
