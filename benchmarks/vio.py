@@ -273,8 +273,9 @@ def main() -> None:
     if unknown:
         ap.error(f"--variants: unknown {', '.join(sorted(unknown))}; choose from {', '.join(VARIANTS)}")
     difficulties = args.difficulties.split(",") if args.difficulties else None
-    if not set(difficulties or ()) <= set(DIFFICULTIES):
-        ap.error(f"--difficulties: choose from {', '.join(DIFFICULTIES)}")
+    unknown = set(difficulties or ()) - set(DIFFICULTIES)
+    if unknown:
+        ap.error(f"--difficulties: unknown {', '.join(sorted(unknown))}; choose from {', '.join(DIFFICULTIES)}")
     started = report_meta(command_line(args))
     made_by = f"{started['command']} ({started['date']}, commit {started['commit']})"   # each row says its run
     runs, trackers = list(sequences(args.quick, variants, scenes, difficulties)), args.trackers.split(",")

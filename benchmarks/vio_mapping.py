@@ -34,6 +34,7 @@ from bench_common import (RESULTS, add_report_options, markdown_table, report_ma
 EARLY_START = ["tracker.init_min_span_s=1.5", "tracker.init_keyframes=6", "tracker.init_ref_parallax_deg=1.5",
                "tracker.init_kf_parallax_deg=1.0", "tracker.init_max_wait_s=0.0",
                "tracker.refine_max_scale_change=2.0", "tracker.refine_min_history_s=7.0"]
+START_2S = ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10"]   # a 2 s start window
 ROWS = {   # name -> overrides of the shipped default
     "base": [],
     "refuse": ["pipeline.refuse_moved=true"],
@@ -48,10 +49,10 @@ ROWS = {   # name -> overrides of the shipped default
     "tri": ["tracker.triangulate_after_solve=false"],        # one window solve a keyframe
     "it10": ["tracker.init_solve_iterations=10"],            # shorter solves in the start's scale search
     "tri_it10": ["tracker.triangulate_after_solve=false", "tracker.init_solve_iterations=10"],
-    "start2s": ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10"],   # a 2 s start window
+    "start2s": START_2S,
     "refine1": ["tracker.refine_after_s=[3.0]"],             # one history refinement, not two
     # the 2 s start, its first refinement (and so the map) held until 7 s of history, as the 4 s start's
-    "start2s_h7": ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10", "tracker.refine_min_history_s=7.0"],
+    "start2s_h7": [*START_2S, "tracker.refine_min_history_s=7.0"],
     "early": EARLY_START,
     "early_refused": [*EARLY_START, "pipeline.refuse_moved=true"],   # early, fused again at the final poses
     # no depth for a keyframe whose view earlier depth keyframes already see (benchmarks/results/vio_mapping_covered.md)

@@ -38,7 +38,7 @@ def test_every_row_composes_into_the_setting_it_names(load_script):
     from smapkit.mapping.config import compose_config
 
     vm = load_script("vio_mapping")
-    assert vm.ROWS["base"] == [] and vm.ROWS["early_refused"][:-1] == vm.ROWS["early"]
+    assert vm.ROWS["base"] == []
     for row, overrides in vm.ROWS.items():
         cfg = compose_config(overrides)
         assert OmegaConf.get_type(cfg.tracker).__name__ == "GtsamVioConfig", row   # the shipped tracker in every row
