@@ -102,6 +102,12 @@ class TrainOptions:
     """Validate and export an exponential moving average of the trained weights (parameters
     and BatchNorm statistics), ``shadow = d * shadow + (1 - d) * weights`` after every step;
     0 = off (the live weights). The horizon is about ``1 / (1 - d)`` steps (0.998: 500)."""
+    frozen_batchnorm: bool = False
+    """Keep the trainable modules' BatchNorm layers in eval mode while training: their running
+    statistics stay those of the starting weights (``train.init``) and normalise every batch,
+    their scale and shift are still trained. For fine-tuning a trained file at a small batch,
+    where batch statistics of 4 samples differ from the running ones the file validated with.
+    No re-estimate at validation then (``bn_recalibration_batches`` is not used)."""
     bn_recalibration_batches: int = 50
     """At each validation, also re-estimate the BatchNorm running statistics of the trainable
     modules on this many fixed training batches and keep whichever statistics (moving

@@ -137,6 +137,14 @@ def batchnorm_layers(task: TrainingTask) -> list[torch.nn.Module]:
             if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.track_running_stats]
 
 
+def enter_training(task: TrainingTask, frozen_batchnorm: bool) -> None:
+    """The task's trainable modules in training mode; with ``frozen_batchnorm`` their BatchNorm
+    layers stay in eval mode (``train.frozen_batchnorm``)."""
+    task.set_training(True)
+    for layer in batchnorm_layers(task) if frozen_batchnorm else ():
+        layer.eval()
+
+
 def recalibrate_batchnorm(task: TrainingTask, train_set, device: torch.device, batches: int, batch: int) -> int:
     """Reset the BatchNorm running statistics of the task's trainable modules and re-estimate
     them as plain averages over ``batches`` fixed training batches (forward passes in train
@@ -270,7 +278,7 @@ def train(cfg, out_dir: Path) -> dict:
         the re-estimated BatchNorm statistics, which the modules keep (``batchnorm`` says which)."""
         metrics = validate(task, val_set, device, cfg.data.val_tuples, opts.batch_size)
         layers = batchnorm_layers(task)
-        if opts.bn_recalibration_batches <= 0 or step == 0 or not layers:
+        if opts.bn_recalibration_batches <= 0 or opts.frozen_batchnorm or step == 0 or not layers:
             return metrics
         moving = [copy.deepcopy(m.state_dict()) for m in layers]
         recalibrate_batchnorm(task, train_set, device, opts.bn_recalibration_batches, opts.batch_size)
@@ -316,7 +324,7 @@ def train(cfg, out_dir: Path) -> dict:
         run_validation()      # the initial weights' score: best.pt is never worse than them
     bad = 0
     window_t0, window_start, sums = time.perf_counter(), step, {}
-    task.set_training(True)
+    enter_training(task, opts.frozen_batchnorm)
     shown = cfg.get("progress") or ProgressOptions()
     progress = Progress(opts.steps, f"training {model_name}", "step", shown.interval_s,
                         enabled=shown.enabled and rank == 0, initial=step)
@@ -368,7 +376,7 @@ def train(cfg, out_dir: Path) -> dict:
             window_t0, window_start, sums = time.perf_counter(), step, {}
         if step % opts.val_every == 0 or step == opts.steps or out_of_time:
             run_validation()
-            task.set_training(True)
+            enter_training(task, opts.frozen_batchnorm)
         if step % opts.checkpoint_every == 0 or step == opts.steps:
             save_checkpoint()
         if opts.stop_at_step is not None and step >= opts.stop_at_step:

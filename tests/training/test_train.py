@@ -221,6 +221,25 @@ def test_partial_state_sorts_fitting_widened_and_fresh_tensors():
     assert widened["b"][:, :3].eq(1).all() and widened["b"][:, 3:].eq(0).all()
 
 
+def test_frozen_batchnorm_trains_the_weights_but_keeps_the_running_statistics(tiny_set, tmp_path):
+    """train.frozen_batchnorm: after steps from a file, every BatchNorm running statistic is
+    the file's, while convolutions and BatchNorm scales moved; without it the statistics move."""
+    start = tmp_path / "start"
+    train(_cfg(tiny_set, start, "train.steps=2"), start)
+    stats = {}
+    for frozen in (True, False):
+        out = tmp_path / f"frozen_{frozen}"
+        train(_cfg(tiny_set, out, "train.steps=2", f"train.init={start / 'weights.pt'}",
+                   f"train.frozen_batchnorm={str(frozen).lower()}"), out)
+        stats[frozen] = torch.load(out / "checkpoint.pt", weights_only=False)["modules"]["completion"]
+    init = torch.load(start / "weights.pt", weights_only=False)["modules"]["completion"]["state_dict"]
+    running = [k for k in init if k.endswith(("running_mean", "running_var"))]
+    assert running
+    assert all(torch.equal(stats[True][k], init[k]) for k in running)
+    assert not all(torch.equal(stats[False][k], init[k]) for k in running)
+    assert any(not torch.equal(stats[True][k], init[k]) for k in init if k.endswith(".weight"))
+
+
 def test_with_a_weight_average_the_exports_are_the_average_and_a_resume_keeps_it(tiny_set, tmp_path):
     """train.ema_decay: weights.pt holds the average, not the live weights of the checkpoint,
     and a run resumed half-way ends with the uninterrupted run's average."""
