@@ -75,7 +75,8 @@ def test_score_run_all_groups_with_alignment():
     gt = GroundTruth(trajectory=(ts, gt_poses), depth_by_ts=gt_depth, points=cube_grid(0.01),
                      cameras=cam, camera_poses=gt_poses[::3])
     out = score_run((ts, est_poses), kfs, mesh_est, gt, mesh_samples=20_000)
-    assert set(out) == {"trajectory", "depth", "depth_fused", "mesh"}
+    assert set(out) == {"trajectory", "map_poses", "depth", "depth_fused", "mesh"}
+    assert out["map_poses"]["keyframes"] == len(kfs) and out["map_poses"]["ate_rmse_m"] < 1e-9
     tr = out["trajectory"]
     assert tr["ate_rmse_m"] < 1e-9 and tr["align"] == "se3" and tr["scale"] == 1.0
     assert tr["rpe_trans_rmse_m"] < 1e-9 and tr["matched"] == len(ts)
@@ -104,6 +105,28 @@ def test_score_run_sim3_scales_depth_and_omits_missing_groups():
     assert out["depth"]["abs_diff"] == pytest.approx(0.0, abs=1e-6) and out["depth"]["frames"] == 1
     assert set(out) == {"trajectory", "depth"}
     assert score_run(None, kfs, unit_cube_mesh(), GroundTruth()) == {}
+
+
+def test_map_poses_scores_the_fused_poses_not_the_final_trajectory():
+    """A perfect final trajectory, keyframes fused at poses 2 % too large about the first
+    (a real-time map fused before a refinement): the map's group sees it, the trajectory's not."""
+    ts, gt_poses = scene()
+    S = make_pose(so3_exp([0.0, 0.2, -0.7]), [1.0, 0.5, 0.0])
+    est_poses = to_estimate_frame(gt_poses, S)
+    fused = est_poses[::3].copy()
+    fused[:, :3, 3] = fused[0, :3, 3] + 1.02 * (fused[:, :3, 3] - fused[0, :3, 3])
+    cam = PinholeCamera(4, 3, 3.0, 3.0, 1.5, 1.0)
+    depth = np.ones((3, 4), np.float32)
+    kfs = [KeyframeRecord(int(t), depth, P, cam, None) for t, P in zip(ts[::3][::-1], fused[::-1])]  # fusion order
+    out = score_run((ts, est_poses), kfs, None, GroundTruth(trajectory=(ts, gt_poses)))
+    assert out["trajectory"]["ate_rmse_m"] < 1e-9
+    m = out["map_poses"]
+    assert m["keyframes"] == len(kfs)
+    assert m["sim3_scale"] == pytest.approx(1 / 1.02, rel=1e-6) and m["sim3_ate_rmse_m"] < 1e-9
+    spread = np.linalg.norm(gt_poses[::3, :3, 3] - gt_poses[0, :3, 3], axis=1)
+    assert m["ate_rmse_m"] == pytest.approx(0.02 * np.sqrt(np.mean(spread ** 2)), rel=1e-6)
+    # fewer than 3 keyframes matched in time: no group
+    assert "map_poses" not in score_run((ts, est_poses), kfs[:2], None, GroundTruth(trajectory=(ts, gt_poses)))
 
 
 # ------------------------------------------------------------------------------- CLI

@@ -14,7 +14,8 @@ import numpy as np
 from smapkit.evaluation.depth import DepthAccumulator
 from smapkit.io.depth import KeyframeRecord
 from smapkit.evaluation.mesh import evaluate_mesh
-from smapkit.evaluation.trajectory import (align_trajectories, ate_from_alignment,
+from smapkit.core.errors import SmapkitError
+from smapkit.evaluation.trajectory import (TrajectoryAlignment, align_trajectories, ate_from_alignment,
                                            rpe_from_alignment)
 from smapkit.core.types import Mesh, PinholeCamera
 
@@ -53,7 +54,7 @@ def score_run(trajectory: tuple[np.ndarray, np.ndarray] | None,
               align: str = "se3", max_diff_s: float = 0.01, rpe_delta: int = 1,
               mesh_samples: int = 800_000, threshold: float = 0.05, max_dist: float = 1.0,
               seed: int = 0, apply_alignment: bool = True) -> dict:
-    """Metrics groups of a run: ``trajectory``, ``depth``, ``depth_fused``, ``mesh``.
+    """Metrics groups of a run: ``trajectory``, ``map_poses``, ``depth``, ``depth_fused``, ``mesh``.
 
     Args:
         trajectory: (ts_ns (N,), world_T_cam (N, 4, 4)) estimated per frame.
@@ -83,6 +84,11 @@ def score_run(trajectory: tuple[np.ndarray, np.ndarray] | None,
         if len(alignment.est_idx) > rpe_delta:
             group.update(rpe_from_alignment(alignment, est_poses, gt_poses, rpe_delta))
         out["trajectory"] = group
+
+    if keyframes and gt.trajectory is not None:
+        group = map_pose_errors(keyframes, gt.trajectory, alignment if apply_alignment else None, max_diff_s)
+        if group:
+            out["map_poses"] = group
 
     scaled = alignment is not None and align == "sim3" and apply_alignment
     depth_scale = alignment.scale if scaled else 1.0
@@ -118,3 +124,32 @@ def score_run(trajectory: tuple[np.ndarray, np.ndarray] | None,
         group["align"] = alignment.align if transform is not None else "none"
         out["mesh"] = group
     return out
+
+
+def map_pose_errors(keyframes: Sequence[KeyframeRecord], gt_trajectory: tuple[np.ndarray, np.ndarray],
+                    alignment: TrajectoryAlignment | None, max_diff_s: float = 0.01) -> dict:
+    """Errors of the poses the keyframes were fused at (``keyframes/poses.txt``), the poses
+    the mesh is built from; a trajectory's ATE is of its final poses, which a real-time map
+    never saw. Returns ``{}`` with fewer than 3 keyframes matched to the GT in time.
+
+    Keys: ``keyframes`` (matched), ``ate_rmse_m`` (positions under ``alignment``, the frame
+    the mesh is scored in; absent without one), ``sim3_ate_rmse_m`` and ``sim3_scale`` (the
+    keyframes' own similarity fit to the GT: ``sim3_scale`` - 1 is the map's scale error;
+    a map 2 % small reads 1.02).
+    """
+    by_ts = {int(k.timestamp_ns): k.world_T_cam for k in keyframes}   # in time order, one per keyframe
+    ts = np.array(sorted(by_ts), np.int64)
+    poses = np.stack([np.asarray(by_ts[t], np.float64) for t in ts])
+    gt_ts, gt_poses = gt_trajectory
+    try:
+        own = align_trajectories(ts, poses, gt_ts, gt_poses, "sim3", max_diff_s)
+    except SmapkitError:   # fewer than 3 keyframes at ground-truth timestamps
+        return {}
+    group = {"keyframes": int(len(own.est_idx))}
+    if alignment is not None:
+        scored = TrajectoryAlignment(own.est_idx, own.gt_idx, alignment.R, alignment.t, alignment.scale,
+                                     alignment.align)
+        group["ate_rmse_m"] = ate_from_alignment(scored, poses, gt_poses)["ate_rmse_m"]
+    group["sim3_ate_rmse_m"] = ate_from_alignment(own, poses, gt_poses)["ate_rmse_m"]
+    group["sim3_scale"] = own.scale
+    return group
