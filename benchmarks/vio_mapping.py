@@ -9,7 +9,7 @@ on the synthetic sequence ``dataset.scene_seed=S dataset.trajectory_seed=S
 dataset.difficulty=D`` (a sequence ``1m`` is seed 1, medium) with a row's overrides. The
 tuning sequences are 1e, 1m, 2e, 2m (the tracker's, as in its config docstrings); 0e is the
 default sequence, which the README reports. Rows run in turn per sequence. The report gives per
-run the trajectory ATE, mesh precision / recall / F, mapped keyframes, real-time factor and, with
+run the trajectory ATE, the fused map's scale error (``metrics.json``'s ``map_poses``), mesh precision / recall / F, mapped keyframes, real-time factor, frame-to-map latency p95 and, with
 ``pipeline.refuse_moved``, the range of depth scales applied; per row the means over the
 sequences. Run folders with a ``metrics.json`` in ``--work`` are read, not run again.
 
@@ -59,9 +59,22 @@ ROWS = {   # name -> overrides of the shipped default
     "covered": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
     "covered90": ["keyframes.skip_covered=0.9", "keyframes.coverage_min_views=3"],
     "covered_2v": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=2"],
+    # a cheaper sliding window: no extra iSAM2 iteration a keyframe; fewer tracker keyframes (parallax 1.5 / 2 deg)
+    "ex0": ["tracker.backend.extra_iterations=0"],
+    "kf15": ["tracker.kf_parallax_deg=1.5"],
+    "kf2": ["tracker.kf_parallax_deg=2.0"],
+    "ex0_kf2": ["tracker.backend.extra_iterations=0", "tracker.kf_parallax_deg=2.0"],
+    # the map held to the last history refinement; the start window's keyframes mapped at it
+    "to_last": ["tracker.refine_defer_map_to_last=true"],
+    "map_start": ["tracker.refine_map_start=true"],
+    "to_last_start": ["tracker.refine_defer_map_to_last=true", "tracker.refine_map_start=true"],
+    # shorter queues between the stages: tracking waits sooner, a keyframe waits behind fewer
+    "queue1": ["pipeline.queue_size=1"],
+    "queue2": ["pipeline.queue_size=2"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
-KEYS = ("ate_cm", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor")
+KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",
+        "latency_p95_s")
 
 
 def sequence_overrides(name: str) -> list[str]:
@@ -75,10 +88,15 @@ def sequence_overrides(name: str) -> list[str]:
 def scores(metrics: dict) -> dict:
     """The report's numbers of one run's ``metrics.json``."""
     mesh, refusion = metrics.get("mesh") or {}, metrics.get("refusion") or {}
+    map_scale = (metrics.get("map_poses") or {}).get("sim3_scale")
+    # how much larger the fused map is than the truth (the Sim3 fit's scale maps it onto the truth)
+    map_pct = round(100 * (1 / map_scale - 1), 2) if map_scale else None
     return {"ate_cm": round(100 * metrics["trajectory"]["ate_rmse_m"], 2),
+            "map_scale_pct": map_pct, "map_scale_abs_pct": None if map_pct is None else abs(map_pct),
             **{k: round(mesh[k], 4) for k in ("precision", "recall", "fscore") if k in mesh},
             "mapped_keyframes": metrics["mapped_keyframes"],
             "realtime_factor": metrics["timing_ms"].get("realtime_factor"),
+            "latency_p95_s": (metrics.get("latency") or {}).get("p95_s"),
             "depth_scales": [refusion["scale_min"], refusion["scale_max"]] if "scale_min" in refusion else None}
 
 
@@ -101,13 +119,15 @@ def markdown(meta: dict, runs: dict, note: str) -> str:
     rows = []
     for name, per_seq in runs.items():
         for seq, r in per_seq.items():
-            rows.append([name, seq, r["ate_cm"], r.get("precision"), r.get("recall"), r.get("fscore"),
-                         r["mapped_keyframes"], r["realtime_factor"], r["depth_scales"] or ""])
+            rows.append([name, seq, r["ate_cm"], r.get("map_scale_pct", ""), r.get("precision"), r.get("recall"),
+                         r.get("fscore"), r["mapped_keyframes"], r["realtime_factor"], r.get("latency_p95_s", ""),
+                         r["depth_scales"] or ""])
         mean = row_means(per_seq)
-        rows.append([f"**{name}**", "mean", mean.get("ate_cm"), mean.get("precision"), mean.get("recall"),
-                     mean.get("fscore"), "", mean.get("realtime_factor"), ""])
-    table = markdown_table(["row", "sequence", "ATE cm", "mesh P", "mesh R", "mesh F", "mapped keyframes",
-                            "real-time factor", "depth scales"], rows)
+        rows.append([f"**{name}**", "mean", mean.get("ate_cm"), mean.get("map_scale_abs_pct", ""),
+                     mean.get("precision"), mean.get("recall"), mean.get("fscore"), "", mean.get("realtime_factor"),
+                     mean.get("latency_p95_s", ""), ""])
+    table = markdown_table(["row", "sequence", "ATE cm", "map scale error % (mean: of |error|)", "mesh P", "mesh R",
+                            "mesh F", "mapped keyframes", "real-time factor", "latency p95 s", "depth scales"], rows)
     how = ("Each run: `python -m smapkit progress.enabled=false dataset.scene_seed=S dataset.trajectory_seed=S "
            "dataset.difficulty=D OVERRIDES` (the shipped default, gtsam_vio). Rows: " +
            "; ".join(f"{n}: {' '.join(o) or '(default)'}" for n, o in ROWS.items() if n in runs) + ".")

@@ -83,7 +83,10 @@ class PipelineOptions:
     """How the stages run."""
 
     parallel: bool = True          # tracking, MVS and fusion in their own threads
-    queue_size: int = 4            # bound of each inter-stage queue (tracking waits when full)
+    queue_size: int = 1            # bound of each inter-stage queue (tracking waits when full); 1 against 4,
+                                   # full default runs on the tuning sequences 1e / 1m / 2e / 2m: latency p95
+                                   # 1.90 against 2.75 s, mesh F 0.753 / 0.754, real-time factor 0.61 / 0.61
+                                   # (benchmarks/results/vio_mapping_queue.md); +experiment=live keeps 4
     depth_workers: int = 2         # depth-stage threads side by side (parallel mode; plugins must declare concurrent);
                                    # 2 on 2 cores: 1.6x real time against 1 (benchmarks/results/depth_workers.md)
     sparse_max_depth: float = 5.0  # landmarks deeper than this (m) are dropped from sparse depth

@@ -4,9 +4,11 @@ from __future__ import annotations
 import pytest
 
 
-def _metrics(ate_m, f, refusion=None):
+def _metrics(ate_m, f, refusion=None, map_scale=None):
     m = {"trajectory": {"ate_rmse_m": ate_m}, "mesh": {"precision": f + 0.05, "recall": f - 0.05, "fscore": f},
-         "mapped_keyframes": 30, "timing_ms": {"realtime_factor": 0.6}}
+         "mapped_keyframes": 30, "timing_ms": {"realtime_factor": 0.6}, "latency": {"p95_s": 2.0}}
+    if map_scale:
+        m["map_poses"] = {"sim3_scale": map_scale}
     if refusion:
         m["refusion"] = refusion
     return m
@@ -23,11 +25,14 @@ def test_a_sequence_name_is_a_seed_and_a_difficulty(load_script):
 
 def test_runs_are_scored_and_averaged_per_row(load_script):
     vm = load_script("vio_mapping")
-    a = vm.scores(_metrics(0.0212, 0.70, {"keyframes": 30, "moved": 3, "scale_min": 0.98, "scale_max": 1.02}))
-    b = vm.scores(_metrics(0.0100, 0.80))
+    a = vm.scores(_metrics(0.0212, 0.70, {"keyframes": 30, "moved": 3, "scale_min": 0.98, "scale_max": 1.02}, 0.98))
+    b = vm.scores(_metrics(0.0100, 0.80, map_scale=1.01))
     assert a["ate_cm"] == 2.12 and a["depth_scales"] == [0.98, 1.02] and b["depth_scales"] is None
+    assert a["map_scale_pct"] == 2.04 and b["map_scale_pct"] == -0.99   # the map 2 % large, 1 % small
     mean = vm.row_means({"1e": a, "2e": b})
     assert mean["fscore"] == pytest.approx(0.75) and mean["ate_cm"] == pytest.approx(1.56)
+    assert mean["map_scale_abs_pct"] == pytest.approx(1.515) and mean["latency_p95_s"] == 2.0
+    assert "map_scale_abs_pct" not in vm.row_means({"1e": a, "old": vm.scores(_metrics(0.01, 0.8))})
     text = vm.markdown(vm.report_meta(""), {"refuse": {"1e": a, "2e": b}}, "")
     assert "| **refuse** | mean |" in text and "pipeline.refuse_moved=true" in text
 

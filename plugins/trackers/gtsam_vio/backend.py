@@ -59,7 +59,11 @@ class BackendConfig:
     """m: prior at its estimate on a landmark whose outlier removal leaves it fewer than two
     views (0: none)."""
     extra_iterations: int = 1
-    """Extra iSAM2 iterations after each keyframe update."""
+    """Extra iSAM2 iterations after each keyframe update. 0 against 1 (full default runs,
+    benchmarks/results/vio_mapping_window.md): the tracker alone spends about 25 % less in its
+    sliding window and its mean ATE on the tuning sequences 1e / 1m / 2e / 2m is 2.25 against
+    2.36 cm, but mean mesh F 0.746 against 0.754 there (1e 0.690 against 0.747, reproduced in
+    two more runs each) and 0.668 against 0.670 on sequences 3e / 3m / 4e / 4m: kept at 1."""
     factorization: str = "cholesky"
     """iSAM2's linear solver: "cholesky" or "qr" (slower, robust to nearly indeterminate
     systems such as landmarks seen with little parallax)."""

@@ -18,7 +18,10 @@ class GtsamVioConfig:
     """Use the IMU (gtsam_vio); False is the visual-only gtsam_vo."""
     # keyframes
     kf_parallax_deg: float = 1.0
-    """New keyframe when the median rotation-compensated parallax to the last one reaches this."""
+    """New keyframe when the median rotation-compensated parallax to the last one reaches this.
+    1.5 / 2.0 against 1.0, full default runs on the tuning sequences 1e / 1m / 2e / 2m
+    (benchmarks/results/vio_mapping_window.md): mean mesh F 0.697 / 0.718 against 0.754, though
+    the tracker alone spends 35-50 % less in its sliding window (fewer keyframes): kept."""
     kf_min_tracked_ratio: float = 0.6
     """... or when fewer than this share of the last keyframe's tracks remain."""
     kf_max_interval_s: float = 0.5
