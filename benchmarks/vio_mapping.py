@@ -9,9 +9,10 @@ on the synthetic sequence ``dataset.scene_seed=S dataset.trajectory_seed=S
 dataset.difficulty=D`` (a sequence ``1m`` is seed 1, medium) with a row's overrides. The
 tuning sequences are 1e, 1m, 2e, 2m (the tracker's, as in its config docstrings); 0e is the
 default sequence, which the README reports. Rows run in turn per sequence. The report gives per
-run the trajectory ATE, the fused map's scale error (``metrics.json``'s ``map_poses``), mesh precision / recall / F, mapped keyframes, real-time factor, frame-to-map latency p95 and, with
+run the trajectory ATE, the fused map's scale error (``metrics.json``'s ``map_poses``), mesh
+precision / recall / F, mapped keyframes, real-time factor, frame-to-map latency p95 and, with
 ``pipeline.refuse_moved``, the range of depth scales applied; per row the means over the
-sequences. Run folders with a ``metrics.json`` in ``--work`` are read, not run again.
+sequences (of the scale error's size). Run folders with a ``metrics.json`` in ``--work`` are read, not run again.
 
 Writes ``NAME.json`` and ``NAME.md`` (``--name``, default ``vio_mapping``) into ``--out``
 (default ``benchmarks/results``).

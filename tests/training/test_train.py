@@ -237,7 +237,10 @@ def test_frozen_batchnorm_trains_the_weights_but_keeps_the_running_statistics(ti
     assert running
     assert all(torch.equal(stats[True][k], init[k]) for k in running)
     assert not all(torch.equal(stats[False][k], init[k]) for k in running)
-    assert any(not torch.equal(stats[True][k], init[k]) for k in init if k.endswith(".weight"))
+    norms = {k[:-len("running_mean")] for k in running if k.endswith("running_mean")}   # BatchNorm prefixes
+    weights = [k for k in init if k.endswith(".weight")]
+    assert any(not torch.equal(stats[True][k], init[k]) for k in weights if k[:-len("weight")] in norms)
+    assert any(not torch.equal(stats[True][k], init[k]) for k in weights if k[:-len("weight")] not in norms)
 
 
 def test_with_a_weight_average_the_exports_are_the_average_and_a_resume_keeps_it(tiny_set, tmp_path):
