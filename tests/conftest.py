@@ -1,5 +1,6 @@
 import os
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -9,6 +10,22 @@ import pytest
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def module_folders_removed(request, tmp_path_factory):
+    """The folders a module's fixtures make with ``tmp_path_factory.mktemp`` (named with a
+    number, ``tables0``) are removed when the module's tests end, unless one of them failed.
+    The suite writes about 3 GB of run folders in all (CI once ran out of disk keeping them);
+    pyproject's ``tmp_path_retention_policy`` removes each passing test's ``tmp_path``. The
+    unnumbered ``cache`` beside them is shared by modules and stays."""
+    base = tmp_path_factory.getbasetemp()
+    before, failed = set(base.iterdir()), request.session.testsfailed
+    yield
+    if request.session.testsfailed == failed:
+        for path in set(base.iterdir()) - before:
+            if path.is_dir() and re.search(r"\d$", path.name):
+                shutil.rmtree(path, ignore_errors=True)
 
 
 @pytest.fixture
