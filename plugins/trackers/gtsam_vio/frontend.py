@@ -81,6 +81,22 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+def min_eigenvalue_at(gray: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """``cv2.cornerMinEigenVal(gray, 3)`` (3x3 block, Sobel aperture 3) at the (N,) pixels
+    ``rows``, ``cols`` of an HxW uint8 image, computed there only (a full-image map cost 5 ms a
+    detection at 640x480 on one thread). Pixels closer than 2 px to the border are clamped
+    inwards (the detector's mask keeps corners further in)."""
+    h, w = gray.shape
+    rows = np.clip(np.asarray(rows, np.int64), 2, h - 3)[:, None, None] + np.arange(-2, 3)[None, :, None]
+    cols = np.clip(np.asarray(cols, np.int64), 2, w - 3)[:, None, None] + np.arange(-2, 3)[None, None, :]
+    p = gray[rows, cols].astype(np.float32)                        # (N, 5, 5)
+    scale = np.float32(1.0 / (4 * 3 * 255.0))                      # OpenCV's: 2^(aperture-1) * block * 255
+    dx = (p[:, :-2, 2:] - p[:, :-2, :-2] + 2 * (p[:, 1:-1, 2:] - p[:, 1:-1, :-2]) + p[:, 2:, 2:] - p[:, 2:, :-2]) * scale
+    dy = (p[:, 2:, :-2] - p[:, :-2, :-2] + 2 * (p[:, 2:, 1:-1] - p[:, :-2, 1:-1]) + p[:, 2:, 2:] - p[:, :-2, 2:]) * scale
+    a, b, c = 0.5 * (dx * dx).sum((1, 2)), (dx * dy).sum((1, 2)), 0.5 * (dy * dy).sum((1, 2))
+    return (a + c) - np.sqrt((a - c) ** 2 + b * b)
+
+
 class Frontend:
     """KLT tracker with persistent ids (see the module docstring)."""
 
@@ -201,9 +217,7 @@ class Frontend:
             return np.zeros((0, 2)), 0.0
         c = corners.reshape(-1, 2).astype(np.float64)
         # corners too weak in absolute terms are image noise (a blank wall): drop them
-        strength = cv2.cornerMinEigenVal(gray, 3)
-        s = strength[np.clip(np.round(c[:, 1]).astype(int), 0, gray.shape[0] - 1),
-                     np.clip(np.round(c[:, 0]).astype(int), 0, gray.shape[1] - 1)]
+        s = min_eigenvalue_at(gray, np.round(c[:, 1]).astype(int), np.round(c[:, 0]).astype(int))
         c = c[s > 1e-4]
         cell_w, cell_h = self.width / cfg.grid_cols, self.height / cfg.grid_rows
 
