@@ -36,7 +36,8 @@ DISTORTION = "-0.2834 0.0740 0.0002 0.00002"            # EuRoC cam0's radial-ta
 DEFAULT_TRACKERS = "gtsam_vio,gtsam_vo,groundtruth"
 
 
-def run_tracker(name: str, frames, rig, gt) -> dict:
+def run_tracker(name: str, frames, rig, gt, config=None) -> dict:
+    """One tracker over ``frames``; ``config``: its config object (default: the plugin's defaults)."""
     from smapkit.evaluation.trajectory import align_trajectories, ate_from_alignment
     from smapkit.core.interfaces import KeyframeMap
     from smapkit.core.registry import default_registry
@@ -44,7 +45,7 @@ def run_tracker(name: str, frames, rig, gt) -> dict:
 
     reg = default_registry()
     spec = reg.get("tracker", name)
-    tracker = reg.build("tracker", name, spec.config())
+    tracker = reg.build("tracker", name, spec.config() if config is None else config)
     kmap = KeyframeMap()
     tracker.start(rig, kmap)
     results, wall = [], []
