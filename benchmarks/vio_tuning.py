@@ -7,7 +7,8 @@ but on the tuning seeds (``1e`` = scene and trajectory seed 1, easy), never the 
 101-103 that ``vio.py`` reports. Each row is a set of ``tracker.*`` overrides; per run: ATE
 RMSE after SE3 alignment over the frames reported ``ok`` (recovered poses included), the scale
 error (Sim3), the frame of initialisation and the CPU seconds of the run (tracking and
-scoring). The rows run in turn on each sequence (one rendering). Writes ``benchmarks/results/<--name>.json`` and ``.md``.
+scoring). The rows run in turn on each sequence (one rendering). Writes
+``benchmarks/results/<--name>.json`` and ``.md``.
 """
 from __future__ import annotations
 
@@ -57,15 +58,15 @@ def render(result: dict) -> str:
     for name in result["rows"]:
         for variant in result["variants"]:
             runs = [r for r in result["runs"] if r["row"] == name and r["variant"] == variant]
-            if runs:
-                means.append([name, variant, len(runs), *[float(np.mean([r[c] for r in runs]))
-                                                          for c in ("ate_rmse_m", "scale_error", "cpu_s")]])
+            if runs:   # a run with too few frames ok has no ATE: the mean is of the others, the count says so
+                values = [[r[c] for r in runs if r.get(c) is not None] for c in ("ate_rmse_m", "scale_error", "cpu_s")]
+                means.append([name, variant, len(values[0]), *[float(np.mean(v)) if v else None for v in values]])
     how = (f"{result['duration_s']:g} s sequences, 752x480 gray, IMU noise on, tuning seeds; tracker alone, one "
            "process, the rows in turn per sequence; CPU seconds of each run, tracking and scoring.")
     table = ["| row | overrides |", "|---|---|", *[f"| {n} | `{' '.join(result['overrides'][n]) or '(defaults)'}` |"
                                                  for n in result["rows"]], "",
              *markdown_table(["sequence", "variant", "row", *COLUMNS], rows), "", "Means per row:", "",
-             *markdown_table(["row", "variant", "runs", "ate_mean_m", "scale_error_mean", "cpu_s_mean"], means)]
+             *markdown_table(["row", "variant", "runs with ATE", "ate_mean_m", "scale_error_mean", "cpu_s_mean"], means)]
     return report_markdown("gtsam_vio on the tuning sequences", result, how, table, result.get("note", ""))
 
 

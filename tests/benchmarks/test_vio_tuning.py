@@ -29,3 +29,14 @@ def test_sequences_are_tuning_seeds_only(load_script):
     for bad in ("101e", "3x", "e"):
         with pytest.raises(ValueError):
             tuning.parse_sequence(bad)
+
+
+def test_the_means_skip_a_run_without_an_ate_and_say_how_many_remain(load_script):
+    tuning = load_script("vio_tuning")
+    runs = [{"sequence": s, "variant": "plain", "row": "default", "ate_rmse_m": ate, "scale_error": 0.01,
+             "initialised_at_frame": 80, "frontend_ms": 8.0, "backend_ms_per_kf": 50.0, "cpu_s": 40.0}
+            for s, ate in (("1e", 0.02), ("2e", 0.04), ("3e", None))]
+    result = tuning.report_meta("") | {"duration_s": 60.0, "rows": ["default"], "variants": ["plain"],
+                                       "overrides": {"default": []}, "note": "", "runs": runs}
+    text = tuning.render(result)
+    assert "| default | plain | 2 | 0.03 | 0.01 | 40 |" in text

@@ -83,9 +83,9 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 
 def min_eigenvalue_at(gray: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """``cv2.cornerMinEigenVal(gray, 3)`` (3x3 block, Sobel aperture 3) at the (N,) pixels
-    ``rows``, ``cols`` of an HxW uint8 image, computed there only (a full-image map cost 5 ms a
-    detection at 640x480 on one thread). Pixels closer than 2 px to the border are clamped
-    inwards (the detector's mask keeps corners further in)."""
+    ``rows``, ``cols`` of an HxW uint8 image, computed there only (the full-image map was about
+    0.9 ms of the frontend's 8.7 ms a frame at 640x480, one thread). Pixels closer than 2 px to
+    the border are clamped inwards (the detector's mask keeps corners further in)."""
     h, w = gray.shape
     rows = np.clip(np.asarray(rows, np.int64), 2, h - 3)[:, None, None] + np.arange(-2, 3)[None, :, None]
     cols = np.clip(np.asarray(cols, np.int64), 2, w - 3)[:, None, None] + np.arange(-2, 3)[None, None, :]

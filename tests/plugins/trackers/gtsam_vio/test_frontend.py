@@ -26,7 +26,7 @@ def test_tracks_keep_their_ids_across_a_small_shift():
     first = frontend.process(gray)
     second = frontend.process(np.roll(gray, 2, axis=1))   # the scene moved 2 px right
     assert len(first) >= 20 and second.tracked >= 0.8 * len(first)
-    shared, a, b = np.intersect1d(first.ids, second.ids, return_indices=True)
+    _, a, b = np.intersect1d(first.ids, second.ids, return_indices=True)
     moved = second.uv[b] - first.uv[a]
     inside = first.uv[a, 0] < 150                          # away from the wrapped column
     np.testing.assert_allclose(np.median(moved[inside], axis=0), [2.0, 0.0], atol=0.1)
