@@ -67,6 +67,15 @@ class BackendConfig:
     factorization: str = "cholesky"
     """iSAM2's linear solver: "cholesky" or "qr" (slower, robust to nearly indeterminate
     systems such as landmarks seen with little parallax)."""
+    lm_diagonal_damping: bool = False
+    """Levenberg-Marquardt of the tracker's batch solves (the start's window, the history
+    refinement, the start's bundle adjustment) damps with the Hessian's diagonal (Marquardt's
+    scaling) instead of the identity: the states mix metres, radians, m/s and biases. On
+    against off, the tracker alone on the tuning sequences 1e / 1m / 2e / 2m (15 s, 512x384):
+    ATE 3.61 / 2.03 / 1.96 / 1.23 against 3.73 / 2.52 / 1.94 / 1.23 cm, scale error 3.29 / 0.11 /
+    0.05 / 0.50 against 2.27 / 0.10 / 0.25 / 0.28 %; but the full default run on 1e maps at
+    mesh F 0.624 against 0.747 (recall 0.51 against 0.67, keyframe AbsRel 0.038 against 0.027):
+    off."""
     relinearize_threshold: float = 0.05
     """iSAM2 relinearisation threshold."""
     relinearize_skip: int = 1
@@ -78,6 +87,20 @@ class BackendConfig:
     zero_motion_rot_sigma: float = 0.002
     zero_motion_trans_sigma: float = 0.002
     """rad, m: the identity between-factor of two keyframes at rest."""
+
+
+def lm_params(iterations: int, diagonal_damping: bool = False, tolerance: float | None = 1e-6):
+    """``gtsam.LevenbergMarquardtParams`` of the tracker's batch solves: at most ``iterations``,
+    relative and absolute error tolerances ``tolerance`` (None: GTSAM's default 1e-5)."""
+    import gtsam
+
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(int(iterations))
+    if tolerance is not None:
+        params.setRelativeErrorTol(tolerance)
+        params.setAbsoluteErrorTol(tolerance)
+    params.setDiagonalDamping(bool(diagonal_damping))
+    return params
 
 
 def X(k: int) -> int:
@@ -299,10 +322,7 @@ class Backend:
         values become the initial estimate of the next :meth:`update`. Returns the final error."""
         import gtsam
 
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(int(iterations))
-        params.setRelativeErrorTol(1e-6)
-        params.setAbsoluteErrorTol(1e-6)
+        params = lm_params(iterations, self.cfg.lm_diagonal_damping)
         self._values = gtsam.LevenbergMarquardtOptimizer(self._graph, self._values, params).optimize()
         return float(self._graph.error(self._values))
 
@@ -317,10 +337,7 @@ class Backend:
         g, vals, stamps = self._graph, self._values, self._stamps
         del self._graph, self._values, self._stamps
         if batch_iterations > 0:
-            params = gtsam.LevenbergMarquardtParams()
-            params.setMaxIterations(int(batch_iterations))
-            params.setRelativeErrorTol(1e-6)
-            params.setAbsoluteErrorTol(1e-6)
+            params = lm_params(batch_iterations, self.cfg.lm_diagonal_damping)
             vals = gtsam.LevenbergMarquardtOptimizer(g, vals, params).optimize()
         new_obs, self._new_obs = self._new_obs, []
         self.smoother.update(g, vals, stamps, list(remove))

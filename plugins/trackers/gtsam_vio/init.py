@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .backend import lm_params
 from .frontend import KeyframeTracks
 from .imu import ImuBuffer, gravity_aligned_rotation, rotation_between
 
@@ -139,7 +140,7 @@ def pnp(points_world: np.ndarray, uv: np.ndarray, K: np.ndarray, guess_c_T_w: np
 
 def structure_from_motion(kfs: list[KeyframeTracks], K: np.ndarray, cam_rotations: list[np.ndarray] | None,
                           min_parallax_px: float = 20.0, min_common: int = 30,
-                          max_reproj_px: float = 2.0) -> SfmResult | None:
+                          max_reproj_px: float = 2.0, diagonal_damping: bool = False) -> SfmResult | None:
     """Up-to-scale poses and points of ``kfs`` (see the module docstring), or None.
 
     Args:
@@ -219,7 +220,7 @@ def structure_from_motion(kfs: list[KeyframeTracks], K: np.ndarray, cam_rotation
                 if _check_point(X, views, xs, thr):
                     points[tid] = X
     poses = np.stack([np.linalg.inv(c_T_c0[i]) for i in range(n)])
-    poses, points, err = bundle_adjust(kfs, poses, points, K, ref)
+    poses, points, err = bundle_adjust(kfs, poses, points, K, ref, diagonal_damping=diagonal_damping)
     if poses is None:
         return None
     return SfmResult(poses, points, (0, ref), err)
@@ -230,7 +231,8 @@ def structure_from_motion(kfs: list[KeyframeTracks], K: np.ndarray, cam_rotation
 MIN_DEPTH_RATIO = 0.05
 
 
-def bundle_adjust(kfs, c0_T_c: np.ndarray, points: dict, K: np.ndarray, ref: int, iterations: int = 30):
+def bundle_adjust(kfs, c0_T_c: np.ndarray, points: dict, K: np.ndarray, ref: int, iterations: int = 30,
+                  diagonal_damping: bool = False):
     """GTSAM bundle adjustment of the structure from motion: camera 0 fixed, the distance of
     camera ``ref`` fixed. Returns ``(poses, points, median reprojection px)`` (outliers dropped)."""
     import gtsam
@@ -257,8 +259,7 @@ def bundle_adjust(kfs, c0_T_c: np.ndarray, points: dict, K: np.ndarray, ref: int
     dist = float(np.linalg.norm(c0_T_c[ref][:3, 3]))
     g.add(gtsam.RangeFactorPose3(gtsam.symbol("c", 0), gtsam.symbol("c", ref), dist,
                                  gtsam.noiseModel.Isotropic.Sigma(1, 1e-4 * max(dist, 1e-6))))
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(iterations)
+    params = lm_params(iterations, diagonal_damping, tolerance=None)
     try:
         est = gtsam.LevenbergMarquardtOptimizer(g, vals, params).optimize()
     except RuntimeError as exc:

@@ -204,7 +204,8 @@ class RefineMixin:
                                      min_ray_deg=cfg.min_ray_angle_deg, outlier_px=self.backend.cfg.outlier_px,
                                      accel_bias_sigma=cfg.init_accel_bias_sigma, iterations=cfg.refine_iterations,
                                      scales=cfg.refine_scales, marginal_kf=window[0], min_depth=cfg.min_depth_m,
-                                     max_depth=cfg.max_depth_m)
+                                     max_depth=cfg.max_depth_m,
+                                     diagonal_damping=self.backend.cfg.lm_diagonal_damping)
             except RuntimeError as exc:
                 log.warning("tracker=%s: history refinement failed (%s)", self.name, str(exc).splitlines()[0])
         self.timing_ms.setdefault("refinement", []).append((time.perf_counter() - t0) * 1e3)

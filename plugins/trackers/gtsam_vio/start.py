@@ -136,7 +136,8 @@ class StartMixin:
             if self.inertial:
                 cam_R = [self._cam_rotation(kfs[i].t_ns, kfs[i + 1].t_ns) for i in range(len(kfs) - 1)]
             sfm = structure_from_motion(kfs, self.K, cam_R, min_parallax_px=f * np.radians(cfg.init_ref_parallax_deg),
-                                        max_reproj_px=cfg.max_triangulation_px)
+                                        max_reproj_px=cfg.max_triangulation_px,
+                                        diagonal_damping=self.backend.cfg.lm_diagonal_damping)
             if sfm is not None:
                 break
         if sfm is None:
