@@ -1,6 +1,6 @@
 """``tracker=gtsam_vio`` alone on the tuning sequences, one row per setting: where its defaults are chosen.
 
-    python benchmarks/vio_tuning.py --rows default,refine_2040 --sequences 1e,2e,3e,4e --variants blur+distortion
+    python benchmarks/vio_tuning.py --rows default,refine_36 --sequences 1e,2e,3e,4e --variants blur+distortion
 
 The sequences of ``benchmarks/vio.py`` (smapkit's world at 752x480 gray, IMU noise on, 60 s),
 but on the tuning seeds (``1e`` = scene and trajectory seed 1, easy), never the held-out
@@ -22,8 +22,10 @@ from vio import DIFFICULTIES, VARIANTS, run_tracker
 
 ROWS = {
     "default": [],
-    "refine_2040": ["refine_after_s=[3.0,6.0,20.0,40.0]"],                # two more history batches
-    "refine_2040_reach": ["refine_after_s=[3.0,6.0,20.0,40.0]", "recover_max_frames=500"],   # ... re-posing all they move
+    "refine_36": ["refine_after_s=[3.0,6.0]", "recover_max_frames=200"],   # the default until the fourteenth session
+    "refine_2040_near": ["recover_max_frames=200"],                          # the default's batches, re-posing 10 s back
+    # refine_2040_reach (refine_after_s=[3.0,6.0,20.0,40.0] recover_max_frames=500, re-posing all they move) is
+    # the default since the fourteenth session (results/vio_tuning.md)
     "klt15": ["frontend.klt_window=15"],
     "refill70": ["frontend.refill_ratio=0.7"],                             # fewer detections
 }
@@ -72,7 +74,7 @@ def render(result: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rows", default="default,refine_2040", help=f"comma-separated, of {', '.join(ROWS)}")
+    ap.add_argument("--rows", default="default,refine_36", help=f"comma-separated, of {', '.join(ROWS)}")
     ap.add_argument("--sequences", default="1e,2e,3e,4e", help="comma-separated tuning sequences (seed + e/m/d)")
     ap.add_argument("--variants", default="blur+distortion", help=f"comma-separated, of {', '.join(VARIANTS)}")
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per sequence")

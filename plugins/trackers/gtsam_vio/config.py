@@ -103,10 +103,12 @@ class GtsamVioConfig:
     measurement: the window's shape is right (Sim3 ATE 2 mm on the default sequence) but its
     scale is not yet (12 % small; the sliding window needs ~3.5 s more to reach 1 %), and
     mapping it lowered the default room's mesh F from 0.363 to 0.121 (ATE 3.9 -> 7.0 cm)."""
-    recover_max_frames: int = 200
-    """At most this many frames back are recovered (10 s at 20 Hz; the pipeline keeps the
-    scorer's ground truth of as many frames)."""
-    refine_after_s: List[float] = field(default_factory=lambda: [3.0, 6.0])
+    recover_max_frames: int = 500
+    """At most this many frames back are recovered (25 s at 20 Hz, the reach of a history
+    refinement, ``refine_max_history_s``; the pipeline keeps the scorer's ground truth of as
+    many frames). 200 left the frames 10-25 s back where they were when a later refinement
+    moved their keyframes."""
+    refine_after_s: List[float] = field(default_factory=lambda: [3.0, 6.0, 20.0, 40.0])
     """Seconds after the start at which the whole history of keyframes (the start window's
     included) is solved in one visual-inertial batch (:mod:`.history`: IMU factors, landmarks
     of every track, scale, gravity, biases and velocities all free) and the sliding window is
@@ -124,7 +126,16 @@ class GtsamVioConfig:
     default room's mesh F 0.744 -> 0.736 (one run each: the keyframes fused before 6 s stay
     where they were fused). A third at 12 s on 30 s tuning sequences: ATE 3.09 -> 3.07 cm,
     |scale error| 0.60 -> 0.36 % (not kept: no better in ATE, a 15 s run never reaches it, and
-    ``refine_map_start`` would wait for it); a fourth at 20 s: ATE 3.32 cm."""
+    ``refine_map_start`` would wait for it); a fourth at 20 s: ATE 3.32 cm.
+    [3.0, 6.0, 20.0, 40.0] with ``recover_max_frames=500`` against [3.0, 6.0] with 200 (the
+    default before; ``python benchmarks/vio_tuning.py --rows default,refine_2040_reach
+    --sequences 1e,2e,3e,4e --variants blur+distortion``, tracker alone, 60 s, 752x480 gray,
+    ``benchmarks/results/vio_tuning.md``): ATE 2.70 / 3.68 / 2.31 / 1.74 against 3.16 / 3.67 /
+    3.98 / 1.31 cm (mean 2.61 against 3.03), scale error 0.51 / 0.01 / 0.11 / 0.29 against 1.60 /
+    0.38 / 0.51 / 0.27 % (mean 0.23 against 0.69), tracker CPU +23 % (the two more batches). A
+    15 s run never reaches 20 s: full default runs on the 15 s tuning sequences 1e / 1m / 2e /
+    2m (``recover_max_frames`` alone acts there) map at mesh F 0.748 / 0.768 / 0.715 / 0.791
+    (mean 0.7555) against 0.747 / 0.766 / 0.715 / 0.791 (0.7546)."""
     refine_defer_map: bool = True
     """With ``refine_after_s``: keyframes made before the first refinement go to the map only
     then, at their refined poses (in the recovered results), so the map never holds the
@@ -155,6 +166,12 @@ class GtsamVioConfig:
     refine_max_scale_change: float = 1.5
     """A batch that changes the history's end-to-end distance by more than this factor (either
     way) is not applied (counted in ``refinement_rejected``)."""
+    refine_max_later_scale_change: float = 1.1
+    """... and once one batch has been applied, a later one beyond this factor is not applied
+    either: the first batches observed the scale, later ones refine it. On the real handheld
+    recording (``../shared/data/handheld_vi_room``, slow motion) the 20 s batch moved the
+    history x0.76 and the 40 s one wanted x1.57, against x1.006 for the second batch on the
+    default sequence."""
     refine_max_history_s: float = 25.0
     """The batch holds the keyframes of at most this long (the IMU buffer keeps 30 s)."""
     refine_min_views: int = 3

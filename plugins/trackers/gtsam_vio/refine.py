@@ -35,6 +35,14 @@ from smapkit.core.types import Frame, Keyframe, Observations, TrackingResult
 log = logging.getLogger("smapkit_plugins.trackers.gtsam_vio.tracker")
 
 
+def scale_change_allowed(ratio: float, config, applied_before: bool) -> bool:
+    """Whether a history batch that scales the history's end-to-end distance by ``ratio`` is
+    applied: within ``refine_max_scale_change`` either way, or ``refine_max_later_scale_change``
+    once an earlier batch has been applied (``config``: :class:`.config.GtsamVioConfig`)."""
+    limit = config.refine_max_later_scale_change if applied_before else config.refine_max_scale_change
+    return 1.0 / limit <= ratio <= limit
+
+
 class RefineMixin:
     """History keeping and refinement (the state lives on the tracker)."""
 
@@ -220,7 +228,7 @@ class RefineMixin:
                  "distance x%.3f, start x%.2f (%.0f ms)", self.name, self.refinements, frame.index, len(kfs),
                  len(res.points), new_span / max(span, 1e-9), res.scale, (time.perf_counter() - t0) * 1e3)
         ratio = new_span / max(span, 1e-9)
-        if not (1 / cfg.refine_max_scale_change <= ratio <= cfg.refine_max_scale_change):
+        if not scale_change_allowed(ratio, cfg, applied_before=bool(self.counts.get("refinements"))):
             self.counts["refinement_rejected"] = self.counts.get("refinement_rejected", 0) + 1
             log.warning("tracker=%s: history refinement not applied (scale x%.2f)", self.name, ratio)
             return self._flush_deferred()

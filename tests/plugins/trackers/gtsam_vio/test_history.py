@@ -110,7 +110,7 @@ def test_the_batch_needs_landmarks(history):
 
 
 SHORT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10, refine_after_s=[0.6],
-                       refine_min_history_s=0.0, refine_max_scale_change=10.0)
+                       refine_min_history_s=0.0, refine_max_scale_change=10.0, refine_max_later_scale_change=10.0)
 """The mechanics on the 3 s sequence (a history of 1.6 s: too short for an accurate scale)."""
 
 
@@ -218,3 +218,15 @@ def test_inlier_views_keeps_views_near_the_projection_and_in_front():
     assert list(kept) == [7] and set(kept[7]) == {0, 1}
     views[7][1] = uv1 + [5.0, 0.0]                          # beyond 3 px: track 7 keeps one view and goes
     assert _inlier_views(views, points, cams, K, max_px=3.0, min_depth=0.1) == {}
+
+
+def test_a_later_batch_may_change_the_scale_less_than_the_first():
+    from smapkit_plugins.trackers.gtsam_vio.refine import scale_change_allowed
+
+    cfg = GtsamVioConfig()
+    assert cfg.refine_max_later_scale_change < cfg.refine_max_scale_change
+    assert scale_change_allowed(1.3, cfg, applied_before=False)     # the first batch fixes the start's scale
+    assert not scale_change_allowed(1.3, cfg, applied_before=True)  # a later one only refines it
+    assert not scale_change_allowed(1 / 1.3, cfg, applied_before=True)
+    assert scale_change_allowed(1.05, cfg, applied_before=True)
+    assert not scale_change_allowed(1.6, cfg, applied_before=False)
