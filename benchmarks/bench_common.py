@@ -23,15 +23,20 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def git_commit(root: Path = ROOT) -> str:
-    """Short hash of HEAD, ``+dirty`` when tracked files differ from it; "unknown" outside git."""
+    """Short hash of HEAD, ``+dirty`` when tracked files differ from it, ``+unchecked`` when git
+    could not tell (its status failed); "unknown" outside git."""
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
                                 text=True, timeout=30).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=30).stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                capture_output=True, text=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-    return (commit + ("+dirty" if dirty else "")) if commit else "unknown"
+    if not commit:
+        return "unknown"
+    if status.returncode != 0:   # e.g. another git command holds the index lock: clean or not is unknown
+        return commit + "+unchecked"
+    return commit + ("+dirty" if status.stdout.strip() else "")
 
 
 def machine() -> dict:

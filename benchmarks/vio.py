@@ -316,7 +316,9 @@ def command_line(args) -> str:
     return ("python benchmarks/vio.py" + (" --quick" if args.quick else "")
             + (f" --trackers {args.trackers}" if args.trackers != DEFAULT_TRACKERS else "")
             + (f" --variants {args.variants}" if args.variants else "")
-            + (f" --scenes {args.scenes}" if args.scenes else "") + (" --append" if args.append else ""))
+            + (f" --scenes {args.scenes}" if args.scenes else "")
+            + (f" --difficulties {args.difficulties}" if args.difficulties else "")
+            + (f" --duration {args.duration:g}" if args.duration is not None else "") + (" --append" if args.append else ""))
 
 
 def write(rows, args, duration) -> None:
