@@ -23,7 +23,6 @@ from vio import DIFFICULTIES, VARIANTS, run_tracker
 ROWS = {
     "default": [],
     "refine_36": ["refine_after_s=[3.0,6.0]", "recover_max_frames=200"],   # the default until the fourteenth session
-    "refine_2040_near": ["recover_max_frames=200"],                          # the default's batches, re-posing 10 s back
     # refine_2040_reach (refine_after_s=[3.0,6.0,20.0,40.0] recover_max_frames=500, re-posing all they move) is
     # the default since the fourteenth session (results/vio_tuning.md)
     "klt15": ["frontend.klt_window=15"],

@@ -128,9 +128,9 @@ class GtsamVioConfig:
     |scale error| 0.60 -> 0.36 % (not kept: no better in ATE, a 15 s run never reaches it, and
     ``refine_map_start`` would wait for it); a fourth at 20 s: ATE 3.32 cm.
     [3.0, 6.0, 20.0, 40.0] with ``recover_max_frames=500`` against [3.0, 6.0] with 200 (the
-    default before; ``python benchmarks/vio_tuning.py --rows default,refine_2040_reach
-    --sequences 1e,2e,3e,4e --variants blur+distortion``, tracker alone, 60 s, 752x480 gray,
-    ``benchmarks/results/vio_tuning.md``): ATE 2.70 / 3.68 / 2.31 / 1.74 against 3.16 / 3.67 /
+    default before, the report's row ``refine_36``; ``python benchmarks/vio_tuning.py --rows
+    default,refine_36 --sequences 1e,2e,3e,4e --variants blur+distortion``, tracker alone, 60 s,
+    752x480 gray, ``benchmarks/results/vio_tuning.md``): ATE 2.70 / 3.68 / 2.31 / 1.74 against 3.16 / 3.67 /
     3.98 / 1.31 cm (mean 2.61 against 3.03), scale error 0.51 / 0.01 / 0.11 / 0.29 against 1.60 /
     0.38 / 0.51 / 0.27 % (mean 0.23 against 0.69), tracker CPU +23 % (the two more batches). A
     15 s run never reaches 20 s: full default runs on the 15 s tuning sequences 1e / 1m / 2e /
@@ -169,9 +169,9 @@ class GtsamVioConfig:
     refine_max_later_scale_change: float = 1.1
     """... and once one batch has been applied, a later one beyond this factor is not applied
     either: the first batches observed the scale, later ones refine it. On the real handheld
-    recording (``../shared/data/handheld_vi_room``, slow motion) the 20 s batch moved the
-    history x0.76 and the 40 s one wanted x1.57, against x1.006 for the second batch on the
-    default sequence."""
+    recording (``../shared/data/handheld_vi_room``, slow motion), without this guard, the 20 s
+    batch moved the history x0.76 and the 40 s one wanted x1.57 (its live trajectory jumped at
+    4 m/s); with it both are rejected. The second batch on the default sequence: x1.006."""
     refine_max_history_s: float = 25.0
     """The batch holds the keyframes of at most this long (the IMU buffer keeps 30 s)."""
     refine_min_views: int = 3
