@@ -137,6 +137,7 @@ def test_third_party_plugin_is_listed_and_usable(toy_site, tmp_path, tmp_path_fa
     assert metrics["keyframes"] == -(-metrics["frames"] // 4)
 
 
+@pytest.mark.slow   # a multirun sweep in the default suite: tests/training/test_train.py (ablation presets)
 def test_joblib_multirun_sweeps_in_parallel_sharing_one_cached_world(tmp_path):
     env = dict(os.environ, SMAPKIT_CACHE=str(tmp_path / "fresh_cache"))  # both jobs need the world
     out = smapkit("-m", "mvs=planesweep", "mvs.num_planes=24,32", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *TINY,
@@ -179,8 +180,10 @@ SLOW_TOY = ["tracker=groundtruth", "+mvs=toy_flaky", "mvs.delay_s=0.3", "dataset
             "dataset.duration_s=12", "evaluation.mesh_samples=20000"]
 
 
+# SIGTERM takes the same path as SIGINT; a second request dropping the queue is also
+# tests/mapping/test_pipeline.py's test_a_second_stop_request_drops_the_queue
 @pytest.mark.parametrize("sig,code,twice", [("SIGINT", 130, False), pytest.param("SIGTERM", 143, False, marks=pytest.mark.slow),
-                                             ("SIGINT", 130, True)])   # SIGTERM takes the same path as SIGINT
+                                             pytest.param("SIGINT", 130, True, marks=pytest.mark.slow)])
 def test_a_stop_signal_writes_every_output_and_exits_128_plus_its_number(sig, code, twice, toy_site, tmp_path,
                                                                         tmp_path_factory):
     import signal

@@ -87,6 +87,11 @@ class KeyframeMap:
     With ``keep_ground_truth=False`` (the pipeline's map) keyframes are stored without
     ``gt_depth`` and ``gt_world_T_cam`` even when a tracker that reads the ground truth adds
     them with it, so the selector, completer, MVS and fuser never see it.
+
+    A tracker may add a keyframe ``provisional``: its pose is about to be corrected (a
+    visual-inertial start whose metric scale a later batch fixes). Its depth is predicted at
+    once, but the pipeline fuses it only when the tracker calls :meth:`settle` (at its pose
+    then, the depth scaled with its window; ``smapkit.mapping.steps``), or at the end of the run.
     """
 
     def __init__(self, keep_ground_truth: bool = True) -> None:
@@ -98,17 +103,21 @@ class KeyframeMap:
         self._position: dict[int, int] = {}       # keyframe id -> insertion position
         self._order: list[int] = []               # insertion position -> keyframe id
         self._released = 0                        # positions below this hold no image
+        self._provisional: set[int] = set()       # ids whose fusion waits for settle()
 
-    def add(self, keyframe: Keyframe) -> None:
+    def add(self, keyframe: Keyframe, provisional: bool = False) -> None:
         """Store ``keyframe`` and count landmarks it shares with every stored keyframe.
 
         Costs O(its landmarks x keyframes per landmark) through a landmark index, not
         O(stored keyframes), so a long run does not slow down as keyframes accumulate.
+        ``provisional``: see the class docstring.
         """
         if not self.keep_ground_truth:
             keyframe = without_ground_truth(keyframe)
         with self._lock:
             kid = keyframe.keyframe_id
+            if provisional:
+                self._provisional.add(kid)
             new_ids = set(keyframe.observations.landmark_ids.tolist())
             counts: dict[int, int] = {}
             for lid in new_ids:
@@ -163,6 +172,18 @@ class KeyframeMap:
         with self._lock:
             kf = self._keyframes[keyframe_id]
             self._keyframes[keyframe_id] = replace(kf, world_T_cam=np.array(world_T_cam, np.float64))
+
+    def settle(self, keyframe_ids=None) -> None:
+        """The provisional keyframes ``keyframe_ids`` (all when None) have their final poses."""
+        with self._lock:
+            if keyframe_ids is None:
+                self._provisional.clear()
+            else:
+                self._provisional.difference_update(keyframe_ids)
+
+    def is_provisional(self, keyframe_id: int) -> bool:
+        with self._lock:
+            return keyframe_id in self._provisional
 
     def get(self, keyframe_id: int) -> Keyframe:
         with self._lock:

@@ -255,6 +255,7 @@ class Pipeline(StageSteps):
         return self.result
 
     def _finish(self, t0: float) -> None:
+        self.fuse_settled(everything=True)   # keyframes still provisional: at their poses now
         if self.meshes_for_observers:
             made = list(self.timer.records.get("meshing", ()))
             self.result.observer_meshes = {

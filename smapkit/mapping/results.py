@@ -98,6 +98,9 @@ class RunResult:
     frames_corrected: int = 0
     """Rows moved with the keyframes' corrections (``pipeline.final_trajectory``)."""
     refusion: dict = field(default_factory=dict)
+    held: dict = field(default_factory=dict)
+    """Keyframes fused only once the tracker settled their poses (provisional in the keyframe
+    map): ``keyframes``, ``scale_min``, ``scale_max`` (depth factors applied), ``scale_rejected``."""
     """``pipeline.refuse_moved``'s summary (:func:`smapkit.mapping.final_poses.refuse_at_final_poses`)."""
     keyframes_total: int = 0
     frames_read: int = 0

@@ -265,6 +265,8 @@ def _metrics(cfg: DictConfig, dataset: Dataset, result: RunResult, fused: dict[i
         metrics["observer_meshes"] = result.observer_meshes
     if result.refusion:
         metrics["refusion"] = result.refusion
+    if result.held:
+        metrics["held"] = result.held
     metrics["wall_s"] = round(result.wall_s, 3)
     return metrics
 

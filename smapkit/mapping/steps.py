@@ -14,6 +14,7 @@ taken here from the dataset's frame that became the keyframe, carried to the key
 """
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, replace
@@ -28,8 +29,14 @@ from smapkit.core.interfaces import (DepthCompleter, Fuser, KeyframeMap, Keyfram
                                      Tracker)
 from smapkit.core.types import (DepthPrediction, Frame, Keyframe, KeyframeWindow, TrackingResult,
                                 without_ground_truth)
+from smapkit.mapping.final_poses import window_scale
 from smapkit.mapping.policy import FaultPolicy, _depth_problem, _released_sources, is_rigid
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult, StageTimer
+
+#: a held keyframe's depth is not rescaled beyond this factor either way (a source posed by
+#: another start, not a refinement)
+HELD_MAX_SCALE_CHANGE = 1.5
+_QUEUED = object()   # _integrate: look the keyframe's queue entry up
 
 #: frames whose ground truth is remembered for a keyframe made from an earlier frame than the
 #: one just tracked (both built-in trackers make keyframes of the current frame)
@@ -94,6 +101,10 @@ class StageSteps:
         # to the depth stage, in order, its frame's time
         self._read_at: deque[tuple[int, float]] = deque(maxlen=self._recent_truth.maxlen)
         self._queued_at: deque[tuple[int, float | None, bool]] = deque()
+        # predicted keyframes waiting for the tracker to settle their poses, with their queue entry
+        self._held: list[tuple[MappedKeyframe, tuple[float | None, bool] | None]] = []
+        self._held_lock = threading.Lock()
+        self._predicted_provisional: set[int] = set()   # keyframe ids whose window had a provisional pose
 
     def _call(self, group: str, fn: Callable[[], Any], where: dict,
               check: Callable[[Any], str | None] | None = None) -> tuple[bool, Any]:
@@ -216,6 +227,8 @@ class StageSteps:
                                     where, lambda w: _released_sources(w, history))
         if not ok or window is None:
             return None
+        if any(self.keyframe_map.is_provisional(k.keyframe_id) for k in (window.reference, *window.sources)):
+            self._predicted_provisional.add(keyframe_id)
         sparse = sparse_depth_map(window.reference.observations, window.reference.camera, self.sparse_max_depth,
                                   self.sparse_max_reproj_error)
         return _Selected(window, sparse, where, gt_pose, gt_depth)
@@ -245,6 +258,45 @@ class StageSteps:
                               gt_world_T_cam=selected.gt_pose, gt_depth=selected.gt_depth, window_poses=poses)
 
     def _fuse(self, mapped: MappedKeyframe) -> None:
+        """Fuse a predicted keyframe; one whose window held a provisional keyframe
+        (:class:`~smapkit.core.interfaces.KeyframeMap`) when it was selected is held until the
+        tracker settles it (:meth:`fuse_settled`)."""
+        held = not mapped.restored and mapped.keyframe.keyframe_id in self._predicted_provisional
+        if held:
+            with self._held_lock:
+                self._held.append((mapped, self._take_queued(mapped)))
+        self.fuse_settled()
+        if not held:
+            self._integrate(mapped)
+
+    def fuse_settled(self, everything: bool = False) -> None:
+        """Fuse the held keyframes that are no longer provisional (``everything``: all of them,
+        at the end of a run), in the order they came, each at its pose now with its depth times
+        its window's scale change since the prediction
+        (:func:`~smapkit.mapping.final_poses.window_scale`; kept at 1 beyond x1.5 either way)."""
+        with self._held_lock:
+            due, still = [], []
+            for held in self._held:
+                settled = everything or not self.keyframe_map.is_provisional(held[0].keyframe.keyframe_id)
+                (due if settled else still).append(held)
+            self._held = still
+        for mapped, queued in due:
+            self._predicted_provisional.discard(mapped.keyframe.keyframe_id)
+            ids = (mapped.keyframe.keyframe_id, *mapped.source_ids)
+            now = np.stack([np.asarray(self.keyframe_map.get(i).world_T_cam, np.float64) for i in ids])
+            scale = window_scale(mapped.window_poses, now)
+            stats = self.result.held
+            if not 1 / HELD_MAX_SCALE_CHANGE <= scale <= HELD_MAX_SCALE_CHANGE:
+                scale, stats["scale_rejected"] = 1.0, stats.get("scale_rejected", 0) + 1
+            stats["keyframes"] = stats.get("keyframes", 0) + 1
+            stats["scale_min"] = round(min(stats.get("scale_min", scale), scale), 4)
+            stats["scale_max"] = round(max(stats.get("scale_max", scale), scale), 4)
+            pred = mapped.prediction
+            depth = (pred.depth * np.float32(scale)).astype(np.float32)
+            scaled = replace(mapped, prediction=replace(pred, depth=depth))
+            self._integrate(scaled, (queued[0], True) if queued is not None else None)
+
+    def _integrate(self, mapped: MappedKeyframe, queued=_QUEUED) -> None:
         kf = mapped.keyframe
         world_T_cam = self.keyframe_map.get(kf.keyframe_id).world_T_cam  # latest (refined) pose
         where = {"keyframe_id": kf.keyframe_id, "frame_index": kf.frame_index, "timestamp_ns": kf.timestamp_ns}
@@ -258,7 +310,7 @@ class StageSteps:
                                                                          confidence=mapped.prediction.confidence), where)
             if not ok:
                 return
-            self._note_latency(mapped)
+            self._note_latency(mapped, self._take_queued(mapped) if queued is _QUEUED else queued)
         # what outputs need, at the pose it was fused at (the tracker may have refined it since
         # its depth was predicted): keyframes/poses.txt and the fused-depth scores use it
         keep = self.refuse_moved     # the final re-fusion needs the image and the confidence
@@ -303,15 +355,19 @@ class StageSteps:
         for ob in self.observers:
             ob.on_mesh(mesh)
 
-    def _note_latency(self, mapped: MappedKeyframe) -> None:
-        """Seconds from reading a keyframe's frame to the end of its integration, apart for the
-        keyframes the tracker posed only after their frame (``latency_late_s``). Keyframes
-        reach fusion in the order they were queued; the ones before it that did not (dropped,
-        failed, no window) leave the queue here."""
+    def _take_queued(self, mapped: MappedKeyframe) -> tuple[float | None, bool] | None:
+        """``(read_at, late)`` of a keyframe sent to the depth stage. Keyframes reach fusion in
+        the order they were queued; the ones before it that did not (dropped, failed, no
+        window) leave the queue here."""
         while self._queued_at and not mapped.restored:
             keyframe_id, read_at, late = self._queued_at.popleft()
             if keyframe_id == mapped.keyframe.keyframe_id:
-                if read_at is not None:
-                    (self.result.latency_late_s if late else self.result.latency_s).append(
-                        time.perf_counter() - read_at)
-                return
+                return read_at, late
+        return None
+
+    def _note_latency(self, mapped: MappedKeyframe, queued: tuple[float | None, bool] | None) -> None:
+        """Seconds from reading a keyframe's frame to the end of its integration, apart for the
+        keyframes the tracker posed (or settled) only after their frame (``latency_late_s``)."""
+        if queued is not None and queued[0] is not None:
+            read_at, late = queued
+            (self.result.latency_late_s if late else self.result.latency_s).append(time.perf_counter() - read_at)

@@ -11,10 +11,10 @@ Protocol, one request and one reply at a time over a pipe: the parent sends a fr
 :func:`~smapkit.core.capabilities.handed_to` gives it) and waits; the child tracks it and
 replies with the :class:`~smapkit.core.types.TrackingResult`, the changes its tracker made
 to the child's :class:`~smapkit.core.interfaces.KeyframeMap` (added keyframes, updated poses,
-covisibility), which the parent applies to the pipeline's map in the same order, and the log
-records the child made, which the parent logs. An exception in the child is raised in the
-parent (the same type when it pickles, else a :class:`RuntimeError` with its text), so the
-pipeline's fault policy treats it as it would in-process. The child's map keeps no images
+covisibility, settled keyframes), which the parent applies to the pipeline's map in the same
+order, and the log records the child made, which the parent logs. An exception in the
+child is raised in the parent (the same type when it pickles, else a :class:`RuntimeError`
+with its text), so the pipeline's fault policy treats it as it would in-process. The child's map keeps no images
 (the tracker plugins read none back from it). ``stats()`` and ``stage_timing_ms()`` are
 fetched at :meth:`ProcessTracker.finish`, when the child ends.
 """
@@ -48,9 +48,13 @@ class _RecordingMap(KeyframeMap):
         super().__init__(keep_ground_truth=True)
         self.changes: list[tuple] = []
 
-    def add(self, keyframe) -> None:
-        self.changes.append(("add", keyframe))
-        super().add(replace(keyframe, image=None, gt_depth=None))
+    def add(self, keyframe, provisional: bool = False) -> None:
+        self.changes.append(("add", keyframe, provisional))
+        super().add(replace(keyframe, image=None, gt_depth=None), provisional)
+
+    def settle(self, keyframe_ids=None) -> None:
+        self.changes.append(("settle", None if keyframe_ids is None else list(keyframe_ids)))
+        super().settle(keyframe_ids)
 
     def update_pose(self, keyframe_id: int, world_T_cam: np.ndarray) -> None:
         self.changes.append(("pose", keyframe_id, np.array(world_T_cam, np.float64)))
@@ -69,9 +73,11 @@ def apply_changes(keyframe_map: KeyframeMap, changes: list[tuple]) -> None:
     """Make on ``keyframe_map``, in order, the changes a :class:`_RecordingMap` recorded."""
     for kind, *rest in changes:
         if kind == "add":
-            keyframe_map.add(rest[0])
+            keyframe_map.add(*rest)
         elif kind == "pose":
             keyframe_map.update_pose(*rest)
+        elif kind == "settle":
+            keyframe_map.settle(*rest)
         else:
             keyframe_map.set_covisibility(*rest)
 

@@ -140,6 +140,12 @@ class GtsamVioConfig:
     """With ``refine_after_s``: keyframes made before the first refinement go to the map only
     then, at their refined poses (in the recovered results), so the map never holds the
     start's scale."""
+    refine_early_depth: bool = False
+    """With ``refine_defer_map``: the keyframes made before the first refinement go to the map
+    at once, ``provisional`` (:class:`~smapkit.core.interfaces.KeyframeMap`): their depth is
+    predicted from the start's poses while the core that would wait is free, and the pipeline
+    fuses it when the refinement settles them, at the refined poses, the depth scaled with its
+    window (the start's scale is a few per cent off)."""
     refine_defer_map_to_last: bool = False
     """With ``refine_defer_map``: defer to the last refinement of ``refine_after_s`` instead of
     the first, so that no keyframe is fused at a pose a later refinement moves (the second
@@ -186,6 +192,11 @@ class GtsamVioConfig:
     init_scale_refinements: int = 5
     """Steps of a 1-D search from the best of those hypotheses (parabola in log scale, or the
     range doubled past an end)."""
+    init_scale_tolerance: float = 1e-3
+    """The 1-D search stops when its next scale is within this (relative) of a tried one."""
+    init_absolute_if_unbracketed: bool = False
+    """Solve the window from ``init_absolute_scales`` only when the multiples of the linear
+    scale do not bracket a minimum (their best between two that did not fail)."""
     gravity_tolerance: float = 0.15
     """Relative |g| error allowed in the unconstrained alignment."""
     static_window_s: float = 0.5

@@ -421,11 +421,23 @@ def align_visual_inertial(pims: list, dts: list[float], c0_R_b: np.ndarray, pbar
     return Alignment(s, g, v, g_norm_free, res)
 
 
-def refine_scale(errors: dict[float, float]) -> float | None:
+def bracketed(errors: dict[float, float], failed_ratio: float) -> bool:
+    """Whether the best of ``errors`` ``{scale: window error}`` lies between two tried scales
+    whose solves did not fail (each at most ``failed_ratio`` times the best error): the search
+    has a minimum between them and need not look further out."""
+    scales = sorted(errors)
+    i = min(range(len(scales)), key=lambda k: errors[scales[k]])
+    if i == 0 or i == len(scales) - 1:
+        return False
+    limit = failed_ratio * errors[scales[i]]
+    return errors[scales[i - 1]] <= limit and errors[scales[i + 1]] <= limit
+
+
+def refine_scale(errors: dict[float, float], tolerance: float = 1e-3) -> float | None:
     """The next scale to try: the vertex, in log scale, of the parabola through the best of
     ``errors`` ``{scale: window error}`` and its two neighbours (clipped inside them), or half
     (twice) the smallest (largest) tried scale when that one is the best; None when the
-    vertex was tried."""
+    vertex is within ``tolerance`` (relative) of a tried scale."""
     scales = sorted(errors)
     i = min(range(len(scales)), key=lambda k: errors[scales[k]])
     if i == 0:
@@ -440,7 +452,7 @@ def refine_scale(errors: dict[float, float]) -> float | None:
     num = (x[1] - x[0]) ** 2 * (y[1] - y[2]) - (x[1] - x[2]) ** 2 * (y[1] - y[0])
     vertex = float(np.clip(x[1] - 0.5 * num / denom, x[0] + 0.1 * (x[1] - x[0]), x[2] - 0.1 * (x[2] - x[1])))
     scale = float(np.exp(vertex))
-    return None if any(abs(np.log(scale / s)) < 1e-3 for s in scales) else scale
+    return None if any(abs(np.log(scale / s)) < tolerance for s in scales) else scale
 
 
 def world_from_c0(gravity_c0: np.ndarray, gravity_world: np.ndarray) -> np.ndarray:

@@ -90,7 +90,8 @@ class LandmarkMixin:
     def _maybe_map_keyframe(self, frame: Frame, kf: KeyframeTracks, world_T_cam: np.ndarray) -> Keyframe | None:
         from smapkit.core.geometry import pose_distance
 
-        if self._defer_map():     # mapped once the history refinement sets the scale
+        provisional = self._defer_map()   # mapped once the history refinement sets the scale ...
+        if provisional and not self.config.refine_early_depth:
             self._defer(frame, kf)
             return None
         d = self.config.map_keyframe_distance
@@ -105,7 +106,9 @@ class LandmarkMixin:
         self.next_map_id += 1
         keyframe = Keyframe(map_id, frame.index, frame.timestamp_ns, frame.image, frame.camera,
                             np.array(world_T_cam, np.float64), obs)
-        self.keyframe_map.add(keyframe)
+        self.keyframe_map.add(keyframe, provisional)   # ... or at once, provisional (refine_early_depth)
+        if provisional:
+            self.provisional.append(map_id)
         self.map_kfs[kf.kf_id] = map_id
         if hasattr(self, "hist_map"):
             self.hist_map[kf.kf_id] = map_id

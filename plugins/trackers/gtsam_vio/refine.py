@@ -16,6 +16,7 @@ in one visual-inertial batch; then
 3. with ``refine_defer_map`` the keyframes made before the first refinement went to no map:
    they go now (at ``map_keyframe_distance``, their observations the batch's landmarks),
    in the recovered results; keyframes already in the map have their poses updated. With
+   ``refine_early_depth`` they went to the map at once, provisional: they are settled now. With
    ``refine_map_start``, the last refinement also maps the start window's keyframes (made
    before the start, never mapped), oldest first, before the deferred ones.
 
@@ -53,6 +54,7 @@ class RefineMixin:
         self.hist_frames: dict = {}              # kf id -> Frame (the map insert of a deferred keyframe)
         self.hist_map: dict = {}                 # kf id -> map id
         self.deferred: list = []                 # kf ids held out of the map until a refinement
+        self.provisional: list = getattr(self, "provisional", [])   # map ids to settle (refine_early_depth)
         self.posed: deque = deque(maxlen=max(1, int(self.config.recover_max_frames)))   # (index, ts, t, pose|None)
         self.start_t: int | None = None
         self.refinements = 0
@@ -109,10 +111,18 @@ class RefineMixin:
         return res
 
     def _history_lost(self) -> None:
-        """Before a reset: deferred keyframes go to the map at their current poses."""
+        """Before a reset: deferred keyframes go to the map at their current poses, and
+        provisional ones are settled there."""
         if getattr(self, "deferred", None):
             self.pending_recovered.extend(self._flush_deferred())
         self.deferred = []
+        self._settle()
+
+    def _settle(self) -> None:
+        """The provisional map keyframes (``refine_early_depth``) have their poses: fuse them."""
+        if getattr(self, "provisional", None):
+            self.keyframe_map.settle(self.provisional)
+            self.provisional = []
 
     def flush(self) -> tuple[TrackingResult, ...]:
         """After the last frame (:class:`~smapkit.core.capabilities.FlushingTracker`): keyframes
@@ -125,6 +135,7 @@ class RefineMixin:
                     self.hist_states[k] = self.backend.state(k)
         out = list(getattr(self, "pending_recovered", [])) + (self._flush_deferred() if deferred else [])
         self.pending_recovered = []
+        self._settle()
         if out:
             log.info("tracker=%s: the run ended before the history refinement: %d held-back keyframes mapped "
                      "at their current poses", self.name, sum(r.keyframe is not None for r in out))
@@ -219,6 +230,7 @@ class RefineMixin:
         self.timing_ms.setdefault("refinement", []).append((time.perf_counter() - t0) * 1e3)
         if res is None:
             self.counts["refinement_failures"] = self.counts.get("refinement_failures", 0) + 1
+            self._settle()
             return self._flush_deferred()
         old_T = {k: self.hist_states[k].world_T_body for k in res.states}
         o = kfs[0].kf_id
@@ -231,6 +243,7 @@ class RefineMixin:
         if not scale_change_allowed(ratio, cfg, applied_before=bool(self.counts.get("refinements"))):
             self.counts["refinement_rejected"] = self.counts.get("refinement_rejected", 0) + 1
             log.warning("tracker=%s: history refinement not applied (scale x%.2f)", self.name, ratio)
+            self._settle()
             return self._flush_deferred()
         self.counts["refinements"] = self.refinements
         self._reseed_window(res, window, kf)
@@ -238,6 +251,8 @@ class RefineMixin:
         for k, st in res.states.items():   # keyframes already in the map follow
             if k in self.hist_map:
                 self.keyframe_map.update_pose(self.hist_map[k], st.world_T_body @ self.imu_T_cam)
+        if not self._defer_map():
+            self._settle()
         if cfg.refine_map_start and self.refinements == len(cfg.refine_after_s):   # the last one
             held = set(self.deferred)
             start = [k.kf_id for k in kfs if k.kf_id not in self.hist_map and k.kf_id not in held

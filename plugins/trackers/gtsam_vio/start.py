@@ -120,8 +120,8 @@ class StartMixin:
 
         from .backend import State
         from .imu import bias
-        from .init import (align_visual_inertial, gyro_bias_from_rotations, refine_scale, structure_from_motion,
-                           world_from_c0)
+        from .init import (align_visual_inertial, bracketed, gyro_bias_from_rotations, refine_scale,
+                           structure_from_motion, world_from_c0)
 
         cfg = self.config
         f = self.K[0, 0]
@@ -222,10 +222,10 @@ class StartMixin:
                 self.backend.add_keyframe(k.kf_id, st, pim=pims[i - 1] if i > 0 else None, prior=prior,
                                           new_landmarks=new, motion_prior=motion)
 
-        hypotheses = [1.0]
+        relative, absolute = [1.0], []
         if self.inertial:   # multiples of the linear scale, and absolute ones (unit = the reference baseline)
-            hypotheses = ([h for h in cfg.init_scale_hypotheses] if al.scale > 0 else []) + \
-                [h / s for h in cfg.init_absolute_scales]
+            relative = list(cfg.init_scale_hypotheses) if al.scale > 0 else []
+            absolute = [h / s for h in cfg.init_absolute_scales]
         tried: dict[float, float] = {}
 
         def window_error(scale: float) -> float:
@@ -238,10 +238,13 @@ class StartMixin:
             low = min(tried.values())
             return {sc: e for sc, e in tried.items() if e <= cfg.init_failed_solve_ratio * low}
 
-        for scale in hypotheses:
+        for scale in relative:
             window_error(scale)
+        if not (cfg.init_absolute_if_unbracketed and tried and bracketed(tried, cfg.init_failed_solve_ratio)):
+            for scale in absolute:
+                window_error(scale)
         for _ in range(cfg.init_scale_refinements if self.inertial else 0):   # LM barely moves the scale
-            scale = refine_scale(converged())
+            scale = refine_scale(converged(), cfg.init_scale_tolerance)
             if scale is None:
                 break
             window_error(scale)

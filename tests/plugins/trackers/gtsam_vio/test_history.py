@@ -173,6 +173,44 @@ def test_refine_defer_map_to_last_maps_nothing_before_the_last_refinement():
     assert [kf.keyframe_id for r in results for kf in r.keyframes()] == kmap.ids()
 
 
+def test_refine_early_depth_maps_at_once_provisional_and_settles_at_the_refinement():
+    from smapkit.core.interfaces import KeyframeMap
+
+    class Watched(KeyframeMap):
+        def __init__(self):
+            super().__init__()
+            self.added, self.settled = {}, []
+
+        def add(self, keyframe, provisional=False):
+            self.added[keyframe.keyframe_id] = (frames_done[0], provisional, keyframe.world_T_cam.copy())
+            super().add(keyframe, provisional)
+
+        def settle(self, keyframe_ids=None):
+            self.settled.append((frames_done[0], list(keyframe_ids)))
+            super().settle(keyframe_ids)
+
+    frames, ds = small_sequence()
+    frames_done = [0]
+    tracker, kmap = GtsamVioTracker(dataclasses.replace(SHORT, refine_early_depth=True)), Watched()
+    tracker.start(ds.rig, kmap)
+    results = []
+    for f in frames:
+        results.append(tracker.track(f))
+        frames_done[0] += 1
+    tracker.finish()
+    assert tracker.counts.get("refinements") == 1, tracker.counts
+    start = next(r for r in results if r.ok)
+    at = next(r for r in results if r.recovered and r.frame_index > start.frame_index)
+    early = [k for k, (n, provisional, _) in kmap.added.items() if provisional]
+    # mapped as they were made (not deferred), provisional until the refinement settles them
+    assert early and all(kmap.added[k][0] <= at.frame_index for k in early)
+    assert kmap.settled == [(at.frame_index, early)] and not any(kmap.is_provisional(k) for k in kmap.ids())
+    assert all(not provisional for n, provisional, _ in kmap.added.values() if n > at.frame_index)
+    moved = [np.linalg.norm(kmap.get(k).world_T_cam[:3, 3] - kmap.added[k][2][:3, 3]) for k in early]
+    assert max(moved) > 1e-4                      # the batch moved them before they were settled
+    assert [kf.keyframe_id for r in results for kf in r.keyframes()] == kmap.ids()
+
+
 def test_without_refinement_nothing_is_recovered_or_deferred():
     frames, ds = small_sequence()
     tracker, results, kmap = _run(dataclasses.replace(SHORT, refine_after_s=[]), frames, ds.rig)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from smapkit_plugins.trackers.gtsam_vio.frontend import KeyframeTracks
-from smapkit_plugins.trackers.gtsam_vio.init import MIN_DEPTH_RATIO, bundle_adjust, refine_scale
+from smapkit_plugins.trackers.gtsam_vio.init import MIN_DEPTH_RATIO, bracketed, bundle_adjust, refine_scale
 
 
 def _search(error, start, steps=8):
@@ -32,6 +32,19 @@ def test_an_end_of_the_tried_range_extends_it_and_a_tried_vertex_stops():
     assert refine_scale({1.0: 7.0, 2.0: 6.0, 4.0: 5.0}) == pytest.approx(8.0)
     # symmetric parabola around 2: the vertex is the middle point, already tried
     assert refine_scale({1.0: 6.0, 2.0: 5.0, 4.0: 6.0}) is None
+
+
+def test_a_tolerance_stops_the_search_near_a_tried_scale():
+    tried = {1.0: 6.0, 2.0: 5.0, 4.0: 6.05}   # vertex 0.8 % below 2
+    s = refine_scale(tried)
+    assert s is not None and 1.95 < s < 2.0
+    assert refine_scale(tried, tolerance=0.01) is None
+
+
+def test_a_minimum_is_bracketed_only_between_two_solves_that_did_not_fail():
+    assert bracketed({0.7: 401.5, 1.0: 391.1, 1.5: 385.0, 2.0: 391.9, 8.0: 878.6}, 3.0)
+    assert not bracketed({0.7: 380.0, 1.0: 391.1, 1.5: 385.0}, 3.0)          # the best is an end
+    assert not bracketed({0.7: 430.5, 1.0: 376483.3, 1.5: 581.5}, 3.0)       # a neighbour's solve failed
 
 
 def _window(points: np.ndarray, centres: np.ndarray, K: np.ndarray):
