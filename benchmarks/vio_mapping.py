@@ -35,7 +35,7 @@ from bench_common import (RESULTS, add_report_options, markdown_table, report_ma
 EARLY_START = ["tracker.init_min_span_s=1.5", "tracker.init_keyframes=6", "tracker.init_ref_parallax_deg=1.5",
                "tracker.init_kf_parallax_deg=1.0", "tracker.init_max_wait_s=0.0",
                "tracker.refine_max_scale_change=2.0", "tracker.refine_min_history_s=7.0"]
-SEARCH = ["tracker.init_absolute_if_unbracketed=true", "tracker.init_scale_tolerance=0.01"]
+FULL_SEARCH = ["tracker.init_absolute_if_unbracketed=false", "tracker.init_scale_tolerance=0.001"]
 START_2S = ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10"]   # a 2 s start window
 ROWS = {   # name -> overrides of the shipped default
     "base": [],
@@ -73,12 +73,11 @@ ROWS = {   # name -> overrides of the shipped default
     # shorter queues between the stages: tracking waits sooner, a keyframe waits behind fewer
     "queue1": ["pipeline.queue_size=1"],
     "queue2": ["pipeline.queue_size=2"],
-    # the start's scale search without the absolute scales when the linear ones bracket a minimum, and
-    # with a 1 % stop; depth of the keyframes before the first refinement predicted at once, fused when it
-    # settles them (benchmarks/results/vio_mapping_start.md)
-    "search": SEARCH,
-    "early_depth": ["tracker.refine_early_depth=true"],
-    "search_early_depth": [*SEARCH, "tracker.refine_early_depth=true"],
+    # the defaults before benchmarks/results/vio_mapping_start.md: the start's scale search from every
+    # hypothesis with a 0.1 % stop; the keyframes before the first refinement deferred (no early depth)
+    "full_search": FULL_SEARCH,
+    "deferred_depth": ["tracker.refine_early_depth=false"],
+    "full_search_deferred": [*FULL_SEARCH, "tracker.refine_early_depth=false"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",

@@ -140,12 +140,17 @@ class GtsamVioConfig:
     """With ``refine_after_s``: keyframes made before the first refinement go to the map only
     then, at their refined poses (in the recovered results), so the map never holds the
     start's scale."""
-    refine_early_depth: bool = False
+    refine_early_depth: bool = True
     """With ``refine_defer_map``: the keyframes made before the first refinement go to the map
     at once, ``provisional`` (:class:`~smapkit.core.interfaces.KeyframeMap`): their depth is
     predicted from the start's poses while the core that would wait is free, and the pipeline
     fuses it when the refinement settles them, at the refined poses, the depth scaled with its
-    window (the start's scale is a few per cent off)."""
+    window (the start's scale is a few per cent off: factors 0.91-0.99 on 1e / 2e). On against
+    off, full default runs on the tuning sequences 1e / 1m / 2e / 2m / 3e / 3m / 4e / 4m: mean
+    mesh F 0.7118 against 0.7100 (with the start's search as it was before, 0.7135 against
+    0.7101; ``benchmarks/results/vio_mapping_start.md``). On the default sequence, campaign
+    paused, two runs each: real-time factor 0.616 / 0.616 against 0.486 / 0.555, latency p95
+    1.50 / 1.57 against 1.70 / 1.69 s, mesh F 0.795 / 0.796 against 0.803 / 0.806."""
     refine_defer_map_to_last: bool = False
     """With ``refine_defer_map``: defer to the last refinement of ``refine_after_s`` instead of
     the first, so that no keyframe is fused at a pose a later refinement moves (the second
@@ -192,11 +197,20 @@ class GtsamVioConfig:
     init_scale_refinements: int = 5
     """Steps of a 1-D search from the best of those hypotheses (parabola in log scale, or the
     range doubled past an end)."""
-    init_scale_tolerance: float = 1e-3
+    init_scale_tolerance: float = 0.01
     """The 1-D search stops when its next scale is within this (relative) of a tried one."""
-    init_absolute_if_unbracketed: bool = False
+    init_absolute_if_unbracketed: bool = True
     """Solve the window from ``init_absolute_scales`` only when the multiples of the linear
-    scale do not bracket a minimum (their best between two that did not fail)."""
+    scale do not bracket a minimum (their best between two that did not fail). With the 1 %
+    stop above, against solving every hypothesis and a 0.1 % stop (tracker alone, 15 s,
+    512x384, tuning sequences 1e / 1m / 2e / 2m / 3e / 3m / 4e / 4m): the start's search 4.9 /
+    12.1 / 3.2 / 1.1 / 2.9 / 5.2 / 1.7 / 4.0 -> 1.9 / 5.2 / 1.9 / 1.3 / 1.2 / 5.4 / 0.7 / 1.2 s
+    per attempt (35.1 -> 18.8 s: while it runs nothing else of the run can, no keyframe exists yet), ATE
+    3.73 / 2.52 / 1.94 / 1.23 / 8.64 / 0.92 / 1.28 / 2.55 -> 3.41 / 1.80 / 2.05 / 1.23 / 7.50 /
+    0.93 / 1.23 / 2.25 cm (mean 2.85 -> 2.55), same start frames; full default runs mean mesh F
+    0.7101 -> 0.7100 (1e 0.746 -> 0.706 in two runs, 4m 0.628 -> 0.689;
+    ``benchmarks/results/vio_mapping_start.md``). The shared handheld recording starts at frame
+    156 with either (its windows do not bracket: the absolute scales are solved)."""
     gravity_tolerance: float = 0.15
     """Relative |g| error allowed in the unconstrained alignment."""
     static_window_s: float = 0.5

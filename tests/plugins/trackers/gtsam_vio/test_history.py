@@ -110,8 +110,10 @@ def test_the_batch_needs_landmarks(history):
 
 
 SHORT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10, refine_after_s=[0.6],
-                       refine_min_history_s=0.0, refine_max_scale_change=10.0, refine_max_later_scale_change=10.0)
-"""The mechanics on the 3 s sequence (a history of 1.6 s: too short for an accurate scale)."""
+                       refine_min_history_s=0.0, refine_max_scale_change=10.0, refine_max_later_scale_change=10.0,
+                       refine_early_depth=False)
+"""The mechanics on the 3 s sequence (a history of 1.6 s: too short for an accurate scale), the
+keyframes before the refinement deferred (``refine_early_depth`` has its own test)."""
 
 
 def _run(cfg, frames, rig):
