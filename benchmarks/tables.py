@@ -218,6 +218,10 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
                     ["tracker=gtsam_vio", "completer=spa", "mvs=spa"], network=True),
             RowSpec("vio_default", "default system as shipped (gtsam_vio + completer=spa + mvs=spa_checked)",
                     ["tracker=gtsam_vio"], network=True),
+            RowSpec("vio_before_start", "default system with the tracker's start as before the fifteenth session "
+                    "(every scale hypothesis, first keyframes' depth deferred)",
+                    ["tracker=gtsam_vio", "tracker.init_absolute_if_unbracketed=false",
+                     "tracker.init_scale_tolerance=0.001", "tracker.refine_early_depth=false"], network=True),
             RowSpec("vio_inprocess", "default system as shipped, tracker in the pipeline's process "
                     "(pipeline.tracker_process=false)", ["tracker=gtsam_vio", "pipeline.tracker_process=false"],
                     network=True),

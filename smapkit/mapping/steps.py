@@ -293,7 +293,8 @@ class StageSteps:
             stats["scale_max"] = round(max(stats.get("scale_max", scale), scale), 4)
             pred = mapped.prediction
             depth = (pred.depth * np.float32(scale)).astype(np.float32)
-            scaled = replace(mapped, prediction=replace(pred, depth=depth))
+            # the scaled depth belongs to the window's poses now (a final re-fusion scales from them)
+            scaled = replace(mapped, prediction=replace(pred, depth=depth), window_poses=now)
             self._integrate(scaled, (queued[0], True) if queued is not None else None)
 
     def _integrate(self, mapped: MappedKeyframe, queued=_QUEUED) -> None:

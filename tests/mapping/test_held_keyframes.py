@@ -109,6 +109,8 @@ def test_provisional_keyframes_are_fused_once_settled_at_their_poses_then_with_r
         np.testing.assert_allclose(m.keyframe.world_T_cam, e.keyframe.world_T_cam, atol=1e-9)
         np.testing.assert_allclose(m.prediction.depth, e.prediction.depth, rtol=1e-4)
     assert len(res.latency_late_s) == held and len(res.latency_s) == len(res.mapped) - held
+    for m in res.mapped:   # the poses the (rescaled) depth belongs to: a final re-fusion scales from them
+        np.testing.assert_allclose(m.window_poses[0], m.keyframe.world_T_cam, atol=1e-9)
     assert abs(len(res.mesh.vertices) - len(reference.mesh.vertices)) <= 0.01 * len(reference.mesh.vertices)
 
 
