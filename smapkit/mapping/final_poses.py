@@ -65,6 +65,14 @@ def window_scale(window_poses: np.ndarray | None, final_poses: np.ndarray | None
     return float(np.median(ratios)) if ratios else 1.0
 
 
+def bounded_window_scale(window_poses: np.ndarray | None, poses: np.ndarray | None,
+                         max_change: float) -> tuple[float, bool]:
+    """:func:`window_scale`, or ``(1.0, True)`` (rejected) beyond ``[1 / max_change, max_change]``:
+    a source posed by another start, not a refinement."""
+    s = window_scale(window_poses, poses)
+    return (s, False) if 1 / max_change <= s <= max_change else (1.0, True)
+
+
 def pose_change(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """(metres, degrees) between two world_T_cam poses."""
     delta = np.linalg.inv(a) @ b
@@ -111,9 +119,9 @@ def refuse_at_final_poses(mapped: list[MappedKeyframe], fuser: Fuser, pose_of: C
         final_window = None
         if m.window_poses is not None:
             final_window = np.stack([final] + [final_of(k, old) for k, old in zip(m.source_ids, m.window_poses[1:])])
-        s = window_scale(m.window_poses, final_window) if settings.scale_depth else 1.0
-        if not 1 / settings.max_scale_change <= s <= settings.max_scale_change:
-            s, rejected = 1.0, rejected + 1
+        s, out_of_bounds = bounded_window_scale(m.window_poses, final_window, settings.max_scale_change) \
+            if settings.scale_depth else (1.0, False)
+        rejected += out_of_bounds
         scales.append(s)
     fuser.reset()
     out = []

@@ -29,13 +29,10 @@ from smapkit.core.interfaces import (DepthCompleter, Fuser, KeyframeMap, Keyfram
                                      Tracker)
 from smapkit.core.types import (DepthPrediction, Frame, Keyframe, KeyframeWindow, TrackingResult,
                                 without_ground_truth)
-from smapkit.mapping.final_poses import window_scale
+from smapkit.mapping.final_poses import RefusionSettings, bounded_window_scale
 from smapkit.mapping.policy import FaultPolicy, _depth_problem, _released_sources, is_rigid
 from smapkit.mapping.results import MappedKeyframe, Observer, RunResult, StageTimer
 
-#: a held keyframe's depth is not rescaled beyond this factor either way (a source posed by
-#: another start, not a refinement)
-HELD_MAX_SCALE_CHANGE = 1.5
 _QUEUED = object()   # _integrate: look the keyframe's queue entry up
 
 #: frames whose ground truth is remembered for a keyframe made from an earlier frame than the
@@ -273,7 +270,7 @@ class StageSteps:
         """Fuse the held keyframes that are no longer provisional (``everything``: all of them,
         at the end of a run), in the order they came, each at its pose now with its depth times
         its window's scale change since the prediction
-        (:func:`~smapkit.mapping.final_poses.window_scale`; kept at 1 beyond x1.5 either way)."""
+        (:func:`~smapkit.mapping.final_poses.bounded_window_scale`, the re-fusion's bound)."""
         with self._held_lock:
             due, still = [], []
             for held in self._held:
@@ -284,10 +281,10 @@ class StageSteps:
             self._predicted_provisional.discard(mapped.keyframe.keyframe_id)
             ids = (mapped.keyframe.keyframe_id, *mapped.source_ids)
             now = np.stack([np.asarray(self.keyframe_map.get(i).world_T_cam, np.float64) for i in ids])
-            scale = window_scale(mapped.window_poses, now)
+            scale, rejected = bounded_window_scale(mapped.window_poses, now, RefusionSettings.max_scale_change)
             stats = self.result.held
-            if not 1 / HELD_MAX_SCALE_CHANGE <= scale <= HELD_MAX_SCALE_CHANGE:
-                scale, stats["scale_rejected"] = 1.0, stats.get("scale_rejected", 0) + 1
+            if rejected:
+                stats["scale_rejected"] = stats.get("scale_rejected", 0) + 1
             stats["keyframes"] = stats.get("keyframes", 0) + 1
             stats["scale_min"] = round(min(stats.get("scale_min", scale), scale), 4)
             stats["scale_max"] = round(max(stats.get("scale_max", scale), scale), 4)

@@ -14,8 +14,8 @@ to the child's :class:`~smapkit.core.interfaces.KeyframeMap` (added keyframes, u
 covisibility, settled keyframes), which the parent applies to the pipeline's map in the same
 order, and the log records the child made, which the parent logs. An exception in the
 child is raised in the parent (the same type when it pickles, else a :class:`RuntimeError`
-with its text), so the pipeline's fault policy treats it as it would in-process. The child's map keeps no images
-(the tracker plugins read none back from it). ``stats()`` and ``stage_timing_ms()`` are
+with its text), so the pipeline's fault policy treats it as it would in-process. The child's
+map keeps no images (the tracker plugins read none back from it). ``stats()`` and ``stage_timing_ms()`` are
 fetched at :meth:`ProcessTracker.finish`, when the child ends.
 """
 from __future__ import annotations
