@@ -78,6 +78,8 @@ ROWS = {   # name -> overrides of the shipped default
     "full_search": FULL_SEARCH,
     "deferred_depth": ["tracker.refine_early_depth=false"],
     "full_search_deferred": [*FULL_SEARCH, "tracker.refine_early_depth=false"],
+    # no up-to-scale poses before the visual-inertial start (the default before the visual start)
+    "no_visual_start": ["tracker.visual_start=false"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",

@@ -95,6 +95,16 @@ class GtsamVioConfig:
     beside it: the shared handheld recording started at frame 369 (19.5 s) with it and at
     frame 156 (6.8 s; 4.9 s with the frames the refinement poses) with 3.0; the tuning
     sequences s0-s2 are unchanged (their windows never come near either ratio)."""
+    visual_start: bool = True
+    """Until the visual-inertial start, a visual-only tracker on the same tracks poses the frames
+    up to scale (``ok``, in its own frame), and once the start succeeds they are reported again
+    in the metric frame (a similarity fitted on the start window's keyframes; taken back, not ok,
+    when it cannot be fitted): the live trajectory begins about a second in instead of after
+    ``init_min_span_s`` (:mod:`.visual_start`). Nothing it poses is mapped."""
+    visual_start_window: int = 10
+    """Keyframes of the visual start's sliding window."""
+    visual_start_max_residual: float = 0.1
+    """The similarity's RMS position residual allowed, as a share of the start window's extent."""
     recover_start: bool = False
     """Once a moving start initialises, the frames of its window are posed and reported in
     ``TrackingResult.recovered`` (keyframes at their optimised poses, and mapped; the frames

@@ -58,3 +58,32 @@ def calibration_problem(rig: SensorRig, inertial: bool) -> str | None:
         if not np.isfinite(g).all() or not 1.0 < np.linalg.norm(g) < 20.0:
             return "gravity_world is implausible"
     return None
+
+
+def similarity_from_poses(src: np.ndarray, dst: np.ndarray):
+    """The similarity taking camera poses ``src`` (N, 4, 4) onto ``dst`` (N, 4, 4), N >= 2:
+    rotation ``R`` from the mean of ``dst_R src_R^T`` (well determined even when the
+    positions lie on a line), then scale ``s`` and translation ``t`` by least squares on the
+    positions, ``dst_c ~ s R src_c + t``. Returns ``(R, t, s, residual)``, ``residual`` the RMS
+    position error over the RMS spread of the ``dst`` positions; None when ``s`` is not
+    positive or the positions do not spread."""
+    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
+    U, _, Vt = np.linalg.svd(np.einsum("nij,nkj->ik", dst[:, :3, :3], src[:, :3, :3]))
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    a, b = src[:, :3, 3], dst[:, :3, 3]
+    xa, xb = (a - a.mean(0)) @ R.T, b - b.mean(0)
+    spread = float(np.sqrt((xb * xb).sum(1).mean()))
+    if float((xa * xa).sum()) < 1e-18 or spread < 1e-9:
+        return None
+    s = float((xa * xb).sum() / (xa * xa).sum())
+    if not np.isfinite(s) or s <= 0:
+        return None
+    t = b.mean(0) - s * R @ a.mean(0)
+    residual = float(np.sqrt(((s * xa - xb) ** 2).sum(1).mean())) / spread
+    return R, t, s, residual
+
+
+def similarity_moved(world_T_cam: np.ndarray, R: np.ndarray, t: np.ndarray, s: float) -> np.ndarray:
+    """Camera pose ``world_T_cam`` (4, 4) moved by the similarity ``(R, t, s)``: rotation
+    ``R @ R_cam``, position ``s R c + t``."""
+    return make_T(R @ world_T_cam[:3, :3], s * R @ world_T_cam[:3, 3] + t)

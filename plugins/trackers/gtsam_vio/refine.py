@@ -100,8 +100,10 @@ class RefineMixin:
     def _history_posed(self, res: TrackingResult, t: int) -> TrackingResult:
         """Remember what was posed; attach recovered results waiting for a result."""
         if self._refining and self.start_t is not None:
-            for r in res.recovered:
-                self.posed.append((r.frame_index, r.timestamp_ns, r.timestamp_ns + self.td_ns, r.world_T_cam))
+            known = {i for i, _, _, _ in self.posed} if res.recovered else set()
+            for r in res.recovered:      # frames posed again are already there, at their new poses
+                if r.ok and r.frame_index not in known:
+                    self.posed.append((r.frame_index, r.timestamp_ns, r.timestamp_ns + self.td_ns, r.world_T_cam))
             if res.ok:
                 self.posed.append((res.frame_index, res.timestamp_ns, t, res.world_T_cam))
         if self.pending_recovered:
@@ -135,6 +137,10 @@ class RefineMixin:
                     self.hist_states[k] = self.backend.state(k)
         out = list(getattr(self, "pending_recovered", [])) + (self._flush_deferred() if deferred else [])
         self.pending_recovered = []
+        taken_back = self._visual_start_flush()
+        if taken_back:
+            merged = {r.frame_index: r for r in (*taken_back, *out)}
+            out = [merged[i] for i in sorted(merged)]
         self._settle()
         if out:
             log.info("tracker=%s: the run ended before the history refinement: %d held-back keyframes mapped "
@@ -338,7 +344,9 @@ class RefineMixin:
         # what is posed now is the refined pose (a later refinement corrects from it)
         fixed = {r.frame_index: r.world_T_cam for r in out}
         self.posed = deque(((i, ts, t, fixed.get(i, p)) for i, ts, t, p in self.posed), maxlen=self.posed.maxlen)
-        was_not_ok = sum(1 for i, _, _, p in todo if p is None and i in fixed)
+        visual = getattr(self, "visual_posed", set())     # reported ok by the visual start
+        was_not_ok = sum(1 for i, _, _, p in todo if p is None and i in fixed and i not in visual)
+        self.visual_posed = visual - fixed.keys()
         self.counts["recovered_frames"] += was_not_ok
         self.counts["frames_not_ok"] -= was_not_ok
         return out

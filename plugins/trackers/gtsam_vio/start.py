@@ -111,6 +111,7 @@ class StartMixin:
         self.backend.update()
         self.timing_ms["initialisation"].append((time.perf_counter() - t0) * 1e3)
         self.counts["static_initialisations"] += 1
+        self._start_anchors = {}       # one pose: no similarity to fit the visual start with
         log.info("tracker=%s: static initialisation at frame %d (gyro bias %s rad/s)", self.name, frame.index,
                  np.round(bg, 4).tolist())
         return self._start_tracking(frame, t, kf, tracks)
@@ -297,6 +298,9 @@ class StartMixin:
                  if self.inertial else "")
         frame_of = {k.kf_id: f for k, f in self.init_kfs}
         self._start_window = [(k, frame_of[k.kf_id]) for k in kfs[:-1] if k.kf_id in frame_of]
+        live = set(self.backend.window_kfs)
+        self._start_anchors = {frame_of[k.kf_id].index: self.backend.state(k.kf_id).world_T_body @ self.imu_T_cam
+                               for k in kfs if k.kf_id in live and k.kf_id in frame_of}   # for the visual start
         self.init_kfs = []
         return replace(self._start_tracking(frame, last.t_ns, kf, tracks), recovered=recovered)
 
@@ -349,3 +353,55 @@ class StartMixin:
         self.prev_pose = None
         keyframe = self._maybe_map_keyframe(frame, kf, pose)
         return self._ok(frame, pose, keyframe)
+
+    def _warm_restart(self, frame: Frame, t: int) -> TrackingResult | None:
+        """After a backend failure: a new window at frame ``frame`` (IMU time ``t``) from the
+        last keyframe's state carried there by the IMU, with priors around it, and the old
+        window's landmarks this frame tracks at their last estimates (their weak priors and this
+        view). None when ``warm_restart`` is off, the tracker is visual-only or not tracking, or
+        the carried state is not plausible (the caller re-initialises); also None, counted as a
+        re-initialisation, when the restarted window fails too."""
+        from .backend import State
+
+        cfg = self.config
+        tracks = getattr(self, "frame_tracks", None)
+        if not (cfg.warm_restart and self.inertial and self.initialised and self.kf_state is not None
+                and tracks is not None):
+            return None
+        try:
+            world_T_body, velocity = self._predict(t)
+        except Exception:       # the preintegration itself failed: a full re-initialisation
+            return None
+        if not (np.isfinite(world_T_body).all() and np.isfinite(velocity).all()) or \
+                np.linalg.norm(velocity) > cfg.max_speed_mps:
+            return None
+        bias = self.kf_state.bias
+        carried = {}              # the window's landmarks seen in this frame, at their last estimates
+        for tid, uv in zip(tracks.ids.tolist(), tracks.uv):
+            if self.backend.has_landmark(tid):
+                try:
+                    point = self.backend.landmark(tid)
+                except RuntimeError:   # queued in the update that failed: not in the estimate
+                    continue
+                if np.isfinite(point).all():
+                    carried[tid] = (point, uv)
+        self._reset_estimate()
+        kf = KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy())
+        self.next_kf += 1
+        self.backend.add_keyframe(kf.kf_id, State(world_T_body, velocity, bias),
+                                  prior={"pose": np.array([0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3]),
+                                         "velocity": cfg.warm_restart_velocity_sigma, "bias": (0.1, 0.002)})
+        if carried:
+            self.backend.add_landmarks({tid: (point, {kf.kf_id: uv}) for tid, (point, uv) in carried.items()})
+        try:
+            self.backend.update()
+        except RuntimeError:     # the restarted window failed too: a full re-initialisation
+            self.backend.reset()
+            self.counts["reinitialisations"] += 1
+            log.warning("tracker=%s: tracking lost (the warm restart failed too); re-initialising", self.name)
+            return None
+        self.counts["warm_restarts"] += 1
+        log.warning("tracker=%s: warm restart at frame %d after a backend failure (the last state carried by the "
+                    "IMU; the map's frame and scale kept)", self.name, frame.index)
+        self.refinements = len(cfg.refine_after_s)   # the scale is carried over: no deferral, no refinement
+        return self._start_tracking(frame, t, kf, tracks)

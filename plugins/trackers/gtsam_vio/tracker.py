@@ -59,11 +59,12 @@ from .poses import calibration_problem, make_T, rigid
 from .landmarks import LandmarkMixin
 from .refine import RefineMixin
 from .start import StartMixin
+from .visual_start import VisualStartMixin
 
 log = logging.getLogger(__name__)
 
 
-class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
+class GtsamVioTracker(VisualStartMixin, RefineMixin, StartMixin, LandmarkMixin, Tracker):
     """See the module docstring."""
 
     trajectory_align = "se3"
@@ -77,7 +78,8 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
         if not self.inertial:
             self.trajectory_align = "sim3"
             self.scale_observable = False
-        recovers = self.config.recover_start or (self.inertial and bool(self.config.refine_after_s))
+        recovers = self.config.recover_start or (self.inertial and (bool(self.config.refine_after_s)
+                                                                    or self.config.visual_start))
         self.recovers_frames = int(self.config.recover_max_frames) if recovers else 0
         self.counts: dict[str, int] = {}
         self.timing_ms: dict[str, list[float]] = {"backend": [], "frontend": [], "initialisation": []}
@@ -92,7 +94,8 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
                        "timestamp_gaps": 0, "timestamp_backwards": 0, "imu_gaps": 0,
                        "bad_imu_samples": 0, "frames_without_imu": 0, "bad_images": 0,
                        "bad_calibration": 0, "static_initialisations": 0, "moving_initialisations": 0,
-                       "init_attempts": 0, "init_sfm_failures": 0, "recovered_frames": 0, "warm_restarts": 0}
+                       "init_attempts": 0, "init_sfm_failures": 0, "recovered_frames": 0, "warm_restarts": 0,
+                       "visual_start_at_frame": -1, "visual_start_frames": 0, "visual_start_taken_back": 0}
         self.timing_ms = {"backend": [], "frontend": [], "initialisation": []}
         self.disabled = False
         self.initialised = False
@@ -133,6 +136,11 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
         self.last_map_pose: np.ndarray | None = None
         self.map_kfs: dict[int, int] = {}    # backend kf -> map id, while in the window
         self._reset_estimate()
+        self.visual = None                   # poses before the first visual-inertial start
+        self.visual_posed: set[int] = set()  # its frames a history refinement will pose again
+        if self.inertial and cfg.visual_start:
+            from .visual_start import VisualStart
+            self.visual = VisualStart(cfg, rig, self.recovers_frames)
 
     def rig_problem(self, rig: SensorRig) -> str | None:
         """Why this tracker cannot run on ``rig`` (:class:`~smapkit.core.capabilities.RigCheckingTracker`)."""
@@ -268,58 +276,6 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
             self.counts["frames_not_ok"] += 1
         return TrackingResult(frame.index, frame.timestamp_ns, pose.copy(), ok=ok, keyframe=keyframe)
 
-    def _warm_restart(self, frame: Frame, t: int) -> TrackingResult | None:
-        """After a backend failure: a new window at frame ``frame`` (IMU time ``t``) from the
-        last keyframe's state carried there by the IMU, with priors around it, and the old
-        window's landmarks this frame tracks at their last estimates (their weak priors and this
-        view). None when ``warm_restart`` is off, the tracker is visual-only or not tracking, or
-        the carried state is not plausible (the caller re-initialises); also None, counted as a
-        re-initialisation, when the restarted window fails too."""
-        from .backend import State
-
-        cfg = self.config
-        tracks = getattr(self, "frame_tracks", None)
-        if not (cfg.warm_restart and self.inertial and self.initialised and self.kf_state is not None
-                and tracks is not None):
-            return None
-        try:
-            world_T_body, velocity = self._predict(t)
-        except Exception:       # the preintegration itself failed: a full re-initialisation
-            return None
-        if not (np.isfinite(world_T_body).all() and np.isfinite(velocity).all()) or \
-                np.linalg.norm(velocity) > cfg.max_speed_mps:
-            return None
-        bias = self.kf_state.bias
-        carried = {}              # the window's landmarks seen in this frame, at their last estimates
-        for tid, uv in zip(tracks.ids.tolist(), tracks.uv):
-            if self.backend.has_landmark(tid):
-                try:
-                    point = self.backend.landmark(tid)
-                except RuntimeError:   # queued in the update that failed: not in the estimate
-                    continue
-                if np.isfinite(point).all():
-                    carried[tid] = (point, uv)
-        self._reset_estimate()
-        kf = KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy())
-        self.next_kf += 1
-        self.backend.add_keyframe(kf.kf_id, State(world_T_body, velocity, bias),
-                                  prior={"pose": np.array([0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3]),
-                                         "velocity": cfg.warm_restart_velocity_sigma, "bias": (0.1, 0.002)})
-        if carried:
-            self.backend.add_landmarks({tid: (point, {kf.kf_id: uv}) for tid, (point, uv) in carried.items()})
-        try:
-            self.backend.update()
-        except RuntimeError:     # the restarted window failed too: a full re-initialisation
-            self.backend.reset()
-            self.counts["reinitialisations"] += 1
-            log.warning("tracker=%s: tracking lost (the warm restart failed too); re-initialising", self.name)
-            return None
-        self.counts["warm_restarts"] += 1
-        log.warning("tracker=%s: warm restart at frame %d after a backend failure (the last state carried by the "
-                    "IMU; the map's frame and scale kept)", self.name, frame.index)
-        self.refinements = len(cfg.refine_after_s)   # the scale is carried over: no deferral, no refinement
-        return self._start_tracking(frame, t, kf, tracks)
-
     def _lose(self, why: str) -> None:
         if self.initialised:
             self.counts["reinitialisations"] += 1
@@ -348,7 +304,9 @@ class GtsamVioTracker(RefineMixin, StartMixin, LandmarkMixin, Tracker):
         self._update_still(tracks, t, prev_t)
         if not self.initialised:
             self.unposed.append((frame.index, frame.timestamp_ns, t))
-            return self._history_posed(self._initialise(frame, t, prev_t, tracks), t)
+            visual = self.visual.track(frame, tracks) if self.visual is not None else None
+            res = self._initialise(frame, t, prev_t, tracks)
+            return self._history_posed(self._with_visual_start(res, visual) if visual is not None else res, t)
         return self._history_posed(self._tracking(frame, t, prev_t, tracks), t)
 
     def _update_still(self, tracks, t: int, prev_t: int | None) -> None:

@@ -36,16 +36,30 @@ def tracked():
     return tracker, kmap, results
 
 
+def test_tracking_starts_within_3_s_and_no_frame_after_is_lost(tracked):
+    """Live: the visual start poses from about 2 s on, the visual-inertial start follows."""
+    tracker, _, results = tracked
+    ok = np.array([r.ok for r in results])
+    first = int(np.argmax(ok))
+    assert ok.any() and (results[first].timestamp_ns - results[0].timestamp_ns) * 1e-9 <= 3.0
+    assert ok[first:].all(), f"{int((~ok[first:]).sum())} frames not ok after the start at {first}"
+    assert tracker.stats()["visual_start_at_frame"] == first
+
+
 def test_every_frame_after_initialisation_is_tracked_with_plausible_state(tracked):
+    from smapkit.core.types import per_frame
+
     tracker, _, results = tracked
     stats = tracker.stats()
-    ok = np.array([r.ok for r in results])
+    final = per_frame(results)          # the visual start's poses moved into the metric frame or taken back
+    ok = np.array([r.ok for r in final])
     assert ok.any() and stats["reinitialisations"] == 0
     first = int(np.argmax(ok))
+    assert first <= stats["initialised_at_frame"]
     assert ok[first:].all(), f"{int((~ok[first:]).sum())} frames not ok after initialisation at {first}"
     assert np.linalg.norm(stats["gyro_bias"]) < 0.05 and np.linalg.norm(stats["accel_bias"]) < 1.0
-    poses = np.stack([r.world_T_cam for r in results[first:]])
-    t = np.array([r.timestamp_ns for r in results[first:]]) * 1e-9
+    poses = np.stack([r.world_T_cam for r in final[first:]])
+    t = np.array([r.timestamp_ns for r in final[first:]]) * 1e-9
     speed = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1) / np.diff(t)
     assert speed.max() < 2.0
     assert np.linalg.norm(poses[-1, :3, 3] - poses[0, :3, 3]) > 0.2   # it did move: the checks mean something

@@ -111,9 +111,10 @@ def test_the_batch_needs_landmarks(history):
 
 SHORT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10, refine_after_s=[0.6],
                        refine_min_history_s=0.0, refine_max_scale_change=10.0, refine_max_later_scale_change=10.0,
-                       refine_early_depth=False)
+                       refine_early_depth=False, visual_start=False)
 """The mechanics on the 3 s sequence (a history of 1.6 s: too short for an accurate scale), the
-keyframes before the refinement deferred (``refine_early_depth`` has its own test)."""
+keyframes before the refinement deferred (``refine_early_depth`` has its own test), the frames
+before the start not ok (``visual_start``: test_visual_start.py)."""
 
 
 def _run(cfg, frames, rig):

@@ -7,7 +7,7 @@ import pytest
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import KeyframeMap
 from smapkit.testing import TrackerSuite, small_sequence
-from smapkit.core.types import ImuSample
+from smapkit.core.types import ImuSample, per_frame
 from smapkit_plugins.trackers.gtsam_vio.config import GtsamVoConfig
 from smapkit_plugins.trackers.gtsam_vio.tracker import GtsamVioConfig, GtsamVioTracker
 
@@ -42,11 +42,10 @@ class TestGtsamVioRecoveringItsStart(TrackerSuite):
 
 
 def test_a_recovered_start_poses_the_window_frames_and_maps_its_keyframes_first():
-    from smapkit.core.types import per_frame
     from smapkit.evaluation.trajectory import ate
 
     frames, _ = small_sequence()
-    tracker = GtsamVioTracker(dataclasses.replace(SHORT_INIT, recover_start=True))
+    tracker = GtsamVioTracker(dataclasses.replace(SHORT_INIT, recover_start=True, visual_start=False))
     results, kmap = _run(tracker, frames)
     start = next(r for r in results if r.ok)
     assert start.recovered and not any(r.recovered for r in results if r is not start)
@@ -127,7 +126,7 @@ def test_nan_imu_dropped_burst_textureless_frames_and_a_gap_are_survived():
     _assert_rigid(results)
     stats = tracker.stats()
     assert stats["bad_imu_samples"] >= 20 and stats["imu_gaps"] >= 1 and stats["timestamp_gaps"] == 1
-    assert stats["frames_not_ok"] == sum(not r.ok for r in results)
+    assert stats["frames_not_ok"] == sum(not r.ok for r in per_frame(results))   # as the run's files count
 
 
 def test_a_creeping_camera_is_not_at_rest_a_vibrating_one_is():
