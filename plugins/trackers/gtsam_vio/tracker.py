@@ -138,6 +138,7 @@ class GtsamVioTracker(VisualStartMixin, RefineMixin, StartMixin, LandmarkMixin, 
         self._reset_estimate()
         self.visual = None                   # poses before the first visual-inertial start
         self.visual_posed: set[int] = set()  # its frames a history refinement will pose again
+        self.visual_result = None            # its result of the frame being tracked
         if self.inertial and cfg.visual_start:
             from .visual_start import VisualStart
             self.visual = VisualStart(cfg, rig, self.recovers_frames)
@@ -240,6 +241,9 @@ class GtsamVioTracker(VisualStartMixin, RefineMixin, StartMixin, LandmarkMixin, 
             if restarted is not None:
                 return restarted
             self._lose("exception")
+            visual, self.visual_result = self.visual_result, None   # a failed start attempt: the visual start's pose
+            if visual is not None and visual.frame_index == frame.index:
+                return self._with_visual_start(self._not_ok(frame), visual)
             return self._not_ok(frame)
 
     def finish(self) -> None:
@@ -304,8 +308,9 @@ class GtsamVioTracker(VisualStartMixin, RefineMixin, StartMixin, LandmarkMixin, 
         self._update_still(tracks, t, prev_t)
         if not self.initialised:
             self.unposed.append((frame.index, frame.timestamp_ns, t))
-            visual = self.visual.track(frame, tracks) if self.visual is not None else None
+            visual = self.visual_result = self.visual.track(frame, tracks) if self.visual is not None else None
             res = self._initialise(frame, t, prev_t, tracks)
+            self.visual_result = None
             return self._history_posed(self._with_visual_start(res, visual) if visual is not None else res, t)
         return self._history_posed(self._tracking(frame, t, prev_t, tracks), t)
 

@@ -135,3 +135,23 @@ def test_a_history_refinement_poses_the_start_window_again_and_counts_it_once(si
     final = per_frame(results)
     assert stats["frames_not_ok"] == sum(not r.ok for r in final)
     assert next(r.frame_index for r in final if r.ok) <= stats["visual_start_at_frame"]   # the window reaches back
+
+
+def test_a_failed_start_attempt_keeps_the_visual_start_pose_of_its_frame(six_seconds):
+    """A GTSAM error in a start attempt (the shared handheld recording's frame 168 with a -47 ms
+    offset) resets the visual-inertial start, not the visual start's pose of that frame."""
+    frames, ds = six_seconds
+    tracker = GtsamVioTracker(START_2S)
+    tracker.start(ds.rig, KeyframeMap())
+    initialise = tracker._initialise
+
+    def failing(frame, *args):
+        if frame.index == 35:
+            raise RuntimeError("Indeterminate linear system detected while working near variable")
+        return initialise(frame, *args)
+
+    tracker._initialise = failing
+    results = [tracker.track(f) for f in frames[:40]]
+    assert results[34].ok and results[35].ok and results[36].ok
+    assert tracker.stats()["backend_failures"] == 1
+    assert tracker.stats()["frames_not_ok"] == sum(not r.ok for r in results)
