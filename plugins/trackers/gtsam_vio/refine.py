@@ -139,8 +139,8 @@ class RefineMixin:
         self.pending_recovered = []
         taken_back = self._visual_start_flush()
         if taken_back:
-            merged = {r.frame_index: r for r in (*taken_back, *out)}
-            out = [merged[i] for i in sorted(merged)]
+            from .visual_start import by_frame
+            out = by_frame(*taken_back, *out)
         self._settle()
         if out:
             log.info("tracker=%s: the run ended before the history refinement: %d held-back keyframes mapped "

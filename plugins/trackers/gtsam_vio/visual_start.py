@@ -37,6 +37,13 @@ from .poses import similarity_from_poses, similarity_moved
 log = logging.getLogger("smapkit_plugins.trackers.gtsam_vio.tracker")
 
 
+def by_frame(*results: TrackingResult) -> list[TrackingResult]:
+    """One result a frame, in frame order (a later one replaces an earlier one of its frame):
+    the shape of ``TrackingResult.recovered``."""
+    merged = {r.frame_index: r for r in results}
+    return [merged[i] for i in sorted(merged)]
+
+
 class SharedTracks:
     """The visual start's frontend: the tracks the visual-inertial frontend made of this frame,
     less those the visual start's backend dropped as outliers (the shared frontend keeps
@@ -80,8 +87,6 @@ class VisualStart:
         self.tracker.frontend = self.frontend
         self.reach = max(1, int(reach) - 1)
         self.poses: OrderedDict[int, tuple[int, np.ndarray, int]] = OrderedDict()   # index -> (ts, pose, segment)
-        self.first_frame: int | None = None
-        self.taken_back = 0
 
     def track(self, frame: Frame, tracks: FrameTracks) -> TrackingResult:
         """The visual start's result for ``frame`` (its tracks: the shared frontend's), with
@@ -92,11 +97,8 @@ class VisualStart:
         while self.poses and frame.index - next(iter(self.poses)) >= self.reach:
             index, (ts, pose, _) = self.poses.popitem(last=False)
             back.append(TrackingResult(index, ts, pose, ok=False))
-        self.taken_back += len(back)
         if res.ok:
             self.poses[frame.index] = (frame.timestamp_ns, np.array(res.world_T_cam), self.segment)
-            if self.first_frame is None:
-                self.first_frame = int(frame.index)
         return TrackingResult(frame.index, frame.timestamp_ns, res.world_T_cam, ok=res.ok, recovered=tuple(back))
 
     @property
@@ -126,14 +128,12 @@ class VisualStart:
                 out.append(TrackingResult(index, ts, similarity_moved(pose, *fit[:3]), ok=True))
             else:
                 out.append(TrackingResult(index, ts, pose, ok=False))
-        self.taken_back += sum(not r.ok for r in out)
         self.poses.clear()
         return out
 
     def taken_back_all(self) -> list[TrackingResult]:
         """Every pose still held, reported not ok (no metric start came)."""
         out = [TrackingResult(i, ts, pose, ok=False) for i, (ts, pose, _) in self.poses.items()]
-        self.taken_back += len(out)
         self.poses.clear()
         return out
 
@@ -163,8 +163,7 @@ class VisualStartMixin:
             taken_back += [r for r in moved if not r.ok]
             log.info("tracker=%s: the visual start's %d poses moved into the metric frame, %d taken back",
                      self.name, len(posed), len(taken_back))
-            merged = {r.frame_index: r for r in (*taken_back, *moved, *res.recovered)}
-            res = replace(res, recovered=tuple(merged[i] for i in sorted(merged)))
+            res = replace(res, recovered=tuple(by_frame(*taken_back, *moved, *res.recovered)))
         elif visual.ok:
             counts["frames_not_ok"] -= 1          # counted by the visual-inertial tracker's result
             counts["visual_start_frames"] += 1
