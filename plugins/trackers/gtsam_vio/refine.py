@@ -11,8 +11,14 @@ in one visual-inertial batch; then
    keyframes with those views;
 2. every frame since the history's first keyframe, as far back as ``recover_max_frames``, is
    reported again in ``TrackingResult.recovered``: keyframes at their batch poses, the frames
-   between them moved with the correction of the keyframes on either side (interpolated;
-   frames of the start window, never posed before, interpolated between keyframes);
+   between them moved as their keyframe moved since they were posed: the correction of the
+   keyframe each was predicted from (its batch state against its state then), blended by
+   time towards the next keyframe's (its batch state against its prediction). The window
+   moves a keyframe after the frames that follow it were posed, so a correction from its
+   latest state alone left those frames centimetres off (the default sequence's ATE 2.1 cm
+   against 0.5 cm). Frames of the start window, never posed before, are interpolated
+   between keyframes; frames posed otherwise (the visual start's) move with the correction
+   of the keyframes' latest states, interpolated;
 3. with ``refine_defer_map`` the keyframes made before the first refinement went to no map:
    they go now (at ``map_keyframe_distance``, their observations the batch's landmarks),
    in the recovered results; keyframes already in the map have their poses updated. With
@@ -56,6 +62,10 @@ class RefineMixin:
         self.deferred: list = []                 # kf ids held out of the map until a refinement
         self.provisional: list = getattr(self, "provisional", [])   # map ids to settle (refine_early_depth)
         self.posed: deque = deque(maxlen=max(1, int(self.config.recover_max_frames)))   # (index, ts, t, pose|None)
+        # what a posed frame's pose was predicted from: frame index -> (kf id, that keyframe's
+        # world_T_body then); and kf id -> (previous kf id, its predicted world_T_body)
+        self.posed_ref: dict[int, tuple[int, np.ndarray]] = {}
+        self.kf_predicted: dict[int, tuple[int, np.ndarray]] = {}
         self.start_t: int | None = None
         self.refinements = 0
         self.pending_recovered: list = getattr(self, "pending_recovered", [])   # survives a reset
@@ -93,13 +103,26 @@ class RefineMixin:
             self.hist_states.pop(old.kf_id, None)
             self.hist_frames.pop(old.kf_id, None)
             self.hist_map.pop(old.kf_id, None)
+            self.kf_predicted.pop(old.kf_id, None)
         for k in self.backend.window_kfs:
             if k in self.hist_frames:
                 self.hist_states[k] = self.backend.state(k)
 
-    def _history_posed(self, res: TrackingResult, t: int) -> TrackingResult:
-        """Remember what was posed; attach recovered results waiting for a result."""
+    def _history_predicted(self, kf_id: int, from_kf: int, world_T_body: np.ndarray) -> None:
+        """Keyframe ``kf_id`` was predicted at ``world_T_body`` from keyframe ``from_kf``'s state,
+        as the frames between them were (see :meth:`_recover_history`)."""
         if self._refining and self.start_t is not None:
+            self.kf_predicted[kf_id] = (from_kf, np.array(world_T_body, np.float64))
+
+    def _history_posed(self, res: TrackingResult, t: int, live: bool = False) -> TrackingResult:
+        """Remember what was posed (``live``: predicted from the newest keyframe's state, which
+        is remembered with it); attach recovered results waiting for a result."""
+        if self._refining and self.start_t is not None:
+            if live and res.ok and self.kf_state is not None and self.last_kf is not None:
+                self.posed_ref[res.frame_index] = (self.last_kf.kf_id, np.array(self.kf_state.world_T_body))
+                if len(self.posed_ref) > 2 * self.posed.maxlen:
+                    keep = {i for i, _, _, _ in self.posed} | {res.frame_index}
+                    self.posed_ref = {i: r for i, r in self.posed_ref.items() if i in keep}
             known = {i for i, _, _, _ in self.posed} if res.recovered else set()
             for r in res.recovered:      # frames posed again are already there, at their new poses
                 if r.ok and r.frame_index not in known:
@@ -329,11 +352,12 @@ class RefineMixin:
         q = np.array([t for _, _, t, _ in todo], np.int64)
         plain = interpolate_poses(q, times, cam_new, max_gap_ns=2 ** 62)
         moved = interpolate_corrections(q, times, corr)
+        after = {a.kf_id: b for a, b in zip(kfs[:-1], kfs[1:])}
         for j, (index, ts, t, old_pose) in enumerate(todo):
             if old_pose is None:
                 pose = plain[j]
-            else:
-                pose = moved[j] @ np.asarray(old_pose)   # the correction acts on world_T_body, hence on world_T_cam
+            else:   # the correction acts on world_T_body, hence on world_T_cam
+                pose = self._segment_correction(index, t, new, after, moved[j]) @ np.asarray(old_pose)
             if pose is None or not np.isfinite(pose).all():
                 continue
             r = mapped.pop(index, None)
@@ -344,9 +368,39 @@ class RefineMixin:
         # what is posed now is the refined pose (a later refinement corrects from it)
         fixed = {r.frame_index: r.world_T_cam for r in out}
         self.posed = deque(((i, ts, t, fixed.get(i, p)) for i, ts, t, p in self.posed), maxlen=self.posed.maxlen)
+        # the moved frames now sit between their keyframes' refined states
+        at = np.searchsorted(times, np.array([t for _, _, t, _ in todo], np.int64), side="right") - 1
+        for (index, _, _, _), i in zip(todo, at):
+            if index in fixed and i >= 0:
+                self.posed_ref[index] = (kfs[i].kf_id, new[kfs[i].kf_id].world_T_body)
+        for a, b in zip(kfs[:-1], kfs[1:]):
+            self.kf_predicted[b.kf_id] = (a.kf_id, new[b.kf_id].world_T_body)
         visual = getattr(self, "visual_posed", set())     # reported ok by the visual start
         was_not_ok = sum(1 for i, _, _, p in todo if p is None and i in fixed and i not in visual)
         self.visual_posed = visual - fixed.keys()
         self.counts["recovered_frames"] += was_not_ok
         self.counts["frames_not_ok"] -= was_not_ok
         return out
+
+    def _segment_correction(self, index: int, t: int, new: dict, after: dict, fallback: np.ndarray) -> np.ndarray:
+        """The correction of frame ``index`` (at IMU time ``t``) posed from keyframe ``a``'s state
+        then: ``new[a] inv(a then)``, blended by time towards the next keyframe ``b``'s
+        ``new[b] inv(b as predicted from a)``; ``fallback`` (the correction interpolated
+        between the keyframes' latest states) when the frame was not posed from a keyframe of
+        the batch. The latest states moved after the frame was posed (the window smooths): a
+        correction from them alone shifts the frames between keyframes by as much."""
+        from smapkit.core.geometry import interpolate_corrections
+
+        ref = self.posed_ref.get(index)
+        if ref is None or ref[0] not in new:
+            return fallback
+        a, a_then = ref
+        corr_a = new[a].world_T_body @ np.linalg.inv(a_then)
+        b = after.get(a)
+        pred = self.kf_predicted.get(b.kf_id) if b is not None else None
+        hist = {k.kf_id: k for k in self.history}
+        if pred is None or pred[0] != a or b.kf_id not in new or a not in hist or t <= hist[a].t_ns:
+            return corr_a
+        corr_b = new[b.kf_id].world_T_body @ np.linalg.inv(pred[1])
+        anchors = np.array([hist[a].t_ns, b.t_ns], np.int64)
+        return interpolate_corrections(np.array([t], np.int64), anchors, np.stack([corr_a, corr_b]))[0]

@@ -312,7 +312,7 @@ class GtsamVioTracker(VisualStartMixin, RefineMixin, StartMixin, LandmarkMixin, 
             res = self._initialise(frame, t, prev_t, tracks)
             self.visual_result = None
             return self._history_posed(self._with_visual_start(res, visual) if visual is not None else res, t)
-        return self._history_posed(self._tracking(frame, t, prev_t, tracks), t)
+        return self._history_posed(self._tracking(frame, t, prev_t, tracks), t, live=True)
 
     def _update_still(self, tracks, t: int, prev_t: int | None) -> None:
         """``still_since``: since when the image has not moved: under ``static_flow_px`` per frame
@@ -405,6 +405,7 @@ class GtsamVioTracker(VisualStartMixin, RefineMixin, StartMixin, LandmarkMixin, 
         t0 = time.perf_counter()
         kf = KeyframeTracks(self.next_kf, t, tracks.ids.copy(), tracks.uv.copy())
         self.next_kf += 1
+        self._history_predicted(kf.kf_id, last.kf_id, world_T_body)
         guess = State(world_T_body, vel, self.kf_state.bias if self.inertial else None)
         obs = {tid: uv for tid, uv, m in zip(tracks.ids.tolist(), tracks.uv, is_lm) if m}
         motion = None

@@ -271,3 +271,45 @@ def test_a_later_batch_may_change_the_scale_less_than_the_first():
     assert not scale_change_allowed(1 / 1.3, cfg, applied_before=True)
     assert scale_change_allowed(1.05, cfg, applied_before=True)
     assert not scale_change_allowed(1.6, cfg, applied_before=False)
+
+
+def _shifted(x: float, y: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = (x, y, 0.0)
+    return T
+
+
+def test_frames_between_keyframes_move_with_the_state_they_were_posed_from():
+    """A frame is predicted from its keyframe's state of that moment, and the sliding window
+    moves the keyframe afterwards. A batch that keeps the keyframe where the window moved it
+    must still move the frame as far as the keyframe moved since the frame was posed, blended
+    towards the next keyframe's correction (its batch state against its prediction)."""
+    from collections import deque
+
+    from smapkit.core.interfaces import KeyframeMap
+
+    frames, ds = small_sequence()
+    tracker = GtsamVioTracker(SHORT)
+    tracker.start(ds.rig, KeyframeMap())
+    tracker._history_reset()
+    empty = (np.zeros(0, np.int64), np.zeros((0, 2)))
+    kfs = [KeyframeTracks(0, 1_000, *empty), KeyframeTracks(1, 3_000, *empty)]
+    tracker.history = list(kfs)
+    cam = tracker.imu_T_cam
+    posed_a, predicted_b = _shifted(0, 0), _shifted(0.2, 0)
+    tracker.posed = deque([(10, 1_000, 1_000, posed_a @ cam), (11, 2_000, 2_000, _shifted(0.1, 0) @ cam),
+                           (12, 2_500, 2_500, _shifted(0.15, 0) @ cam)], maxlen=100)
+    tracker.posed_ref = {10: (0, posed_a), 11: (0, posed_a)}   # frame 12: posed otherwise (no reference)
+    tracker.kf_predicted = {1: (0, predicted_b)}
+    latest = {0: _shifted(0, 0.05), 1: _shifted(0.2, 0.05)}    # where the window moved them
+    new = {0: State(_shifted(0, 0.05), np.zeros(3), None), 1: State(_shifted(0.2, 0.08), np.zeros(3), None)}
+    out = {r.frame_index: r.world_T_cam for r in tracker._recover_history(kfs, latest, new, frames[-1], {})}
+    # frame 10 moved with its keyframe since it was posed (the latest state says: not at all)
+    np.testing.assert_allclose(out[10][:3, 3], (_shifted(0, 0.05) @ cam)[:3, 3], atol=1e-9)
+    # halfway to keyframe 1: half of each correction, 5 cm and 8 cm
+    np.testing.assert_allclose(out[11][:3, 3], (_shifted(0.1, 0.065) @ cam)[:3, 3], atol=1e-9)
+    # without a reference: the correction between the latest states (0 and 3 cm), 3/4 of the way
+    np.testing.assert_allclose(out[12][:3, 3], (_shifted(0.15, 0.0225) @ cam)[:3, 3], atol=1e-9)
+    # the batch states are the reference of a later batch
+    assert tracker.posed_ref[11][0] == 0 and np.allclose(tracker.posed_ref[11][1], new[0].world_T_body)
+    assert np.allclose(tracker.kf_predicted[1][1], new[1].world_T_body)
