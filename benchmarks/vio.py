@@ -53,12 +53,13 @@ def run_tracker(name: str, frames, rig, gt, config=None) -> dict:
         t0 = time.perf_counter()
         results.append(tracker.track(f))
         wall.append(time.perf_counter() - t0)
+    flushed = list(tracker.flush()) if hasattr(tracker, "flush") else []   # as the pipeline applies them
     tracker.finish()
-    final = per_frame(results)   # a frame recovered later counts with its recovered pose
+    final = per_frame(results + flushed)   # a frame recovered later counts with its recovered pose
     ts = np.asarray([r.timestamp_ns for r in final], np.int64)
     poses, ok = np.stack([r.world_T_cam for r in final]), np.asarray([r.ok for r in final])
     out = {"tracker": name, "frames": len(ts), "frames_ok": int(ok.sum()),
-           "frames_recovered": sum(len(r.recovered) for r in results),
+           "frames_recovered": sum(len(r.recovered) for r in results) + len(flushed),
            "track_ms_mean": round(1e3 * float(np.mean(wall)), 2)}
     stats = tracker.stats() if hasattr(tracker, "stats") else {}
     timing = tracker.stage_timing_ms() if hasattr(tracker, "stage_timing_ms") else {}

@@ -311,7 +311,8 @@ class GtsamVioTracker(VisualStartMixin, RefineMixin, StartMixin, LandmarkMixin, 
             visual = self.visual_result = self.visual.track(frame, tracks) if self.visual is not None else None
             res = self._initialise(frame, t, prev_t, tracks)
             self.visual_result = None
-            return self._history_posed(self._with_visual_start(res, visual) if visual is not None else res, t)
+            return self._history_posed(self._with_visual_start(res, visual) if visual is not None else res, t,
+                                       live=self.initialised)   # a start: posed from its newest keyframe
         return self._history_posed(self._tracking(frame, t, prev_t, tracks), t, live=True)
 
     def _update_still(self, tracks, t: int, prev_t: int | None) -> None:

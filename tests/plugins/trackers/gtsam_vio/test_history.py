@@ -151,6 +151,8 @@ def test_a_refinement_recovers_the_frames_since_the_start_window_and_maps_them_t
     ok = [r.frame_index for r in final if r.ok]
     assert ok == list(range(ok[0], len(frames))) and ok[0] <= back[0]
     assert tracker.counts["frames_not_ok"] == len(frames) - len(ok)
+    # the start's frame is posed from its newest keyframe, as a tracked frame is (a refinement moves it so)
+    assert start.frame_index in tracker.posed_ref
 
 
 def test_refine_map_start_maps_the_start_window_at_the_last_refinement():
