@@ -151,8 +151,6 @@ def test_a_refinement_recovers_the_frames_since_the_start_window_and_maps_them_t
     ok = [r.frame_index for r in final if r.ok]
     assert ok == list(range(ok[0], len(frames))) and ok[0] <= back[0]
     assert tracker.counts["frames_not_ok"] == len(frames) - len(ok)
-    # the start's frame is posed from its newest keyframe, as a tracked frame is (a refinement moves it so)
-    assert start.frame_index in tracker.posed_ref
 
 
 def test_refine_map_start_maps_the_start_window_at_the_last_refinement():
@@ -315,3 +313,16 @@ def test_frames_between_keyframes_move_with_the_state_they_were_posed_from():
     # the batch states are the reference of a later batch
     assert tracker.posed_ref[11][0] == 0 and np.allclose(tracker.posed_ref[11][1], new[0].world_T_body)
     assert np.allclose(tracker.kf_predicted[1][1], new[1].world_T_body)
+
+
+def test_the_start_frame_is_remembered_as_posed_from_the_start_s_newest_keyframe():
+    """So that a refinement moves it as that keyframe moved since (the window moves it after)."""
+    from smapkit.core.interfaces import KeyframeMap
+
+    frames, ds = small_sequence()
+    tracker = GtsamVioTracker(SHORT)
+    tracker.start(ds.rig, KeyframeMap())
+    start = next(r for r in (tracker.track(f) for f in frames) if r.ok)
+    kf_id, world_T_body = tracker.posed_ref[start.frame_index]
+    assert kf_id == tracker.last_kf.kf_id
+    np.testing.assert_allclose(world_T_body @ tracker.imu_T_cam, start.world_T_cam, atol=1e-9)
