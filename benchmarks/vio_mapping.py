@@ -39,6 +39,7 @@ FULL_SEARCH = ["tracker.init_absolute_if_unbracketed=false", "tracker.init_scale
 START_2S = ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10"]   # a 2 s start window
 ROWS = {   # name -> overrides of the shipped default
     "base": [],
+    "refine3": ["tracker.refine_after_s=[3.0,6.0,9.0,20.0,40.0]"],
     "refuse": ["pipeline.refuse_moved=true"],
     "refuse_unscaled": ["pipeline.refuse_moved=true", "pipeline.refuse_scale_depth=false"],
     "final": ["pipeline.final_trajectory=true"],
