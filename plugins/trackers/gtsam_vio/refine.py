@@ -353,11 +353,12 @@ class RefineMixin:
         plain = interpolate_poses(q, times, cam_new, max_gap_ns=2 ** 62)
         moved = interpolate_corrections(q, times, corr)
         after = {a.kf_id: b for a, b in zip(kfs[:-1], kfs[1:])}
+        t_of = {k.kf_id: k.t_ns for k in kfs}
         for j, (index, ts, t, old_pose) in enumerate(todo):
             if old_pose is None:
                 pose = plain[j]
             else:   # the correction acts on world_T_body, hence on world_T_cam
-                pose = self._segment_correction(index, t, new, after, moved[j]) @ np.asarray(old_pose)
+                pose = self._segment_correction(index, t, new, after, t_of, moved[j]) @ np.asarray(old_pose)
             if pose is None or not np.isfinite(pose).all():
                 continue
             r = mapped.pop(index, None)
@@ -382,10 +383,12 @@ class RefineMixin:
         self.counts["frames_not_ok"] -= was_not_ok
         return out
 
-    def _segment_correction(self, index: int, t: int, new: dict, after: dict, fallback: np.ndarray) -> np.ndarray:
+    def _segment_correction(self, index: int, t: int, new: dict, after: dict, t_of: dict,
+                            fallback: np.ndarray) -> np.ndarray:
         """The correction of frame ``index`` (at IMU time ``t``) posed from keyframe ``a``'s state
         then: ``new[a] inv(a then)``, blended by time towards the next keyframe ``b``'s
-        ``new[b] inv(b as predicted from a)``; ``fallback`` (the correction interpolated
+        ``new[b] inv(b as predicted from a)`` (``after``: kf id -> next keyframe, ``t_of``: kf id
+        -> IMU time, both of the batch's keyframes); ``fallback`` (the correction interpolated
         between the keyframes' latest states) when the frame was not posed from a keyframe of
         the batch. The latest states moved after the frame was posed (the window smooths): a
         correction from them alone shifts the frames between keyframes by as much."""
@@ -398,9 +401,8 @@ class RefineMixin:
         corr_a = new[a].world_T_body @ np.linalg.inv(a_then)
         b = after.get(a)
         pred = self.kf_predicted.get(b.kf_id) if b is not None else None
-        hist = {k.kf_id: k for k in self.history}
-        if pred is None or pred[0] != a or b.kf_id not in new or a not in hist or t <= hist[a].t_ns:
+        if pred is None or pred[0] != a or b.kf_id not in new or t <= t_of[a]:
             return corr_a
         corr_b = new[b.kf_id].world_T_body @ np.linalg.inv(pred[1])
-        anchors = np.array([hist[a].t_ns, b.t_ns], np.int64)
+        anchors = np.array([t_of[a], b.t_ns], np.int64)
         return interpolate_corrections(np.array([t], np.int64), anchors, np.stack([corr_a, corr_b]))[0]
