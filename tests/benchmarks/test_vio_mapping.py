@@ -38,7 +38,7 @@ def test_runs_are_scored_and_averaged_per_row(load_script):
 
 
 def test_every_row_composes_into_the_setting_it_names(load_script):
-    from omegaconf import DictConfig, OmegaConf
+    from omegaconf import DictConfig, ListConfig, OmegaConf
 
     from smapkit.mapping.config import compose_config
 
@@ -50,5 +50,7 @@ def test_every_row_composes_into_the_setting_it_names(load_script):
         for item in overrides:
             key, value = item.lstrip("+").split("=")
             node = OmegaConf.select(cfg, key)
-            if not isinstance(node, DictConfig):   # a stage-group choice composes; a setting reads back
+            if isinstance(node, ListConfig):   # a list reads back element by element
+                assert OmegaConf.to_container(node) == OmegaConf.from_dotlist([f"v={value}"]).v, (row, item)
+            elif not isinstance(node, DictConfig):   # a stage-group choice composes; a setting reads back
                 assert str(node).lower() == value.lower(), (row, item)
