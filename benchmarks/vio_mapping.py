@@ -67,6 +67,10 @@ ROWS = {   # name -> overrides of the shipped default
     "kf15": ["tracker.kf_parallax_deg=1.5"],
     "kf2": ["tracker.kf_parallax_deg=2.0"],
     "ex0_kf2": ["tracker.backend.extra_iterations=0", "tracker.kf_parallax_deg=2.0"],
+    # fewer tracks (frontend and window; the tracker alone: 20 % / 31 % less CPU at 120 / 100)
+    "f120": ["tracker.frontend.max_features=120"],
+    "f100": ["tracker.frontend.max_features=100"],
+    "f120_kf15": ["tracker.frontend.max_features=120", "tracker.kf_parallax_deg=1.5"],
     # the map held to the last history refinement; the start window's keyframes mapped at it
     "to_last": ["tracker.refine_defer_map_to_last=true"],
     "map_start": ["tracker.refine_map_start=true"],
