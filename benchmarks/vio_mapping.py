@@ -71,6 +71,9 @@ ROWS = {   # name -> overrides of the shipped default
     "f120": ["tracker.frontend.max_features=120"],
     "f100": ["tracker.frontend.max_features=100"],
     "f120_kf15": ["tracker.frontend.max_features=120", "tracker.kf_parallax_deg=1.5"],
+    # a cheaper photometric check of the network's depth: fewer of the window's sources (default 7)
+    "check5": ["mvs.sweep.max_sources=5"],
+    "check4": ["mvs.sweep.max_sources=4"],
     # the map held to the last history refinement; the start window's keyframes mapped at it
     "to_last": ["tracker.refine_defer_map_to_last=true"],
     "map_start": ["tracker.refine_map_start=true"],
