@@ -2,7 +2,11 @@
 smapkit.mapping.runner.run and a real two-job Hydra multirun sweep), the JSON / Markdown reports have
 the structure the README promises and link pictures that exist; values are checked where tiny
 inputs still bound them (fractions, the ATE of a tracked sequence, Sim3 for monocular rows).
-The mapping table's averaging, row choice and ``--rows`` merging are checked on their own."""
+The mapping table's averaging, row choice and ``--rows`` merging are checked on their own.
+
+The default suite runs the quick runtime and ablation tables (``quick``, about 30 s); the quick
+MVS and mapping tables (``quick_all``, ``tables.py all --quick``, about 3 min of runs whose
+paths the CLI and benchmark tests cover one by one) are marked slow."""
 from __future__ import annotations
 
 import json
@@ -45,12 +49,23 @@ def tables(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 SHARED_HOLOLENS = ROOT.parent / "shared" / "data" / "hololens_office"
 
 
+def _quick_tables(out: Path, *names: str) -> Path:
+    for name in names:
+        done = tables(name, "--quick", "--out", str(out / "results"), "--work", str(out / "work"), cwd=out)
+        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return out
+
+
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("tables")
-    done = tables("all", "--quick", "--out", str(out / "results"), "--work", str(out / "work"), cwd=out)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    return out
+    """The quick runtime and ablation tables."""
+    return _quick_tables(tmp_path_factory.mktemp("tables"), "runtime", "ablation")
+
+
+@pytest.fixture(scope="module")
+def quick_all(tmp_path_factory) -> Path:
+    """Every quick table, as the README's one command makes them (slow tests only)."""
+    return _quick_tables(tmp_path_factory.mktemp("tables_all"), "all")
 
 
 def _report(folder: Path, name: str) -> tuple[dict, str]:
@@ -61,8 +76,9 @@ def _report(folder: Path, name: str) -> tuple[dict, str]:
     return result, (folder / f"tables_{name}_quick.md").read_text()
 
 
-def test_mvs_tables_have_every_row_on_every_dataset(quick):
-    result, md = _report(quick / "results", "mvs")
+@pytest.mark.slow
+def test_mvs_tables_have_every_row_on_every_dataset(quick_all):
+    result, md = _report(quick_all / "results", "mvs")
     depth, mesh = result["tables"]["mvs_depth"], result["tables"]["mvs_mesh"]
     assert depth["columns"][:4] == ["AbsDiff", "AbsRel", "SqRel", "RMSE"] and "F-score" in mesh["columns"]
     labels = ["planesweep", "prior alone (completer=interp)", "prior alone (completer=spa)", "simplerecon",
@@ -96,17 +112,19 @@ def _linked_pictures(folder: Path, md: str, name: str) -> list[str]:
     return links
 
 
-def test_mvs_report_links_depth_panels_and_fixed_view_meshes(quick):
-    result, md = _report(quick / "results", "mvs")
-    links = _linked_pictures(quick / "results", md, "mvs")
+@pytest.mark.slow
+def test_mvs_report_links_depth_panels_and_fixed_view_meshes(quick_all):
+    result, md = _report(quick_all / "results", "mvs")
+    links = _linked_pictures(quick_all / "results", md, "mvs")
     ok = [r for r in result["runs"] if r["status"] == "ok"]
     assert ok and all({"depth", "mesh"} <= set(r["pictures"]) for r in ok)
     assert set(result["pictures"]) >= {"synthetic seed 1001"}   # the scene's GT mesh from the same viewpoint
     assert result["pictures"]["synthetic seed 1001"]["gt_mesh"] in links and "## Pictures" in md
 
 
-def test_mapping_table_scores_vio_and_monocular_runs(quick):
-    result, md = _report(quick / "results", "mapping")
+@pytest.mark.slow
+def test_mapping_table_scores_vio_and_monocular_runs(quick_all):
+    result, md = _report(quick_all / "results", "mapping")
     assert result["settings"]["depth_cap_m"] == 3.0 and result["settings"]["runs"] == 2
     assert min(result["settings"]["seeds"]) >= 1000
     keys = ["vio_planesweep", "vo_planesweep", "baseline", "ours", "ours_checked", "ours_mono"]
@@ -142,7 +160,7 @@ def test_mapping_table_scores_vio_and_monocular_runs(quick):
             assert e["reason"] and f"{e['row']} | 0/1 | unavailable" in md
     for title in ("## Mapping system", "(fused)", "ATE (m)", "within 3 m", "### Against the paper's pattern"):
         assert title in md
-    links = _linked_pictures(quick / "results", md, "mapping")
+    links = _linked_pictures(quick_all / "results", md, "mapping")
     assert any(link.endswith("_trajectory.png") for link in links)
     assert any(link.endswith("_depth.png") for link in links) and any(link.endswith("_mesh.png") for link in links)
 
@@ -241,10 +259,10 @@ def test_a_broken_weights_file_is_a_failed_row_and_a_missing_one_not_trained(mon
 
 
 @pytest.mark.slow
-def test_rows_rerun_merges_into_the_committed_report(quick, tmp_path):
+def test_rows_rerun_merges_into_the_committed_report(quick_all, tmp_path):
     """`--rows prior_interp` re-runs one row into a copy of the quick results; the others stay."""
     out = tmp_path / "results"
-    shutil.copytree(quick / "results", out)
+    shutil.copytree(quick_all / "results", out)
     before = json.loads((out / "tables_mvs_quick.json").read_text())
     done = tables("mvs", "--quick", "--rows", "prior_interp", "--out", str(out), cwd=tmp_path)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -279,7 +297,7 @@ def test_ablation_collects_the_two_sweep_jobs(quick):
 def test_ablation_of_a_folder_with_failed_jobs_reports_them(quick, tmp_path):
     """Copies of a real quick run as a sweep, one without metrics.json and one that only has
     its error line in its log: every job is a row, the failed ones with their reason."""
-    run = quick / "work" / "mvs" / "synthetic_seed_1001" / "planesweep"
+    run = quick / "work" / "runtime" / "default"
     sweep = tmp_path / "multirun"
     for job, planes in ((0, 12), (1, 16)):
         dst = sweep / f"{job}_mvs.num_planes={planes}"
