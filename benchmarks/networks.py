@@ -2,8 +2,8 @@
 
 For the working resolution (default 256x192, 7 sources) it times, side by side in one run:
 ``completer=spa`` alone, ``mvs=simplerecon``, ``mvs=spa`` (with the completion prior and
-features), completion + ``spa`` together (as the plugins run them, BatchNorm folded into the
-convolutions, and unfolded beside it) (the paper's 138 ms on an RTX 3070 at 512x384;
+features), completion + ``spa`` together (BatchNorm folded into the convolutions, unfolded
+beside it, and folded and traced as the plugins run them with their default ``jit=true``) (the paper's 138 ms on an RTX 3070 at 512x384;
 the CPU target here is 150 ms), plane sweep as the classical peer, the photometric check that
 ``mvs=spa_checked`` adds (its band sweep), SPA with the full-size fine stage of
 ``+model=spa_fine_full`` (issue 24, lever 1), and one training step of
@@ -41,6 +41,8 @@ def _params(module: torch.nn.Module) -> int:
 
 
 FINE_ROW = "completer=spa + mvs=spa with the full-size fine stage (+model=spa_fine_full)"
+TRACED_ROW = "completer=spa + mvs=spa, traced (jit=true, as the plugins run them)"
+TRACED_FINE_ROW = FINE_ROW + ", traced"
 
 
 def fine_stage_settings() -> dict:
@@ -59,6 +61,7 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     from smapkit_plugins.mvs.planesweep import PlaneSweep, PlaneSweepConfig
     from smapkit.core.types import DepthPrior, Keyframe, KeyframeWindow, Observations, PinholeCamera
     from smapkit_plugins.networks.plugins import SpaMVSConfig, refining_sweep
+    from smapkit_plugins.networks.traced import TracedForInference
 
     dev = torch.device(device)
     torch.manual_seed(0)
@@ -96,6 +99,12 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
         rows["completer=spa + mvs=spa, BatchNorm not folded"] = _time(
             lambda: both(completion, nets["spa"]), repeats)
         rows[FINE_ROW] = _time(lambda: both(fast_completion, fast_fine), repeats)
+        traced = [TracedForInference(m) for m in (fast_completion, fast["spa"], fast_fine)]
+        for _ in range(2):      # a trace is made at a signature's second call
+            both(traced[0], traced[1])
+            both(traced[0], traced[2])
+        rows[TRACED_ROW] = _time(lambda: both(traced[0], traced[1]), repeats)
+        rows[TRACED_FINE_ROW] = _time(lambda: both(traced[0], traced[2]), repeats)
     # plane sweep through its plugin, on keyframes of the same size (CPU reference peer)
     cam = PinholeCamera(width, height, 0.61 * width, 0.61 * width, (width - 1) / 2, (height - 1) / 2)
     rng = np.random.default_rng(0)
@@ -154,12 +163,12 @@ def markdown(res: dict) -> str:
              "| inference per keyframe | median ms | min ms |", "|---|---|---|"]
     for k, r in res["inference"].items():
         lines.append(f"| {k} | {r['median_ms']} | {r['min_ms']} |")
-    both = res["inference"]["completer=spa + mvs=spa"]["median_ms"]
+    both = res["inference"][TRACED_ROW]["median_ms"]
     check = res["inference"]["photometric check of mvs=spa_checked (band sweep)"]["median_ms"]
-    lines += ["", f"Target: completion + SPA at most 150 ms per keyframe on this CPU: "
+    lines += ["", f"Target: completion + SPA (traced, as the plugins run them) at most 150 ms per keyframe on this CPU: "
               f"{'met' if both <= 150 else 'NOT met'} ({both} ms). The default run's MVS "
               f"(mvs=spa_checked) adds its photometric check: {round(both + check, 1)} ms in all. "
-              f"With the full-size fine stage: {res['inference'][FINE_ROW]['median_ms']} ms (issue 24's target "
+              f"With the full-size fine stage: {res['inference'][TRACED_FINE_ROW]['median_ms']} ms (issue 24's target "
               "for completion + MVS, fine stage included: 200 ms).", "",
               "| training step (batch 4, 3 sources) | median ms | steps/s |", "|---|---|---|"]
     for k, r in res["training_batch4"].items():

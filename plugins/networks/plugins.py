@@ -34,11 +34,18 @@ from smapkit_plugins.networks.completion import CompletionNet, CompletionNetConf
 from smapkit_plugins.networks.inputs import K_tensor, image_tensor, resize_sparse_depth, upsample_depth, working_size
 from smapkit_plugins.networks.mvs import MVSNet as MVSNetwork
 from smapkit_plugins.networks.mvs import MVSNetConfig
+from smapkit_plugins.networks.traced import TracedForInference
 from smapkit_plugins.mvs.planesweep import PlaneSweep, PlaneSweepConfig
 
 log = logging.getLogger(__name__)
 
 _REFINE = ("none", "sweep")
+
+
+def inference_copy(net: torch.nn.Module, jit: bool):
+    """What a plugin runs: ``net`` with its BatchNorms folded, traced when ``jit``."""
+    fast = folded_for_inference(net)
+    return TracedForInference(fast) if jit else fast
 
 
 def refining_sweep(sweep: PlaneSweepConfig, width: int, height: int, max_sources: int, device: str) -> PlaneSweep:
@@ -61,6 +68,9 @@ class SpaCompleterConfig:
     """Working columns; 0 keeps the camera's aspect ratio."""
     device: str = "auto"
     """auto (CUDA when available), cpu or cuda."""
+    jit: bool = True
+    """Run the network through frozen TorchScript traces (:mod:`.traced`), one per input shape
+    met twice; false runs it eagerly (same depth; the traces cost about a second at the start)."""
 
 
 class SpaCompleter(DepthCompleter):
@@ -75,7 +85,16 @@ class SpaCompleter(DepthCompleter):
         self.device = resolve_device(c.device)
         path = resolve_weights(c.weights, "spa.pt", "completer=spa")
         self.net = build_module(path, "completion", CompletionNet, CompletionNetConfig, "completer=spa").to(self.device)
-        self.fast = folded_for_inference(self.net)     # what runs; self.net is what adapts and saves
+        self.fast = inference_copy(self.net, c.jit)     # what runs; self.net is what adapts and saves
+
+    def prepare(self, camera: PinholeCamera) -> None:
+        """With ``jit``: trace the network at the camera's working size before the run."""
+        if isinstance(self.fast, TracedForInference):
+            h, w = working_size(camera, self.config.height, self.config.width)
+            example = torch.zeros(1, 1, h, w, device=self.device)
+            example[..., h // 2, w // 2] = 2.0
+            with torch.no_grad():
+                self.fast.prepare(torch.rand(1, 3, h, w, device=self.device), example)
 
     def complete(self, image: np.ndarray, sparse_depth: np.ndarray, camera: PinholeCamera) -> DepthPrior:
         h, w = working_size(camera, self.config.height, self.config.width)
@@ -100,6 +119,9 @@ class SimpleReconConfig:
     max_sources: int = 7
     """Use at most this many source keyframes of the window."""
     device: str = "auto"
+    jit: bool = True
+    """Run the network through frozen TorchScript traces (:mod:`.traced`), one per input shape
+    met twice; false runs it eagerly (same depth; the traces cost about a second at the start)."""
     refine: str = "none"
     """"none": the network's dense depth as it is. "sweep": a photometric check of it (beyond
     the paper): a plane sweep in a narrow band around the network's depth (``sweep``, windowed
@@ -144,7 +166,7 @@ class _NetworkMVS(MVSNet):
         self.net = build_module(path, "mvs", MVSNetwork, MVSNetConfig, f"mvs={self.name}").to(self.device)
         if getattr(c, "interval", 0.0) > 0:
             self.net.cfg.interval = float(c.interval)
-        self.fast = folded_for_inference(self.net)     # what runs; self.net is what adapts and saves
+        self.fast = inference_copy(self.net, c.jit)     # what runs; self.net is what adapts and saves
         if not 0.0 <= c.unconfirmed_confidence <= 1.0:
             raise SmapkitError(f"mvs={self.name}: unconfirmed_confidence={c.unconfirmed_confidence} must be in [0, 1]")
         if c.refine not in _REFINE:
@@ -158,6 +180,24 @@ class _NetworkMVS(MVSNet):
             return refining_sweep(c.sweep, w, h, c.max_sources, str(self.device))
         except ValueError as exc:
             raise SmapkitError(f"mvs={self.name}: {exc}") from None
+
+    def prepare(self, camera: PinholeCamera) -> None:
+        """With ``jit``: trace the network for windows of ``max_sources`` sources at the
+        camera's working size before the run (windows with fewer are traced when met twice)."""
+        if not isinstance(self.fast, TracedForInference):
+            return
+        h, w = working_size(camera, self.config.height, self.config.width)
+        v = 1 + self.config.max_sources
+        poses = torch.eye(4).repeat(1, v, 1, 1)
+        poses[0, :, 0, 3] = torch.linspace(0.0, 0.1 * (v - 1), v)
+        prior, features = self._example_prior(h, w)
+        with torch.no_grad():
+            self.fast.prepare(torch.rand(1, v, 3, h, w, device=self.device), K_tensor(camera, h, w)[None].to(self.device),
+                              poses.to(self.device), prior, features)
+
+    def _example_prior(self, h: int, w: int):
+        """What :meth:`_prior` hands the network, with these shapes (values do not matter)."""
+        return None, None
 
     def predict(self, window: KeyframeWindow, prior: DepthPrior | None = None) -> DepthPrediction:
         depth = self.network_depth(window, prior)
@@ -255,11 +295,20 @@ class SpaMVS(_NetworkMVS):
         pseudo = [self.pseudo_label(w, completer) for w in windows] if opts.w_pseudo > 0 else None
         result = adapt_networks(completer.net, self.net, windows, self.config.height, self.config.width,
                                 opts, self.device, pseudo)
-        completer.fast, self.fast = folded_for_inference(completer.net), folded_for_inference(self.net)
+        completer.fast = inference_copy(completer.net, completer.config.jit)
+        self.fast = inference_copy(self.net, self.config.jit)
         save_weights(out_path, {"completion": completer.net, "mvs": self.net},
                      {"adapted": {"options": dataclasses.asdict(opts), "windows": len(windows),
                                   "before": result["before"], "after": result["after"]}})
         return result
+
+    def _example_prior(self, h: int, w: int):
+        cfg = self.net.cfg
+        depth = torch.full((1, 1, h, w), 2.0, device=self.device)
+        if cfg.fuse == "none":
+            return depth, None
+        return depth, [torch.rand(1, c, h // 2 ** i, w // 2 ** i, device=self.device)
+                       for i, c in enumerate(cfg.prior_feature_channels)]
 
     def _prior(self, prior, ref, h, w):
         cfg = self.net.cfg

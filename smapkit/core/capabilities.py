@@ -12,7 +12,8 @@ The contract is docs/architecture.md ("Optional capabilities"). Two kinds:
   declaration (so a plugin that does not subclass its interface gets the same default).
 - Optional methods, as the runtime-checkable protocols below, which the core tests with
   ``isinstance``: :class:`StageTiming`, :class:`PluginStats`, :class:`FlushingTracker`
-  (trackers), :class:`SavableFuser`, :class:`ResettableFuser`, :class:`LiveMeshing` (fusers), :class:`AdaptableMVS` (MVS).
+  (trackers), :class:`SavableFuser`, :class:`ResettableFuser`, :class:`LiveMeshing` (fusers), :class:`AdaptableMVS` (MVS),
+  :class:`PreparingStage` (completers, MVS).
 """
 from __future__ import annotations
 
@@ -62,6 +63,16 @@ class RigCheckingTracker(Protocol):
     that line."""
 
     def rig_problem(self, rig) -> str | None: ...
+
+
+@runtime_checkable
+class PreparingStage(Protocol):
+    """A completer or MVS that does one-off work for the rig's camera before the first frame
+    (``completer=spa``, ``mvs=spa``: trace their networks at its working size). The runner
+    calls ``prepare(camera)`` once after building the stages, outside the timed run, and writes
+    the milliseconds it took to ``metrics.json``'s ``timing_ms["prepare"]``."""
+
+    def prepare(self, camera) -> None: ...
 
 
 @runtime_checkable

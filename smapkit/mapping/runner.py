@@ -8,13 +8,14 @@ written as each keyframe is fused, so an interrupted run keeps them) and ``metri
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from smapkit.core.capabilities import StageTiming, PluginStats, declared
+from smapkit.core.capabilities import PreparingStage, StageTiming, PluginStats, declared
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import Dataset, DepthCompleter, MVSNet, Tracker
 from smapkit.core.registry import GROUPS, Registry, resolve_target, default_registry
@@ -84,6 +85,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     stages = {g: instance for g, (_, instance) in built.items()}
     log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
     _check_prior_features(stages, names, registry)
+    prepare_ms = _prepare(stages)
 
     keyframes_dir = output_dir / "keyframes"
 
@@ -127,6 +129,8 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     finally:
         if stop is not None:
             stop.phase = "writing"
+    if prepare_ms:
+        result.timings_ms["prepare"] = prepare_ms
     ui.close(result)
     log.info("tracked %d frames, %d keyframes, %d mapped, %.1f s wall", result.frames,
              result.keyframes_total, len(result.mapped), result.wall_s)
@@ -175,6 +179,18 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     if crash is not None:
         raise crash
     return metrics
+
+
+def _prepare(stages: dict) -> float:
+    """The completer's and the MVS's one-off work for the rig's camera (``PreparingStage``),
+    before the timed run; the milliseconds it took (0 when neither prepares)."""
+    preparing = [stages[g] for g in ("completer", "mvs") if isinstance(stages[g], PreparingStage)]
+    if not preparing:
+        return 0.0
+    start = time.perf_counter()
+    for stage in preparing:
+        stage.prepare(stages["dataset"].rig.camera)
+    return (time.perf_counter() - start) * 1e3
 
 
 def _check_prior_features(stages: dict, names: dict[str, str], registry: Registry) -> None:
