@@ -54,6 +54,8 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
     "cover90v3": ["keyframes.skip_covered=0.9", "keyframes.coverage_min_views=3"],
     "cover80v3": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
     "cover80v4": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=4"],
+    # the networks without their frozen traces (the default traces them, jit=true; issue 26)
+    "eager": ["completer.jit=false", "mvs.jit=false"],
 }
 COLUMNS = ("keyframes", "mapped_keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
            "realtime_factor", "mvs_ms", "latency_p95_s")
