@@ -222,6 +222,8 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
                     "(every scale hypothesis, first keyframes' depth deferred)",
                     ["tracker=gtsam_vio", "tracker.init_absolute_if_unbracketed=false",
                      "tracker.init_scale_tolerance=0.001", "tracker.refine_early_depth=false"], network=True),
+            RowSpec("vio_eager", "default system as shipped, networks run eagerly (completer.jit=false mvs.jit=false)",
+                    ["tracker=gtsam_vio", "completer.jit=false", "mvs.jit=false"], network=True),
             RowSpec("vio_inprocess", "default system as shipped, tracker in the pipeline's process "
                     "(pipeline.tracker_process=false)", ["tracker=gtsam_vio", "pipeline.tracker_process=false"],
                     network=True),
