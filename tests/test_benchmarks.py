@@ -4,7 +4,7 @@ the structure the README promises and link pictures that exist; values are check
 inputs still bound them (fractions, the ATE of a tracked sequence, Sim3 for monocular rows).
 The mapping table's averaging, row choice and ``--rows`` merging are checked on their own.
 
-The default suite runs the quick runtime and ablation tables (``quick``, about 30 s); the quick
+The default suite runs the quick runtime and ablation tables (``quick``, about 40 s); the quick
 MVS and mapping tables (``quick_all``, ``tables.py all --quick``, about 3 min of runs whose
 paths the CLI and benchmark tests cover one by one) are marked slow."""
 from __future__ import annotations

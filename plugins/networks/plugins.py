@@ -69,8 +69,9 @@ class SpaCompleterConfig:
     device: str = "auto"
     """auto (CUDA when available), cpu or cuda."""
     jit: bool = True
-    """Run the network through frozen TorchScript traces (:mod:`.traced`), one per input shape
-    met twice; false runs it eagerly (same depth; the traces cost about a second at the start)."""
+    """Run the network through frozen TorchScript traces (:mod:`.traced`): one for the camera
+    traced before the first frame (``prepare``), others for input shapes met twice; false runs
+    it eagerly (same depth)."""
 
 
 class SpaCompleter(DepthCompleter):
@@ -120,8 +121,9 @@ class SimpleReconConfig:
     """Use at most this many source keyframes of the window."""
     device: str = "auto"
     jit: bool = True
-    """Run the network through frozen TorchScript traces (:mod:`.traced`), one per input shape
-    met twice; false runs it eagerly (same depth; the traces cost about a second at the start)."""
+    """Run the network through frozen TorchScript traces (:mod:`.traced`): one for the camera
+    traced before the first frame (``prepare``), others for input shapes met twice; false runs
+    it eagerly (same depth)."""
     refine: str = "none"
     """"none": the network's dense depth as it is. "sweep": a photometric check of it (beyond
     the paper): a plane sweep in a narrow band around the network's depth (``sweep``, windowed

@@ -2,9 +2,9 @@
 
 :class:`TracedForInference` wraps an inference copy of a network (``folded_for_inference``)
 and, from the second call with the same input signature (every input's shape and dtype, and
-which are None), runs a ``torch.jit.trace`` of it frozen with ``torch.jit.freeze``. The frozen
-graph fuses convolutions with their activations and skips Python between the operators; on
-2 CPU cores SPA-MVSNet runs 12-20 % faster (``benchmarks/networks.py``). A signature seen only
+which are None), runs a ``torch.jit.trace`` of it frozen with ``torch.jit.freeze`` (no Python
+between the operators, weights as constants); alone on one thread SPA-MVSNet takes 12-15 % less
+time (``benchmarks/networks.py``). A signature seen only
 once (the windows with fewer sources while a run starts) runs eagerly, so no trace is spent
 on it. The plugins trace the signature they expect before the run (``prepare``, the runner's
 ``PreparingStage`` call, reported as ``metrics.json``'s ``timing_ms["prepare"]``).
@@ -131,7 +131,6 @@ class TracedForInference:
         self._seen: dict[tuple, int] = {}
         self._traces: dict[tuple, tuple] = {}       # signature -> (frozen trace, output layout)
         self._lock = threading.Lock()
-        self.trace_seconds = 0.0                    # spent tracing and freezing, all signatures
         self.eager_calls = 0                        # calls that ran the module itself
 
     @property
@@ -156,8 +155,9 @@ class TracedForInference:
                     self._seen[key] = self._seen.get(key, 0) + 1
                     if self._seen[key] >= 2 and len(self._traces) < self.max_traces:
                         entry = self._traces[key] = self._trace(args)
+                    else:
+                        self.eager_calls += 1
         if entry is None:
-            self.eager_calls += 1
             return self.module(*args)
         trace, output_layout = entry
         tensors, _ = _flatten(args)
@@ -173,7 +173,5 @@ class TracedForInference:
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
             trace = torch.jit.freeze(torch.jit.trace(flat, tuple(tensors), check_trace=False).eval())
-        self.trace_seconds += time.perf_counter() - start
-        log.debug("traced %s for inputs %s in %.2f s", type(self.module).__name__, _signature(args),
-                  time.perf_counter() - start)
+        log.debug("traced %s in %.2f s", type(self.module).__name__, time.perf_counter() - start)
         return trace, flat.output_layout

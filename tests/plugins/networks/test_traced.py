@@ -48,7 +48,7 @@ def test_a_trace_gives_the_networks_depth_on_scenes_of_other_scales(batch):
             assert abs(float(eager.depth_b1hw.median() / prior.depth_b1hw.median()) - 1) < 0.5
 
 
-def test_each_input_shape_gets_its_own_trace_up_to_the_limit(batch):
+def test_past_the_limit_a_new_input_shape_runs_eagerly(batch):
     torch.manual_seed(0)
     mvs = folded_for_inference(MVSNet(small_mvs()))
     traced = TracedForInference(mvs, max_traces=1)
