@@ -333,8 +333,7 @@ class PlaneSweep(MVSNet):
             fine_depth = lambda frac_hw: self._depth(fine_lo + 2 * step * frac_hw)  # noqa: E731
             fine_cost = self._costs(pairs, fine_depth, torch.linspace(0, 1, c.refine_planes,
                                                                       device=self.device)[:, None, None], n_src)
-            fine_i = fine_cost.argmin(dim=0)
-            fine_c1_hw = fine_cost.gather(0, fine_i[None])[0]
+            fine_c1_hw, fine_i = fine_cost.min(dim=0)   # not argmin: 6x slower over dim 0 on CPU
             depth_hw = self._parabola(fine_cost, fine_i, fine_depth, c.refine_planes)
             c1_hw = torch.minimum(c1_hw, fine_c1_hw)
 

@@ -32,6 +32,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from smapkit.core.geometry import backproject_torch
+from smapkit_plugins.networks.blocks import unit_channels
 
 METADATA_CHANNELS = {"full": 9, "dot": 1}
 ZNCC_EPS = 1e-5   # variance floor (intensities in [0, 1]): flat patches correlate to about 0
@@ -158,8 +159,8 @@ class CostVolume(nn.Module):
             raise ValueError("cost volume: zncc needs the views' gray images")
         b, s = src_feats_bschw.shape[:2]
         d, h, w = hyp_bdhw.shape[1:]
-        ref_unit = F.normalize(ref_feat_bchw, dim=1)
-        src_unit = F.normalize(src_feats_bschw.flatten(0, 1), dim=1).view_as(src_feats_bschw)
+        ref_unit = unit_channels(ref_feat_bchw)
+        src_unit = unit_channels(src_feats_bschw.flatten(0, 1)).view_as(src_feats_bschw)
         ref_T_src = torch.linalg.inv(src_T_ref_bs44)
         full = self.metadata == "full"
         zeros = hyp_bdhw.new_zeros(b, d, h, w)

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 
 from smapkit.core.geometry import backproject_torch, project_torch
-from smapkit_plugins.networks.blocks import gray
+from smapkit_plugins.networks.blocks import gray, unit_channels
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -42,7 +42,7 @@ def normals_from_depth(depth_b1hw: torch.Tensor, invK_b44: torch.Tensor) -> torc
     pts = backproject_torch(depth_b1hw, invK_b44)[:, :3].view(b, 3, h, w)
     du = F.pad(pts[..., :, 1:] - pts[..., :, :-1], (0, 1, 0, 0), mode="replicate")
     dv = F.pad(pts[..., 1:, :] - pts[..., :-1, :], (0, 0, 0, 1), mode="replicate")
-    return F.normalize(torch.cross(du, dv, dim=1), dim=1)
+    return unit_channels(torch.cross(du, dv, dim=1))
 
 
 def _log_grad(x_b1hw: torch.Tensor):

@@ -1,8 +1,8 @@
-"""Shared network blocks: BatchNorm folding for inference."""
+"""Shared network blocks: BatchNorm folding for inference, unit channel vectors."""
 import torch
 import torch.nn as nn
 
-from smapkit_plugins.networks.blocks import folded_for_inference
+from smapkit_plugins.networks.blocks import folded_for_inference, unit_channels
 from smapkit_plugins.networks.completion import CompletionNet
 from smapkit_plugins.networks.mvs import MVSNet, MVSNetConfig
 
@@ -45,3 +45,13 @@ def test_folding_keeps_the_outputs_and_leaves_the_original_alone():
         assert torch.allclose(a, b, rtol=1e-4, atol=1e-5), float((a - b).abs().max())
     assert not any(isinstance(m, nn.BatchNorm2d) for net in (fast_c, fast_m) for m in net.modules())
     assert set(mvs.state_dict()) == keys and any(isinstance(m, nn.BatchNorm2d) for m in mvs.modules())
+
+
+def test_unit_channels_is_normalize_over_channels():
+    x = torch.randn(3, 8, 5, 7)
+    x[0, :, 1, 2] = 0.0                      # a zero vector stays zero, as F.normalize leaves it
+    got = unit_channels(x)
+    assert torch.allclose(got, torch.nn.functional.normalize(x, dim=1), atol=1e-6)
+    assert torch.equal(got[0, :, 1, 2], torch.zeros(8))
+    norms = got.square().sum(1)
+    assert torch.allclose(norms[norms > 0], torch.ones_like(norms[norms > 0]), atol=1e-5)
