@@ -88,6 +88,7 @@ ROWS = {   # name -> overrides of the shipped default
     "full_search_deferred": [*FULL_SEARCH, "tracker.refine_early_depth=false"],
     # no up-to-scale poses before the visual-inertial start (the default before the visual start)
     "no_visual_start": ["tracker.visual_start=false"],
+    "mapkd08": ["tracker.map_keyframe_distance=0.08"],      # denser map keyframes (the choice is among tracker keyframes)
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",
