@@ -3,8 +3,9 @@
 :class:`TracedForInference` wraps an inference copy of a network (``folded_for_inference``)
 and, from the second call with the same input signature (every input's shape and dtype, and
 which are None), runs a ``torch.jit.trace`` of it frozen with ``torch.jit.freeze`` (no Python
-between the operators, weights as constants); alone on one thread SPA-MVSNet takes 12-15 % less
-time (``benchmarks/networks.py``). A signature seen only
+between the operators, weights as constants); alone on one thread, interleaved with the eager
+network, SPA-MVSNet took 12-15 % less time (``benchmarks/networks.py``: completion + SPA 174
+against 231 ms on 2 threads). A signature seen only
 once (the windows with fewer sources while a run starts) runs eagerly, so no trace is spent
 on it. The plugins trace the signature they expect before the run (``prepare``, the runner's
 ``PreparingStage`` call, reported as ``metrics.json``'s ``timing_ms["prepare"]``).
