@@ -47,6 +47,29 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
                "mvs.unconfirmed_confidence=0.03"],
     # the check on the network with the full-size fine stage (issue 24, lever 1; weights/README.md)
     "fine": ["mvs.weights=spa_fine_full.pt"],
+    # both: the fine stage's depth fills the check's holes (issue 24, lever 5)
+    "fine_fill10": ["mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf", "fuser.confidence_weight=true",
+                    "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.1"],
+    "fine_fill03": ["mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf", "fuser.confidence_weight=true",
+                    "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.03"],
+    "fine_fill01": ["mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf", "fuser.confidence_weight=true",
+                    "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.01"],
+    # the TSDF's truncation distance (0.06 since knobs_trunc.md; 0.15, the paper's, before) and weight cap (64)
+    "trunc15": ["fuser.sdf_trunc=0.15"],
+    "trunc04": ["fuser.sdf_trunc=0.04"],
+    "trunc05": ["fuser.sdf_trunc=0.05"],
+    "trunc06": ["fuser.sdf_trunc=0.06"],
+    "trunc08": ["fuser.sdf_trunc=0.08"],
+    "trunc10": ["fuser.sdf_trunc=0.1"],
+    "trunc20": ["fuser.sdf_trunc=0.2"],
+    "weight16": ["fuser.max_weight=16.0"],
+    "trunc06_torch": ["fuser.sdf_trunc=0.06", "fuser=torch_tsdf", "fuser.confidence_weight=true"],
+    "trunc06_fill10": ["fuser.sdf_trunc=0.06", "fuser=torch_tsdf", "fuser.confidence_weight=true",
+                       "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.1"],
+    "trunc06_fine_fill10": ["fuser.sdf_trunc=0.06", "mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf",
+                            "fuser.confidence_weight=true", "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.1"],
+    "trunc06_fine_fill03": ["fuser.sdf_trunc=0.06", "mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf",
+                            "fuser.confidence_weight=true", "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.03"],
     # no depth for keyframes whose view the last 8 keyframes with depth cover (issue 26)
     "cover95": ["keyframes.skip_covered=0.95"],
     "cover90": ["keyframes.skip_covered=0.9"],
@@ -57,7 +80,7 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
     # the networks without their frozen traces (the default traces them, jit=true; issue 26)
     "eager": ["completer.jit=false", "mvs.jit=false"],
 }
-COLUMNS = ("keyframes", "mapped_keyframes", "mesh_fscore", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
+COLUMNS = ("keyframes", "mapped_keyframes", "mesh_fscore", "mesh_precision", "mesh_recall", "mesh_accuracy_m", "mesh_completeness_m", "depth_abs_rel",
            "realtime_factor", "mvs_ms", "latency_p95_s")
 
 
@@ -68,8 +91,10 @@ def markdown(meta: dict, runs: dict, settings: dict, note: str = "") -> str:
             table.append([name, " ".join(settings[name]) or "(default)", seed, *[r.get(c) for c in COLUMNS]])
         fs = [r["mesh_fscore"] for r in by_seed.values() if r.get("mesh_fscore") is not None]
         rtf = [r["realtime_factor"] for r in by_seed.values() if r.get("realtime_factor") is not None]
-        table.append([f"**{name}**", "mean over seeds", "", "", "", round(statistics.mean(fs), 4) if fs else None,
-                      "", "", "", round(statistics.mean(rtf), 3) if rtf else None, "", ""])
+        row = [f"**{name}**", "mean over seeds", "", *[""] * len(COLUMNS)]
+        row[3 + COLUMNS.index("mesh_fscore")] = round(statistics.mean(fs), 4) if fs else None
+        row[3 + COLUMNS.index("realtime_factor")] = round(statistics.mean(rtf), 3) if rtf else None
+        table.append(row)
     return report_markdown("Speed knobs of the default run (ground-truth poses) and their mesh quality", meta,
                            f"Each run: `python -m smapkit {' '.join(BASE)} dataset.scene_seed=S "
                            "dataset.trajectory_seed=S OVERRIDES`; rows in turn per seed.",

@@ -68,6 +68,8 @@ def run_once(overrides: list[str], run_dir: Path, timeout_s: float) -> dict:
             "latency_p50_s": (m.get("latency") or {}).get("p50_s"),
             "latency_p95_s": (m.get("latency") or {}).get("p95_s"),
             "mesh_fscore": (m.get("mesh") or {}).get("fscore"),
+            "mesh_precision": (m.get("mesh") or {}).get("precision"),
+            "mesh_recall": (m.get("mesh") or {}).get("recall"),
             "mesh_accuracy_m": (m.get("mesh") or {}).get("accuracy_m"),
             "mesh_completeness_m": (m.get("mesh") or {}).get("completeness_m"),
             "depth_abs_rel": (m.get("depth") or {}).get("abs_rel"), "keyframes": m["keyframes"],

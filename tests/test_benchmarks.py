@@ -387,6 +387,15 @@ def test_learning_budget_extrapolates_the_gain_per_doubling(monkeypatch):
     assert lb.fmt_hours(None).startswith("never") and lb.fmt_hours(None, points=1).startswith("too few")
 
 
+def test_learning_budget_compares_curves_at_one_budget(monkeypatch):
+    """A curve's AbsDiff some CPU-hours after its first validation is interpolated between the
+    validations around it; a curve that stops before that budget has none."""
+    lb = _module(monkeypatch, "learning_budget")
+    rows = [{"cpu_hours": 5.0, "abs_diff": 0.20}, {"cpu_hours": 6.0, "abs_diff": 0.16}, {"cpu_hours": 7.0, "abs_diff": 0.18}]
+    assert abs(lb.at_budget(rows, 0.5) - 0.18) < 1e-9 and abs(lb.at_budget(rows, 1.5) - 0.17) < 1e-9
+    assert lb.at_budget(rows, 0.0) == 0.20 and lb.at_budget(rows, 2.5) is None
+
+
 def test_learning_budget_target_is_the_hardest_seed(monkeypatch):
     """The target ratio is plane sweep over the network on the synthetic seed where it is smallest."""
     lb = _module(monkeypatch, "learning_budget")
@@ -400,3 +409,5 @@ def test_learning_budget_target_is_the_hardest_seed(monkeypatch):
         row(lb.SWEEP_ROW, "hololens", 0.2), row(lb.NETWORK_ROW, "hololens", 0.8)]}}}
     ratio, ratios = lb.target_ratio(table)
     assert ratio == 0.5 and set(ratios) == {"synthetic seed 1", "synthetic seed 2"}
+    with pytest.raises(SystemExit, match="spa_fine"):
+        lb.target_ratio(table, lb.NETWORK_ROWS["spa_fine"])     # a network row the table lacks

@@ -32,8 +32,10 @@ class TSDFOptions:
     """Voxel edge in metres (the paper uses 0.01; 0.02 keeps a 2-core CPU near real time)."""
     block_resolution: int = 8
     """Voxels per block edge (paper: 8)."""
-    sdf_trunc: float = 0.15
-    """Truncation distance of the signed distance, metres (paper: 0.15)."""
+    sdf_trunc: float = 0.06
+    """Truncation distance of the signed distance, metres: 3 voxels (SimpleRecon's; the paper's
+    0.15 is in the ``*_paper`` presets). Chosen on the validation rooms 500 / 501: mean mesh F
+    0.845 against 0.806 with 0.15 (benchmarks/results/knobs_trunc.md)."""
     depth_min: float = 0.1
     """Depth below this (metres) is not fused."""
     depth_max: float = 5.0

@@ -16,8 +16,11 @@ weight 64, blocks of 8^3):
   weights, so the confidence cannot weight them). ``save``/``load`` keep the grid in ``map.npz``.
   A depth map so sparse that no valid pixel falls on Open3D's block-allocation grid (every
   4th pixel) is skipped as ``frames_too_sparse`` (Open3D would abort on it).
-- ``sdf_trunc = 0.15`` m, the paper's truncation in metres (7.5 voxels at 0.02 m). A wide
-  band averages the centimetre-level noise of network depth; it fattens thin structures.
+- ``sdf_trunc = 0.06`` m (3 voxels, as SimpleRecon fuses), not the paper's 0.15 m (7.5 voxels
+  at 0.02 m): the wide band averaged more of the depth's noise but fattened thin structures
+  and smeared surfaces across corners; on the validation rooms the narrow one raised mesh
+  precision and recall both (mean F 0.845 against 0.806, ``benchmarks/results/knobs_trunc.md``).
+  ``fuser=open3d_paper`` keeps 0.15.
 - ``max_weight = 64``: after each integration the weights of the touched blocks are clamped,
   so the TSDF becomes a running average that still follows a refined pose.
 - ``block_count`` is only the initial hash-map capacity (it grows by itself); Open3D
