@@ -47,14 +47,15 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
                "mvs.unconfirmed_confidence=0.03"],
     # the check on the network with the full-size fine stage (issue 24, lever 1; weights/README.md)
     "fine": ["mvs.weights=spa_fine_full.pt"],
-    # both: the fine stage's depth fills the check's holes (issue 24, lever 5)
-    "fine_fill10": ["mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf", "fuser.confidence_weight=true",
-                    "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.1"],
-    "fine_fill03": ["mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf", "fuser.confidence_weight=true",
-                    "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.03"],
-    "fine_fill01": ["mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf", "fuser.confidence_weight=true",
-                    "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.01"],
-    # the TSDF's truncation distance (0.06 since knobs_trunc.md; 0.15, the paper's, before) and weight cap (64)
+    # both: the fine stage's depth fills the check's holes (issue 24, lever 5), at the paper's truncation
+    "fine_fill10": ["fuser.sdf_trunc=0.15", "mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf",
+                    "fuser.confidence_weight=true", "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.1"],
+    "fine_fill03": ["fuser.sdf_trunc=0.15", "mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf",
+                    "fuser.confidence_weight=true", "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.03"],
+    "fine_fill01": ["fuser.sdf_trunc=0.15", "mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf",
+                    "fuser.confidence_weight=true", "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.01"],
+    # the TSDF's truncation distance (0.08 since knobs_trunc.md / vio_mapping_trunc.md; 0.15, the paper's,
+    # before: rows measured before 2026-12-24 ran with it) and weight cap (64)
     "trunc15": ["fuser.sdf_trunc=0.15"],
     "trunc04": ["fuser.sdf_trunc=0.04"],
     "trunc05": ["fuser.sdf_trunc=0.05"],
@@ -62,7 +63,7 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
     "trunc08": ["fuser.sdf_trunc=0.08"],
     "trunc10": ["fuser.sdf_trunc=0.1"],
     "trunc20": ["fuser.sdf_trunc=0.2"],
-    "weight16": ["fuser.max_weight=16.0"],
+    "weight16": ["fuser.sdf_trunc=0.15", "fuser.max_weight=16.0"],
     "trunc06_torch": ["fuser.sdf_trunc=0.06", "fuser=torch_tsdf", "fuser.confidence_weight=true"],
     "trunc06_fill10": ["fuser.sdf_trunc=0.06", "fuser=torch_tsdf", "fuser.confidence_weight=true",
                        "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.1"],

@@ -89,17 +89,20 @@ ROWS = {   # name -> overrides of the shipped default
     # no up-to-scale poses before the visual-inertial start (the default before the visual start)
     "no_visual_start": ["tracker.visual_start=false"],
     "mapkd08": ["tracker.map_keyframe_distance=0.08"],      # denser map keyframes (the choice is among tracker keyframes)
-    # the TSDF's truncation distance as before (0.15 m, the paper's; benchmarks/results/knobs_trunc.md)
-    "trunc15": ["fuser.sdf_trunc=0.15"],
-    "trunc08": ["fuser.sdf_trunc=0.08"],
+    # the TSDF's truncation distance (default 0.08 m; 0.15 m, the paper's, before: benchmarks/results/vio_mapping_trunc.md)
+    "trunc06": ["fuser.sdf_trunc=0.06"],
     "trunc10": ["fuser.sdf_trunc=0.1"],
+    "trunc15": ["fuser.sdf_trunc=0.15"],
+    "spa_trunc06": ["+mvs=spa", "fuser.sdf_trunc=0.06"],
     "spa_trunc15": ["+mvs=spa", "fuser.sdf_trunc=0.15"],
-    # every pixel fused: the fine stage's depth fills the check's holes at confidence 0.03 (issue 24, lever 5)
-    "fill": ["mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf", "fuser.confidence_weight=true",
+    # every pixel fused (issue 24, lever 5), measured at the truncation 0.06: the fine stage's depth fills the
+    # check's holes at confidence 0.03, weighted by torch_tsdf; the same with the coarse network's depth; open3d
+    # (no weights) fusing the coarse network's depth at full weight
+    "fill": ["fuser.sdf_trunc=0.06", "mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf", "fuser.confidence_weight=true",
              "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.03"],
-    "fill_coarse": ["fuser=torch_tsdf", "fuser.confidence_weight=true",     # the same with the coarse network's depth
+    "fill_coarse": ["fuser.sdf_trunc=0.06", "fuser=torch_tsdf", "fuser.confidence_weight=true",
                     "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.1"],
-    "fill_o3d": ["mvs.refine_keep=true"],          # the coarse network's depth filling at full weight (open3d has none)
+    "fill_o3d": ["fuser.sdf_trunc=0.06", "mvs.refine_keep=true"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",

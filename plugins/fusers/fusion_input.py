@@ -32,10 +32,12 @@ class TSDFOptions:
     """Voxel edge in metres (the paper uses 0.01; 0.02 keeps a 2-core CPU near real time)."""
     block_resolution: int = 8
     """Voxels per block edge (paper: 8)."""
-    sdf_trunc: float = 0.06
-    """Truncation distance of the signed distance, metres: 3 voxels (SimpleRecon's; the paper's
-    0.15 is in the ``*_paper`` presets). Chosen on the validation rooms 500 / 501: mean mesh F
-    0.845 against 0.806 with 0.15 (benchmarks/results/knobs_trunc.md)."""
+    sdf_trunc: float = 0.08
+    """Truncation distance of the signed distance, metres: 4 voxels (the paper's 0.15 is in the
+    ``*_paper`` presets). On the VIO's tuning sequences 0.06 / 0.08 / 0.15 map at mean mesh F
+    0.777 / 0.776 / 0.755 (benchmarks/results/vio_mapping_trunc.md), on the validation rooms
+    with exact poses at 0.845 / 0.837 / 0.806 (knobs_trunc.md); of the two that tie with the VIO
+    the wider keeps more margin for pose and depth error, which real recordings have more of."""
     depth_min: float = 0.1
     """Depth below this (metres) is not fused."""
     depth_max: float = 5.0

@@ -16,11 +16,12 @@ weight 64, blocks of 8^3):
   weights, so the confidence cannot weight them). ``save``/``load`` keep the grid in ``map.npz``.
   A depth map so sparse that no valid pixel falls on Open3D's block-allocation grid (every
   4th pixel) is skipped as ``frames_too_sparse`` (Open3D would abort on it).
-- ``sdf_trunc = 0.06`` m (3 voxels, as SimpleRecon fuses), not the paper's 0.15 m (7.5 voxels
-  at 0.02 m): the wide band averaged more of the depth's noise but fattened thin structures
-  and smeared surfaces across corners; on the validation rooms the narrow one raised mesh
-  precision and recall both (mean F 0.845 against 0.806, ``benchmarks/results/knobs_trunc.md``).
-  ``fuser=open3d_paper`` keeps 0.15.
+- ``sdf_trunc = 0.08`` m (4 voxels), not the paper's 0.15 m (7.5 voxels at 0.02 m): the wide
+  band averages more of the poses' and the depth's error but fattens thin structures and
+  smears surfaces across corners; a narrower one raised mesh precision on the synthetic rooms
+  (``benchmarks/results/knobs_trunc.md``, ``vio_mapping_trunc.md``). Too narrow loses where the
+  poses are off: 0.06 tied 0.08 with the VIO and lost more on real frames
+  (``tables_mvs.md``). ``fuser=open3d_paper`` keeps 0.15.
 - ``max_weight = 64``: after each integration the weights of the touched blocks are clamped,
   so the TSDF becomes a running average that still follows a refined pose.
 - ``block_count`` is only the initial hash-map capacity (it grows by itself); Open3D
