@@ -167,3 +167,13 @@ def track(items, desc: str, unit: str = "run", total: int | None = None):
 
     show_progress()
     return progress_track(items, total, desc, unit)
+
+
+#: the confidence-weighted fuser (``fuser=torch_tsdf`` weighting pixels by the MVS confidence)
+CONFIDENCE_WEIGHTED = ["fuser=torch_tsdf", "fuser.confidence_weight=true"]
+
+
+def every_pixel_fused(confidence: float) -> list[str]:
+    """Overrides that fuse every pixel (issue 24, lever 5): the check's unconfirmed pixels keep the
+    network's depth at ``confidence``, which the confidence-weighted fuser uses as weight."""
+    return [*CONFIDENCE_WEIGHTED, "mvs.refine_keep=true", f"mvs.unconfirmed_confidence={confidence}"]

@@ -23,18 +23,11 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from bench_common import (RESULTS, add_report_options, markdown_table, report_markdown, report_meta,
-                          rewrite_report, track, write_results)
+from bench_common import (CONFIDENCE_WEIGHTED, RESULTS, add_report_options, every_pixel_fused, markdown_table,
+                          report_markdown, report_meta, rewrite_report, track, write_results)
 from threads import BASE, run_once
 
-CONFIDENCE_WEIGHTED = ["fuser=torch_tsdf", "fuser.confidence_weight=true"]
 FINE = "mvs.weights=spa_fine_full.pt"
-
-
-def fill(confidence: float) -> list[str]:
-    """Every pixel fused: the check's unconfirmed pixels keep the network's depth at ``confidence``,
-    which the confidence-weighted fuser uses as weight."""
-    return [*CONFIDENCE_WEIGHTED, "mvs.refine_keep=true", f"mvs.unconfirmed_confidence={confidence}"]
 
 
 ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
@@ -49,24 +42,24 @@ ROWS = {   # name -> overrides of the default run with ground-truth poses (BASE)
     "planes8_fine5": ["mvs.sweep.num_planes=8", "mvs.sweep.refine_planes=5"],   # coarse to fine: 13 planes
     "planes13": ["mvs.sweep.num_planes=13"],                # the cost of planes8_fine5 in uniform planes
     "torch_tsdf": ["fuser=torch_tsdf"],                     # the peer of the rows below
-    "torch_conf": CONFIDENCE_WEIGHTED,
+    "torch_conf": [*CONFIDENCE_WEIGHTED],
     # every pixel fused: the network's unconfirmed depth at a low confidence fills the holes
-    "fill10": fill(0.1),
-    "fill03": fill(0.03),
+    "fill10": every_pixel_fused(0.1),
+    "fill03": every_pixel_fused(0.03),
     # the check on the network with the full-size fine stage (issue 24, lever 1; weights/README.md)
     "fine": [FINE],
     # both: the fine stage's depth fills the check's holes (issue 24, lever 5), at the paper's truncation
-    "fine_fill10": ["fuser.sdf_trunc=0.15", FINE, *fill(0.1)],
-    "fine_fill03": ["fuser.sdf_trunc=0.15", FINE, *fill(0.03)],
-    "fine_fill01": ["fuser.sdf_trunc=0.15", FINE, *fill(0.01)],
+    "fine_fill10": ["fuser.sdf_trunc=0.15", FINE, *every_pixel_fused(0.1)],
+    "fine_fill03": ["fuser.sdf_trunc=0.15", FINE, *every_pixel_fused(0.03)],
+    "fine_fill01": ["fuser.sdf_trunc=0.15", FINE, *every_pixel_fused(0.01)],
     # the TSDF's truncation distance (0.08 since knobs_trunc.md / vio_mapping_trunc.md; 0.15, the paper's,
     # before: rows measured before 2026-12-24 ran with it) and weight cap (64)
     **{f"trunc{round(100 * t):02d}": [f"fuser.sdf_trunc={t}"] for t in (0.15, 0.04, 0.05, 0.06, 0.08, 0.1, 0.2)},
     "weight16": ["fuser.sdf_trunc=0.15", "fuser.max_weight=16.0"],
     "trunc06_torch": ["fuser.sdf_trunc=0.06", *CONFIDENCE_WEIGHTED],
-    "trunc06_fill10": ["fuser.sdf_trunc=0.06", *fill(0.1)],
-    "trunc06_fine_fill10": ["fuser.sdf_trunc=0.06", FINE, *fill(0.1)],
-    "trunc06_fine_fill03": ["fuser.sdf_trunc=0.06", FINE, *fill(0.03)],
+    "trunc06_fill10": ["fuser.sdf_trunc=0.06", *every_pixel_fused(0.1)],
+    "trunc06_fine_fill10": ["fuser.sdf_trunc=0.06", FINE, *every_pixel_fused(0.1)],
+    "trunc06_fine_fill03": ["fuser.sdf_trunc=0.06", FINE, *every_pixel_fused(0.03)],
     # no depth for keyframes whose view the last 8 keyframes with depth cover (issue 26)
     "cover95": ["keyframes.skip_covered=0.95"],
     "cover90": ["keyframes.skip_covered=0.9"],

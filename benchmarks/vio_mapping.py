@@ -26,8 +26,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench_common import (RESULTS, add_report_options, markdown_table, report_markdown, report_meta,
-                          rewrite_report, track, write_results)
+from bench_common import (RESULTS, add_report_options, every_pixel_fused, markdown_table, report_markdown,
+                          report_meta, rewrite_report, track, write_results)
 
 # a start that needs neither 4 s nor much parallax (slow handheld motion): a 1.5 s / 6 keyframe window at half
 # the parallax, started at once when the scale is flat, refinements held to 7 s of history and free to change
@@ -98,10 +98,8 @@ ROWS = {   # name -> overrides of the shipped default
     # every pixel fused (issue 24, lever 5), measured at the truncation 0.06: the fine stage's depth fills the
     # check's holes at confidence 0.03, weighted by torch_tsdf; the same with the coarse network's depth; open3d
     # (no weights) fusing the coarse network's depth at full weight
-    "fill": ["fuser.sdf_trunc=0.06", "mvs.weights=spa_fine_full.pt", "fuser=torch_tsdf", "fuser.confidence_weight=true",
-             "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.03"],
-    "fill_coarse": ["fuser.sdf_trunc=0.06", "fuser=torch_tsdf", "fuser.confidence_weight=true",
-                    "mvs.refine_keep=true", "mvs.unconfirmed_confidence=0.1"],
+    "fill": ["fuser.sdf_trunc=0.06", "mvs.weights=spa_fine_full.pt", *every_pixel_fused(0.03)],
+    "fill_coarse": ["fuser.sdf_trunc=0.06", *every_pixel_fused(0.1)],
     "fill_o3d": ["fuser.sdf_trunc=0.06", "mvs.refine_keep=true"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}

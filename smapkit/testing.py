@@ -41,6 +41,8 @@ prior of an installed completer declaring ``provides_decoder_features`` (``compl
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import functools
 import tempfile
 from pathlib import Path
@@ -87,9 +89,10 @@ class SmallSequenceReplay:
         return iter(self.frames)
 
 
-def build(group: str, name: str):
+def build(group: str, name: str, **settings):
+    """The registered plugin ``group``/``name`` with its default config, ``settings`` replaced."""
     spec = default_registry().get(group, name)
-    return default_registry().build(group, name, spec.config())
+    return default_registry().build(group, name, replace(spec.config(), **settings))
 
 
 def tracked_map(num_frames: int = 60) -> tuple[KeyframeMap, list[int]]:

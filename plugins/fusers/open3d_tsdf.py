@@ -20,8 +20,8 @@ weight 64, blocks of 8^3):
   band averages more of the poses' and the depth's error but fattens thin structures and
   smears surfaces across corners; a narrower one raised mesh precision on the synthetic rooms
   (``benchmarks/results/knobs_trunc.md``, ``vio_mapping_trunc.md``). Too narrow loses where the
-  poses are off: 0.06 tied 0.08 with the VIO and lost more on real frames
-  (``tables_mvs.md``). ``fuser=open3d_paper`` keeps 0.15.
+  poses are off: 0.06 tied 0.08 with the VIO and lost more on the real HoloLens frames
+  (``knobs_trunc.md``). ``fuser=open3d_paper`` keeps 0.15.
 - ``max_weight = 64``: after each integration the weights of the touched blocks are clamped,
   so the TSDF becomes a running average that still follows a refined pose.
 - ``block_count`` is only the initial hash-map capacity (it grows by itself); Open3D

@@ -2,13 +2,10 @@
 map fused again with scaled depth, and the pipeline's ``refusion`` option end to end."""
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 from smapkit.core.geometry import make_pose, so3_exp
-from smapkit.core.registry import default_registry
 from smapkit.core.types import DepthPrediction, Keyframe, Observations, PinholeCamera
 from smapkit.mapping.pipeline import Pipeline
 from smapkit.mapping.final_poses import RefusionSettings, pose_change, refuse_at_final_poses, window_scale
@@ -86,9 +83,7 @@ def test_the_pipeline_fuses_again_what_moved_after_fusion():
     def run(refusion):
         # the paper's wide band, so that the small replay's sparse plane-sweep depth leaves a surface
         # to compare whatever the default truncation is
-        spec = default_registry().get("fuser", "open3d")
-        fusers[refusion is None] = fuser = default_registry().build("fuser", "open3d",
-                                                                     replace(spec.config(), sdf_trunc=0.15))
+        fusers[refusion is None] = fuser = build("fuser", "open3d", sdf_trunc=0.15)
         return Pipeline(SmallSequenceReplay(40), tracker, build("keyframes", "penalty"), build("completer", "interp"),
                         build("mvs", "planesweep"), fuser, parallel=False, refusion=refusion).run()
 
