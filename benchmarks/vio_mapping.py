@@ -95,6 +95,10 @@ ROWS = {   # name -> overrides of the shipped default
     "trunc15": ["fuser.sdf_trunc=0.15"],
     "spa_trunc06": ["+mvs=spa", "fuser.sdf_trunc=0.06"],
     "spa_trunc15": ["+mvs=spa", "fuser.sdf_trunc=0.15"],
+    # the user's +mvs=spa (issue 25: mesh F 0.6): fusion limited to 3 m, denser map keyframes, the fine stage
+    "spa_dmax3": ["+mvs=spa", "fuser.depth_max=3.0"],
+    "spa_mapkd07": ["+mvs=spa", "tracker.map_keyframe_distance=0.07"],
+    "spa_fine": ["+mvs=spa_fine"],
     # every pixel fused (issue 24, lever 5), measured at the truncation 0.06: the fine stage's depth fills the
     # check's holes at confidence 0.03, weighted by torch_tsdf; the same with the coarse network's depth; open3d
     # (no weights) fusing the coarse network's depth at full weight

@@ -27,9 +27,10 @@ ROWS = {
     # the default since the fourteenth session (results/vio_tuning.md)
     "klt15": ["frontend.klt_window=15"],
     "refill70": ["frontend.refill_ratio=0.7"],                             # fewer detections
+    "vs_ray12": ["visual_start_min_ray_angle_deg=1.2"],                   # the visual start before the 22nd session
 }
 """Row name -> ``GtsamVioConfig`` overrides (dotlist, without the ``tracker.`` prefix)."""
-COLUMNS = ["ate_rmse_m", "scale_error", "initialised_at_frame", "frontend_ms", "backend_ms_per_kf", "cpu_s"]
+COLUMNS = ["ate_rmse_m", "scale_error", "initialised_at_frame", "longest_not_ok_s", "frontend_ms", "backend_ms_per_kf", "cpu_s"]
 
 
 def tracker_config(overrides: list[str]):

@@ -103,6 +103,11 @@ class GtsamVioConfig:
     ``init_min_span_s`` (:mod:`.visual_start`). Nothing it poses is mapped."""
     visual_start_window: int = 10
     """Keyframes of the visual start's sliding window."""
+    visual_start_min_ray_angle_deg: float = 0.8
+    """``min_ray_angle_deg`` of the visual start (the VIO's own is 1.2). Slow motion before the
+    metric start gives little parallax: on the shared handheld recording (frames 278-289, rays
+    0.3-0.6 degrees apart) the visual start at 1.2 triangulated no new landmark for 1 s, fell
+    under ``min_tracked_landmarks`` and reported 12 frames not ok; at 0.8 none."""
     visual_start_max_residual: float = 0.1
     """The similarity's RMS position residual allowed, as a share of the start window's extent."""
     recover_start: bool = False

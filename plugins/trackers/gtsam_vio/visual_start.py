@@ -79,6 +79,7 @@ class VisualStart:
 
         vo = GtsamVoConfig(backend=replace(config.backend, window=int(config.visual_start_window)),
                            map_keyframe_distance=1e9, max_frame_gap_s=config.max_frame_gap_s,
+                           min_ray_angle_deg=config.visual_start_min_ray_angle_deg,
                            vo_scene_depth=config.vo_scene_depth)
         self.tracker = GtsamVioTracker(vo)
         self.tracker.start(rig, KeyframeMap())       # a map of its own: nothing reaches the run's

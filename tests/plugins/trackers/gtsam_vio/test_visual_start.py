@@ -155,3 +155,20 @@ def test_a_failed_start_attempt_keeps_the_visual_start_pose_of_its_frame(six_sec
     assert results[34].ok and results[35].ok and results[36].ok
     assert tracker.stats()["backend_failures"] == 1
     assert tracker.stats()["frames_not_ok"] == sum(not r.ok for r in results)
+
+
+def test_the_visual_start_triangulates_at_its_own_ray_angle(six_seconds):
+    """``visual_start_min_ray_angle_deg`` reaches the visual start's tracker, not the VIO's; a
+    lower angle makes more landmarks from the same tracks in the first keyframes."""
+    frames, ds = six_seconds
+    landmarks = {}
+    for angle in (0.4, 3.0):
+        config = dataclasses.replace(START_2S, visual_start_min_ray_angle_deg=angle)
+        tracker = GtsamVioTracker(config)
+        tracker.start(ds.rig, KeyframeMap())
+        assert tracker.visual.tracker.config.min_ray_angle_deg == angle
+        assert tracker.config.min_ray_angle_deg == GtsamVioConfig().min_ray_angle_deg
+        for f in frames[:30]:
+            tracker.track(f)
+        landmarks[angle] = len(tracker.visual.tracker.backend.landmark_ids())
+    assert landmarks[0.4] > landmarks[3.0]
