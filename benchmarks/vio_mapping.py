@@ -105,6 +105,13 @@ ROWS = {   # name -> overrides of the shipped default
     "fill": ["fuser.sdf_trunc=0.06", "mvs.weights=spa_fine_full.pt", *every_pixel_fused(0.03)],
     "fill_coarse": ["fuser.sdf_trunc=0.06", *every_pixel_fused(0.1)],
     "fill_o3d": ["fuser.sdf_trunc=0.06", "mvs.refine_keep=true"],
+    # the check's small holes filled: unconfirmed pixels within N px (at 256x192) of a confirmed one keep the network's depth
+    "fill_r4": ["mvs.refine_fill_px=4"],
+    "fill_r8": ["mvs.refine_fill_px=8"],
+    "fill_r16": ["mvs.refine_fill_px=16"],
+    # ... filled from the confirmed depth around them where it agrees with the network's within 5 %
+    "fill_i8": ["mvs.refine_fill_px=8", "mvs.refine_fill_from=confirmed"],
+    "fill_i16": ["mvs.refine_fill_px=16", "mvs.refine_fill_from=confirmed"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",

@@ -7,6 +7,11 @@
 # (benchmarks/results/knobs_check.md: mean mesh F 0.800 against 0.782 with 24 planes;
 # MVS 521 against 644 ms per keyframe on the default room, knobs_check_room0.md, one run each;
 # benchmarks/results/tables_mvs.md reports the check on held-out seeds and the HoloLens frames).
+# The check's small holes (textureless walls and floors) are filled from the confirmed depth
+# around them, within 8 px at 256x192, where it agrees with the network's depth within 5 %
+# (refine_fill_px, refine_fill_from: chosen on the VIO's tuning sequences 1e / 1m / 2e / 2m,
+# benchmarks/results/vio_mapping_filli.md: mean mesh F 0.776 -> 0.823, higher on all four;
+# filling from the network's own depth gave 0.783, vio_mapping_fillr.md).
 defaults:
   - spa
   - _self_
@@ -14,3 +19,5 @@ refine: sweep
 sweep:
   num_planes: 8
   refine_planes: 5
+refine_fill_px: 8
+refine_fill_from: confirmed

@@ -17,6 +17,7 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -142,6 +143,17 @@ class SimpleReconConfig:
     confirm it (confirmed pixels carry the sweep's, at least ``sweep.min_confidence``). A fuser
     that weights by confidence (``fuser=torch_tsdf fuser.confidence_weight=true``) then lets
     confirmed depth dominate and the network fill the holes."""
+    refine_fill_px: int = 0
+    """Fill the unconfirmed pixels within this many working-size pixels of a confirmed one (at
+    ``unconfirmed_confidence``): the check's small holes in textureless walls and floors, its
+    large unconfirmed regions still dropped (0 = off; ``refine_keep`` keeps them all)."""
+    refine_fill_from: str = "network"
+    """What fills them: "network" (its depth) or "confirmed" (a Gaussian-weighted mean of the
+    confirmed depth around the pixel, sigma half the radius, where it agrees with the network's
+    depth within ``refine_fill_agree``)."""
+    refine_fill_agree: float = 0.05
+    """With ``refine_fill_from="confirmed"``: the largest relative difference from the network's
+    depth that a fill may have (it guards against a mean taken across a depth edge)."""
 
 
 @dataclass
@@ -169,6 +181,12 @@ class _NetworkMVS(MVSNet):
         if getattr(c, "interval", 0.0) > 0:
             self.net.cfg.interval = float(c.interval)
         self.fast = inference_copy(self.net, c.jit)     # what runs; self.net is what adapts and saves
+        if c.refine_fill_from not in ("network", "confirmed"):
+            raise SmapkitError(f"mvs={self.name}: refine_fill_from={c.refine_fill_from!r}; choose network or confirmed")
+        if c.refine_fill_agree <= 0:
+            raise SmapkitError(f"mvs={self.name}: refine_fill_agree={c.refine_fill_agree} must be > 0")
+        if c.refine_fill_px < 0:
+            raise SmapkitError(f"mvs={self.name}: refine_fill_px={c.refine_fill_px} must be >= 0")
         if not 0.0 <= c.unconfirmed_confidence <= 1.0:
             raise SmapkitError(f"mvs={self.name}: unconfirmed_confidence={c.unconfirmed_confidence} must be in [0, 1]")
         if c.refine not in _REFINE:
@@ -206,12 +224,25 @@ class _NetworkMVS(MVSNet):
         if self.config.refine == "none":
             return DepthPrediction(depth=depth)
         checked = self.checked(window, depth)
-        if self.config.refine_keep:
-            confirmed = checked.depth > 0
-            return DepthPrediction(depth=np.where(confirmed, checked.depth, depth).astype(np.float32),
-                                   confidence=np.where(confirmed, checked.confidence,
-                                                       np.float32(self.config.unconfirmed_confidence)))
-        return checked
+        if not (self.config.refine_keep or self.config.refine_fill_px > 0):
+            return checked
+        confirmed = checked.depth > 0
+        filled = ~confirmed
+        if not self.config.refine_keep:
+            r = int(self.config.refine_fill_px)
+            near = cv2.dilate(confirmed.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+            filled &= near > 0
+        source = depth
+        if self.config.refine_fill_from == "confirmed":
+            sigma = max(1.0, self.config.refine_fill_px / 2.0)
+            weight = cv2.GaussianBlur(confirmed.astype(np.float32), (0, 0), sigma)
+            mean = cv2.GaussianBlur(np.where(confirmed, checked.depth, 0).astype(np.float32), (0, 0), sigma)
+            source = mean / np.maximum(weight, 1e-6)
+            filled &= (weight > 1e-3) & (np.abs(source - depth) <= self.config.refine_fill_agree * depth)
+        out = np.where(filled, source, checked.depth).astype(np.float32)
+        confidence = checked.confidence if checked.confidence is not None else confirmed.astype(np.float32)
+        return DepthPrediction(depth=out, confidence=np.where(filled, np.float32(self.config.unconfirmed_confidence),
+                                                              confidence).astype(np.float32))
 
     def checked(self, window: KeyframeWindow, depth: np.ndarray) -> DepthPrediction:
         """The photometric check (``sweep``) of ``depth`` (HxW metres of the reference): depth 0

@@ -53,9 +53,49 @@ def test_refine_keep_leaves_the_unconfirmed_network_depth_at_its_confidence(wind
     np.testing.assert_array_equal(kept.confidence[~unconfirmed], checked.confidence[~unconfirmed])
 
 
+def test_refine_fill_px_fills_only_the_holes_near_confirmed_pixels(window, prior):
+    import cv2
+
+    dense = SpaMVS(SpaMVSConfig(device="cpu", **SIZE)).predict(window, prior)
+    checked = SpaMVS(SpaMVSConfig(device="cpu", refine="sweep", **SIZE)).predict(window, prior)
+    filled = SpaMVS(SpaMVSConfig(device="cpu", refine="sweep", refine_fill_px=3, unconfirmed_confidence=0.1,
+                                 **SIZE)).predict(window, prior)
+    confirmed = checked.depth > 0
+    near = cv2.dilate(confirmed.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
+    hole, far = near & ~confirmed, ~near
+    assert hole.any() and far.any()
+    np.testing.assert_array_equal(filled.depth[confirmed], checked.depth[confirmed])
+    np.testing.assert_allclose(filled.depth[hole], dense.depth[hole])
+    assert (filled.confidence[hole] == np.float32(0.1)).all() and (filled.depth[far] == 0).all()
+
+
+def test_refine_fill_from_confirmed_takes_their_mean_where_the_network_agrees(window, prior):
+    import cv2
+
+    dense = SpaMVS(SpaMVSConfig(device="cpu", **SIZE)).predict(window, prior)
+    checked = SpaMVS(SpaMVSConfig(device="cpu", refine="sweep", **SIZE)).predict(window, prior)
+    filled = SpaMVS(SpaMVSConfig(device="cpu", refine="sweep", refine_fill_px=4, refine_fill_from="confirmed",
+                                 refine_fill_agree=0.05, **SIZE)).predict(window, prior)
+    confirmed = checked.depth > 0
+    new = (filled.depth > 0) & ~confirmed
+    assert new.any() and (new | confirmed).mean() < 1.0
+    np.testing.assert_array_equal(filled.depth[confirmed], checked.depth[confirmed])
+    weight = cv2.GaussianBlur(confirmed.astype(np.float32), (0, 0), 2.0)
+    mean = cv2.GaussianBlur(np.where(confirmed, checked.depth, 0).astype(np.float32), (0, 0), 2.0) / np.maximum(weight, 1e-6)
+    np.testing.assert_allclose(filled.depth[new], mean[new], rtol=1e-5)
+    assert (np.abs(filled.depth[new] - dense.depth[new]) <= 0.05 * dense.depth[new] + 1e-6).all()
+    near = cv2.dilate(confirmed.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))) > 0
+    assert not (new & ~near).any()
+    gt = window.reference.gt_depth
+    scored = new & (gt > 0)     # planar surfaces between confirmed pixels: the mean beats the network there
+    assert _abs_rel(filled.depth, gt, scored) < _abs_rel(dense.depth, gt, scored)
+
+
 @pytest.mark.parametrize("change, words", [(dict(refine="photo"), "refine='photo'"),
                                            (dict(refine="sweep", sweep=PlaneSweepConfig(window=4)), "window=4"),
-                                           (dict(refine="sweep", unconfirmed_confidence=1.5), "unconfirmed_confidence=1.5")])
+                                           (dict(refine="sweep", unconfirmed_confidence=1.5), "unconfirmed_confidence=1.5"),
+                                           (dict(refine="sweep", refine_fill_px=-1), "refine_fill_px=-1"),
+                                           (dict(refine="sweep", refine_fill_from="prior"), "refine_fill_from='prior'")])
 def test_a_bad_refinement_setting_is_named(change, words):
     with pytest.raises(SmapkitError, match=words.replace("(", r"\(")):
         SpaMVS(SpaMVSConfig(device="cpu", **SIZE, **change))
