@@ -42,9 +42,10 @@ def test_the_oracle_run_maps_the_room_to_measured_accuracy(tmp_path, tmp_path_fa
                                   "completer": "spa", "mvs": "spa", "fuser": "open3d"}
     assert metrics["mapped_keyframes"] >= 10  # measured 14 of 16 keyframes
     assert metrics["trajectory"]["ate_rmse_m"] < 1e-6
-    # measured: keyframe depth AbsRel 0.0475 on 34 % of the pixels, fused 0.0424 on 46 %, mesh F 0.478
+    # measured (the check's holes filled, mvs.refine_fill_px=8): keyframe depth AbsRel 0.064 on 70 % of the
+    # pixels, fused 0.060 on 80 %, mesh F 0.462; without the fill 0.057 on 38 %, 0.048 on 39 %, F 0.436
     # (the prior alone, mvs=prior: AbsRel 0.108, F 0.224)
     depth, fused = metrics["depth"], metrics["depth_fused"]
-    assert depth["abs_rel"] < 0.06 and depth["valid_pred_fraction"] > 0.25
-    assert fused["abs_rel"] < 0.055 and fused["valid_pred_fraction"] > 0.35
-    assert metrics["mesh"]["fscore"] > 0.40 and metrics["mesh"]["reference"] == "dataset ground truth"
+    assert depth["abs_rel"] < 0.075 and depth["valid_pred_fraction"] > 0.5
+    assert fused["abs_rel"] < 0.07 and fused["valid_pred_fraction"] > 0.6
+    assert metrics["mesh"]["fscore"] > 0.42 and metrics["mesh"]["reference"] == "dataset ground truth"
