@@ -166,6 +166,27 @@ class SpaMVSConfig(SimpleReconConfig):
     """Override the prior-guided surface spacing (m); 0 keeps the trained value (0.04)."""
 
 
+def unconfirmed_fill(network_hw: np.ndarray, checked_hw: np.ndarray, radius_px: int, source: str,
+                     agree: float, everywhere: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(HxW bool, HxW float32): which pixels the check left unconfirmed (``checked_hw`` 0) get a
+    depth, and that depth. Those within ``radius_px`` pixels of a confirmed one, or with
+    ``everywhere`` all of them. ``source`` "network": the network's depth ``network_hw``;
+    "confirmed": the Gaussian-weighted mean of the confirmed depth around the pixel (sigma half
+    the radius), kept where it lies within ``agree`` (relative) of the network's depth."""
+    confirmed = checked_hw > 0
+    filled = ~confirmed
+    if not everywhere:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+        filled &= cv2.dilate(confirmed.astype(np.uint8), kernel) > 0
+    if source == "network":
+        return filled, network_hw
+    sigma = max(1.0, radius_px / 2.0)
+    weight = cv2.GaussianBlur(confirmed.astype(np.float32), (0, 0), sigma)
+    mean = cv2.GaussianBlur(np.where(confirmed, checked_hw, 0).astype(np.float32), (0, 0), sigma) / np.maximum(weight, 1e-6)
+    filled &= (weight > 1e-3) & (np.abs(mean - network_hw) <= agree * network_hw)
+    return filled, mean
+
+
 class _NetworkMVS(MVSNet):
     concurrent = True   # no state changes per call (pipeline.depth_workers)
     shipped = ""
@@ -224,25 +245,14 @@ class _NetworkMVS(MVSNet):
         if self.config.refine == "none":
             return DepthPrediction(depth=depth)
         checked = self.checked(window, depth)
-        if not (self.config.refine_keep or self.config.refine_fill_px > 0):
+        c = self.config
+        if not (c.refine_keep or c.refine_fill_px > 0):
             return checked
-        confirmed = checked.depth > 0
-        filled = ~confirmed
-        if not self.config.refine_keep:
-            r = int(self.config.refine_fill_px)
-            near = cv2.dilate(confirmed.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-            filled &= near > 0
-        source = depth
-        if self.config.refine_fill_from == "confirmed":
-            sigma = max(1.0, self.config.refine_fill_px / 2.0)
-            weight = cv2.GaussianBlur(confirmed.astype(np.float32), (0, 0), sigma)
-            mean = cv2.GaussianBlur(np.where(confirmed, checked.depth, 0).astype(np.float32), (0, 0), sigma)
-            source = mean / np.maximum(weight, 1e-6)
-            filled &= (weight > 1e-3) & (np.abs(source - depth) <= self.config.refine_fill_agree * depth)
-        out = np.where(filled, source, checked.depth).astype(np.float32)
-        confidence = checked.confidence if checked.confidence is not None else confirmed.astype(np.float32)
-        return DepthPrediction(depth=out, confidence=np.where(filled, np.float32(self.config.unconfirmed_confidence),
-                                                              confidence).astype(np.float32))
+        filled, fill = unconfirmed_fill(depth, checked.depth, c.refine_fill_px, c.refine_fill_from,
+                                        c.refine_fill_agree, everywhere=c.refine_keep)
+        return DepthPrediction(depth=np.where(filled, fill, checked.depth).astype(np.float32),
+                               confidence=np.where(filled, np.float32(c.unconfirmed_confidence),
+                                                   checked.confidence).astype(np.float32))
 
     def checked(self, window: KeyframeWindow, depth: np.ndarray) -> DepthPrediction:
         """The photometric check (``sweep``) of ``depth`` (HxW metres of the reference): depth 0
