@@ -112,6 +112,11 @@ ROWS = {   # name -> overrides of the shipped default
     # ... filled from the confirmed depth around them where it agrees with the network's within 5 %
     "fill_i8": ["mvs.refine_fill_px=8", "mvs.refine_fill_from=confirmed"],
     "fill_i16": ["mvs.refine_fill_px=16", "mvs.refine_fill_from=confirmed"],
+    # the tracker's batch solves stop sooner (Levenberg-Marquardt error tolerance, default 1e-6)
+    "lmtol4": ["tracker.backend.lm_tolerance=0.0001"],          # the start's scale search and first window
+    "rtol4": ["tracker.refine_tolerance=0.0001"],               # the history refinements
+    "tol4": ["tracker.backend.lm_tolerance=0.0001", "tracker.refine_tolerance=0.0001"],
+    "tol5": ["tracker.backend.lm_tolerance=1e-05", "tracker.refine_tolerance=1e-05"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",

@@ -235,12 +235,19 @@ def check_composes(overrides: list[str]) -> None:
         raise SmapkitError(": ".join(parts) or "the overrides do not compose") from None
 
 
+_LAST_REGISTERED: list = []   # the registry whose configs the ConfigStore holds now
+
+
 def register_schema(registry: Registry) -> None:
-    """Put the run schema and every plugin config into Hydra's ConfigStore."""
+    """Put the run schema and every plugin config into Hydra's ConfigStore (once per registry
+    in a row: storing them is about a third of a composition)."""
     from hydra.core.config_store import ConfigStore
 
+    if _LAST_REGISTERED and _LAST_REGISTERED[0] is registry:
+        return
     ConfigStore.instance().store(name="smapkit_schema", node=SmapkitConfig)
     registry.register_configs()
+    _LAST_REGISTERED[:] = [registry]
 
 
 def compose_config(overrides: list[str] = (), registry: Registry | None = None):

@@ -43,6 +43,7 @@ def test_the_mapping_period_ends_at_the_tracked_line_and_counts_depth_idle_secon
     assert s["cpu_s"]["tracker"] == pytest.approx(6.4)
 
 
+@pytest.mark.slow   # a benchmark's end-to-end run (19 s); the sampling and binning are tested above
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc: Linux only")
 def test_a_small_run_shows_its_depth_and_fusion_threads(load_script, tmp_path):
     tl = load_script("cpu_timeline")

@@ -43,6 +43,7 @@ def test_misses_and_occlusions_and_distances_agree(room):
     np.testing.assert_allclose(b.compute_distance(rays[:500, :3]), a.compute_distance(rays[:500, :3]), atol=1e-5)
 
 
+@pytest.mark.slow   # 15 s; the two backends' hits, misses and kernels agree in the tests above and below
 def test_a_rendered_training_scene_is_the_same_with_either_backend(tmp_path, monkeypatch):
     import cv2
 

@@ -76,6 +76,9 @@ class BackendConfig:
     0.05 / 0.50 against 2.27 / 0.10 / 0.25 / 0.28 %; but the full default run on 1e maps at
     mesh F 0.624 against 0.747 (recall 0.51 against 0.67, keyframe AbsRel 0.038 against 0.027):
     off."""
+    lm_tolerance: float = 1e-6
+    """Relative and absolute error tolerance at which Levenberg-Marquardt stops in the
+    start's window solves (one per scale hypothesis) and the first window's batch solve."""
     relinearize_threshold: float = 0.05
     """iSAM2 relinearisation threshold."""
     relinearize_skip: int = 1
@@ -322,7 +325,7 @@ class Backend:
         values become the initial estimate of the next :meth:`update`. Returns the final error."""
         import gtsam
 
-        params = lm_params(iterations, self.cfg.lm_diagonal_damping)
+        params = lm_params(iterations, self.cfg.lm_diagonal_damping, self.cfg.lm_tolerance)
         self._values = gtsam.LevenbergMarquardtOptimizer(self._graph, self._values, params).optimize()
         return float(self._graph.error(self._values))
 
@@ -337,7 +340,7 @@ class Backend:
         g, vals, stamps = self._graph, self._values, self._stamps
         del self._graph, self._values, self._stamps
         if batch_iterations > 0:
-            params = lm_params(batch_iterations, self.cfg.lm_diagonal_damping)
+            params = lm_params(batch_iterations, self.cfg.lm_diagonal_damping, self.cfg.lm_tolerance)
             vals = gtsam.LevenbergMarquardtOptimizer(g, vals, params).optimize()
         new_obs, self._new_obs = self._new_obs, []
         self.smoother.update(g, vals, stamps, list(remove))

@@ -204,6 +204,8 @@ class GtsamVioConfig:
     """A track enters the batch as a landmark when this many keyframes see it."""
     refine_iterations: int = 50
     """Levenberg-Marquardt iterations of each batch solve."""
+    refine_tolerance: float = 1e-6
+    """Relative and absolute error tolerance at which each batch solve stops."""
     refine_scales: List[float] = field(default_factory=lambda: [1.0])
     """Multiples of the estimate's scale (about the first keyframe) the batch starts from; the
     lowest error is kept."""

@@ -116,7 +116,8 @@ def refine_history(kfs, states: dict[int, State], imu, pim_params, K: np.ndarray
                    pixel_noise, *, min_views: int = 3, min_ray_deg: float = 1.2, outlier_px: float = 3.0,
                    accel_bias_sigma: float = 0.1, gyro_bias_sigma: float = 0.01, iterations: int = 50,
                    scales=(1.0,), marginal_kf: int | None = None, min_depth: float = 0.1,
-                   max_depth: float = 40.0, diagonal_damping: bool = False) -> HistoryResult | None:
+                   max_depth: float = 40.0, diagonal_damping: bool = False,
+                   tolerance: float = 1e-6) -> HistoryResult | None:
     """The batch of the module docstring over ``kfs`` (``KeyframeTracks``, oldest first) from
     ``states`` (kf id -> ``State`` of the body); None when too few landmarks remain."""
     import gtsam
@@ -170,7 +171,7 @@ def refine_history(kfs, states: dict[int, State], imu, pim_params, K: np.ndarray
         return graph, values
 
     def solve(graph, values):
-        params = lm_params(iterations, diagonal_damping)
+        params = lm_params(iterations, diagonal_damping, tolerance)
         out = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
         return out, float(graph.error(out))
 

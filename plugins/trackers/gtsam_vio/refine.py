@@ -253,7 +253,8 @@ class RefineMixin:
                                      accel_bias_sigma=cfg.init_accel_bias_sigma, iterations=cfg.refine_iterations,
                                      scales=cfg.refine_scales, marginal_kf=window[0], min_depth=cfg.min_depth_m,
                                      max_depth=cfg.max_depth_m,
-                                     diagonal_damping=self.backend.cfg.lm_diagonal_damping)
+                                     diagonal_damping=self.backend.cfg.lm_diagonal_damping,
+                                     tolerance=cfg.refine_tolerance)
             except RuntimeError as exc:
                 log.warning("tracker=%s: history refinement failed (%s)", self.name, str(exc).splitlines()[0])
         self.timing_ms.setdefault("refinement", []).append((time.perf_counter() - t0) * 1e3)

@@ -11,6 +11,7 @@ def test_lm_params_carry_iterations_tolerance_and_damping():
     assert p.getMaxIterations() == 7
     assert p.getRelativeErrorTol() == pytest.approx(1e-6) and p.getAbsoluteErrorTol() == pytest.approx(1e-6)
     assert p.getDiagonalDamping()
+    assert lm_params(7, tolerance=1e-4).getRelativeErrorTol() == pytest.approx(1e-4)   # backend.lm_tolerance
     q = lm_params(30, tolerance=None)       # GTSAM's own tolerances (the start's bundle adjustment)
     assert q.getRelativeErrorTol() == pytest.approx(1e-5) and not q.getDiagonalDamping()
 

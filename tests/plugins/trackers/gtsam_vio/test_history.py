@@ -103,6 +103,18 @@ def test_the_batch_recovers_a_known_scale_and_gravity_direction(history):
         assert C.shape == (size, size) and np.all(np.linalg.eigvalsh(C) > 0)
 
 
+def test_a_looser_tolerance_finds_the_same_scale(history):
+    """``tracker.refine_tolerance``: stopping at a larger relative change of the error (1e-2
+    against 1e-6) leaves the scale within 2 % on 3 s of easy motion."""
+    kfs, truth, imu, params, K, imu_T_cam, noise = history
+    start = _similar(truth, 0.8, 3.0)
+    tight = refine_history(kfs, start, imu, params, K, imu_T_cam, noise, tolerance=1e-6)
+    loose = refine_history(kfs, start, imu, params, K, imu_T_cam, noise, tolerance=1e-2)
+    s_tight, s_loose = (_scale_and_tilt(r.states, truth)[0] for r in (tight, loose))
+    assert abs(s_loose - s_tight) < 0.02, (s_loose, s_tight)
+    assert loose.error >= tight.error - 1e-6     # never below the tighter solve's error
+
+
 def test_the_batch_needs_landmarks(history):
     kfs, truth, imu, params, K, imu_T_cam, noise = history
     few = [KeyframeTracks(k.kf_id, k.t_ns, k.ids[:3], k.uv[:3]) for k in kfs]
