@@ -112,6 +112,11 @@ ROWS = {   # name -> overrides of the shipped default
     # ... filled from the confirmed depth around them where it agrees with the network's within 5 %
     "fill_i8": ["mvs.refine_fill_px=8", "mvs.refine_fill_from=confirmed"],
     "fill_i16": ["mvs.refine_fill_px=16", "mvs.refine_fill_from=confirmed"],
+    # ... only where enough of the neighbourhood is confirmed / the confirmed depth there is one surface
+    "fill_share03": ["mvs.refine_fill_min_share=0.3"],
+    "fill_share05": ["mvs.refine_fill_min_share=0.5"],
+    "fill_spread05": ["mvs.refine_fill_max_spread=0.05"],
+    "fill_spread10": ["mvs.refine_fill_max_spread=0.1"],
     # the tracker's batch solves stop sooner (Levenberg-Marquardt error tolerance, default 1e-6)
     "lmtol4": ["tracker.backend.lm_tolerance=0.0001"],          # the start's scale search and first window
     "rtol4": ["tracker.refine_tolerance=0.0001"],               # the history refinements

@@ -154,6 +154,13 @@ class SimpleReconConfig:
     refine_fill_agree: float = 0.05
     """With ``refine_fill_from="confirmed"``: the largest relative difference from the network's
     depth that a fill may have (it guards against a mean taken across a depth edge)."""
+    refine_fill_min_share: float = 0.0
+    """With ``refine_fill_from="confirmed"``: the least Gaussian-weighted share of confirmed
+    pixels around a filled one (0 = any): where the check confirms only scattered pixels (real
+    frames), their mean is not taken as a surface."""
+    refine_fill_max_spread: float = 0.0
+    """With ``refine_fill_from="confirmed"``: the largest relative Gaussian-weighted standard
+    deviation of the confirmed depth around a filled pixel (0 = any): no mean across a depth edge."""
 
 
 @dataclass
@@ -167,12 +174,15 @@ class SpaMVSConfig(SimpleReconConfig):
 
 
 def unconfirmed_fill(network_hw: np.ndarray, checked_hw: np.ndarray, radius_px: int, source: str,
-                     agree: float, everywhere: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                     agree: float, everywhere: bool = False, min_share: float = 0.0,
+                     max_spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(HxW bool, HxW float32): which pixels the check left unconfirmed (``checked_hw`` 0) get a
     depth, and that depth. Those within ``radius_px`` pixels of a confirmed one, or with
     ``everywhere`` all of them. ``source`` "network": the network's depth ``network_hw``;
     "confirmed": the Gaussian-weighted mean of the confirmed depth around the pixel (sigma half
-    the radius), kept where it lies within ``agree`` (relative) of the network's depth."""
+    the radius), kept where it lies within ``agree`` (relative) of the network's depth, where
+    the weighted share of confirmed pixels is at least ``min_share`` and, with ``max_spread``
+    > 0, their weighted relative standard deviation at most ``max_spread``."""
     confirmed = checked_hw > 0
     filled = ~confirmed
     if not everywhere:
@@ -183,7 +193,11 @@ def unconfirmed_fill(network_hw: np.ndarray, checked_hw: np.ndarray, radius_px: 
     sigma = max(1.0, radius_px / 2.0)
     weight = cv2.GaussianBlur(confirmed.astype(np.float32), (0, 0), sigma)
     mean = cv2.GaussianBlur(np.where(confirmed, checked_hw, 0).astype(np.float32), (0, 0), sigma) / np.maximum(weight, 1e-6)
-    filled &= (weight > 1e-3) & (np.abs(mean - network_hw) <= agree * network_hw)
+    filled &= (weight > max(1e-3, min_share)) & (np.abs(mean - network_hw) <= agree * network_hw)
+    if max_spread > 0:
+        square = cv2.GaussianBlur(np.where(confirmed, checked_hw, 0).astype(np.float32) ** 2, (0, 0), sigma)
+        spread = np.sqrt(np.maximum(square / np.maximum(weight, 1e-6) - mean ** 2, 0.0))
+        filled &= spread <= max_spread * mean
     return filled, mean
 
 
@@ -206,6 +220,9 @@ class _NetworkMVS(MVSNet):
             raise SmapkitError(f"mvs={self.name}: refine_fill_from={c.refine_fill_from!r}; choose network or confirmed")
         if c.refine_fill_agree <= 0:
             raise SmapkitError(f"mvs={self.name}: refine_fill_agree={c.refine_fill_agree} must be > 0")
+        if not 0.0 <= c.refine_fill_min_share < 1.0 or c.refine_fill_max_spread < 0:
+            raise SmapkitError(f"mvs={self.name}: refine_fill_min_share={c.refine_fill_min_share} must be in [0, 1) "
+                               f"and refine_fill_max_spread={c.refine_fill_max_spread} >= 0")
         if c.refine_fill_px < 0:
             raise SmapkitError(f"mvs={self.name}: refine_fill_px={c.refine_fill_px} must be >= 0")
         if not 0.0 <= c.unconfirmed_confidence <= 1.0:
@@ -249,7 +266,8 @@ class _NetworkMVS(MVSNet):
         if not (c.refine_keep or c.refine_fill_px > 0):
             return checked
         filled, fill = unconfirmed_fill(depth, checked.depth, c.refine_fill_px, c.refine_fill_from,
-                                        c.refine_fill_agree, everywhere=c.refine_keep)
+                                        c.refine_fill_agree, everywhere=c.refine_keep,
+                                        min_share=c.refine_fill_min_share, max_spread=c.refine_fill_max_spread)
         return DepthPrediction(depth=np.where(filled, fill, checked.depth).astype(np.float32),
                                confidence=np.where(filled, np.float32(c.unconfirmed_confidence),
                                                    checked.confidence).astype(np.float32))

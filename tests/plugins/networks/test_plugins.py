@@ -91,11 +91,32 @@ def test_refine_fill_from_confirmed_takes_their_mean_where_the_network_agrees(wi
     assert _abs_rel(filled.depth, gt, scored) < _abs_rel(dense.depth, gt, scored)
 
 
+def test_the_fill_needs_a_dense_neighbourhood_and_one_surface_when_asked():
+    from smapkit_plugins.networks.plugins import unconfirmed_fill
+
+    network = np.full((40, 40), 2.0, np.float32)
+    dense = np.full((40, 40), 2.0, np.float32)
+    dense[18:22, 18:22] = 0                          # a small hole in a confirmed wall
+    scattered = np.zeros((40, 40), np.float32)
+    scattered[::6, ::6] = 2.0                        # the check confirmed one pixel in 36
+    for checked, share, filled_any in ((dense, 0.3, True), (scattered, 0.0, True), (scattered, 0.3, False)):
+        filled, fill = unconfirmed_fill(network, checked, 8, "confirmed", 0.05, min_share=share)
+        assert filled[checked == 0].any() == filled_any, (share, filled_any)
+        np.testing.assert_allclose(fill[filled], 2.0, rtol=1e-5)
+    edge = np.zeros((40, 40), np.float32)            # confirmed at 2 m left and 2.2 m right of a gap
+    edge[:, :18], edge[:, 22:] = 2.0, 2.2
+    network = np.full((40, 40), 2.1, np.float32)
+    plain, _ = unconfirmed_fill(network, edge, 8, "confirmed", 0.05)
+    one_surface, _ = unconfirmed_fill(network, edge, 8, "confirmed", 0.05, max_spread=0.02)
+    assert plain[:, 19:21].all() and not one_surface[:, 19:21].any()   # the mean spans two surfaces
+
+
 @pytest.mark.parametrize("change, words", [(dict(refine="photo"), "refine='photo'"),
                                            (dict(refine="sweep", sweep=PlaneSweepConfig(window=4)), "window=4"),
                                            (dict(refine="sweep", unconfirmed_confidence=1.5), "unconfirmed_confidence=1.5"),
                                            (dict(refine="sweep", refine_fill_px=-1), "refine_fill_px=-1"),
-                                           (dict(refine="sweep", refine_fill_from="prior"), "refine_fill_from='prior'")])
+                                           (dict(refine="sweep", refine_fill_from="prior"), "refine_fill_from='prior'"),
+                                           (dict(refine="sweep", refine_fill_min_share=1.0), "refine_fill_min_share=1.0")])
 def test_a_bad_refinement_setting_is_named(change, words):
     with pytest.raises(SmapkitError, match=words.replace("(", r"\(")):
         SpaMVS(SpaMVSConfig(device="cpu", **SIZE, **change))
