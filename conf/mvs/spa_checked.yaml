@@ -11,7 +11,12 @@
 # around them, within 8 px at 256x192, where it agrees with the network's depth within 5 %
 # (refine_fill_px, refine_fill_from: chosen on the VIO's tuning sequences 1e / 1m / 2e / 2m,
 # benchmarks/results/vio_mapping_filli.md: mean mesh F 0.776 -> 0.823, higher on all four;
-# filling from the network's own depth gave 0.783, vio_mapping_fillr.md).
+# filling from the network's own depth gave 0.783, vio_mapping_fillr.md). Since the
+# twenty-third session a fill needs the confirmed depth around it to be one surface: its
+# Gaussian-weighted relative standard deviation at most 10 % (refine_fill_max_spread; the
+# rule, fixed before the real frames were run: the gate with the highest tuning F unless it
+# loses more than 0.003; vio_mapping_fillgate.md: 0.824 against 0.823, 5 % 0.822, a least
+# confirmed share of 0.3 / 0.5 0.791 / 0.780).
 defaults:
   - spa
   - _self_
@@ -21,3 +26,4 @@ sweep:
   refine_planes: 5
 refine_fill_px: 8
 refine_fill_from: confirmed
+refine_fill_max_spread: 0.1
