@@ -121,7 +121,6 @@ ROWS = {   # name -> overrides of the shipped default
     "lmtol4": ["tracker.backend.lm_tolerance=0.0001"],          # the start's scale search and first window
     "rtol4": ["tracker.refine_tolerance=0.0001"],               # the history refinements
     "tol4": ["tracker.backend.lm_tolerance=0.0001", "tracker.refine_tolerance=0.0001"],
-    "tol5": ["tracker.backend.lm_tolerance=1e-05", "tracker.refine_tolerance=1e-05"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",

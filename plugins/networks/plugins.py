@@ -191,12 +191,12 @@ def unconfirmed_fill(network_hw: np.ndarray, checked_hw: np.ndarray, radius_px: 
     if source == "network":
         return filled, network_hw
     sigma = max(1.0, radius_px / 2.0)
-    weight = cv2.GaussianBlur(confirmed.astype(np.float32), (0, 0), sigma)
-    mean = cv2.GaussianBlur(np.where(confirmed, checked_hw, 0).astype(np.float32), (0, 0), sigma) / np.maximum(weight, 1e-6)
+    depth = np.where(confirmed, checked_hw, 0).astype(np.float32)
+    weight = np.maximum(cv2.GaussianBlur(confirmed.astype(np.float32), (0, 0), sigma), 1e-6)
+    mean = cv2.GaussianBlur(depth, (0, 0), sigma) / weight
     filled &= (weight > max(1e-3, min_share)) & (np.abs(mean - network_hw) <= agree * network_hw)
     if max_spread > 0:
-        square = cv2.GaussianBlur(np.where(confirmed, checked_hw, 0).astype(np.float32) ** 2, (0, 0), sigma)
-        spread = np.sqrt(np.maximum(square / np.maximum(weight, 1e-6) - mean ** 2, 0.0))
+        spread = np.sqrt(np.maximum(cv2.GaussianBlur(depth ** 2, (0, 0), sigma) / weight - mean ** 2, 0.0))
         filled &= spread <= max_spread * mean
     return filled, mean
 

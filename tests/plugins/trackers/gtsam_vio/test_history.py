@@ -103,13 +103,19 @@ def test_the_batch_recovers_a_known_scale_and_gravity_direction(history):
         assert C.shape == (size, size) and np.all(np.linalg.eigvalsh(C) > 0)
 
 
-def test_a_looser_tolerance_finds_the_same_scale(history):
-    """``tracker.refine_tolerance``: stopping at a larger relative change of the error (1e-2
-    against 1e-6) leaves the scale within 2 % on 3 s of easy motion."""
+def test_a_looser_tolerance_reaches_the_solver_and_finds_the_same_scale(history, monkeypatch):
+    """``tracker.refine_tolerance``: the batch's solves get it, and stopping at a larger relative
+    change of the error (1e-2 against 1e-6) leaves the scale within 2 % on 3 s of easy motion."""
+    import smapkit_plugins.trackers.gtsam_vio.history as history_module
+
     kfs, truth, imu, params, K, imu_T_cam, noise = history
     start = _similar(truth, 0.8, 3.0)
     tight = refine_history(kfs, start, imu, params, K, imu_T_cam, noise, tolerance=1e-6)
+    asked = []
+    lm_params = history_module.lm_params
+    monkeypatch.setattr(history_module, "lm_params", lambda *a: asked.append(a[2]) or lm_params(*a))
     loose = refine_history(kfs, start, imu, params, K, imu_T_cam, noise, tolerance=1e-2)
+    assert asked and set(asked) == {1e-2}
     s_tight, s_loose = (_scale_and_tilt(r.states, truth)[0] for r in (tight, loose))
     assert abs(s_loose - s_tight) < 0.02, (s_loose, s_tight)
     assert loose.error >= tight.error - 1e-6     # never below the tighter solve's error
