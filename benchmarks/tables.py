@@ -198,6 +198,8 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
                 RowSpec("default_2src", "default, ground-truth poses, 2 sources", [*tiny, "mvs.max_sources=2"],
                         network=True)]
     return [RowSpec("default", "default system, ground-truth poses", [], network=True),
+            RowSpec("default_unmapped", "default, ground-truth poses, freed memory given back to the kernel "
+                    "(pipeline.keep_freed_memory=false)", ["pipeline.keep_freed_memory=false"], network=True),
             RowSpec("default_1worker", "default, ground-truth poses, one depth worker", ["pipeline.depth_workers=1"],
                     network=True),
             RowSpec("default_128", "default, ground-truth poses, MVS 128x96", ["mvs.width=128", "mvs.height=96"],
@@ -224,6 +226,9 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
                      "tracker.init_scale_tolerance=0.001", "tracker.refine_early_depth=false"], network=True),
             RowSpec("vio_eager", "default system as shipped, networks run eagerly (completer.jit=false mvs.jit=false)",
                     ["tracker=gtsam_vio", "completer.jit=false", "mvs.jit=false"], network=True),
+            RowSpec("vio_unmapped", "default system as shipped, freed memory given back to the kernel "
+                    "(pipeline.keep_freed_memory=false)", ["tracker=gtsam_vio", "pipeline.keep_freed_memory=false"],
+                    network=True),
             RowSpec("vio_inprocess", "default system as shipped, tracker in the pipeline's process "
                     "(pipeline.tracker_process=false)", ["tracker=gtsam_vio", "pipeline.tracker_process=false"],
                     network=True),

@@ -81,10 +81,13 @@ class _Counting:
 
 def adapt(run_overrides: list[str], options: dict[str, str], out_dir: Path) -> dict:
     """Collect, adapt, map; returns the mapping run's metrics."""
+    from smapkit.core.memory import keep_freed_memory
     from smapkit.mapping.config import compose_config
     from smapkit.mapping.runner import build_stage, run
 
     cfg = compose_config(run_overrides)
+    if cfg.pipeline.get("keep_freed_memory", True):
+        keep_freed_memory()   # as the mapping run will (smapkit/core/memory.py)
     mvs_name, mvs = build_stage(cfg, "mvs")
     if not isinstance(mvs, AdaptableMVS):
         raise SmapkitError(f"mvs={mvs_name} cannot adapt itself (no adapt method); use mvs=spa")

@@ -65,12 +65,14 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     from smapkit.io import depth as depth_io
     from smapkit.mapping.export import write_run_exports
     from smapkit.mapping.viewer import run_observers
+    from smapkit.core.memory import keep_freed_memory
 
     registry = registry or default_registry()
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     _seed_everything(int(cfg.seed))
     threads = _thread_budget(cfg)
+    keep_freed = bool(cfg.pipeline.get("keep_freed_memory", True)) and keep_freed_memory()
     built = {}
     for g in GROUPS:
         built[g] = build_stage(cfg, g, registry)
@@ -80,7 +82,8 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
             if _tracker_process(cfg, tracker):
                 from smapkit.mapping.tracker_process import process_tracker
                 built["tracker"] = name, process_tracker(name, OmegaConf.to_object(cfg.tracker), tracker,
-                                                         opencv_threads=threads.get("opencv"))
+                                                         opencv_threads=threads.get("opencv"),
+                                                         keep_freed_memory=keep_freed)
     names = {g: name for g, (name, _) in built.items()}
     stages = {g: instance for g, (_, instance) in built.items()}
     log.info("stages: %s", ", ".join(f"{g}={n}" for g, n in names.items()))
@@ -150,6 +153,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
     if checkpointer is not None:
         extra["checkpoints"] = checkpointer.count
     extra["threads"] = threads
+    extra["keep_freed_memory"] = keep_freed
     if isinstance(stages["keyframes"], PluginStats):
         extra["keyframe_selection"] = stages["keyframes"].stats()
     if crash is not None:

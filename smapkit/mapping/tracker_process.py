@@ -106,9 +106,15 @@ def _picklable(exc: BaseException) -> BaseException:
         return RuntimeError(f"{type(exc).__name__}: {exc}")
 
 
-def _serve(conn, name: str, config: Any, rig, opencv_threads: int | None, log_level: int) -> None:
-    """The child: build tracker ``name`` from ``config``, start it on ``rig``, answer requests."""
+def _serve(conn, name: str, config: Any, rig, opencv_threads: int | None, log_level: int,
+           keep_freed: bool = False) -> None:
+    """The child: build tracker ``name`` from ``config``, start it on ``rig``, answer requests
+    (``keep_freed``: :func:`smapkit.core.memory.keep_freed_memory` as the parent did)."""
     import signal
+
+    if keep_freed:
+        from smapkit.core.memory import keep_freed_memory
+        keep_freed_memory()
 
     for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):
         if sig is not None:      # stops are the parent's (its handlers, its grace time); the child
@@ -151,12 +157,13 @@ def _serve(conn, name: str, config: Any, rig, opencv_threads: int | None, log_le
             conn.send(("error", _picklable(exc), kmap.take(), records.take(), traceback.format_exc()))
 
 
-def process_tracker(name: str, config: Any, local: Tracker, opencv_threads: int | None = None) -> "ProcessTracker":
+def process_tracker(name: str, config: Any, local: Tracker, opencv_threads: int | None = None,
+                    keep_freed_memory: bool = False) -> "ProcessTracker":
     """A :class:`ProcessTracker` for plugin ``name`` that declares the optional methods
     (``flush``, ``stats``, ...; :mod:`smapkit.core.capabilities`) ``local`` has, and no others."""
     missing = {m: None for m in _OPTIONAL if not callable(getattr(local, m, None))}   # None: not implemented
     cls = type(f"ProcessTracker[{name}]", (ProcessTracker,), missing) if missing else ProcessTracker
-    return cls(name, config, local, opencv_threads)
+    return cls(name, config, local, opencv_threads, keep_freed_memory)
 
 
 class ProcessTracker(Tracker):
@@ -168,8 +175,10 @@ class ProcessTracker(Tracker):
     declares (the runner checks the rig on it before the stand-in replaces it).
     """
 
-    def __init__(self, name: str, config: Any, local: Tracker, opencv_threads: int | None = None) -> None:
+    def __init__(self, name: str, config: Any, local: Tracker, opencv_threads: int | None = None,
+                 keep_freed_memory: bool = False) -> None:
         self.name, self.config, self.opencv_threads = name, config, opencv_threads
+        self.keep_freed_memory = keep_freed_memory
         for attr in _ATTRIBUTES:
             setattr(self, attr, declared(local, Tracker, attr))
         self._process = None
@@ -182,7 +191,7 @@ class ProcessTracker(Tracker):
         self._conn, child = context.Pipe()
         self._process = context.Process(target=_serve, name=f"smapkit-tracker-{self.name}", daemon=True,
                                         args=(child, self.name, self.config, rig, self.opencv_threads,
-                                              logging.getLogger().getEffectiveLevel()))
+                                              logging.getLogger().getEffectiveLevel(), self.keep_freed_memory))
         self._process.start()
         child.close()
         self._reply()
