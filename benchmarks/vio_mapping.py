@@ -120,6 +120,7 @@ ROWS = {   # name -> overrides of the shipped default
     # the tracker's batch solves stop sooner (Levenberg-Marquardt error tolerance, default 1e-6)
     "lmtol4": ["tracker.backend.lm_tolerance=0.0001"],          # the start's scale search and first window
     "rtol4": ["tracker.refine_tolerance=0.0001"],               # the history refinements
+    "rejnext": ["tracker.backend.reject_in_next_update=true"],   # outliers leave with the next keyframe's update
     "tol4": ["tracker.backend.lm_tolerance=0.0001", "tracker.refine_tolerance=0.0001"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}

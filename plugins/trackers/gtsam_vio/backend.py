@@ -67,6 +67,10 @@ class BackendConfig:
     factorization: str = "cholesky"
     """iSAM2's linear solver: "cholesky" or "qr" (slower, robust to nearly indeterminate
     systems such as landmarks seen with little parallax)."""
+    reject_in_next_update: bool = False
+    """Remove the outliers' factors (and hold their landmarks) in the next keyframe's iSAM2
+    update instead of an update of their own: one update fewer per keyframe; the estimate the
+    frames until then are tracked against still holds the outliers' factors (robust kernel)."""
     lm_diagonal_damping: bool = False
     """Levenberg-Marquardt of the tracker's batch solves (the start's window, the history
     refinement, the start's bundle adjustment) damps with the Hessian's diagonal (Marquardt's
@@ -191,6 +195,8 @@ class Backend:
         self.last_kf: int | None = None
         for queued in ("_graph", "_values", "_stamps", "_new_obs"):
             self.__dict__.pop(queued, None)
+        self._pending_remove: list[int] = []            # reject_in_next_update: factor slots to remove ...
+        self._pending_hold = gtsam.NonlinearFactorGraph()   # ... and the priors holding their landmarks
 
     @property
     def initialised(self) -> bool:
@@ -322,12 +328,26 @@ class Backend:
     # ------------------------------------------------------------------ solving
     def solve_queued(self, iterations: int = 100) -> float:
         """Levenberg-Marquardt on the queued graph alone (the initialisation window); its
-        values become the initial estimate of the next :meth:`update`. Returns the final error."""
+        values become the initial estimate of the next :meth:`update`. Returns the final error;
+        ``solve_stopped_early`` says whether it stopped before ``iterations`` (converged, or
+        failed to decrease: a longer cap would have stopped at the same values)."""
         import gtsam
 
         params = lm_params(iterations, self.cfg.lm_diagonal_damping, self.cfg.lm_tolerance)
-        self._values = gtsam.LevenbergMarquardtOptimizer(self._graph, self._values, params).optimize()
+        optimizer = gtsam.LevenbergMarquardtOptimizer(self._graph, self._values, params)
+        self._values = optimizer.optimize()
+        self.solve_stopped_early = optimizer.iterations() < iterations
         return float(self._graph.error(self._values))
+
+    def queued_values(self):
+        """A copy of the queued graph's values (after :meth:`solve_queued`: its solution)."""
+        import gtsam
+        return gtsam.Values(self._values)
+
+    def set_queued_values(self, values) -> None:
+        """Replace the queued graph's values, e.g. with an earlier :meth:`queued_values` of the
+        same graph."""
+        self._values = values
 
     def update(self, remove: list[int] = (), batch_iterations: int = 0) -> None:
         """Solve with the queued keyframes (raises what GTSAM raises; the caller resets).
@@ -343,7 +363,11 @@ class Backend:
             params = lm_params(batch_iterations, self.cfg.lm_diagonal_damping, self.cfg.lm_tolerance)
             vals = gtsam.LevenbergMarquardtOptimizer(g, vals, params).optimize()
         new_obs, self._new_obs = self._new_obs, []
-        self.smoother.update(g, vals, stamps, list(remove))
+        remove = [*remove, *self._pending_remove]
+        if self._pending_hold.size():
+            g.push_back(self._pending_hold)   # after the queued factors: their local indices hold
+        self._pending_remove, self._pending_hold = [], gtsam.NonlinearFactorGraph()
+        self.smoother.update(g, vals, stamps, remove)
         result = self.smoother.getISAM2Result()
         indices = list(result.getNewFactorsIndices())
         for kf, lid, local in new_obs:
@@ -430,6 +454,10 @@ class Backend:
         for lid in dropped if self.cfg.held_landmark_sigma > 0 else ():
             if len(self.landmarks[lid]["kfs"]) < 2:
                 hold.add(gtsam.PriorFactorPoint3(L(lid), self.estimate.atPoint3(L(lid)), noise))
+        if self.cfg.reject_in_next_update:
+            self._pending_remove.extend(remove)
+            self._pending_hold.push_back(hold)
+            return dropped
         self.smoother.update(hold, gtsam.Values(), {}, remove)
         self.estimate = self.smoother.calculateEstimate()
         self._prune()

@@ -228,11 +228,14 @@ class StartMixin:
             relative = list(cfg.init_scale_hypotheses) if al.scale > 0 else []
             absolute = [h / s for h in cfg.init_absolute_scales]
         tried: dict[float, float] = {}
+        solved: dict[float, object] = {}   # solutions of solves that stopped before their cap
 
         def window_error(scale: float) -> float:
             if scale not in tried:
                 build(scale)
                 tried[scale] = self.backend.solve_queued(cfg.init_solve_iterations)
+                if self.backend.solve_stopped_early:
+                    solved[scale] = self.backend.queued_values()
             return tried[scale]
 
         def converged() -> dict[float, float]:   # a solve that failed ends far above the others
@@ -270,7 +273,10 @@ class StartMixin:
             log.warning("tracker=%s: the scale was not observable for %.0f s of moving start (slow motion); "
                         "initialising at the best window solve anyway", self.name, waited)
         build(best[1])
-        self.backend.solve_queued(100)
+        if best[1] in solved and cfg.init_solve_iterations <= 100:
+            self.backend.set_queued_values(solved[best[1]])   # what solving it again up to 100 iterations gives
+        else:
+            self.backend.solve_queued(100)
         self.backend.update()
         for _ in range(2):
             self.backend.smoother.update()
