@@ -130,8 +130,46 @@ def describe(path: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-if __name__ == "__main__":
-    import sys
+def coarse_network(joint: Path, base: Path, out: Path) -> int:
+    """Write ``out``: the weights file ``base`` with its ``mvs`` module replaced by the coarse
+    network of ``joint`` (a run with a fine stage, ``+model=spa_fine_full``): the fine stage's
+    tensors dropped and ``fine_hypotheses`` 0, so it loads wherever ``base``'s ``mvs`` does and
+    costs what it costs. ``meta`` is ``joint``'s, with ``coarse_of`` naming it. Returns the
+    number of tensors of the written ``mvs``. How ``weights/spa.pt`` is made from the training
+    campaign's joint runs (``weights/README.md``)."""
+    joint_blob, base_blob = read_weights(Path(joint)), read_weights(Path(base))
+    for path, blob in ((joint, joint_blob), (base, base_blob)):
+        if "mvs" not in blob["modules"]:
+            raise SmapkitError(f"{path}: no 'mvs' module (holds {', '.join(blob['modules']) or 'none'})")
+    mvs = dict(joint_blob["modules"]["mvs"])
+    mvs["config"] = {**mvs["config"], "fine_hypotheses": 0}
+    mvs["state_dict"] = {k: v for k, v in mvs["state_dict"].items() if not k.startswith("fine")}
+    shapes = lambda sd: {k: tuple(v.shape) for k, v in sd.items()}   # noqa: E731
+    have, expected = shapes(mvs["state_dict"]), shapes(base_blob["modules"]["mvs"]["state_dict"])
+    if have != expected:
+        differ = sorted(k for k in set(have) | set(expected) if have.get(k) != expected.get(k))
+        raise SmapkitError(f"{joint}: its coarse network's tensors differ from {base}'s mvs ({len(differ)} names "
+                           f"or shapes, first {differ[0]})")
+    blob = {**base_blob, "modules": {**base_blob["modules"], "mvs": mvs},
+            "meta": {**joint_blob.get("meta", {}), "coarse_of": str(joint)}}
+    with atomic_path(Path(out)) as tmp:
+        torch.save(blob, tmp)
+    return len(mvs["state_dict"])
 
-    for arg in sys.argv[1:]:
-        print(describe(Path(arg)))
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Describe weights files, or write a joint run's coarse network "
+                                                 "into another file (--coarse-of).")
+    parser.add_argument("files", nargs="*", type=Path, help="weights files to describe")
+    parser.add_argument("--coarse-of", type=Path, help="a joint run's export (coarse network + fine stage)")
+    parser.add_argument("--rest-of", type=Path, help="the file whose other modules (completion) the output keeps")
+    parser.add_argument("--out", type=Path, help="where the coarse file goes")
+    args = parser.parse_args()
+    if args.coarse_of:
+        if not (args.rest_of and args.out):
+            parser.error("--coarse-of needs --rest-of and --out")
+        print(f"wrote {args.out}: {coarse_network(args.coarse_of, args.rest_of, args.out)} mvs tensors")
+    for path in args.files:
+        print(describe(path))
