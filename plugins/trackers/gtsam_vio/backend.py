@@ -69,8 +69,12 @@ class BackendConfig:
     systems such as landmarks seen with little parallax)."""
     reject_in_next_update: bool = False
     """Remove the outliers' factors (and hold their landmarks) in the next keyframe's iSAM2
-    update instead of an update of their own: one update fewer per keyframe; the estimate the
-    frames until then are tracked against still holds the outliers' factors (robust kernel)."""
+    update instead of an update of their own: one update fewer per keyframe (about a fifth of
+    the sliding window's time); the estimate the frames until then are tracked against still
+    holds the outliers' factors (robust kernel). On against off, full default runs on the tuning
+    sequences 1e / 1m / 2e / 2m (benchmarks/results/vio_mapping_rejnext.md): mean mesh F 0.777
+    against 0.827, 1e falling 0.800 -> 0.604 (its map scale error 2.2 -> 3.5 %), the other three
+    0.4-1.0 points higher; off."""
     lm_diagonal_damping: bool = False
     """Levenberg-Marquardt of the tracker's batch solves (the start's window, the history
     refinement, the start's bundle adjustment) damps with the Hessian's diagonal (Marquardt's
