@@ -1,7 +1,9 @@
 """glibc's allocator left as it is against :func:`smapkit.core.memory.keep_freed_memory`, side by side.
 
-Each trial is a fresh process (the allocator is set once per process), alternating off / on,
-timing on one torch thread at the working size (256x192, 7 sources):
+Each trial is a fresh process (the allocator is set once per process), the settings in turn:
+``off`` (glibc as it starts), ``on`` (``keep_freed_memory()``: what a run applies with
+``pipeline.keep_freed_memory=true``, the default) and ``large`` (``keep_freed_memory(large_blocks=True)``:
+what ``smapkit.train`` applies), timing on one torch thread at the working size (256x192, 7 sources):
 
 - ``check``: the photometric check of ``mvs=spa_checked`` (its band sweep), per keyframe;
 - ``networks``: completion + SPA-MVSNet, BatchNorm folded and traced as the plugins run them;
@@ -28,6 +30,7 @@ from pathlib import Path
 from bench_common import RESULTS, header_markdown, report_meta, write_results
 
 PARTS = ("check", "networks", "training step")
+SETTINGS = ("off", "on", "large")
 
 
 def _measure(fn, repeats: int) -> dict:
@@ -45,16 +48,16 @@ def _measure(fn, repeats: int) -> dict:
             "minor_faults": (r1.ru_minflt - r0.ru_minflt) / repeats}
 
 
-def trial(keep_freed: bool, repeats: int) -> dict:
-    """One process's timings of :data:`PARTS`."""
+def trial(setting: str, repeats: int) -> dict:
+    """One process's timings of :data:`PARTS` under ``setting`` (one of :data:`SETTINGS`)."""
     import numpy as np
     import torch
 
     torch.set_num_threads(1)
     applied = False
-    if keep_freed:
+    if setting != "off":
         from smapkit.core.memory import keep_freed_memory
-        applied = keep_freed_memory()
+        applied = keep_freed_memory(large_blocks=setting == "large")
     from smapkit.core.types import DepthPrior, Keyframe, KeyframeWindow, Observations, PinholeCamera
     from smapkit_plugins.networks.blocks import folded_for_inference
     from smapkit_plugins.networks.completion import CompletionNet
@@ -111,14 +114,16 @@ def trial(keep_freed: bool, repeats: int) -> dict:
              "networks": _measure(networks, repeats),
              "training step": _measure(training_step, max(2, repeats // 4))}
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"keep_freed_memory": keep_freed, "applied": applied, "parts": parts, "peak_rss_mb": round(peak, 1)}
+    return {"setting": setting, "applied": applied, "parts": parts, "peak_rss_mb": round(peak, 1)}
 
 
 def summary(trials: list[dict]) -> dict:
     """Per setting and part: the median over trials of each measure."""
     out = {}
-    for setting in ("off", "on"):
-        runs = [t for t in trials if t["keep_freed_memory"] == (setting == "on")]
+    for setting in SETTINGS:
+        runs = [t for t in trials if t["setting"] == setting]
+        if not runs:
+            continue
         out[setting] = {part: {k: round(statistics.median(r["parts"][part][k] for r in runs), 1)
                                for k in ("wall_ms", "user_ms", "sys_ms", "minor_faults")} for part in PARTS}
         out[setting]["peak_rss_mb"] = round(statistics.median(r["peak_rss_mb"] for r in runs), 1)
@@ -127,21 +132,23 @@ def summary(trials: list[dict]) -> dict:
 
 def markdown(res: dict) -> str:
     s = res["summary"]
+    settings = [k for k in SETTINGS if k in s]
     lines = ["# Allocator: freed memory kept or given back", "", *header_markdown(res), "",
-             f"{res['trials']} trials per setting, alternating off / on, each a fresh process, one torch thread, "
+             f"{res['trials']} trials per setting, the settings in turn, each a fresh process, one torch thread, "
              "256x192, 7 sources (the training step: batch 4, 3 sources). Per call: median wall ms, and the "
              "process's user / system CPU ms and minor page faults (medians over the trials). `off`: glibc as it "
-             "starts (freed blocks above its adaptive mmap threshold go back to the kernel); `on`: "
-             "`smapkit.core.memory.keep_freed_memory()` (what `pipeline.keep_freed_memory=true`, the default, and "
-             "`smapkit.train` apply).", "",
-             "| part | wall ms off | wall ms on | user ms off | user ms on | sys ms off | sys ms on | "
-             "faults off | faults on |", "|---|---|---|---|---|---|---|---|---|"]
+             "starts (freed blocks above its adaptive mmap threshold, and the heap's top beyond twice it, go back "
+             "to the kernel); `on`: `smapkit.core.memory.keep_freed_memory()` (blocks up to 32 MiB from a heap, "
+             "trimmed above 1 GiB; what `pipeline.keep_freed_memory=true`, the default, applies); `large`: "
+             "`keep_freed_memory(large_blocks=True)` (no block mapped at all; what `smapkit.train` applies).", "",
+             "| part | " + " | ".join(f"{m} {k}" for m in ("wall ms", "user ms", "sys ms", "faults") for k in settings) + " |",
+             "|---|" + "---|" * (4 * len(settings))]
     for part in PARTS:
-        a, b = s["off"][part], s["on"][part]
-        lines.append(f"| {part} | {a['wall_ms']} | {b['wall_ms']} | {a['user_ms']} | {b['user_ms']} | "
-                     f"{a['sys_ms']} | {b['sys_ms']} | {a['minor_faults']:.0f} | {b['minor_faults']:.0f} |")
-    lines += ["", f"Peak RSS of a trial process (all three parts): {s['off']['peak_rss_mb']} MB off, "
-                  f"{s['on']['peak_rss_mb']} MB on."]
+        cells = [f"{s[k][part][m]:.0f}" if m == "minor_faults" else f"{s[k][part][m]}"
+                 for m in ("wall_ms", "user_ms", "sys_ms", "minor_faults") for k in settings]
+        lines.append(f"| {part} | " + " | ".join(cells) + " |")
+    lines += ["", "Peak RSS of a trial process (all three parts): "
+              + ", ".join(f"{s[k]['peak_rss_mb']} MB {k}" for k in settings) + "."]
     if res.get("note"):
         lines += ["", res["note"]]
     return "\n".join(lines) + "\n"
@@ -153,14 +160,14 @@ def main() -> int:
     p.add_argument("--repeats", type=int, default=8, help="timed calls per part and process")
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--note", default="", help="a paragraph appended to the report")
-    p.add_argument("--trial", choices=("off", "on"), help=argparse.SUPPRESS)   # one process's part
+    p.add_argument("--trial", choices=SETTINGS, help=argparse.SUPPRESS)   # one process's part
     a = p.parse_args()
     if a.trial:
-        print(json.dumps(trial(a.trial == "on", a.repeats)))
+        print(json.dumps(trial(a.trial, a.repeats)))
         return 0
     trials = []
     for i in range(a.trials):
-        for setting in ("off", "on"):
+        for setting in SETTINGS:
             done = subprocess.run([sys.executable, __file__, "--trial", setting, "--repeats", str(a.repeats)],
                                   capture_output=True, text=True, check=True)
             trials.append(json.loads(done.stdout.strip().splitlines()[-1]))

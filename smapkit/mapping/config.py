@@ -114,7 +114,7 @@ class PipelineOptions:
     grace_s: float = 20.0          # after SIGINT/SIGTERM/SIGHUP, seconds to map the queued keyframes
     checkpoint_every: int = 0      # checkpoint map and trajectory every N fused keyframes (0: off)
     threads: ThreadOptions = field(default_factory=ThreadOptions)  # thread pools per library
-    keep_freed_memory: bool = True  # glibc keeps freed memory for the next tensor instead of unmapping it
+    keep_freed_memory: bool = True  # glibc keeps freed blocks up to 32 MiB for the next tensor instead of unmapping them
                                    # (smapkit/core/memory.py; benchmarks/results/allocator.md); metrics.json
                                    # keep_freed_memory says whether it applied
 

@@ -213,7 +213,7 @@ def train(cfg, out_dir: Path) -> dict:
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
     if opts.threads > 0:
         torch.set_num_threads(opts.threads)
-    keep_freed_memory()   # a training step frees and re-makes its activations: no page faults for them
+    keep_freed_memory(large_blocks=True)   # a step frees and re-makes its activations: no page faults for them
     torch.manual_seed(opts.seed)
     np.random.seed(opts.seed)
     random.seed(opts.seed)

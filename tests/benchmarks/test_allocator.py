@@ -4,7 +4,7 @@ from __future__ import annotations
 
 def _trial(on: bool, wall: float, faults: float, rss: float) -> dict:
     part = {"wall_ms": wall, "user_ms": wall * 0.8, "sys_ms": wall * 0.2, "minor_faults": faults}
-    return {"keep_freed_memory": on, "applied": on, "peak_rss_mb": rss,
+    return {"setting": "on" if on else "off", "applied": on, "peak_rss_mb": rss,
             "parts": {"check": part, "networks": dict(part), "training step": dict(part)}}
 
 
@@ -18,4 +18,5 @@ def test_each_setting_is_summarised_by_its_own_trials(load_script):
     md = bench.markdown({"summary": s, "trials": 3, "command": "python benchmarks/allocator.py", "date": "d",
                          "commit": "c", "note": "", "machine": {"cpus": 2, "processor": "p", "platform": "x",
                                                                 "python": "3.11", "load_average_1min": 0.1}})
-    assert "| check | 310 | 210 |" in md and "905 MB off, 810 MB on" in md
+    assert "large" not in s                                            # a setting without trials is left out
+    assert "| check | 310 | 210 |" in md and "905 MB off, 810 MB on." in md
