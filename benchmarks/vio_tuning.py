@@ -31,7 +31,7 @@ ROWS = {
     # the batch solves stop sooner (Levenberg-Marquardt error tolerance, default 1e-6)
     "lmtol4": ["backend.lm_tolerance=0.0001"],                             # the start's scale search, first window
     "rtol4": ["refine_tolerance=0.0001"],                                  # the history refinements
-    "rejnext": ["backend.reject_in_next_update=true"],                    # outliers leave with the next keyframe's update
+    "rejnext": ["backend.reject_in_next_update=True"],                    # outliers leave with the next keyframe's update
 }
 """Row name -> ``GtsamVioConfig`` overrides (dotlist, without the ``tracker.`` prefix)."""
 COLUMNS = ["ate_rmse_m", "scale_error", "initialised_at_frame", "longest_not_ok_s", "frontend_ms", "backend_ms_per_kf", "cpu_s"]
