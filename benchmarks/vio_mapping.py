@@ -122,6 +122,15 @@ ROWS = {   # name -> overrides of the shipped default
     "rtol4": ["tracker.refine_tolerance=0.0001"],               # the history refinements
     "rejnext": ["tracker.backend.reject_in_next_update=true"],   # outliers leave with the next keyframe's update
     "tol4": ["tracker.backend.lm_tolerance=0.0001", "tracker.refine_tolerance=0.0001"],
+    # the cheaper settings measured one at a time, together: the tracker's (fewer tracks, looser batch solves) and
+    # the depth stage's (no depth for covered keyframes); +experiment=fast
+    "fast_tracker": ["tracker.frontend.max_features=120", "tracker.backend.lm_tolerance=0.0001",
+                     "tracker.refine_tolerance=0.0001"],
+    "fast": ["tracker.frontend.max_features=120", "tracker.backend.lm_tolerance=0.0001",
+             "tracker.refine_tolerance=0.0001", "keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
+    # fewer sources for the network and its check, alone and with no depth for covered keyframes
+    "src5": ["mvs.max_sources=5"],
+    "covered_src5": ["mvs.max_sources=5", "keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",
