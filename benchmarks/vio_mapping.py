@@ -37,6 +37,11 @@ EARLY_START = ["tracker.init_min_span_s=1.5", "tracker.init_keyframes=6", "track
                "tracker.refine_max_scale_change=2.0", "tracker.refine_min_history_s=7.0"]
 FULL_SEARCH = ["tracker.init_absolute_if_unbracketed=false", "tracker.init_scale_tolerance=0.001"]
 START_2S = ["tracker.init_min_span_s=2.0", "tracker.init_keyframes=10"]   # a 2 s start window
+# no depth for a keyframe whose view 3 of the last depth keyframes already see
+COVERED = ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"]
+# the tracker's cheaper settings: fewer tracks, looser batch solves
+FAST_TRACKER = ["tracker.frontend.max_features=120", "tracker.backend.lm_tolerance=0.0001",
+                "tracker.refine_tolerance=0.0001"]
 ROWS = {   # name -> overrides of the shipped default
     "base": [],
     "refine3": ["tracker.refine_after_s=[3.0,6.0,9.0,20.0,40.0]"],
@@ -59,7 +64,7 @@ ROWS = {   # name -> overrides of the shipped default
     "early": EARLY_START,
     "early_refused": [*EARLY_START, "pipeline.refuse_moved=true"],   # early, fused again at the final poses
     # no depth for a keyframe whose view earlier depth keyframes already see (benchmarks/results/vio_mapping_covered.md)
-    "covered": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
+    "covered": COVERED,
     "covered90": ["keyframes.skip_covered=0.9", "keyframes.coverage_min_views=3"],
     "covered_2v": ["keyframes.skip_covered=0.8", "keyframes.coverage_min_views=2"],
     # a cheaper sliding window: no extra iSAM2 iteration a keyframe; fewer tracker keyframes (parallax 1.5 / 2 deg)
@@ -122,15 +127,12 @@ ROWS = {   # name -> overrides of the shipped default
     "rtol4": ["tracker.refine_tolerance=0.0001"],               # the history refinements
     "rejnext": ["tracker.backend.reject_in_next_update=true"],   # outliers leave with the next keyframe's update
     "tol4": ["tracker.backend.lm_tolerance=0.0001", "tracker.refine_tolerance=0.0001"],
-    # the cheaper settings measured one at a time, together: the tracker's (fewer tracks, looser batch solves) and
-    # the depth stage's (no depth for covered keyframes); +experiment=fast
-    "fast_tracker": ["tracker.frontend.max_features=120", "tracker.backend.lm_tolerance=0.0001",
-                     "tracker.refine_tolerance=0.0001"],
-    "fast": ["tracker.frontend.max_features=120", "tracker.backend.lm_tolerance=0.0001",
-             "tracker.refine_tolerance=0.0001", "keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
+    # the cheaper settings measured one at a time, together: the tracker's and the depth stage's (vio_mapping_fast.md)
+    "fast_tracker": FAST_TRACKER,
+    "fast": [*FAST_TRACKER, *COVERED],
     # fewer sources for the network and its check, alone and with no depth for covered keyframes
     "src5": ["mvs.max_sources=5"],
-    "covered_src5": ["mvs.max_sources=5", "keyframes.skip_covered=0.8", "keyframes.coverage_min_views=3"],
+    "covered_src5": ["mvs.max_sources=5", *COVERED],
 }
 DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 KEYS = ("ate_cm", "map_scale_abs_pct", "precision", "recall", "fscore", "mapped_keyframes", "realtime_factor",
