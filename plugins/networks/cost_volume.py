@@ -117,6 +117,23 @@ def warp_source(src_feat_bchw: torch.Tensor, hyp_bdhw: torch.Tensor, invK_ref_b4
     return feats, valid.view(b, d, h, w), z.view(b, d, h, w), rays, torch.stack([u, v], 1)
 
 
+def channel_dot(feats_bcdhw: torch.Tensor, ref_bchw: torch.Tensor) -> torch.Tensor:
+    """Dot product over channels of sampled source features (B, C, D, h, w) with the
+    reference's (B, C, h, w): (B, D, h, w).
+
+    Without autograd a loop over channels, which never holds a (B, C, D, h, w) temporary. With
+    it one product and a sum: the loop's backward would zero-fill and add a full-size gradient
+    for every channel it selects (C of them per source; on the CPU that was a third of a
+    training step).
+    """
+    if torch.is_grad_enabled() and (feats_bcdhw.requires_grad or ref_bchw.requires_grad):
+        return (feats_bcdhw * ref_bchw.unsqueeze(2)).sum(1)
+    dot = feats_bcdhw[:, 0] * ref_bchw[:, :1]
+    for c in range(1, feats_bcdhw.shape[1]):
+        dot = dot + feats_bcdhw[:, c] * ref_bchw[:, c:c + 1]
+    return dot
+
+
 class CostVolume(nn.Module):
     """Matching features of a reference and S sources -> a (B, D, h, w) cost volume.
 
@@ -175,9 +192,7 @@ class CostVolume(nn.Module):
         for i in range(s):
             sampled = torch.cat([src_unit[:, i], gray_bv1hw[:, i + 1]], 1) if self.zncc else src_unit[:, i]
             feats, valid, z_src, rays, _ = warp_source(sampled, hyp_bdhw, invK_b44, K_b44, src_T_ref_bs44[:, i])
-            dot = feats[:, 0] * ref_unit[:, :1]
-            for c in range(1, channels):                        # a channel loop: no (B, C, D, h, w) temporary
-                dot = dot + feats[:, c] * ref_unit[:, c:c + 1]
+            dot = channel_dot(feats[:, :channels] if self.zncc else feats, ref_unit)   # zncc: not the gray channel
             validf = valid.to(dot.dtype)
             count = count + validf
             sum_dot = sum_dot + dot * validf
@@ -194,11 +209,24 @@ class CostVolume(nn.Module):
         seen = count > 0
         metadata = torch.cat([torch.stack([sum_dot * norm, torch.where(seen, max_dot, zeros), count / s,
                                            sum_rel * norm, sum_cos * norm,
-                                           torch.log(safe_hyp) - self.log_depth_centre], -1),
-                              (sum_pose * norm.unsqueeze(1)).permute(0, 2, 3, 4, 1)], -1)   # (B, D, h, w, 9)
+                                           torch.log(safe_hyp) - self.log_depth_centre], 1),
+                              sum_pose * norm.unsqueeze(1)], 1)                                # (B, 9, D, h, w)
         if self.zncc:                                                                   # appended last: channel 10
-            metadata = torch.cat([metadata, (sum_zncc * norm).unsqueeze(-1)], -1)
-        return self.mlp(metadata).squeeze(-1)
+            metadata = torch.cat([metadata, (sum_zncc * norm).unsqueeze(1)], 1)
+        return self.score(metadata)
+
+    def score(self, metadata_bcdhw: torch.Tensor) -> torch.Tensor:
+        """The metadata MLP on (B, C, D, h, w), run as 1x1 convolutions on the channels-first
+        volume (the same weights as applying ``self.mlp`` per hypothesis, without moving the
+        channels last: half the time of a training step's MLP on the CPU): (B, D, h, w)."""
+        b, c, d, h, w = metadata_bcdhw.shape
+        x = metadata_bcdhw.reshape(b, c, d * h, w)
+        for layer in self.mlp:
+            if isinstance(layer, nn.Linear):
+                x = F.conv2d(x, layer.weight[:, :, None, None], layer.bias)
+            else:
+                x = layer(x)
+        return x.view(b, d, h, w)
 
 
 def ray_cosine(rays_b3n: torch.Tensor, hyp_bdhw: torch.Tensor, centre_b3: torch.Tensor) -> torch.Tensor:

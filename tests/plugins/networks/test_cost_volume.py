@@ -7,7 +7,7 @@ import torch
 
 from smapkit.core.geometry import invert_pose, make_pose, project, so3_exp, transform_points
 from smapkit.core.types import PinholeCamera
-from smapkit_plugins.networks.cost_volume import (CostVolume, fronto_parallel_hypotheses, pose_terms,
+from smapkit_plugins.networks.cost_volume import (CostVolume, channel_dot, fronto_parallel_hypotheses, pose_terms,
                                                   prior_guided_hypotheses, warp_source, zncc)
 
 CAM = PinholeCamera(24, 16, 20.0, 21.0, 11.3, 7.6)
@@ -59,6 +59,33 @@ def test_warp_identity_pose_samples_the_same_pixel():
     sampled, valid, _, _, _ = warp_source(feats, hyp, torch.linalg.inv(K), K, torch.eye(4)[None])
     assert valid.all()
     assert torch.allclose(sampled[:, :, 0], feats, atol=1e-5)
+
+
+def test_channel_dot_is_the_same_with_and_without_autograd():
+    """The training path (one product) and the inference path (a channel loop) give the same
+    dot products, and the training path's gradients are those of the plain sum."""
+    torch.manual_seed(0)
+    feats = torch.randn(2, 5, 3, 4, 6, dtype=torch.float64, requires_grad=True)
+    ref = torch.randn(2, 5, 4, 6, dtype=torch.float64, requires_grad=True)
+    expected = torch.einsum("bcdhw,bchw->bdhw", feats, ref)
+    with torch.no_grad():
+        looped = channel_dot(feats, ref)
+    trained = channel_dot(feats, ref)
+    assert trained.requires_grad and not looped.requires_grad
+    assert torch.allclose(looped, expected) and torch.allclose(trained, expected)
+    weights = torch.randn_like(expected)
+    grads = torch.autograd.grad((trained * weights).sum(), (feats, ref))
+    wanted = torch.autograd.grad((expected * weights).sum(), (feats, ref))
+    assert all(torch.allclose(g, w) for g, w in zip(grads, wanted))
+
+
+def test_the_metadata_mlp_scores_every_hypothesis_as_a_per_hypothesis_mlp_would():
+    torch.manual_seed(0)
+    vol = CostVolume("full")
+    metadata = torch.randn(2, 9, 5, 6, 7)
+    expected = vol.mlp(metadata.permute(0, 2, 3, 4, 1)).squeeze(-1)
+    assert vol.score(metadata).shape == (2, 5, 6, 7)
+    assert torch.allclose(vol.score(metadata), expected, atol=1e-6)
 
 
 def test_invalid_hypotheses_do_not_count():
