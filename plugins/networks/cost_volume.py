@@ -207,20 +207,23 @@ class CostVolume(nn.Module):
         if not full:
             return torch.cat([sum_dot * norm, count / s], 1) if self.with_share else sum_dot * norm
         seen = count > 0
-        metadata = torch.cat([torch.stack([sum_dot * norm, torch.where(seen, max_dot, zeros), count / s,
-                                           sum_rel * norm, sum_cos * norm,
-                                           torch.log(safe_hyp) - self.log_depth_centre], 1),
-                              sum_pose * norm.unsqueeze(1)], 1)                                # (B, 9, D, h, w)
+        pose = sum_pose * norm.unsqueeze(1)
+        metadata = [sum_dot * norm, torch.where(seen, max_dot, zeros), count / s, sum_rel * norm, sum_cos * norm,
+                    torch.log(safe_hyp) - self.log_depth_centre, pose[:, 0], pose[:, 1], pose[:, 2]]
         if self.zncc:                                                                   # appended last: channel 10
-            metadata = torch.cat([metadata, (sum_zncc * norm).unsqueeze(1)], 1)
+            metadata.append(sum_zncc * norm)
         return self.score(metadata)
 
-    def score(self, metadata_bcdhw: torch.Tensor) -> torch.Tensor:
-        """The metadata MLP on (B, C, D, h, w), run as 1x1 convolutions on the channels-first
-        volume (the same weights as applying ``self.mlp`` per hypothesis, without moving the
-        channels last: half the time of a training step's MLP on the CPU): (B, D, h, w)."""
-        b, c, d, h, w = metadata_bcdhw.shape
-        x = metadata_bcdhw.reshape(b, c, d * h, w)
+    def score(self, metadata: list[torch.Tensor]) -> torch.Tensor:
+        """The metadata MLP per hypothesis on the metadata channels, each (B, D, h, w): (B, D, h, w).
+        With autograd it runs as 1x1 convolutions on the channels stacked first (the same
+        weights; a backward that never moves channels: half of a training step's MLP time on
+        the CPU), without it as the linear layers on the channels stacked last (a fifth of an
+        inference's time less than the convolutions, which change memory layout on the CPU)."""
+        if not (torch.is_grad_enabled() and any(m.requires_grad for m in metadata)):
+            return self.mlp(torch.stack(metadata, -1)).squeeze(-1)
+        b, d, h, w = metadata[0].shape
+        x = torch.stack(metadata, 1).view(b, len(metadata), d * h, w)
         for layer in self.mlp:
             if isinstance(layer, nn.Linear):
                 x = F.conv2d(x, layer.weight[:, :, None, None], layer.bias)

@@ -79,13 +79,16 @@ def test_channel_dot_is_the_same_with_and_without_autograd():
     assert all(torch.allclose(g, w) for g, w in zip(grads, wanted))
 
 
-def test_the_metadata_mlp_scores_every_hypothesis_as_a_per_hypothesis_mlp_would():
+def test_the_metadata_mlp_scores_every_hypothesis_alike_with_and_without_autograd():
     torch.manual_seed(0)
     vol = CostVolume("full")
-    metadata = torch.randn(2, 9, 5, 6, 7)
-    expected = vol.mlp(metadata.permute(0, 2, 3, 4, 1)).squeeze(-1)
-    assert vol.score(metadata).shape == (2, 5, 6, 7)
-    assert torch.allclose(vol.score(metadata), expected, atol=1e-6)
+    metadata = [torch.randn(2, 5, 6, 7, requires_grad=True) for _ in range(9)]
+    expected = vol.mlp(torch.stack(metadata, -1)).squeeze(-1)
+    trained = vol.score(metadata)                       # autograd: the 1x1-convolution path
+    with torch.no_grad():
+        inferred = vol.score(metadata)                  # the linear layers
+    assert trained.shape == inferred.shape == (2, 5, 6, 7)
+    assert torch.allclose(trained, expected, atol=1e-6) and torch.allclose(inferred, expected, atol=1e-6)
 
 
 def test_invalid_hypotheses_do_not_count():
