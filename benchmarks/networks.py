@@ -7,7 +7,8 @@ beside it, and folded and traced as the plugins run them with their default ``ji
 the CPU target here is 150 ms), plane sweep as the classical peer, the photometric check that
 ``mvs=spa_checked`` adds (its band sweep), SPA with the full-size fine stage of
 ``+model=spa_fine_full`` (issue 24, lever 1), and one training step of
-each stage (batch 4, 3 training sources, as the CPU runs train). Parameter counts too.
+each stage (batch 4, 3 training sources, as the CPU runs train), the training campaign's joint step
+of SPA and its fine stage among them. Parameter counts too.
 Networks are built with freshly initialised weights (speed does not depend on them).
 
     python benchmarks/networks.py [--out DIR] [--height 192] [--width 256] [--repeats 5] [--quick]
@@ -43,6 +44,7 @@ def _params(module: torch.nn.Module) -> int:
 FINE_ROW = "completer=spa + mvs=spa with the full-size fine stage (+model=spa_fine_full)"
 TRACED_ROW = "completer=spa + mvs=spa, traced (jit=true, as the plugins run them)"
 TRACED_FINE_ROW = FINE_ROW + ", traced"
+JOINT_ROW = "spa with the full-size fine stage, trained together (the training campaign's step)"
 
 
 def fine_stage_settings() -> dict:
@@ -146,6 +148,14 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
                 out = net(tb["images"], tb["K"], tb["world_T_cam"])
             mvs_loss(out.depths, tb["depth"][:, 0], tb["K"], tb["depth"][:, 1:], tb["world_T_cam"])["loss"].backward()
         train_rows[f"{name} (stage 2)" if name == "spa" else name] = _time(step, max(2, repeats // 2))
+    fine.train()     # the training campaign's step: the coarse network and its full-size fine stage together
+
+    def joint_step():
+        with torch.no_grad():
+            p = completion(tb["images"][:, 0], tb["sparse"])
+        out = fine(tb["images"], tb["K"], tb["world_T_cam"], p.depth_b1hw, p.features)
+        mvs_loss(out.depths, tb["depth"][:, 0], tb["K"], tb["depth"][:, 1:], tb["world_T_cam"])["loss"].backward()
+    train_rows[JOINT_ROW] = _time(joint_step, max(2, repeats // 2))
     for r in train_rows.values():
         r["steps_per_s"] = round(1e3 / r["median_ms"], 3)
     return {"inference": rows, "training_batch4": train_rows,
