@@ -176,16 +176,17 @@ class GtsamVioConfig:
     so off by default; on the default sequence (s0 easy) 0.800 against 0.736. Re-fusing every
     keyframe's depth at the final poses instead lowered s2 easy's F (0.613 -> 0.550 with 250
     features): the depth was computed at the old poses."""
-    refine_map_start: bool = False
-    """The last refinement of ``refine_after_s`` (when applied) also maps the start window's
-    keyframes, at its poses: the map then covers the seconds before the start. At the last one
-    because the first batch's poses of the window are 1-2 % off in local scale (mapping them
-    at the first of [3.0, 6.0] lowered the default room's mesh F 0.744 -> 0.690). On against
-    off, tuning seeds s0 easy, s1 easy, s2 easy, s1 medium: mesh F 0.737 / 0.746 / 0.720 /
-    0.759 -> 0.762 / 0.720 / 0.737 / 0.779 (mean +0.009), 33 -> 48 map keyframes on s0. Off by
-    default: on the runtime table's held-out room 1001 it lowered F 0.580 -> 0.539 and the
-    real-time factor 0.676 -> 0.576 (more keyframes to map; quiet machine, one run each), and
-    these keyframes reach the map 13-16 s after their frames (``latency.posed_late``)."""
+    refine_map_start: bool = True
+    """The second refinement of ``refine_after_s`` (the only one when it lists one) also maps
+    the start window's keyframes, at its poses: the map then covers the seconds before the
+    start. Not the first, whose poses of the window are 1-2 % off in local scale (mapping them
+    there lowered the default room's mesh F 0.744 -> 0.690). On against off (full default runs,
+    tuning sequences 1e / 1m / 2e / 2m, benchmarks/results/vio_mapping_start_at2.md): mesh F
+    0.795 / 0.853 / 0.827 / 0.831 -> 0.797 / 0.877 / 0.847 / 0.828 (mean 0.827 -> 0.838, recall
+    0.782 -> 0.810), 9-19 map keyframes more (about 10 % less real-time factor), and these
+    keyframes reach the map about 10 s after their frames (``latency.posed_late``). Until the
+    twenty-sixth session it mapped them at the last refinement, 40 s after the start, which a
+    15 s run never reaches (benchmarks/results/vio_mapping_map_start.md), and was off."""
     refine_min_history_s: float = 5.0
     """... and only once the history (start window included) spans this long: over 1.6-2 s of
     the tests' 3 s sequence the batch scaled the trajectory x2.6 / x1.4, the wrong way."""

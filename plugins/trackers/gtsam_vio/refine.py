@@ -23,8 +23,9 @@ in one visual-inertial batch; then
    they go now (at ``map_keyframe_distance``, their observations the batch's landmarks),
    in the recovered results; keyframes already in the map have their poses updated. With
    ``refine_early_depth`` they went to the map at once, provisional: they are settled now. With
-   ``refine_map_start``, the last refinement also maps the start window's keyframes (made
-   before the start, never mapped), oldest first, before the deferred ones.
+   ``refine_map_start``, the second refinement (the only one when there is one) also maps the
+   start window's keyframes (made before the start, never mapped), oldest first, before the
+   deferred ones.
 
 A failed batch (too few landmarks, a GTSAM error) changes nothing; deferred keyframes then go
 to the map at their current poses.
@@ -48,6 +49,11 @@ def scale_change_allowed(ratio: float, config, applied_before: bool) -> bool:
     once an earlier batch has been applied (``config``: :class:`.config.GtsamVioConfig`)."""
     limit = config.refine_max_later_scale_change if applied_before else config.refine_max_scale_change
     return 1.0 / limit <= ratio <= limit
+
+
+MAP_START_AT = 2
+"""The refinement (1-based) that maps the start window's keyframes with ``refine_map_start``:
+the first one's poses of the window are 1-2 % off in local scale."""
 
 
 class RefineMixin:
@@ -283,7 +289,7 @@ class RefineMixin:
                 self.keyframe_map.update_pose(self.hist_map[k], st.world_T_body @ self.imu_T_cam)
         if not self._defer_map():
             self._settle()
-        if cfg.refine_map_start and self.refinements == len(cfg.refine_after_s):   # the last one
+        if cfg.refine_map_start and self.refinements == min(MAP_START_AT, len(cfg.refine_after_s)):
             held = set(self.deferred)
             start = [k.kf_id for k in kfs if k.kf_id not in self.hist_map and k.kf_id not in held
                      and k.t_ns < self.start_t and k.kf_id in self.hist_frames]

@@ -129,7 +129,7 @@ def test_the_batch_needs_landmarks(history):
 
 SHORT = GtsamVioConfig(init_kf_parallax_deg=1.0, init_min_span_s=1.0, init_keyframes=10, refine_after_s=[0.6],
                        refine_min_history_s=0.0, refine_max_scale_change=10.0, refine_max_later_scale_change=10.0,
-                       refine_early_depth=False, visual_start=False)
+                       refine_early_depth=False, visual_start=False, refine_map_start=False)
 """The mechanics on the 3 s sequence (a history of 1.6 s: too short for an accurate scale), the
 keyframes before the refinement deferred (``refine_early_depth`` has its own test), the frames
 before the start not ok (``visual_start``: test_visual_start.py)."""
@@ -171,7 +171,7 @@ def test_a_refinement_recovers_the_frames_since_the_start_window_and_maps_them_t
     assert tracker.counts["frames_not_ok"] == len(frames) - len(ok)
 
 
-def test_refine_map_start_maps_the_start_window_at_the_last_refinement():
+def test_refine_map_start_maps_the_start_window_at_the_only_refinement():
     frames, ds = small_sequence()
     tracker, results, kmap = _run(dataclasses.replace(SHORT, refine_map_start=True), frames, ds.rig)
     start = next(r for r in results if r.ok)
@@ -179,6 +179,27 @@ def test_refine_map_start_maps_the_start_window_at_the_last_refinement():
     early = [r.keyframe.keyframe_id for r in at.recovered if r.keyframe is not None and r.frame_index < start.frame_index]
     assert early and kmap.ids()[:len(early)] == early   # mapped first, oldest first
     assert [kf.keyframe_id for r in results for kf in r.keyframes()] == kmap.ids()
+
+
+def test_refine_map_start_waits_for_the_second_of_several_refinements():
+    """With three refinements the first maps none of the start window's keyframes, the second
+    maps them (its poses of the window have settled) before its own deferred keyframes, and the
+    third none again."""
+    frames, ds = small_sequence()
+    cfg = dataclasses.replace(SHORT, refine_after_s=[0.4, 0.8, 1.2], refine_map_start=True)
+    tracker, results, kmap = _run(cfg, frames, ds.rig)
+    assert tracker.counts.get("refinements") == 3, tracker.counts
+    start = next(r for r in results if r.ok)
+    first, second, third = [r for r in results if r.recovered and r.frame_index > start.frame_index][:3]
+
+    def early(at):
+        return [r.keyframe.keyframe_id for r in at.recovered
+                if r.keyframe is not None and r.frame_index < start.frame_index]
+    assert not early(first) and early(second) and not early(third)
+    made = [kf.keyframe_id for r in results for kf in r.keyframes()]
+    assert made == kmap.ids()
+    from_second = [r.keyframe.keyframe_id for r in second.recovered if r.keyframe is not None]
+    assert from_second[:len(early(second))] == early(second)     # the start window's first, oldest first
 
 
 def test_refine_defer_map_to_last_maps_nothing_before_the_last_refinement():
