@@ -79,10 +79,10 @@ ROWS = {   # name -> overrides of the shipped default
     # a cheaper photometric check of the network's depth: fewer of the window's sources (default 7)
     "check5": ["mvs.sweep.max_sources=5"],
     "check4": ["mvs.sweep.max_sources=4"],
-    # the map held to the last history refinement; the start window's keyframes not mapped (the
-    # default before the twenty-sixth session: vio_mapping_start_at2.md)
+    # the map held to the last history refinement; the start window's keyframes mapped at the
+    # second refinement (vio_mapping_start_at2.md)
     "to_last": ["tracker.refine_defer_map_to_last=true"],
-    "no_map_start": ["tracker.refine_map_start=false"],
+    "map_start": ["tracker.refine_map_start=true"],
     # shorter queues between the stages: tracking waits sooner, a keyframe waits behind fewer
     "queue1": ["pipeline.queue_size=1"],
     "queue2": ["pipeline.queue_size=2"],

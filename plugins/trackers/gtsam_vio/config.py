@@ -176,17 +176,21 @@ class GtsamVioConfig:
     so off by default; on the default sequence (s0 easy) 0.800 against 0.736. Re-fusing every
     keyframe's depth at the final poses instead lowered s2 easy's F (0.613 -> 0.550 with 250
     features): the depth was computed at the old poses."""
-    refine_map_start: bool = True
+    refine_map_start: bool = False
     """The second refinement of ``refine_after_s`` (the only one when it lists one) also maps
     the start window's keyframes, at its poses: the map then covers the seconds before the
     start. Not the first, whose poses of the window are 1-2 % off in local scale (mapping them
     there lowered the default room's mesh F 0.744 -> 0.690). On against off (full default runs,
     tuning sequences 1e / 1m / 2e / 2m, benchmarks/results/vio_mapping_start_at2.md): mesh F
     0.795 / 0.853 / 0.827 / 0.831 -> 0.797 / 0.877 / 0.847 / 0.828 (mean 0.827 -> 0.838, recall
-    0.782 -> 0.810), 9-19 map keyframes more (about 10 % less real-time factor), and these
-    keyframes reach the map about 10 s after their frames (``latency.posed_late``). Until the
-    twenty-sixth session it mapped them at the last refinement, 40 s after the start, which a
-    15 s run never reaches (benchmarks/results/vio_mapping_map_start.md), and was off."""
+    0.782 -> 0.810), 9-19 map keyframes more, about 10 % less real-time factor. Off all the same:
+    on the default sequence (two runs each) F 0.834 -> 0.816 / 0.815, the fused map's depth error
+    0.034 -> 0.065 m, because the camera starts from rest and the start window's keyframes'
+    depth is two to four times as wrong as the rest's (AbsDiff 0.06-0.17 m against 0.02-0.05 m);
+    the held-out room 1001 lost too when this was last measured (0.580 -> 0.539). The default
+    sequence decided it, so it is not untouched for this setting. Until the twenty-sixth
+    session the option mapped them at the last refinement, 40 s after the start, which a 15 s
+    run never reaches (benchmarks/results/vio_mapping_map_start.md)."""
     refine_min_history_s: float = 5.0
     """... and only once the history (start window included) spans this long: over 1.6-2 s of
     the tests' 3 s sequence the batch scaled the trajectory x2.6 / x1.4, the wrong way."""
