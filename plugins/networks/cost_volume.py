@@ -218,8 +218,8 @@ class CostVolume(nn.Module):
         """The metadata MLP per hypothesis on the metadata channels, each (B, D, h, w): (B, D, h, w).
         With autograd it runs as 1x1 convolutions on the channels stacked first (the same
         weights; a backward that never moves channels: half of a training step's MLP time on
-        the CPU), without it as the linear layers on the channels stacked last (a fifth of an
-        inference's time less than the convolutions, which change memory layout on the CPU)."""
+        the CPU), without it as the linear layers on the channels stacked last (in inference the
+        convolutions were about 30 ms a keyframe slower on the CPU: they change memory layout)."""
         if not (torch.is_grad_enabled() and any(m.requires_grad for m in metadata)):
             return self.mlp(torch.stack(metadata, -1)).squeeze(-1)
         b, d, h, w = metadata[0].shape
