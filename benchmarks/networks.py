@@ -136,26 +136,20 @@ def run(height: int, width: int, sources: int, repeats: int, device: str) -> dic
     train_rows["completion (stage 1)"] = _time(lambda: completion_loss(
         comp_t(tb["images"][:, 0], tb["sparse"]).depth_b1hw, tb["depth"][:, 0], tb["images"][:, 0])["loss"].backward(),
         max(2, repeats // 2))
-    for name, net in nets.items():
+    # the two stage-2 networks, then the training campaign's step: SPA and its full-size fine stage together
+    trained = {"simplerecon": nets["simplerecon"], "spa (stage 2)": nets["spa"], JOINT_ROW: fine}
+    for name, net in trained.items():
         net.train()
 
         def step(net=net, name=name):
-            if name == "spa":
+            if name != "simplerecon":
                 with torch.no_grad():
                     p = completion(tb["images"][:, 0], tb["sparse"])
                 out = net(tb["images"], tb["K"], tb["world_T_cam"], p.depth_b1hw, p.features)
             else:
                 out = net(tb["images"], tb["K"], tb["world_T_cam"])
             mvs_loss(out.depths, tb["depth"][:, 0], tb["K"], tb["depth"][:, 1:], tb["world_T_cam"])["loss"].backward()
-        train_rows[f"{name} (stage 2)" if name == "spa" else name] = _time(step, max(2, repeats // 2))
-    fine.train()     # the training campaign's step: the coarse network and its full-size fine stage together
-
-    def joint_step():
-        with torch.no_grad():
-            p = completion(tb["images"][:, 0], tb["sparse"])
-        out = fine(tb["images"], tb["K"], tb["world_T_cam"], p.depth_b1hw, p.features)
-        mvs_loss(out.depths, tb["depth"][:, 0], tb["K"], tb["depth"][:, 1:], tb["world_T_cam"])["loss"].backward()
-    train_rows[JOINT_ROW] = _time(joint_step, max(2, repeats // 2))
+        train_rows[name] = _time(step, max(2, repeats // 2))
     for r in train_rows.values():
         r["steps_per_s"] = round(1e3 / r["median_ms"], 3)
     return {"inference": rows, "training_batch4": train_rows,

@@ -83,6 +83,7 @@ ROWS = {   # name -> overrides of the shipped default
     # second refinement (vio_mapping_start_at2.md)
     "to_last": ["tracker.refine_defer_map_to_last=true"],
     "map_start": ["tracker.refine_map_start=true"],
+    "to_last_start": ["tracker.refine_defer_map_to_last=true", "tracker.refine_map_start=true"],
     # shorter queues between the stages: tracking waits sooner, a keyframe waits behind fewer
     "queue1": ["pipeline.queue_size=1"],
     "queue2": ["pipeline.queue_size=2"],

@@ -184,7 +184,7 @@ class GtsamVioConfig:
     tuning sequences 1e / 1m / 2e / 2m, benchmarks/results/vio_mapping_start_at2.md): mesh F
     0.795 / 0.853 / 0.827 / 0.831 -> 0.797 / 0.877 / 0.847 / 0.828 (mean 0.827 -> 0.838, recall
     0.782 -> 0.810), 9-19 map keyframes more, about 10 % less real-time factor. Off all the same:
-    on the default sequence (two runs each) F 0.834 -> 0.816 / 0.815, the fused map's depth error
+    on the default sequence F 0.834 (the README's run) -> 0.816 / 0.815 (two runs), the fused map's depth error
     0.034 -> 0.065 m, because the camera starts from rest and the start window's keyframes'
     depth is two to four times as wrong as the rest's (AbsDiff 0.06-0.17 m against 0.02-0.05 m);
     the held-out room 1001 lost too when this was last measured (0.580 -> 0.539). The default
