@@ -1,7 +1,7 @@
 """An exponential moving average of the trained weights (``train.ema_decay``).
 
 With a small learning rate the held-out score of the live weights jumps from one validation
-to the next by as much as a whole run gains (weights/README.md, the campaigns of 2026-12-22);
+to the next by as much as a whole run gains (weights/HISTORY.md, the campaigns of 2026-12-22);
 the average of the recent weights is the usual remedy (Polyak averaging). The average covers
 every floating tensor of the trainable modules' state (parameters and BatchNorm statistics);
 integer buffers (BatchNorm's batch counter) follow the live ones.

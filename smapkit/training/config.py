@@ -113,7 +113,7 @@ class TrainOptions:
     modules on this many fixed training batches and keep whichever statistics (moving
     averages or re-estimated) validate better (0 = off). The moving averages lag the weights
     mid-schedule and made validation jump; at the end of a cosine schedule they are slightly
-    better than the re-estimate from augmented batches (weights/README.md)."""
+    better than the re-estimate from augmented batches (weights/HISTORY.md)."""
 
 
 @dataclass
