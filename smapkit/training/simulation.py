@@ -33,11 +33,25 @@ class SparseNoise:
     sigma_t: float = 0.005   # translation, metres per axis
     sigma_d: float = 0.45    # depth, metres (the paper's default)
     sigma_uv: float = 3.0    # pixel position, pixels per axis
+    sigma_d_rel: float = 0.0
+    """Depth noise of every point as a fraction of its depth (0: none, the paper's). A VIO's
+    triangulated landmarks err in proportion to their depth."""
+    sigma_d_share: float = 1.0
+    """Share of the points whose depth also gets ``sigma_d`` (the paper's: all). A VIO's
+    landmarks are mostly precise with a few badly off (``conf/sparse/vio_like.yaml``)."""
 
 
 def noise_of(config) -> SparseNoise:
-    """The :class:`SparseNoise` of a config that extends it (a dataclass or its DictConfig)."""
-    return SparseNoise(**{f.name: getattr(config, f.name) for f in dataclasses.fields(SparseNoise)})
+    """The :class:`SparseNoise` of a config that extends it (a dataclass or its DictConfig);
+    ValueError naming the field when a value is out of range."""
+    noise = SparseNoise(**{f.name: getattr(config, f.name) for f in dataclasses.fields(SparseNoise)})
+    if not 0.0 <= noise.sigma_d_share <= 1.0:
+        raise ValueError(f"sigma_d_share={noise.sigma_d_share} must be in [0, 1]")
+    negative = [f.name for f in dataclasses.fields(SparseNoise) if f.name.startswith("sigma") and getattr(noise, f.name) < 0]
+    if negative or noise.num_points < 1:
+        raise ValueError(f"{(negative or ['num_points'])[0]}={getattr(noise, (negative or ['num_points'])[0])} "
+                         f"must be {'>= 0' if negative else '>= 1'}")
+    return noise
 
 
 def detect_corners(image: np.ndarray, depth: np.ndarray, num_points: int,
@@ -86,7 +100,12 @@ def simulate_vio_points(uv0: np.ndarray, depth0: np.ndarray, camera: PinholeCame
     dt = draw(noise.sigma_t, 3)
     noisy_world_T_cam = world_T_cam @ make_pose(so3_exp(rot), dt)
     uv1 = uv0 + draw(noise.sigma_uv, (n, 2))
-    d1 = depth0 + draw(noise.sigma_d, n)
+    d1 = depth0 * (1.0 + draw(noise.sigma_d_rel, n))
+    if noise.sigma_d_share >= 1.0:            # the paper's: every point (the same draws as before)
+        d1 = d1 + draw(noise.sigma_d, n)
+    else:
+        gross = rng.random(n) < noise.sigma_d_share
+        d1 = d1 + np.where(gross, draw(noise.sigma_d, n), 0.0)
     points_cam = np.stack([(uv1[:, 0] - cx) / fx * d1, (uv1[:, 1] - cy) / fy * d1, d1], axis=1)
     points_world = transform_points(noisy_world_T_cam, points_cam)
     uv, z = project(transform_points(invert_pose(world_T_cam), points_world), camera)

@@ -147,6 +147,30 @@ def test_noise_depth_and_pixels_match_their_sigmas():
     assert np.std(uv - uv0, axis=(0, 1)) == pytest.approx([3.0, 3.0], rel=0.1)
 
 
+def test_relative_depth_noise_grows_with_depth_and_gross_errors_hit_their_share():
+    uv0, d0, uv, d = _draws(400, sigma_d_rel=0.03)
+    rel = (d - d0) / d0
+    assert np.std(rel) == pytest.approx(0.03, rel=0.1) and abs(np.mean(rel)) < 0.005
+    _, d0, _, d = _draws(400, sigma_d=0.45, sigma_d_share=0.08)
+    hit = np.abs(d - d0) > 1e-9
+    assert hit.mean() == pytest.approx(0.08, abs=0.015)         # only their share is off ...
+    assert np.std((d - d0)[hit]) == pytest.approx(0.45, rel=0.15)  # ... and those by sigma_d
+
+
+def test_the_papers_noise_draws_as_it_always_did():
+    """sigma_d_rel 0 and sigma_d_share 1 (the defaults) leave the paper's draws unchanged."""
+    _, d0, _, d = _draws(3, sigma_d=0.45)
+    rng = np.random.default_rng(1)
+    expected = [d0 + rng.normal(0.0, 0.45, len(d0)) for _ in range(3)]   # the draws of the paper's model
+    assert np.allclose(d, np.stack(expected))
+
+
+@pytest.mark.parametrize("field, value", [("sigma_d_share", 1.5), ("sigma_d_rel", -0.1), ("num_points", 0)])
+def test_a_noise_value_out_of_range_is_an_error_naming_it(field, value):
+    with pytest.raises(ValueError, match=field):
+        noise_of(GroundTruthTrackerConfig(**{field: value}))
+
+
 def test_noise_pose_matches_its_sigmas():
     uv0, d0, uv, d = _draws(400, sigma_t=0.005)
     offsets = _cam_points(uv, d) - _cam_points(uv0, d0)  # (draws, points, 3), one dt per draw
