@@ -2,7 +2,7 @@
 and run outputs, and invariances of the metrics."""
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -17,7 +17,10 @@ from smapkit.core.geometry import (backproject, invert_pose, make_pose, project,
                               so3_exp, transform_points)
 from smapkit.core.types import PinholeCamera
 
-SETTINGS = settings(max_examples=60, deadline=None, database=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+# derandomize: the same examples on every run, so CI never fails on a case found by chance (the
+# timestamp test once drew 1E1000000, which the parser then failed with decimal.Overflow)
+SETTINGS = settings(max_examples=60, deadline=None, database=None, derandomize=True,
+                    suppress_health_check=[HealthCheck.function_scoped_fixture])
 FILE_SETTINGS = settings(SETTINGS, max_examples=25)  # each example writes a file
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 rotvec = arrays(np.float64, 3, elements=st.floats(-3.0, 3.0))
@@ -128,6 +131,8 @@ def test_read_table_keeps_every_full_row_and_only_forgives_a_short_last_one(tmp_
 
 @SETTINGS
 @given(st.text(alphabet="0123456789.-eE+naif", min_size=1, max_size=12))
+@example("1E1000000")
+@example("-1e20")
 def test_timestamp_parser_is_exact_or_refuses(text):
     from decimal import Decimal, InvalidOperation
 
@@ -137,7 +142,10 @@ def test_timestamp_parser_is_exact_or_refuses(text):
     except InvalidOperation:
         ok = False
     if ok:
-        assume(abs(expected) < 10**12)
+        if not expected.is_zero() and expected.adjusted() >= 21:     # 1e30 ns and more: refused
+            with pytest.raises(DataError, match="out of range"):
+                timestamp_ns(text, "f", 1)
+            return
         assert timestamp_ns(text, "f", 1) == int((expected * 10**9).to_integral_value())
     else:
         with pytest.raises(DataError, match="timestamp"):

@@ -34,6 +34,8 @@ def timestamp_ns(text: str, path: Path, line: int, ns_per_unit: int = 1_000_000_
         raise DataError(path, f"timestamp {text!r} is not a number", line=line) from None
     if not value.is_finite():
         raise DataError(path, f"timestamp {text!r} is not finite", line=line)
+    if not value.is_zero() and value.adjusted() + len(str(ns_per_unit)) - 1 >= 30:   # 1e30 ns: 3e13 years
+        raise DataError(path, f"timestamp {text!r} is out of range", line=line)
     return int((value * ns_per_unit).to_integral_value())
 
 
