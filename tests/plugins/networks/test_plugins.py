@@ -1,6 +1,7 @@
 """The network plugins with the shipped weights: completer=spa, mvs=spa and its photometric check."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -33,8 +34,13 @@ def test_the_photometric_check_keeps_pixels_near_the_network_depth_and_more_accu
     kept = checked.depth > 0
     assert 0.1 < kept.mean() < 1.0
     assert (checked.confidence[~kept] == 0).all() and (checked.confidence[kept] > 0).all()
+    # the sweep reads the network's depth on its own pixel grid, so a kept pixel lies within the
+    # band of the network's depth near it (its 3x3 neighbourhood), up to interpolation
+    low, high = cv2.erode(dense.depth, np.ones((3, 3))), cv2.dilate(dense.depth, np.ones((3, 3)))
+    assert (checked.depth[kept] >= low[kept] / (1 + band) * 0.98).all()
+    assert (checked.depth[kept] <= high[kept] * (1 + band) * 1.02).all()
     ratio = checked.depth[kept] / dense.depth[kept]
-    assert ratio.min() >= 1 / (1 + band) - 0.02 and ratio.max() <= 1 + band + 0.02
+    assert np.quantile(ratio, 0.001) >= 1 / (1 + band) - 0.02 and np.quantile(ratio, 0.999) <= 1 + band + 0.02
     scored = kept & (gt > 0)
     assert _abs_rel(checked.depth, gt, scored) < _abs_rel(dense.depth, gt, scored)
 
