@@ -37,7 +37,7 @@ import numpy as np
 
 from bench_common import RESULTS, ROOT, add_report_options, markdown_table, progress, report_markdown, report_meta, \
     rewrite_report, write_results
-from table_runs import run_row
+from table_runs import run_row, slug
 from tables import common_overrides, datasets
 
 SWEEP_ROW = "planesweep"
@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             for label, over in sets:
                 row = run_row("spa", label, [*over, *common_overrides(False), "completer=spa", "mvs=spa",
                                              f"mvs.weights={weights}", f"completer.weights={weights}"],
-                              a.work / tag / label.replace(" ", "_"))
+                              a.work / tag / slug(label))
                 if row["status"] == "ok":
                     entry["scored"][label] = {m: round(float(row["metrics"][g][k]), 4) for m, (g, k, _) in METRICS.items()}
             files.append(entry)

@@ -25,8 +25,8 @@ import numpy as np
 
 from bench_common import RESULTS, ROOT, add_report_options, markdown_table, progress, report_markdown, report_meta, \
     rewrite_report, write_results
+from vio_mapping import sequence_overrides
 
-DIFFICULTY = {"e": "easy", "m": "medium", "d": "difficult"}
 TRAIN_SIZE = (256, 192)
 FRAME_STRIDE = 10
 
@@ -38,13 +38,6 @@ def noise_rows() -> dict[str, dict]:
     for path in sorted((ROOT / "conf" / "sparse").glob("*.yaml")):
         rows[f"+sparse={path.stem}"] = dict(OmegaConf.to_container(OmegaConf.load(path)))
     return rows
-
-
-def sequence_overrides(name: str) -> list[str]:
-    seed, difficulty = name[:-1], DIFFICULTY.get(name[-1:])
-    if not seed.isdigit() or difficulty is None:
-        raise SystemExit(f"--sequences: {name!r} is not a seed and e / m / d (like 1e)")
-    return [f"dataset.scene_seed={seed}", f"dataset.trajectory_seed={seed}", f"dataset.difficulty={difficulty}"]
 
 
 def point_stats(pairs: list[tuple[np.ndarray, np.ndarray]]) -> dict:

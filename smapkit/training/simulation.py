@@ -47,10 +47,11 @@ def noise_of(config) -> SparseNoise:
     noise = SparseNoise(**{f.name: getattr(config, f.name) for f in dataclasses.fields(SparseNoise)})
     if not 0.0 <= noise.sigma_d_share <= 1.0:
         raise ValueError(f"sigma_d_share={noise.sigma_d_share} must be in [0, 1]")
-    negative = [f.name for f in dataclasses.fields(SparseNoise) if f.name.startswith("sigma") and getattr(noise, f.name) < 0]
-    if negative or noise.num_points < 1:
-        raise ValueError(f"{(negative or ['num_points'])[0]}={getattr(noise, (negative or ['num_points'])[0])} "
-                         f"must be {'>= 0' if negative else '>= 1'}")
+    if noise.num_points < 1:
+        raise ValueError(f"num_points={noise.num_points} must be >= 1")
+    for f in dataclasses.fields(SparseNoise):
+        if f.name.startswith("sigma") and getattr(noise, f.name) < 0:
+            raise ValueError(f"{f.name}={getattr(noise, f.name)} must be >= 0")
     return noise
 
 
