@@ -83,6 +83,11 @@ class GtsamVioConfig:
     (tracker alone, 1e 4.8 -> 2.6 s, 1m 8.1 -> 5.7 s); but on the shared handheld recording the
     start came at frame 392 (20.9 s) against 156 (6.8 s): solves stopped early read as failed
     beside the minimum (``init_failed_solve_ratio``), so the window slid on. Kept at 30."""
+    init_parallel: bool = True
+    """The start's window solves (one per scale) shared with a forked copy of the tracker's
+    process, every other one there (:mod:`.forked`; Linux, in a process with one Python thread:
+    the tracker's own process, ``pipeline.tracker_process``). The same solves, so the same start,
+    about 40 % sooner while mapping waits for it (``benchmarks/results/tracker_stalls.md``)."""
     init_scale_min_rise: float = 0.5
     """The window error (chi^2 / 2) at half and at twice the chosen scale must exceed its
     minimum by this much (0.5: one sigma), else the window slides on: slow motion leaves the

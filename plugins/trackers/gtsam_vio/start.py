@@ -17,6 +17,7 @@ import numpy as np
 
 from smapkit.core.types import Frame, TrackingResult
 
+from .forked import ForkedSolves, can_fork
 from .frontend import KeyframeTracks
 from .poses import make_T, yaw_anchor
 
@@ -230,23 +231,41 @@ class StartMixin:
         tried: dict[float, float] = {}
         solved: dict[float, object] = {}   # solutions of solves that stopped before their cap
 
+        def solve(scale: float) -> tuple[float, object]:
+            build(scale)
+            error = self.backend.solve_queued(cfg.init_solve_iterations)
+            return error, self.backend.queued_values() if self.backend.solve_stopped_early else None
+
         def window_error(scale: float) -> float:
             if scale not in tried:
-                build(scale)
-                tried[scale] = self.backend.solve_queued(cfg.init_solve_iterations)
-                if self.backend.solve_stopped_early:
-                    solved[scale] = self.backend.queued_values()
+                window_errors([scale])
             return tried[scale]
+
+        def window_errors(scales) -> None:
+            """Solve the window from each of ``scales`` not tried yet; with ``init_parallel`` every
+            other one in a forked copy of this process (:mod:`.forked`), the same solves."""
+            todo = [sc for sc in dict.fromkeys(scales) if sc not in tried]
+            pending = ForkedSolves(solve, todo[1::2]) if cfg.init_parallel and len(todo) > 1 and can_fork() else None
+            done = {sc: solve(sc) for sc in (todo[::2] if pending is not None else todo)}
+            theirs = pending.results() if pending is not None else None
+            if pending is not None:
+                if theirs is None:      # the copy failed: solve its share here
+                    theirs = [solve(sc) for sc in pending.items]
+                else:
+                    self.counts["init_solves_forked"] = self.counts.get("init_solves_forked", 0) + len(theirs)
+                done.update(zip(pending.items, theirs))
+            for sc in todo:              # in the order a single process solves them
+                tried[sc], values = done[sc]
+                if values is not None:
+                    solved[sc] = values
 
         def converged() -> dict[float, float]:   # a solve that failed ends far above the others
             low = min(tried.values())
             return {sc: e for sc, e in tried.items() if e <= cfg.init_failed_solve_ratio * low}
 
-        for scale in relative:
-            window_error(scale)
+        window_errors(relative)
         if not (cfg.init_absolute_if_unbracketed and tried and bracketed(tried, cfg.init_failed_solve_ratio)):
-            for scale in absolute:
-                window_error(scale)
+            window_errors(absolute)
         for _ in range(cfg.init_scale_refinements if self.inertial else 0):   # LM barely moves the scale
             scale = refine_scale(converged(), cfg.init_scale_tolerance)
             if scale is None:
@@ -255,7 +274,8 @@ class StartMixin:
         best = min((e, sc) for sc, e in tried.items())
         rise = np.inf
         if self.inertial:
-            sides = (window_error(best[1] / 2), window_error(best[1] * 2))
+            window_errors([best[1] / 2, best[1] * 2])
+            sides = (tried[best[1] / 2], tried[best[1] * 2])
             ok = converged()
             # a failed solve beside the minimum says nothing about the scale: not yet
             rise = min(sides) - best[0] if best[1] / 2 in ok and best[1] * 2 in ok else -np.inf
