@@ -224,6 +224,8 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
                     "(every scale hypothesis, first keyframes' depth deferred)",
                     ["tracker=gtsam_vio", "tracker.init_absolute_if_unbracketed=false",
                      "tracker.init_scale_tolerance=0.001", "tracker.refine_early_depth=false"], network=True),
+            RowSpec("vio_serial_start", "default system as shipped, the tracker's start solved in its process alone "
+                    "(tracker.init_parallel=false)", ["tracker=gtsam_vio", "tracker.init_parallel=false"], network=True),
             RowSpec("vio_eager", "default system as shipped, networks run eagerly (completer.jit=false mvs.jit=false)",
                     ["tracker=gtsam_vio", "completer.jit=false", "mvs.jit=false"], network=True),
             RowSpec("vio_unmapped", "default system as shipped, freed memory given back to the kernel "
