@@ -108,17 +108,20 @@ def interpolate_corrections(query_ns: np.ndarray, anchor_ns: np.ndarray, correct
     """(Q, 4, 4) pose corrections at ``query_ns`` from corrections at sorted ``anchor_ns`` (N >= 2):
     translation linear and rotation slerped between the two anchors around each query, by time;
     a query outside ``[anchor_ns[0], anchor_ns[-1]]`` takes the nearer end's correction."""
-    from scipy.spatial.transform import Rotation, Slerp
+    from scipy.spatial.transform import Rotation
 
     query_ns, anchor_ns = np.asarray(query_ns, np.int64), np.asarray(anchor_ns, np.int64)
     hi = np.clip(np.searchsorted(anchor_ns, query_ns, side="right"), 1, len(anchor_ns) - 1)
     lo = hi - 1
     w = np.clip((query_ns - anchor_ns[lo]) / np.maximum(anchor_ns[hi] - anchor_ns[lo], 1).astype(np.float64), 0.0, 1.0)
+    corrections_n44 = np.asarray(corrections_n44, np.float64)
     out = np.tile(np.eye(4), (len(query_ns), 1, 1))
-    for j, (a, b) in enumerate(zip(lo, hi)):
-        rots = Rotation.from_matrix(np.stack([corrections_n44[a][:3, :3], corrections_n44[b][:3, :3]]))
-        out[j, :3, :3] = Slerp([0.0, 1.0], rots)([w[j]]).as_matrix()[0]
-        out[j, :3, 3] = (1 - w[j]) * corrections_n44[a][:3, 3] + w[j] * corrections_n44[b][:3, 3]
+    if len(query_ns) == 0:
+        return out
+    start, end = Rotation.from_matrix(corrections_n44[lo, :3, :3]), Rotation.from_matrix(corrections_n44[hi, :3, :3])
+    # slerp: start * exp(w log(start^-1 end)), all queries at once
+    out[:, :3, :3] = (start * Rotation.from_rotvec((start.inv() * end).as_rotvec() * w[:, None])).as_matrix()
+    out[:, :3, 3] = (1 - w)[:, None] * corrections_n44[lo, :3, 3] + w[:, None] * corrections_n44[hi, :3, 3]
     return out
 
 

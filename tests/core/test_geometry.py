@@ -116,3 +116,22 @@ def test_corrections_are_interpolated_in_time_and_held_past_the_ends():
     np.testing.assert_allclose(out[[0, 1]], np.stack([np.eye(4)] * 2), atol=1e-12)
     np.testing.assert_allclose(out[[3, 4]], np.stack([corrections[1]] * 2), atol=1e-12)
     assert out[2, 0, 3] == pytest.approx(0.05) and rotation_angle_deg(out[2, :3, :3]) == pytest.approx(2.5)
+
+
+def test_corrections_between_many_anchors_are_slerped_like_scipys_slerp():
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from smapkit.core.geometry import interpolate_corrections, make_pose, so3_exp
+
+    rng = np.random.default_rng(5)
+    anchors = np.array([0, 40, 100, 170, 200], np.int64)
+    corrections = np.stack([make_pose(so3_exp(rng.normal(scale=0.3, size=3)), rng.normal(size=3)) for _ in anchors])
+    queries = np.array([-10, 0, 13, 40, 77, 99, 150, 200, 260], np.int64)
+    out = interpolate_corrections(queries, anchors, corrections)
+    for q, T in zip(queries, out):
+        j = int(np.clip(np.searchsorted(anchors, q, side="right"), 1, len(anchors) - 1))
+        w = float(np.clip((q - anchors[j - 1]) / (anchors[j] - anchors[j - 1]), 0.0, 1.0))
+        pair = Rotation.from_matrix(corrections[[j - 1, j], :3, :3])
+        np.testing.assert_allclose(T[:3, :3], Slerp([0.0, 1.0], pair)([w]).as_matrix()[0], atol=1e-12)
+        np.testing.assert_allclose(T[:3, 3], (1 - w) * corrections[j - 1, :3, 3] + w * corrections[j, :3, 3], atol=1e-12)
+    assert interpolate_corrections(np.zeros(0, np.int64), anchors, corrections).shape == (0, 4, 4)

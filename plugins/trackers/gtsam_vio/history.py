@@ -56,38 +56,52 @@ def triangulate_tracks(kfs, cam_poses: dict[int, np.ndarray], K: np.ndarray, *, 
                        min_ray_deg: float = 1.2, max_px: float = 3.0, min_depth: float = 0.1,
                        max_depth: float = 40.0) -> tuple[dict[int, np.ndarray], dict[int, dict[int, np.ndarray]]]:
     """Landmarks of the tracks of ``kfs`` (``KeyframeTracks``) in cameras ``world_T_cam``:
-    ``(points, views)``; a view beyond ``max_px`` (or behind the camera) is left out."""
-    from .init import triangulate
+    ``(points, views)``; a view beyond ``max_px`` (or behind the camera) is left out.
 
+    Per track with ``min_views`` views in posed keyframes or more: skipped when every pair of
+    its rays is within ``min_ray_deg``; linear (DLT) triangulation from all its views; kept with
+    the views whose reprojection is within ``max_px`` at a depth in ``[min_depth, max_depth]``,
+    when at least ``max(2, min_views)`` are. Tracks with the same number of views are solved
+    together (one batched SVD), in the order of the tracks."""
     K_inv = np.linalg.inv(K)
     c_T_w = {k: np.linalg.inv(T) for k, T in cam_poses.items()}
     cos_min = np.cos(np.radians(min_ray_deg))
+    tracks = [(tid, views, ks) for tid, views in _views(kfs).items()
+              for ks in [[k for k in views if k in c_T_w]] if len(ks) >= min_views]
+    by_views: dict[int, list[int]] = {}
+    for i, (_, _, ks) in enumerate(tracks):
+        by_views.setdefault(len(ks), []).append(i)
+    found: dict[int, tuple[np.ndarray, dict[int, np.ndarray]]] = {}
+    for n, members in by_views.items():
+        T = np.stack([np.stack([c_T_w[k] for k in tracks[i][2]]) for i in members])          # (m, n, 4, 4)
+        uv = np.stack([np.stack([tracks[i][1][k] for k in tracks[i][2]]) for i in members])  # (m, n, 2)
+        xs = np.einsum("ij,mnj->mni", K_inv[:2, :2], uv) + K_inv[:2, 2]                        # normalised
+        rays = np.einsum("mnji,mnj->mni", T[..., :3, :3],
+                         np.concatenate([xs, np.ones(xs.shape[:-1] + (1,))], axis=-1))         # R^T x
+        rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+        wide = np.einsum("mai,mbi->mab", rays, rays).min(axis=(1, 2)) <= cos_min
+        P = T[..., :3, :]                                                                     # (m, n, 3, 4)
+        A = np.stack([xs[..., 0:1] * P[..., 2, :] - P[..., 0, :],
+                      xs[..., 1:2] * P[..., 2, :] - P[..., 1, :]], axis=2).reshape(len(members), 2 * n, 4)
+        X = np.linalg.svd(A, full_matrices=False)[2][:, -1]                                                     # (m, 4)
+        homogeneous = np.abs(X[:, 3]) > 1e-12
+        Xw = X[:, :3] / np.where(homogeneous, X[:, 3], 1.0)[:, None]
+        usable = wide & homogeneous & np.isfinite(Xw).all(axis=1)
+        p = np.einsum("mnij,mj->mni", T[..., :3, :3], Xw) + T[..., :3, 3]                     # (m, n, 3)
+        z = p[..., 2]
+        depth_ok = (z >= min_depth) & (z <= max_depth)
+        proj = np.einsum("ij,mnj->mni", K[:2, :2], p[..., :2] / np.where(depth_ok, z, 1.0)[..., None]) + K[:2, 2]
+        good = depth_ok & (np.linalg.norm(proj - uv, axis=-1) <= max_px)
+        for row, i in enumerate(members):
+            if not usable[row]:
+                continue
+            tid, views, ks = tracks[i]
+            kept_views = {k: views[k] for k, ok in zip(ks, good[row]) if ok}
+            if len(kept_views) >= max(2, min_views):
+                found[i] = (Xw[row], kept_views)
     points, kept = {}, {}
-    for tid, views in _views(kfs).items():
-        ks = [k for k in views if k in c_T_w]
-        if len(ks) < min_views:
-            continue
-        xs = {k: K_inv[:2, :2] @ views[k] + K_inv[:2, 2] for k in ks}
-        rays = []
-        for k in ks:
-            r = c_T_w[k][:3, :3].T @ np.array([xs[k][0], xs[k][1], 1.0])
-            rays.append(r / np.linalg.norm(r))
-        rays = np.asarray(rays)
-        if float(np.min(rays @ rays.T)) > cos_min:
-            continue
-        Xw = triangulate([c_T_w[k] for k in ks], [xs[k] for k in ks])
-        if not np.isfinite(Xw).all():
-            continue
-        good = {}
-        for k in ks:
-            p = c_T_w[k][:3, :3] @ Xw + c_T_w[k][:3, 3]
-            if min_depth <= p[2] <= max_depth:
-                err = np.linalg.norm(K[:2, :2] @ (p[:2] / p[2]) + K[:2, 2] - views[k])
-                if err <= max_px:
-                    good[k] = views[k]
-        if len(good) >= max(2, min_views):
-            points[tid] = Xw
-            kept[tid] = good
+    for i in sorted(found):          # the tracks' order: the graphs are built in it
+        points[tracks[i][0]], kept[tracks[i][0]] = found[i]
     return points, kept
 
 

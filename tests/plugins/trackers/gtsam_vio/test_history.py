@@ -365,3 +365,77 @@ def test_the_start_frame_is_remembered_as_posed_from_the_start_s_newest_keyframe
     kf_id, world_T_body = tracker.posed_ref[start.frame_index]
     assert kf_id == tracker.last_kf.kf_id
     np.testing.assert_allclose(world_T_body @ tracker.imu_T_cam, start.world_T_cam, atol=1e-9)
+
+
+def _triangulate_tracks_one_by_one(kfs, cam_poses, K, *, min_views=3, min_ray_deg=1.2, max_px=3.0, min_depth=0.1,
+                                   max_depth=40.0):
+    """The reference: each track on its own, as the batch solved them before they were batched."""
+    from smapkit_plugins.trackers.gtsam_vio.history import _views
+    from smapkit_plugins.trackers.gtsam_vio.init import triangulate
+
+    K_inv = np.linalg.inv(K)
+    c_T_w = {k: np.linalg.inv(T) for k, T in cam_poses.items()}
+    cos_min = np.cos(np.radians(min_ray_deg))
+    points, kept = {}, {}
+    for tid, views in _views(kfs).items():
+        ks = [k for k in views if k in c_T_w]
+        if len(ks) < min_views:
+            continue
+        xs = {k: K_inv[:2, :2] @ views[k] + K_inv[:2, 2] for k in ks}
+        rays = np.asarray([c_T_w[k][:3, :3].T @ np.array([*xs[k], 1.0]) for k in ks])
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        if float(np.min(rays @ rays.T)) > cos_min:
+            continue
+        Xw = triangulate([c_T_w[k] for k in ks], [xs[k] for k in ks])
+        if not np.isfinite(Xw).all():
+            continue
+        good = {}
+        for k in ks:
+            p = c_T_w[k][:3, :3] @ Xw + c_T_w[k][:3, 3]
+            if min_depth <= p[2] <= max_depth and \
+                    np.linalg.norm(K[:2, :2] @ (p[:2] / p[2]) + K[:2, 2] - views[k]) <= max_px:
+                good[k] = views[k]
+        if len(good) >= max(2, min_views):
+            points[tid], kept[tid] = Xw, good
+    return points, kept
+
+
+def test_tracks_triangulated_together_are_the_tracks_triangulated_one_by_one():
+    from smapkit.core.geometry import so3_exp
+    from smapkit_plugins.trackers.gtsam_vio.history import triangulate_tracks
+
+    rng = np.random.default_rng(7)
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    poses = {}
+    for k in range(8):                      # a camera moving sideways, looking along +z
+        T = np.eye(4)
+        T[:3, :3] = so3_exp(rng.normal(scale=0.03, size=3))
+        T[:3, 3] = [0.15 * k, 0.02 * rng.normal(), 0.0]
+        poses[k] = T
+    n_tracks = 400
+    world = np.column_stack([rng.uniform(-2, 3, n_tracks), rng.uniform(-1.5, 1.5, n_tracks),
+                             rng.uniform(1.0, 6.0, n_tracks)])
+    world[:20, 2] = -1.0                    # behind every camera
+    world[20:40, 2] = 300.0                 # too far for any parallax
+    world[40:100, 2] = 25.0                 # in range, seen with too little parallax by a few views
+    ids, uvs = {k: [] for k in poses}, {k: [] for k in poses}
+    for tid, X in enumerate(world):
+        first = int(rng.integers(0, 5))
+        for k in range(first, min(8, first + int(rng.integers(2, 7)))):   # 2 to 6 views, some too few
+            c_T_w = np.linalg.inv(poses[k])
+            p = c_T_w[:3, :3] @ X + c_T_w[:3, 3]
+            uv = (K @ p)[:2] / p[2] + rng.normal(scale=0.5, size=2)
+            if rng.random() < 0.05:
+                uv += rng.normal(scale=20.0, size=2)                       # an outlier view
+            ids[k].append(tid)
+            uvs[k].append(uv)
+    kfs = [KeyframeTracks(k, k * 10**8, np.array(ids[k], np.int64), np.array(uvs[k], np.float64)) for k in poses]
+    cams = {k: poses[k] for k in list(poses)[:-1]}          # one keyframe not posed: its views do not count
+    for settings in ({}, {"min_views": 2, "min_ray_deg": 0.5, "max_px": 1.5}):
+        points, kept = triangulate_tracks(kfs, cams, K, **settings)
+        ref_points, ref_kept = _triangulate_tracks_one_by_one(kfs, cams, K, **settings)
+        assert list(points) == list(ref_points) and len(points) > 100     # the same tracks, in the same order
+        for tid in ref_points:
+            np.testing.assert_allclose(points[tid], ref_points[tid], rtol=1e-9, atol=1e-12)
+            assert list(kept[tid]) == list(ref_kept[tid])
+        assert len(points) < n_tracks - 40                                   # the filters removed tracks
