@@ -87,7 +87,7 @@ class GtsamVioConfig:
     """The start's window solves (one per scale) shared with a forked copy of the tracker's
     process, every other one there (:mod:`.forked`; Linux, in a process with one Python thread:
     the tracker's own process, ``pipeline.tracker_process``). The same solves, so the same start,
-    about 40 % sooner while mapping waits for it (``benchmarks/results/tracker_stalls.md``)."""
+    9-31 % sooner while mapping waits for it (``benchmarks/results/tracker_stalls.md``, README)."""
     init_scale_min_rise: float = 0.5
     """The window error (chi^2 / 2) at half and at twice the chosen scale must exceed its
     minimum by this much (0.5: one sigma), else the window slides on: slow motion leaves the

@@ -62,7 +62,9 @@ def triangulate_tracks(kfs, cam_poses: dict[int, np.ndarray], K: np.ndarray, *, 
     its rays is within ``min_ray_deg``; linear (DLT) triangulation from all its views; kept with
     the views whose reprojection is within ``max_px`` at a depth in ``[min_depth, max_depth]``,
     when at least ``max(2, min_views)`` are. Tracks with the same number of views are solved
-    together (one batched SVD), in the order of the tracks."""
+    together (:func:`.init.triangulate_many`), in the order of the tracks."""
+    from .init import triangulate_many
+
     K_inv = np.linalg.inv(K)
     c_T_w = {k: np.linalg.inv(T) for k, T in cam_poses.items()}
     cos_min = np.cos(np.radians(min_ray_deg))
@@ -72,7 +74,7 @@ def triangulate_tracks(kfs, cam_poses: dict[int, np.ndarray], K: np.ndarray, *, 
     for i, (_, _, ks) in enumerate(tracks):
         by_views.setdefault(len(ks), []).append(i)
     found: dict[int, tuple[np.ndarray, dict[int, np.ndarray]]] = {}
-    for n, members in by_views.items():
+    for members in by_views.values():
         T = np.stack([np.stack([c_T_w[k] for k in tracks[i][2]]) for i in members])          # (m, n, 4, 4)
         uv = np.stack([np.stack([tracks[i][1][k] for k in tracks[i][2]]) for i in members])  # (m, n, 2)
         xs = np.einsum("ij,mnj->mni", K_inv[:2, :2], uv) + K_inv[:2, 2]                        # normalised
@@ -80,13 +82,8 @@ def triangulate_tracks(kfs, cam_poses: dict[int, np.ndarray], K: np.ndarray, *, 
                          np.concatenate([xs, np.ones(xs.shape[:-1] + (1,))], axis=-1))         # R^T x
         rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
         wide = np.einsum("mai,mbi->mab", rays, rays).min(axis=(1, 2)) <= cos_min
-        P = T[..., :3, :]                                                                     # (m, n, 3, 4)
-        A = np.stack([xs[..., 0:1] * P[..., 2, :] - P[..., 0, :],
-                      xs[..., 1:2] * P[..., 2, :] - P[..., 1, :]], axis=2).reshape(len(members), 2 * n, 4)
-        X = np.linalg.svd(A, full_matrices=False)[2][:, -1]                                                     # (m, 4)
-        homogeneous = np.abs(X[:, 3]) > 1e-12
-        Xw = X[:, :3] / np.where(homogeneous, X[:, 3], 1.0)[:, None]
-        usable = wide & homogeneous & np.isfinite(Xw).all(axis=1)
+        Xw = triangulate_many(T, xs)                                                          # (m, 3)
+        usable = wide & np.isfinite(Xw).all(axis=1)
         p = np.einsum("mnij,mj->mni", T[..., :3, :3], Xw) + T[..., :3, 3]                     # (m, n, 3)
         z = p[..., 2]
         depth_ok = (z >= min_depth) & (z <= max_depth)

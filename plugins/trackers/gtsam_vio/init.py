@@ -98,14 +98,19 @@ def rotation_compensated_parallax(uv_a: np.ndarray, uv_b: np.ndarray, a_R_b: np.
 def triangulate(c_T_worlds: list[np.ndarray], xs_norm: list[np.ndarray]) -> np.ndarray:
     """Linear (DLT) triangulation of one point from normalised image points in several
     cameras ``c_T_world`` (4x4 each); returns the world point (3,)."""
-    A = []
-    for T, x in zip(c_T_worlds, xs_norm):
-        P = T[:3]
-        A.append(x[0] * P[2] - P[0])
-        A.append(x[1] * P[2] - P[1])
-    _, _, vt = np.linalg.svd(np.asarray(A))
-    X = vt[-1]
-    return X[:3] / X[3] if abs(X[3]) > 1e-12 else np.full(3, np.nan)
+    return triangulate_many(np.asarray(c_T_worlds, np.float64)[None], np.asarray(xs_norm, np.float64)[None])[0]
+
+
+def triangulate_many(c_T_worlds_mn44: np.ndarray, xs_norm_mn2: np.ndarray) -> np.ndarray:
+    """:func:`triangulate` of ``m`` points at once, each seen by ``n`` cameras: ``c_T_world``
+    (m, n, 4, 4) and normalised image points (m, n, 2); returns (m, 3) world points, NaN where
+    the solution is at infinity. One batched SVD (the same per point as one at a time)."""
+    P = c_T_worlds_mn44[..., :3, :]                                                   # (m, n, 3, 4)
+    x = xs_norm_mn2
+    A = np.stack([x[..., 0:1] * P[..., 2, :] - P[..., 0, :], x[..., 1:2] * P[..., 2, :] - P[..., 1, :]], axis=2)
+    X = np.linalg.svd(A.reshape(len(A), -1, 4), full_matrices=False)[2][:, -1]       # (m, 4)
+    finite = np.abs(X[:, 3]) > 1e-12
+    return np.where(finite[:, None], X[:, :3] / np.where(finite, X[:, 3], 1.0)[:, None], np.nan)
 
 
 def _check_point(X: np.ndarray, c_T_worlds, xs_norm, max_err: float, min_depth: float = 1e-3) -> bool:

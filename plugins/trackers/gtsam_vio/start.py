@@ -245,15 +245,16 @@ class StartMixin:
             """Solve the window from each of ``scales`` not tried yet; with ``init_parallel`` every
             other one in a forked copy of this process (:mod:`.forked`), the same solves."""
             todo = [sc for sc in dict.fromkeys(scales) if sc not in tried]
-            pending = ForkedSolves(solve, todo[1::2]) if cfg.init_parallel and len(todo) > 1 and can_fork() else None
-            done = {sc: solve(sc) for sc in (todo[::2] if pending is not None else todo)}
-            theirs = pending.results() if pending is not None else None
+            forked = todo[1::2] if cfg.init_parallel and len(todo) > 1 and can_fork() else []
+            pending = ForkedSolves(solve, forked) if forked else None
+            done = {sc: solve(sc) for sc in todo if sc not in forked}
             if pending is not None:
+                theirs = pending.results()
                 if theirs is None:      # the copy failed: solve its share here
-                    theirs = [solve(sc) for sc in pending.items]
+                    theirs = [solve(sc) for sc in forked]
                 else:
                     self.counts["init_solves_forked"] = self.counts.get("init_solves_forked", 0) + len(theirs)
-                done.update(zip(pending.items, theirs))
+                done.update(zip(forked, theirs))
             for sc in todo:              # in the order a single process solves them
                 tried[sc], values = done[sc]
                 if values is not None:
