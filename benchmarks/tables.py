@@ -226,6 +226,8 @@ def runtime_rows(quick: bool) -> list[RowSpec]:
                      "tracker.init_scale_tolerance=0.001", "tracker.refine_early_depth=false"], network=True),
             RowSpec("vio_serial_start", "default system as shipped, the tracker's start solved in its process alone "
                     "(tracker.init_parallel=false)", ["tracker=gtsam_vio", "tracker.init_parallel=false"], network=True),
+            RowSpec("vio_read_inline", "default system as shipped, frames read inline by the tracking loop "
+                    "(pipeline.read_ahead=0)", ["tracker=gtsam_vio", "pipeline.read_ahead=0"], network=True),
             RowSpec("vio_eager", "default system as shipped, networks run eagerly (completer.jit=false mvs.jit=false)",
                     ["tracker=gtsam_vio", "completer.jit=false", "mvs.jit=false"], network=True),
             RowSpec("vio_unmapped", "default system as shipped, freed memory given back to the kernel "

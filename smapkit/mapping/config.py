@@ -103,6 +103,8 @@ class PipelineOptions:
                                    # gtsam_vio, gtsam_vo), true, false (smapkit/mapping/tracker_process.py)
     playback_rate: float = 0.0     # 0: read frames as fast as tracking goes; R > 0: at R x the camera's
                                    # rate, as a live camera gives them (1.0; +experiment=live)
+    read_ahead: int = 2            # frames read in a thread of their own ahead of tracking (smapkit/mapping/read_ahead.py;
+                                   # 0: read inline)
     final_trajectory: bool = False  # trajectory.txt's rows between the first and the last keyframe moved with the
                                    # keyframes' corrections in the map since they were tracked (mapping/final_poses.py;
                                    # gtsam_vio tuning sequences: ATE 2.35 -> 1.52 cm, mesh F 0.754 -> 0.750 through

@@ -27,6 +27,9 @@ Reliability rules (``pipeline.*`` options, counted in the result and in ``metric
   as a live camera would at ``R = 1``. A frame is then captured at that time (frame-to-map
   latency counts from it, so it includes the time tracking falls behind); no frame is skipped,
   and the lag behind the camera is counted (``RunResult.playback``).
+- Reading ahead (``read_ahead``): with N > 0 the frames are read in a thread of their own, at
+  most N in front of tracking (:mod:`.read_ahead`); the same frames in the same order, and a
+  dataset's error is raised at the frame where it happened.
 - Stops: a :class:`StopRequest` (the CLI's signal handlers) or a KeyboardInterrupt stops
   reading frames; the queued keyframes are mapped within ``grace_s`` seconds, then dropped.
   A second request drops them at once. Every worker thread is joined before
@@ -61,6 +64,7 @@ from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeSele
 from smapkit.core.os_threads import name_this_thread
 from smapkit.core.types import DepthPrediction
 from smapkit.mapping.depth_pool import DepthPool
+from smapkit.mapping.read_ahead import ReadAhead
 from smapkit.mapping.mesher import BackgroundMesher
 from smapkit.mapping.policy import StopRequest, canonical_mesh, peak_rss_mb
 from smapkit.mapping.final_poses import RefusionSettings, correct_trajectory, refuse_run
@@ -103,6 +107,7 @@ class Pipeline(StageSteps):
             more than one only when the completer and the MVS declare ``concurrent``.
         playback_rate: 0 (as fast as tracking goes) or the rate of the simulated live camera
             relative to the timestamps (see the module docstring).
+        read_ahead: frames read in a thread of their own ahead of tracking (0: read inline).
     """
 
     def __init__(self, dataset: Dataset, tracker: Tracker, selector: KeyframeSelector,
@@ -116,7 +121,7 @@ class Pipeline(StageSteps):
                  names: dict[str, str] | None = None, checkpoint_every: int = 0,
                  on_checkpoint: Callable[[RunResult], None] | None = None,
                  restored: dict[int, DepthPrediction] | None = None, fuser_loaded: bool = False,
-                 depth_workers: int = 1, playback_rate: float = 0.0,
+                 depth_workers: int = 1, playback_rate: float = 0.0, read_ahead: int = 0,
                  refusion: RefusionSettings | None = None, final_trajectory: bool = False) -> None:
         if backlog not in ("wait", "drop_oldest"):
             raise ValueError(f"backlog must be 'wait' or 'drop_oldest', got {backlog!r}")
@@ -141,6 +146,9 @@ class Pipeline(StageSteps):
         self.depth_workers = self._usable_depth_workers(int(depth_workers))
         self.max_frames = max_frames
         self.playback_rate = float(playback_rate)
+        if int(read_ahead) < 0:
+            raise SmapkitError(f"pipeline.read_ahead must be 0 (read inline) or more frames, got {read_ahead!r}")
+        self.read_ahead = int(read_ahead)
         self._lags_s: list[float] = []       # per frame handed over, with playback_rate
         self.backlog_policy, self.grace_s = backlog, float(grace_s)
         self.stop = stop if stop is not None else StopRequest()
@@ -200,8 +208,16 @@ class Pipeline(StageSteps):
 
     # --- drivers ---------------------------------------------------------------------
     def _frames(self):
+        reader = ReadAhead(self.dataset, self.read_ahead) if self.read_ahead > 0 else None
+        try:
+            yield from self._handed_frames(self.dataset if reader is None else reader)
+        finally:
+            if reader is not None:
+                reader.close()
+
+    def _handed_frames(self, frames):
         start = None          # (wall clock, timestamp) of the first frame, with playback_rate
-        for i, frame in enumerate(self.dataset):
+        for i, frame in enumerate(frames):
             if self.stop.stop_reading:
                 self._notice()
                 return

@@ -46,7 +46,7 @@ FOLDER = "checkpoint"
 _FREE_KEYS = {"resume", "evaluation"}
 _FREE_PIPELINE_KEYS = {"checkpoint_every", "max_frames", "grace_s", "backlog", "on_stage_error",
                        "max_consecutive_failures", "mesh_every", "mesh_every_s", "mesh_in_background",
-                       "mesh_nice", "parallel", "queue_size", "threads", "depth_workers"}
+                       "mesh_nice", "parallel", "queue_size", "threads", "depth_workers", "read_ahead"}
 
 
 def fingerprint(cfg: DictConfig) -> dict:

@@ -118,7 +118,7 @@ def run(cfg: DictConfig, output_dir: Path, registry: Registry | None = None,
                         backlog=str(opts.backlog), grace_s=float(opts.grace_s), stop=stop, names=names,
                         checkpoint_every=int(opts.checkpoint_every), on_checkpoint=checkpointer,
                         restored=resume.restored if resume else None, fuser_loaded=fuser_loaded,
-                        playback_rate=float(opts.playback_rate),
+                        playback_rate=float(opts.playback_rate), read_ahead=int(opts.read_ahead),
                         refusion=RefusionSettings(min_move_m=float(opts.refuse_min_move_m),
                                                   scale_depth=bool(opts.refuse_scale_depth))
                         if opts.refuse_moved else None, final_trajectory=bool(opts.final_trajectory))
