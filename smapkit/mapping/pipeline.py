@@ -58,7 +58,7 @@ import threading
 import time
 from typing import Callable
 
-from smapkit.core.capabilities import declared
+from smapkit.core.capabilities import declared, handed_to
 from smapkit.core.errors import SmapkitError
 from smapkit.core.interfaces import Dataset, DepthCompleter, Fuser, KeyframeSelector, MVSNet, Tracker
 from smapkit.core.os_threads import name_this_thread
@@ -232,6 +232,29 @@ class Pipeline(StageSteps):
                 self._lags_s.append(time.perf_counter() - captured)
             self._read_at.append((frame.index, captured))  # frame-to-map latency
             yield frame
+
+    def _sent_ahead(self, frames):
+        """``frames``, each sent to a tracker that takes frames ahead (``send_ahead``: the
+        tracker in its own process) before it is handed on, and the one after it too, so the
+        tracker has its next frame while this one's result is handled."""
+        send = getattr(self.tracker, "send_ahead", None)
+        if send is None:
+            yield from frames
+            return
+        frames = iter(frames)
+        try:
+            frame = next(frames, None)
+            if frame is not None:
+                send(handed_to(self.tracker, frame))
+            while frame is not None:
+                after = None if self._stop.is_set() or self._failed.is_set() else next(frames, None)
+                if after is not None:
+                    send(handed_to(self.tracker, after))
+                yield frame
+                frame = after
+        finally:
+            if hasattr(frames, "close"):
+                frames.close()   # a reader thread stops at once
 
     def _wait_until(self, due: float) -> bool:
         """Sleep until ``due`` (perf_counter seconds) in short steps; False when a stop came."""
@@ -430,7 +453,7 @@ class Pipeline(StageSteps):
 
         try:
             try:
-                for frame in self._frames():
+                for frame in self._sent_ahead(self._frames()):
                     if self._stop.is_set() or self._failed.is_set():
                         break
                     res = self._track(frame)

@@ -97,6 +97,7 @@ class StageSteps:
         # adds them; as far back as a recovered keyframe may reach), and for each keyframe sent
         # to the depth stage, in order, its frame's time
         self._read_at: deque[tuple[int, float]] = deque(maxlen=self._recent_truth.maxlen)
+        self._tracking_index: int | None = None
         self._queued_at: deque[tuple[int, float | None, bool]] = deque()
         # predicted keyframes waiting for the tracker to settle their poses, with their queue entry
         self._held: list[tuple[MappedKeyframe, tuple[float | None, bool] | None]] = []
@@ -140,6 +141,7 @@ class StageSteps:
     # --- the three steps -------------------------------------------------------------
     def _track(self, frame: Frame) -> TrackingResult | None:
         where = {"frame_index": frame.index, "timestamp_ns": frame.timestamp_ns}
+        self._tracking_index = frame.index   # the frame whose result is handled now
         self.result.frames_read += 1
         self._remember_truth(frame)
         handed = handed_to(self.tracker, frame)
@@ -195,7 +197,7 @@ class StageSteps:
         prediction = self.restored.get(keyframe.timestamp_ns)
         if prediction is None:
             read_at = next((t for index, t in reversed(self._read_at) if index == keyframe.frame_index), None)
-            late = bool(self._read_at) and self._read_at[-1][0] != keyframe.frame_index   # recovered, flushed
+            late = self._tracking_index != keyframe.frame_index   # recovered, flushed
             self._queued_at.append((keyframe.keyframe_id, read_at, late))
             return keyframe.keyframe_id
         gt_pose, gt_depth = self._truth.pop(keyframe.keyframe_id, (None, None))

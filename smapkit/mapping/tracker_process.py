@@ -17,13 +17,26 @@ child is raised in the parent (the same type when it pickles, else a :class:`Run
 with its text), so the pipeline's fault policy treats it as it would in-process. The child's
 map keeps no images (the tracker plugins read none back from it). ``stats()`` and ``stage_timing_ms()`` are
 fetched at :meth:`ProcessTracker.finish`, when the child ends.
+
+Frames sent ahead (:meth:`ProcessTracker.send_ahead`, at most :data:`IN_FLIGHT` requests
+unanswered): the pipeline sends the next frame before it waits for the reply to this one, so
+the child starts on it as soon as it has replied instead of waiting for the parent's turn (in
+the default run it waited 2.0 s of a 20-25 s run for its next frame). Requests go out in order
+from a thread of their own (``smapkit-sender``): a frame and a reply can each be larger than
+the pipe holds, and a send that waits for the child to read must not keep the parent from
+reading the child's reply. The child answers in order, so replies, their map changes and their
+log records reach the parent in the frames' order. A reply still owed when another request
+comes (a run stopped early) is received first: its map changes apply, its result is dropped.
 """
 from __future__ import annotations
 
 import logging
 import multiprocessing as mp
 import pickle
+import queue
+import threading
 import traceback
+from collections import deque
 from dataclasses import replace
 from typing import Any
 
@@ -35,6 +48,10 @@ from smapkit.core.os_threads import name_this_thread
 from smapkit.core.interfaces import KeyframeMap, Tracker
 
 log = logging.getLogger(__name__)
+
+IN_FLIGHT = 2
+"""Requests a :class:`ProcessTracker` may have sent and not yet had answered (this frame and
+the next one)."""
 
 _ATTRIBUTES = ("reads_ground_truth", "scale_observable", "trajectory_align", "claims_accuracy", "recovers_frames",
                "own_process")
@@ -157,6 +174,31 @@ def _serve(conn, name: str, config: Any, rig, opencv_threads: int | None, log_le
             conn.send(("error", _picklable(exc), kmap.take(), records.take(), traceback.format_exc()))
 
 
+class _Sender:
+    """Sends messages over ``conn`` in order, from a thread of its own."""
+
+    def __init__(self, conn) -> None:
+        self._conn, self._queue = conn, queue.Queue()
+        self._thread = threading.Thread(target=self._loop, name="smapkit-sender", daemon=True)
+        self._thread.start()
+
+    def send(self, message) -> None:
+        self._queue.put(message)
+
+    def _loop(self) -> None:
+        name_this_thread("smapkit-sender")
+        while (message := self._queue.get()) is not None:
+            try:
+                self._conn.send(message)
+            except OSError as exc:   # the child is gone: the receiving side reports it
+                log.debug("tracker process: send failed (%s)", exc)
+                return
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout_s)
+
+
 def process_tracker(name: str, config: Any, local: Tracker, opencv_threads: int | None = None,
                     keep_freed_memory: bool = False) -> "ProcessTracker":
     """A :class:`ProcessTracker` for plugin ``name`` that declares the optional methods
@@ -183,6 +225,8 @@ class ProcessTracker(Tracker):
             setattr(self, attr, declared(local, Tracker, attr))
         self._process = None
         self._conn = None
+        self._sender: _Sender | None = None
+        self._in_flight: deque = deque()   # (index, timestamp) of the frames sent, not answered
         self._finished: dict = {}
 
     def start(self, rig, keyframe_map: KeyframeMap) -> None:
@@ -194,9 +238,22 @@ class ProcessTracker(Tracker):
                                               logging.getLogger().getEffectiveLevel(), self.keep_freed_memory))
         self._process.start()
         child.close()
+        self._sender = _Sender(self._conn)
         self._reply()
 
+    def send_ahead(self, frame) -> bool:
+        """Send ``frame`` now; the :meth:`track` call for it then only waits for its reply.
+        False (nothing sent) when :data:`IN_FLIGHT` requests are unanswered or the process ended."""
+        if self._process is None or len(self._in_flight) >= IN_FLIGHT:
+            return False
+        self._sender.send(("track", frame))
+        self._in_flight.append((frame.index, frame.timestamp_ns))
+        return True
+
     def track(self, frame):
+        if self._in_flight and self._in_flight[0] == (frame.index, frame.timestamp_ns):
+            self._in_flight.popleft()
+            return self._reply()
         return self._call("track", frame)
 
     def flush(self) -> tuple:
@@ -211,6 +268,7 @@ class ProcessTracker(Tracker):
         except SmapkitError as exc:   # the child is gone: the run keeps what it tracked
             log.error("%s", exc)
         finally:
+            self._sender.close()
             self._process.join(timeout=10)
             if self._process.is_alive():
                 self._process.kill()
@@ -225,8 +283,21 @@ class ProcessTracker(Tracker):
     def _call(self, op: str, *args):
         if self._process is None:
             raise SmapkitError(f"tracker={self.name} in its own process: {op} after the process ended")
-        self._conn.send((op, *args))
+        self._drop_in_flight()
+        self._sender.send((op, *args))
         return self._reply()
+
+    def _drop_in_flight(self) -> None:
+        """Receive the replies to frames sent ahead that no :meth:`track` took: their map
+        changes and log records apply, their results (or errors) are dropped."""
+        while self._in_flight:
+            index = self._in_flight.popleft()[0]
+            try:
+                self._reply()
+            except SmapkitError:
+                raise
+            except Exception as exc:   # noqa: BLE001 - that frame's result is not wanted any more
+                log.debug("tracker=%s: frame %d, sent ahead and not taken, failed: %s", self.name, index, exc)
 
     def _reply(self):
         try:

@@ -84,3 +84,40 @@ def test_the_childs_map_changes_replayed_give_the_same_map():
     np.testing.assert_array_equal(parent.get(ids[1]).world_T_cam, moved)
     for kid in ids:
         assert parent.covisibility(kid) == child.covisibility(kid)
+
+
+def _run_parallel(tracker):
+    return Pipeline(SmallSequenceReplay(30), tracker, build("keyframes", "penalty"), build("completer", "interp"),
+                    build("mvs", "planesweep"), build("fuser", "open3d"), parallel=True, queue_size=2,
+                    read_ahead=2).run()
+
+
+def test_frames_sent_ahead_give_the_run_of_the_tracker_in_the_pipelines_process():
+    here, there = _run_parallel(build("tracker", "groundtruth")), _run_parallel(_in_a_process("groundtruth"))
+    assert there.frames == here.frames == 30
+    np.testing.assert_array_equal(np.stack(there.world_T_cam), np.stack(here.world_T_cam))
+    assert [m.keyframe.frame_index for m in there.mapped] == [m.keyframe.frame_index for m in here.mapped]
+    assert len(here.mapped) >= 2
+    # a keyframe posed with its frame counts as such, though the next frame was already sent
+    assert len(there.latency_s) == len(here.latency_s) == len(here.mapped)
+
+
+def test_a_frame_sent_ahead_is_answered_in_order_and_an_unanswered_one_is_dropped_at_the_end():
+    tracker = _in_a_process("groundtruth")
+    replay = SmallSequenceReplay(4)
+    frames = replay.frames
+    kmap = KeyframeMap()
+    tracker.start(replay.rig, kmap)
+    try:
+        assert tracker.send_ahead(frames[0]) and tracker.send_ahead(frames[1])
+        assert not tracker.send_ahead(frames[2])             # two unanswered at most
+        assert tracker.track(frames[0]).frame_index == frames[0].index
+        assert tracker.track(frames[1]).frame_index == frames[1].index
+        assert tracker.send_ahead(frames[2])
+        # a frame not sent ahead: the unanswered reply (frame 2) is received first, then this one
+        assert tracker.track(frames[3]).frame_index == frames[3].index
+        assert not tracker._in_flight
+        assert tracker.send_ahead(frames[2])                 # left unanswered: finish receives it
+    finally:
+        tracker.finish()
+    assert tracker._process is None and not tracker._in_flight
