@@ -16,13 +16,15 @@ def _in_a_process(name: str):
     return process_tracker(name, spec.config(), build("tracker", name), opencv_threads=1)
 
 
-def _run(tracker):
+def _run(tracker, parallel=False):
     return Pipeline(SmallSequenceReplay(30), tracker, build("keyframes", "penalty"), build("completer", "interp"),
-                    build("mvs", "planesweep"), build("fuser", "open3d"), parallel=False).run()
+                    build("mvs", "planesweep"), build("fuser", "open3d"), parallel=parallel, queue_size=2,
+                    read_ahead=2).run()
 
 
-def test_the_tracker_in_its_own_process_gives_the_same_run():
-    here, there = _run(build("tracker", "groundtruth")), _run(_in_a_process("groundtruth"))
+@pytest.mark.parametrize("parallel", [False, True])   # in parallel mode frames are sent ahead
+def test_the_tracker_in_its_own_process_gives_the_same_run(parallel):
+    here, there = _run(build("tracker", "groundtruth"), parallel), _run(_in_a_process("groundtruth"), parallel)
     assert there.frames == here.frames == 30
     np.testing.assert_array_equal(np.stack(there.world_T_cam), np.stack(here.world_T_cam))
     assert [m.keyframe.keyframe_id for m in there.mapped] == [m.keyframe.keyframe_id for m in here.mapped]
@@ -30,6 +32,8 @@ def test_the_tracker_in_its_own_process_gives_the_same_run():
     for a, b in zip(here.mapped, there.mapped):          # the map the selector saw was the same
         assert (a.source_ids, a.keyframe.frame_index) == (b.source_ids, b.keyframe.frame_index)
         np.testing.assert_array_equal(a.prediction.depth, b.prediction.depth)
+    # a keyframe posed with its frame counts as such, though the next frame was already sent
+    assert len(there.latency_s) == len(here.latency_s) == len(here.mapped)
 
 
 def test_the_stand_in_declares_what_the_plugin_has_and_raises_what_it_raises():
@@ -84,22 +88,6 @@ def test_the_childs_map_changes_replayed_give_the_same_map():
     np.testing.assert_array_equal(parent.get(ids[1]).world_T_cam, moved)
     for kid in ids:
         assert parent.covisibility(kid) == child.covisibility(kid)
-
-
-def _run_parallel(tracker):
-    return Pipeline(SmallSequenceReplay(30), tracker, build("keyframes", "penalty"), build("completer", "interp"),
-                    build("mvs", "planesweep"), build("fuser", "open3d"), parallel=True, queue_size=2,
-                    read_ahead=2).run()
-
-
-def test_frames_sent_ahead_give_the_run_of_the_tracker_in_the_pipelines_process():
-    here, there = _run_parallel(build("tracker", "groundtruth")), _run_parallel(_in_a_process("groundtruth"))
-    assert there.frames == here.frames == 30
-    np.testing.assert_array_equal(np.stack(there.world_T_cam), np.stack(here.world_T_cam))
-    assert [m.keyframe.frame_index for m in there.mapped] == [m.keyframe.frame_index for m in here.mapped]
-    assert len(here.mapped) >= 2
-    # a keyframe posed with its frame counts as such, though the next frame was already sent
-    assert len(there.latency_s) == len(here.latency_s) == len(here.mapped)
 
 
 def test_a_frame_sent_ahead_is_answered_in_order_and_an_unanswered_one_is_dropped_at_the_end():
