@@ -14,8 +14,9 @@ user starts it. Every ``--interval`` seconds the script reads each thread's CPU 
 - ``depth``: ``smapkit-depth*`` (selection, completion, MVS);
 - ``fusion``: ``smapkit-fusion``; ``meshing``: ``smapkit-mesher``;
 - ``main``: each process's main thread (the run's: imports, building the stages, reading
-  frames, tracking when the tracker runs in-process, scoring and the outputs), and
-  ``smapkit-reader``, which reads the frames ahead (``pipeline.read_ahead``);
+  frames, tracking when the tracker runs in-process, scoring and the outputs), and the threads
+  that took over two of its jobs: ``smapkit-reader`` (frames read ahead, ``pipeline.read_ahead``)
+  and ``smapkit-sender`` (frames sent to the tracker's process);
 - ``other``: every other thread (library pools: OpenMP, TBB, the multiprocessing helpers).
 
 The mapping period is the pipeline's own ``wall_s`` (``metrics.json``), ending at the run's
@@ -54,7 +55,7 @@ def role_of(comm: str, is_main: bool) -> str:
         return "fusion"
     if comm.startswith("smapkit-mesher"):
         return "meshing"
-    return "main" if is_main or comm.startswith("smapkit-reader") else "other"
+    return "main" if is_main or comm.startswith(("smapkit-reader", "smapkit-sender")) else "other"
 
 
 def _tree(pid: int) -> list[int]:

@@ -13,7 +13,8 @@ def test_roles_come_from_the_thread_names(load_script):
     assert [tl.role_of(n, False) for n in ("smapkit-depth-0", "smapkit-depth", "smapkit-fusion", "smapkit-mesher")] \
         == ["depth", "depth", "fusion", "meshing"]
     assert tl.role_of("python", True) == "main" and tl.role_of("python", False) == "other"
-    assert tl.role_of("smapkit-reader", False) == "main"   # frames read ahead: the reading the main thread did
+    # frames read ahead and sent to the tracker's process: work the main thread did
+    assert tl.role_of("smapkit-reader", False) == tl.role_of("smapkit-sender", False) == "main"
 
 
 def test_cpu_is_binned_per_second_from_cumulative_thread_times(load_script):
