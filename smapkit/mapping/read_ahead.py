@@ -4,10 +4,10 @@ With the tracker in its own process (:mod:`.tracker_process`) the pipeline's mai
 the tracker take turns: the main thread reads a frame (decoding its image and, where the
 dataset has it, its ground-truth depth), sends it and waits for the tracker's reply, and only
 then reads the next. That chain is the run's critical path (the depth stage never made it wait
-on the default sequence), and the reading in it was a fifth of the main thread's CPU while
-mapping. :class:`ReadAhead` iterates the dataset in a thread named ``smapkit-reader``, at most
-``ahead`` frames in front of the frame being tracked, so the next frame is decoded while the
-tracker works on this one.
+on the default sequence), and the reading in it was most of the main thread's CPU while
+mapping (3.5 of 4.9 s in a py-spy profile of a default run). :class:`ReadAhead` iterates the
+dataset in a thread named ``smapkit-reader``, at most ``ahead`` frames in front of the frame
+being tracked, so the next frame is decoded while the tracker works on this one.
 
 The frames come out in the dataset's order; an exception the dataset raises (a bad file: one
 clear error) is raised where it happened, after the frames read before it. The thread stops

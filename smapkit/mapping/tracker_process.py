@@ -233,12 +233,12 @@ class ProcessTracker(Tracker):
         super().start(rig, keyframe_map)
         context = mp.get_context("spawn")
         self._conn, child = context.Pipe()
+        self._sender = _Sender(self._conn)
         self._process = context.Process(target=_serve, name=f"smapkit-tracker-{self.name}", daemon=True,
                                         args=(child, self.name, self.config, rig, self.opencv_threads,
                                               logging.getLogger().getEffectiveLevel(), self.keep_freed_memory))
         self._process.start()
         child.close()
-        self._sender = _Sender(self._conn)
         self._reply()
 
     def send_ahead(self, frame) -> bool:
