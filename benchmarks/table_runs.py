@@ -35,12 +35,19 @@ class RowSpec:
 
 def select_rows(specs: list[RowSpec], wanted: str | None) -> list[RowSpec]:
     """The rows named by ``--rows``: None (all), ``networks``, ``classical`` (no weights), or
-    comma-separated keys. Raises SmapkitError naming the known keys for an unknown one."""
+    comma-separated keys. Raises SmapkitError naming the known keys for an unknown one, and
+    for a key given twice (each row runs once: a repeat would overwrite the first run)."""
     if not wanted:
         return list(specs)
     keys = {s.key for s in specs}
     chosen: set[str] = set()
-    for name in (w.strip() for w in wanted.split(",") if w.strip()):
+    names = [w.strip() for w in wanted.split(",") if w.strip()]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        from smapkit.core.errors import SmapkitError
+        raise SmapkitError(f"--rows: {', '.join(repeated)} given more than once; a table runs each row once "
+                           "(for repeats run the command again with another --out and --work)")
+    for name in names:
         if name == "networks":
             chosen |= {s.key for s in specs if s.network}
         elif name == "classical":

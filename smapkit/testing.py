@@ -89,6 +89,22 @@ class SmallSequenceReplay:
         return iter(self.frames)
 
 
+def check_depth_on_demand(dataset: Dataset) -> None:
+    """AssertionError unless ``dataset.iter_frames(gt_depth=False)`` yields the frames of
+    ``iter(dataset)`` without their depth maps and ``dataset.gt_depth_at`` gives each one's
+    as the stream does (a loader's own resizing, undistortion and ``depth_max_m`` included);
+    a loader test calls it on a dataset with depth."""
+    eager = list(dataset)
+    lazy = list(dataset.iter_frames(gt_depth=False))
+    assert [f.timestamp_ns for f in lazy] == [f.timestamp_ns for f in eager]
+    assert all(f.gt_depth is None for f in lazy), "iter_frames(gt_depth=False) read depth maps"
+    assert all(f.gt_depth is not None for f in eager), "the dataset has no depth to check"
+    for a, b in zip(eager, lazy):
+        np.testing.assert_array_equal(a.image, b.image)
+        np.testing.assert_array_equal(dataset.gt_depth_at(b.timestamp_ns), a.gt_depth)
+    assert dataset.gt_depth_at(eager[-1].timestamp_ns + 1) is None, "a depth map for no frame"
+
+
 def build(group: str, name: str, **settings):
     """The registered plugin ``group``/``name`` with its default config, ``settings`` replaced."""
     spec = default_registry().get(group, name)

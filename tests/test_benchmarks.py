@@ -213,6 +213,8 @@ def test_rows_choice_and_merge(monkeypatch):
     from smapkit.core.errors import SmapkitError
     with pytest.raises(SmapkitError, match="unknown row 'spa'.*m, n, p"):
         runs_mod.select_rows(specs, "spa")
+    with pytest.raises(SmapkitError, match="m given more than once"):
+        runs_mod.select_rows(specs, "m,p,m")
     old = [{"dataset": "d", "row": "P", "v": 1}, {"dataset": "d", "row": "N", "v": 1}]
     merged = runs_mod.merge_runs(old, [{"dataset": "d", "row": "N", "v": 2}, {"dataset": "e", "row": "N", "v": 3}])
     assert [(r["dataset"], r["row"], r["v"]) for r in merged] == [("d", "P", 1), ("d", "N", 2), ("e", "N", 3)]

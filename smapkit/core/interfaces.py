@@ -59,6 +59,18 @@ class Dataset(ABC):
     def __iter__(self) -> Iterator[Frame]:
         """Frames in time order, each carrying the IMU samples since the previous one."""
 
+    def iter_frames(self, gt_depth: bool = True) -> Iterator[Frame]:
+        """The stream of :meth:`__iter__`; ``gt_depth=False`` lets a loader leave
+        ``Frame.gt_depth`` unread (None) and give it on demand with :meth:`gt_depth_at`, so
+        a run reads the depth maps of its keyframes only. The default ignores the flag:
+        its frames carry their depth, and :meth:`gt_depth_at` has none to add."""
+        return iter(self)
+
+    def gt_depth_at(self, timestamp_ns: int) -> np.ndarray | None:
+        """``Frame.gt_depth`` of the frame at ``timestamp_ns`` that ``iter_frames(gt_depth=False)``
+        left unread (HxW float32 metres), or None (no depth, or the stream already carried it)."""
+        return None
+
     def groundtruth_trajectory(self) -> tuple[np.ndarray, np.ndarray] | None:
         """``(timestamps_ns (N,), world_T_cam (N, 4, 4))`` of the camera, or None."""
         return None

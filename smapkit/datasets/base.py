@@ -175,7 +175,7 @@ class RecordDataset(Dataset):
     (False when the depth maps already lie on the undistorted image grid), ``depth_camera``
     (the undistorted camera the depth maps were taken with when it is not the colour one:
     they are resampled into it with :class:`DepthToColour`).
-    Override :meth:`_load` for anything unusual (resizing, registration).
+    Override :meth:`_load_image` / :meth:`_load_depth` for anything unusual (resizing, registration).
     """
 
     name = "dataset"
@@ -236,49 +236,68 @@ class RecordDataset(Dataset):
                                   f"says {cam.width}x{cam.height}")
 
     def _load(self, record: FrameRecord) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
-        """(image, depth) of one record, undistorted; image None when unreadable."""
+        """(image, depth) of one record, undistorted; image None when unreadable (its depth
+        then unread)."""
+        image = self._load_image(record)
+        return (None, None) if image is None else (image, self._load_depth(record))
+
+    def _load_image(self, record: FrameRecord) -> Optional[np.ndarray]:
+        """The record's image, undistorted; None when unreadable."""
         image = read_image(record.image_path)
         if image is None:
-            return None, None
+            return None
         self._check_size(image, record.image_path, "image")
-        depth = None
-        if record.depth_path is not None:
-            depth = read_depth(record.depth_path, self.depth_scale, self.depth_invalid)
-            if depth is None and record.depth_path not in self._unreadable:
-                self._unreadable.add(record.depth_path)
-                self.skips.add("unreadable depth map (frame kept without depth)", record.depth_path)
-            elif depth is not None:
-                self._check_size(depth, record.depth_path, "depth map", self.depth_camera)
+        return self.undistorter.image(image) if self.undistorter is not None else image
+
+    def _load_depth(self, record: FrameRecord) -> Optional[np.ndarray]:
+        """The record's depth map on the undistorted colour camera's grid; None when it has
+        none or it is unreadable (counted once)."""
+        if record.depth_path is None:
+            return None
+        depth = read_depth(record.depth_path, self.depth_scale, self.depth_invalid)
+        if depth is None:
+            self._unreadable_depth(record.depth_path)
+            return None
+        self._check_size(depth, record.depth_path, "depth map", self.depth_camera)
         to_colour = getattr(self, "_to_colour", None)
-        if self.undistorter is not None:
-            image = self.undistorter.image(image)
-            if depth is not None and self.undistort_depth and to_colour is None:
-                depth = self.undistorter.depth(depth)
-        if depth is not None and to_colour is not None:
-            depth = to_colour(depth)
-        return image, depth
+        if self.undistorter is not None and self.undistort_depth and to_colour is None:
+            depth = self.undistorter.depth(depth)
+        return to_colour(depth) if to_colour is not None else depth
+
+    def _unreadable_depth(self, path: Path) -> None:
+        if path not in self._unreadable:
+            self._unreadable.add(path)
+            self.skips.add("unreadable depth map (frame kept without depth)", path)
+
+    def _within_range(self, depth: Optional[np.ndarray]) -> Optional[np.ndarray]:
+        """``depth`` with the pixels beyond ``depth_max_m`` set to 0 (invalid)."""
+        if depth is None or self.depth_max_m is None:
+            return depth
+        return np.where(depth <= self.depth_max_m, depth, np.float32(0)).astype(np.float32)
 
     def load_record(self, record: FrameRecord) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
         """(image, depth) of one of :attr:`records`, as iteration yields them (random access,
         used by the training app); image None when unreadable."""
         image, depth = self._load(record)
-        if image is not None and depth is not None and self.depth_max_m is not None:
-            depth = np.where(depth <= self.depth_max_m, depth, np.float32(0)).astype(np.float32)
-        return image, depth
+        return image, self._within_range(depth) if image is not None else None
 
     def __iter__(self) -> Iterator[Frame]:
+        return self.iter_frames()
+
+    def iter_frames(self, gt_depth: bool = True) -> Iterator[Frame]:
+        """The stream; with ``gt_depth=False`` no depth map is read (:meth:`gt_depth_at`
+        reads one on demand)."""
         camera = self._rig.camera
         index = 0
         prev_ns: Optional[int] = None
         for record in self._records:
-            image, depth = self._load(record)
+            image = self._load_image(record)
             if image is None:
                 if record.image_path not in self._unreadable:   # count once over repeated passes
                     self._unreadable.add(record.image_path)
                     self.skips.add("unreadable image (frame skipped)", record.image_path)
                 continue
-            if depth is not None and self.depth_max_m is not None:
-                depth = np.where(depth <= self.depth_max_m, depth, np.float32(0)).astype(np.float32)
+            depth = self._within_range(self._load_depth(record)) if gt_depth else None
             imu = self.imu.between(prev_ns, record.timestamp_ns) if (self.imu is not None and
                                                                       prev_ns is not None) else ()
             yield Frame(index=index, timestamp_ns=int(record.timestamp_ns), image=image, camera=camera,
@@ -286,6 +305,13 @@ class RecordDataset(Dataset):
                         else record.gt_world_T_cam.copy(), gt_depth=depth)
             prev_ns = record.timestamp_ns
             index += 1
+
+    def gt_depth_at(self, timestamp_ns: int) -> Optional[np.ndarray]:
+        by_ts = getattr(self, "_record_at", None)
+        if by_ts is None:
+            by_ts = self._record_at = {int(r.timestamp_ns): r for r in self._records}
+        record = by_ts.get(int(timestamp_ns))
+        return None if record is None else self._within_range(self._load_depth(record))
 
 
 def existing_images(records: list[FrameRecord], skips: SkipCounter) -> list[FrameRecord]:

@@ -156,23 +156,23 @@ class ScannetDataset(RecordDataset):
             kept.append(r)
         return kept
 
-    def _load(self, record: FrameRecord):
+    def _load_image(self, record: FrameRecord) -> Optional[np.ndarray]:
         image = read_image(record.image_path)
-        if image is None:
-            return None, None
         cam = self._rig.camera
-        if image.shape[:2] != (cam.height, cam.width):
+        if image is not None and image.shape[:2] != (cam.height, cam.width):
             image = cv2.resize(image, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
-        depth = None
-        if record.depth_path is not None:
-            depth = read_depth(record.depth_path, 1e-3)
-            if depth is None:
-                if record.depth_path not in self._unreadable:
-                    self._unreadable.add(record.depth_path)
-                    self.skips.add("unreadable depth map (frame kept without depth)", record.depth_path)
-            elif depth.shape != (cam.height, cam.width):
-                depth = cv2.resize(depth, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
-        return image, depth
+        return image
+
+    def _load_depth(self, record: FrameRecord) -> Optional[np.ndarray]:
+        if record.depth_path is None:
+            return None
+        depth = read_depth(record.depth_path, 1e-3)
+        cam = self._rig.camera
+        if depth is None:
+            self._unreadable_depth(record.depth_path)
+        elif depth.shape != (cam.height, cam.width):
+            depth = cv2.resize(depth, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+        return depth
 
     def groundtruth_points(self) -> Optional[np.ndarray]:
         """Vertices of ``points_file`` or ``<scene>_vh_clean_2.ply`` (the protocol's ground truth)."""

@@ -44,7 +44,10 @@ Reliability rules (``pipeline.*`` options, counted in the result and in ``metric
   (:meth:`KeyframeMap.release_before`); a selector without a ``history`` keeps every image.
   A fused keyframe keeps only what the outputs need (see :class:`MappedKeyframe`).
 - Ground truth: no stage sees it; only a tracker declaring ``reads_ground_truth`` gets the
-  frames' ``gt_*`` (see :mod:`smapkit.mapping.steps`).
+  frames' ``gt_*`` (see :mod:`smapkit.mapping.steps`). The scorer needs the depth maps of
+  keyframes only, so unless the tracker reads ground truth the frames are read without theirs
+  (``Dataset.iter_frames(gt_depth=False)``) and a keyframe's is read when it is made
+  (``Dataset.gt_depth_at``); the default sequence's 300 depth PNGs cost 1.6 CPU s to decode.
 
 Layout: the result types are in :mod:`smapkit.mapping.results`, the stage steps in
 :mod:`smapkit.mapping.steps`, the policies and checks in :mod:`smapkit.mapping.policy`; this
@@ -141,6 +144,12 @@ class Pipeline(StageSteps):
             log.warning("pipeline.refuse_moved: %s cannot empty its map (no reset()): keyframes stay where "
                         "they were fused", self.names["fuser"])
         self.dataset = dataset
+        # frames without their depth maps, a keyframe's read on demand, unless the tracker is an
+        # oracle that reads every frame's (Dataset.iter_frames, Dataset.gt_depth_at)
+        # (a duck-typed dataset without them is iterated as it is)
+        deferrable = hasattr(dataset, "iter_frames") and hasattr(dataset, "gt_depth_at")
+        self.frames_with_depth = not deferrable or bool(declared(tracker, Tracker, "reads_ground_truth"))
+        self.gt_depth_at = None if self.frames_with_depth else dataset.gt_depth_at
         self.mesh_nice = int(mesh_nice)
         self.parallel, self.queue_size = parallel, max(1, queue_size)
         self.depth_workers = self._usable_depth_workers(int(depth_workers))
@@ -208,9 +217,10 @@ class Pipeline(StageSteps):
 
     # --- drivers ---------------------------------------------------------------------
     def _frames(self):
-        reader = ReadAhead(self.dataset, self.read_ahead) if self.read_ahead > 0 else None
+        frames = self.dataset if self.gt_depth_at is None else self.dataset.iter_frames(gt_depth=False)
+        reader = ReadAhead(frames, self.read_ahead) if self.read_ahead > 0 else None
         try:
-            yield from self._handed_frames(self.dataset if reader is None else reader)
+            yield from self._handed_frames(frames if reader is None else reader)
         finally:
             if reader is not None:
                 reader.close()

@@ -89,10 +89,13 @@ class StageSteps:
         self.result = RunResult()
         self._fusions = 0
         # the scorer's ground truth: of the last frames read, and per keyframe until it is mapped
-        self._recent_truth: deque[tuple[int, np.ndarray | None, np.ndarray | None]] = \
+        self._recent_truth: deque[tuple[int, int, np.ndarray | None, np.ndarray | None]] = \
             deque(maxlen=TRUTH_LOOKBACK + max(0, int(declared(tracker, Tracker, "recovers_frames"))))
         self._row_of_frame: dict[int, int] = {}   # frame index -> its row in the trajectory
         self._truth: dict[int, tuple[np.ndarray | None, np.ndarray | None]] = {}
+        # set by the pipeline when the frames come without their depth maps: reads a
+        # keyframe's on demand (Dataset.gt_depth_at)
+        self.gt_depth_at: Callable[[int], np.ndarray | None] | None = None
         # frame-to-map latency: when the last frames were read (the pipeline's frame iterator
         # adds them; as far back as a recovered keyframe may reach), and for each keyframe sent
         # to the depth stage, in order, its frame's time
@@ -123,13 +126,17 @@ class StageSteps:
 
     # --- ground truth: the scorer's copy ------------------------------------------------
     def _remember_truth(self, frame: Frame) -> None:
-        if frame.gt_world_T_cam is not None or frame.gt_depth is not None:
+        if frame.gt_world_T_cam is not None or frame.gt_depth is not None or self.gt_depth_at is not None:
             pose = None if frame.gt_world_T_cam is None else np.array(frame.gt_world_T_cam, np.float64)
-            self._recent_truth.append((frame.index, pose, frame.gt_depth))
+            self._recent_truth.append((frame.index, frame.timestamp_ns, pose, frame.gt_depth))
 
     def _truth_of(self, keyframe: Keyframe) -> tuple[np.ndarray | None, np.ndarray | None]:
-        for index, pose, depth in reversed(self._recent_truth):
+        """The scorer's ``(gt_world_T_cam, gt_depth)`` of a keyframe's frame (a depth map the
+        frames came without is read now)."""
+        for index, timestamp_ns, pose, depth in reversed(self._recent_truth):
             if index == keyframe.frame_index:
+                if depth is None and self.gt_depth_at is not None:
+                    depth = self.gt_depth_at(timestamp_ns)
                 return pose, depth
         return None, None
 

@@ -126,3 +126,9 @@ def test_a_pose_file_far_from_rigid_is_one_clear_error(tmp_path):
     np.savetxt(root / "pose" / "2.txt", scaled)
     with pytest.raises(DataError, match=r"pose/2.txt: not a rigid pose.*R\^T R"):
         ScannetDataset(ScannetConfig(path=str(root)))
+
+
+def test_depth_maps_read_on_demand_match_the_stream(tmp_path):
+    from smapkit.testing import check_depth_on_demand
+
+    check_depth_on_demand(ScannetDataset(ScannetConfig(path=str(make_scannet(tmp_path / "scene0000_00", frames=3)), depth_max_m=1.9)))

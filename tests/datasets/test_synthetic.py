@@ -81,3 +81,9 @@ def test_second_build_reuses_the_cache(tiny, monkeypatch):
     again = SyntheticDataset(config)
     assert again.sequence_path == ds.sequence_path
     assert again.records[5].timestamp_ns == ds.records[5].timestamp_ns
+
+
+def test_depth_maps_read_on_demand_match_the_stream():
+    from smapkit.testing import check_depth_on_demand, small_sequence
+
+    check_depth_on_demand(small_sequence()[1])

@@ -126,3 +126,9 @@ def test_groundtruth_quaternions_are_normalised_or_refused(tmp_path):
     (root / "groundtruth.txt").write_text("\n".join(lines) + "\n")
     with pytest.raises(DataError, match=r"groundtruth.txt:5: .*quaternion"):
         TumDataset(TumConfig(path=str(root)))
+
+
+def test_depth_maps_read_on_demand_match_the_stream(tmp_path):
+    from smapkit.testing import check_depth_on_demand
+
+    check_depth_on_demand(TumDataset(TumConfig(path=str(make_tum(tmp_path / "fr", frames=3)))))

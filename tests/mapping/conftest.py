@@ -16,3 +16,15 @@ class GrowsAtTheEnd(GroundTruthTracker):
             T[:3, 3] = origin + 1.1 * (T[:3, 3] - origin)
             self.keyframe_map.update_pose(k, T)
         return ()
+
+
+class TruthOfItsOwn(GroundTruthTracker):
+    """Ground-truth tracking from its own copy of the small sequence's frames, declared as a
+    tracker that reads no ground truth: the pipeline hands it frames without any."""
+
+    reads_ground_truth = False
+
+    def track(self, frame):
+        from smapkit.testing import small_sequence
+
+        return super().track(small_sequence()[0][frame.index])

@@ -720,3 +720,45 @@ def test_playback_hands_frames_over_at_the_camera_rate_and_counts_the_lag(parall
     assert _fast(parallel).run().playback == {}                        # off by default
     with pytest.raises(SmapkitError, match="pipeline.playback_rate must be 0"):
         _fast(parallel, playback_rate=-1.0)
+
+
+class _CountedDepth:
+    """The small sequence's dataset, counting the depth maps read on demand."""
+
+    def __init__(self):
+        self.ds, self.reads = small_sequence()[1], []
+        self.rig = self.ds.rig
+
+    def __len__(self):
+        return len(self.ds)
+
+    def __iter__(self):
+        return iter(self.ds)
+
+    def iter_frames(self, gt_depth=True):
+        return self.ds.iter_frames(gt_depth)
+
+    def gt_depth_at(self, timestamp_ns):
+        self.reads.append(timestamp_ns)
+        return self.ds.gt_depth_at(timestamp_ns)
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_a_run_reads_the_depth_maps_of_its_keyframes_only(parallel):
+    from .conftest import TruthOfItsOwn
+
+    def run(dataset):
+        return Pipeline(dataset, TruthOfItsOwn(), build("keyframes", "penalty"), build("completer", "interp"),
+                        build("mvs", "planesweep"), build("fuser", "open3d"), parallel=parallel, queue_size=2,
+                        max_frames=40).run()
+
+    counted = _CountedDepth()
+    lazy, eager = run(counted), run(SmallSequenceReplay(40))     # eager: a plain iterable dataset
+    assert lazy.frames == eager.frames == 40
+    assert len(counted.reads) == lazy.keyframes_total < 40            # one map per keyframe
+    assert {m.keyframe.timestamp_ns for m in lazy.mapped} <= set(counted.reads)
+    assert len(lazy.mapped) == len(eager.mapped) >= 2
+    for a, b in zip(lazy.mapped, eager.mapped):
+        assert a.keyframe.timestamp_ns == b.keyframe.timestamp_ns
+        np.testing.assert_array_equal(a.gt_depth, b.gt_depth)
+        np.testing.assert_array_equal(a.prediction.depth, b.prediction.depth)
