@@ -13,7 +13,6 @@ import json
 import logging
 import os
 import platform
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -64,16 +63,20 @@ def cpu_model() -> dict:
     return {"cpu_model": model, "nproc": nproc}
 
 
+def command_line(argv: list[str] | None = None) -> str:
+    """``python SCRIPT ARGS`` of ``argv`` (default ``sys.argv``), the script relative to the checkout."""
+    argv = sys.argv if argv is None else argv
+    script = Path(argv[0])
+    try:
+        script = script.resolve().relative_to(ROOT)
+    except ValueError:
+        pass
+    return " ".join(["python", str(script), *argv[1:]])
+
+
 def header(command: str | None = None) -> dict:
     """``{"command", "date", "commit", "machine"}`` of this benchmark run (command: the script's argv)."""
-    if command is None:
-        script = Path(sys.argv[0])
-        try:
-            script = script.resolve().relative_to(ROOT)
-        except ValueError:
-            pass
-        command = " ".join(["python", str(script), *sys.argv[1:]])
-    return {"command": command,
+    return {"command": command_line() if command is None else command,
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "commit": git_commit(), "machine": machine()}
 
@@ -91,10 +94,19 @@ def header_markdown(meta: dict) -> list[str]:
 def report_meta(note: str = "") -> dict:
     """:func:`header` with :func:`cpu_model`, for a report read with ``--note``: the reading
     goes below the table, so the recorded command line says ``--note TEXT``."""
-    meta = header() | cpu_model()
-    if note:
-        meta["command"] = re.sub(r" --note .*?(?= --|$)", " --note TEXT", meta["command"], flags=re.S)
-    return meta
+    return header(command_line(without_note(sys.argv)) if note else None) | cpu_model()
+
+
+def without_note(argv: list[str]) -> list[str]:
+    """``argv`` with the value of ``--note`` (``--note TEXT`` or ``--note=TEXT``) replaced by ``TEXT``,
+    whatever the note says (its own `` --`` included)."""
+    out = list(argv)
+    for i, a in enumerate(argv):
+        if a == "--note" and i + 1 < len(argv):
+            out[i + 1] = "TEXT"
+        elif a.startswith("--note="):
+            out[i] = "--note=TEXT"
+    return out
 
 
 def report_markdown(title: str, meta: dict, how: str, table: list[str], note: str = "") -> str:

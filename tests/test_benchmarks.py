@@ -413,3 +413,13 @@ def test_learning_budget_target_is_the_hardest_seed(monkeypatch):
     assert ratio == 0.5 and set(ratios) == {"synthetic seed 1", "synthetic seed 2"}
     with pytest.raises(SystemExit, match="spa_fine"):
         lb.target_ratio(table, lb.NETWORK_ROWS["spa_fine"])     # a network row the table lacks
+
+
+def test_a_report_records_its_command_with_the_note_left_out(monkeypatch):
+    common = _module(monkeypatch, "bench_common")
+    argv = ["benchmarks/x.py", "--rows", "a", "--note", "steps 0 -- 250 --rows b said", "--name", "n"]
+    assert common.without_note(argv) == ["benchmarks/x.py", "--rows", "a", "--note", "TEXT", "--name", "n"]
+    assert common.without_note(["x.py", "--note=a -- b", "--out", "o"]) == ["x.py", "--note=TEXT", "--out", "o"]
+    monkeypatch.setattr(common.sys, "argv", argv)
+    command = common.report_meta(note="steps 0 -- 250 --rows b said")["command"]
+    assert command.endswith("--rows a --note TEXT --name n") and "said" not in command
