@@ -52,6 +52,9 @@ by at most 1e-2                                                 reported once (:
 poses that look world-to-camera (folder loader)                 DataError (see folder.py)
 ==============================================================  =================================
 
+A run reads only its keyframes' depth maps (``iter_frames(gt_depth=False)``, then
+``gt_depth_at``; docs/architecture.md), so there only their unreadable ones are counted.
+
 Depth from another camera than the colour one (7-Scenes, a folder with ``K_depth.txt``) is
 resampled into the colour camera (:class:`~.depth.DepthToColour`), so ``Frame.gt_depth`` always lies
 on ``Frame.camera``'s grid; ``dataset.depth_camera`` names the sensor's own camera.
@@ -307,6 +310,8 @@ class RecordDataset(Dataset):
             index += 1
 
     def gt_depth_at(self, timestamp_ns: int) -> Optional[np.ndarray]:
+        """The depth map of the record at ``timestamp_ns`` as the stream gives it (None: no
+        such record, no depth, or unreadable: counted)."""
         by_ts = getattr(self, "_record_at", None)
         if by_ts is None:
             by_ts = self._record_at = {int(r.timestamp_ns): r for r in self._records}
