@@ -148,8 +148,8 @@ class Pipeline(StageSteps):
         # oracle that reads every frame's (Dataset.iter_frames, Dataset.gt_depth_at)
         # (a duck-typed dataset without them is iterated as it is)
         deferrable = hasattr(dataset, "iter_frames") and hasattr(dataset, "gt_depth_at")
-        self.frames_with_depth = not deferrable or bool(declared(tracker, Tracker, "reads_ground_truth"))
-        self.gt_depth_at = None if self.frames_with_depth else dataset.gt_depth_at
+        if deferrable and not declared(tracker, Tracker, "reads_ground_truth"):
+            self.gt_depth_at = dataset.gt_depth_at
         self.mesh_nice = int(mesh_nice)
         self.parallel, self.queue_size = parallel, max(1, queue_size)
         self.depth_workers = self._usable_depth_workers(int(depth_workers))
